@@ -1,0 +1,1 @@
+"""The Columba service: GCS daemon, per-vehicle agents, Zenoh protocol and the CLI."""

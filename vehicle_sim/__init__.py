@@ -1,0 +1,1 @@
+"""A MAVLink kinematic multicopter simulator that stands in for PX4 autopilots."""
