@@ -1,0 +1,153 @@
+"""A Python client of the GCS daemon over Zenoh (what ``columba mission`` uses).
+
+    with GcsClient.connect("tcp/127.0.0.1:7447") as gcs:
+        reply = gcs.upload("configs/paper_table2.toml", start=True)
+        final = gcs.wait(reply.mission_id)
+        print(final["result"])
+
+Every call is a Zenoh query; a daemon that does not answer raises :class:`GcsUnreachable`.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+from gcs.protocol import DEFAULT_PREFIX, CommandRequest, Keys, SwarmPlan, UploadReply
+from gcs.zenoh_session import DEFAULT_ENDPOINT, ZenohSettings, open_session
+from planner.mission import MissionError
+
+TERMINAL_PHASES = frozenset({"completed", "failed", "aborted", "landing"})
+
+
+class GcsUnreachable(RuntimeError):
+    """No GCS daemon answered."""
+
+
+class GcsClient:
+    """Queries the daemon over one Zenoh session (opened here, or given)."""
+
+    def __init__(self, session: Any, *, prefix: str = DEFAULT_PREFIX, owns_session: bool = False) -> None:
+        self.session = session
+        self.keys = Keys(prefix)
+        self._owns_session = owns_session
+
+    @classmethod
+    def connect(
+        cls,
+        endpoints: list[str] | str = DEFAULT_ENDPOINT,
+        *,
+        prefix: str = DEFAULT_PREFIX,
+        config_file: Path | None = None,
+    ) -> "GcsClient":
+        """A client session to the router(s) at ``endpoints`` (or per a Zenoh JSON5 file)."""
+        eps = [endpoints] if isinstance(endpoints, str) else list(endpoints)
+        settings = ZenohSettings(mode="client", listen=[], connect=eps, config_file=config_file)
+        try:
+            session = open_session(settings)
+        except Exception as err:
+            raise GcsUnreachable(f"cannot reach a Zenoh router at {', '.join(eps) or config_file}: {err}") from None
+        return cls(session, prefix=prefix, owns_session=True)
+
+    def close(self) -> None:
+        if self._owns_session:
+            self.session.close()
+
+    def __enter__(self) -> "GcsClient":
+        return self
+
+    def __exit__(self, *_: Any) -> None:
+        self.close()
+
+    # ------------------------------------------------------------------ queries
+    def _query(self, key: str, *, payload: str | bytes | None = None, attachment: str | None = None,
+               timeout_s: float = 10.0) -> bytes:
+        kwargs: dict[str, Any] = {"timeout": timeout_s}
+        if payload is not None:
+            kwargs["payload"] = payload
+        if attachment is not None:
+            kwargs["attachment"] = attachment
+        errors: list[str] = []
+        for reply in self.session.get(key, **kwargs):
+            if reply.ok is not None:
+                return bytes(reply.ok.payload.to_bytes())
+            errors.append(reply.err.payload.to_string())
+        if errors:
+            raise GcsUnreachable(f"{key}: {errors[0]}")
+        raise GcsUnreachable(f"no GCS daemon answered {key} within {timeout_s:g} s")
+
+    def upload(
+        self,
+        mission: str | Path,
+        *,
+        start: bool = False,
+        source: str | None = None,
+        timeout_s: float = 300.0,
+    ) -> UploadReply:
+        """Upload mission TOML text, or a file path (a ``Path``, or a one-line ``str`` naming a file).
+
+        Returns the daemon's :class:`UploadReply` (``ok=False`` with ``error`` and
+        ``field`` for an invalid mission).  An unreadable file raises :class:`MissionError`.
+        """
+        if isinstance(mission, Path) or ("\n" not in mission and Path(mission).is_file()):
+            path = Path(mission)
+            try:
+                text = path.read_text(encoding="utf-8")
+            except OSError as err:
+                raise MissionError(f"cannot read: {err.strerror}", source=str(path)) from None
+            source = source or str(mission)
+        else:
+            text = str(mission)
+        opts = {"start": start, "source": source or "<upload>"}
+        raw = self._query(self.keys.upload, payload=text, attachment=json.dumps(opts), timeout_s=timeout_s)
+        return UploadReply.model_validate_json(raw)
+
+    def status(self, *, timeout_s: float = 5.0) -> dict[str, Any]:
+        return json.loads(self._query(self.keys.status, timeout_s=timeout_s))
+
+    def command(self, name: str, mission_id: str | None = None, *, timeout_s: float = 5.0) -> dict[str, Any]:
+        """Send start/hold/land/abort; returns the acknowledgement (``ok``, ``seq``, ``phase``)."""
+        req = CommandRequest(command=name, mission_id=mission_id)  # type: ignore[arg-type]
+        return json.loads(self._query(self.keys.command, payload=req.model_dump_json(), timeout_s=timeout_s))
+
+    def plan(self, *, timeout_s: float = 5.0) -> SwarmPlan:
+        return SwarmPlan.model_validate_json(self._query(self.keys.plan_current, timeout_s=timeout_s))
+
+    def wait(
+        self,
+        mission_id: str | None = None,
+        *,
+        phases: frozenset[str] = TERMINAL_PHASES,
+        timeout_s: float | None = None,
+        poll_s: float = 0.5,
+        on_status: Callable[[dict[str, Any]], None] | None = None,
+    ) -> dict[str, Any]:
+        """Poll the status until the mission reaches one of ``phases``; return that status.
+
+        Raises ``TimeoutError`` after ``timeout_s`` and :class:`GcsUnreachable` if the
+        daemon stays silent (a daemon restart in between is ridden out for 30 s).
+        """
+        deadline = None if timeout_s is None else time.monotonic() + timeout_s
+        silent_since: float | None = None
+        while True:
+            try:
+                status = self.status()
+                silent_since = None
+            except GcsUnreachable:
+                silent_since = silent_since or time.monotonic()
+                if time.monotonic() - silent_since > 30.0:
+                    raise
+                status = None
+            if status is not None:
+                if on_status is not None:
+                    on_status(status)
+                if mission_id is not None and status.get("mission_id") != mission_id:
+                    raise RuntimeError(f"mission {mission_id!r} is no longer current ({status.get('mission_id')!r})")
+                if status.get("phase") in phases:
+                    return status
+            if deadline is not None and time.monotonic() > deadline:
+                raise TimeoutError(f"mission did not reach {sorted(phases)} within {timeout_s:g} s")
+            time.sleep(poll_s)

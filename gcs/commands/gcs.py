@@ -1,0 +1,68 @@
+"""``columba gcs serve``: run the ground-station daemon.
+
+Layered configuration: defaults, then ``--config FILE`` (TOML, see ``configs/gcs.toml``),
+then the options given here.  By default the daemon hosts the Zenoh router itself on
+``tcp/127.0.0.1:7447``; ``--zenoh-connect`` or ``--zenoh-config`` joins existing routers.
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+from typing import Any
+
+import click
+
+from gcs.errors import invalid_input_exits_2
+
+
+@click.group(name="gcs")
+def command() -> None:
+    """The ground-station daemon."""
+
+
+@command.command(name="serve")
+@click.option("--config", "config_file", type=click.Path(path_type=Path), help="GCS config (TOML).")
+@click.option("--data-dir", type=click.Path(path_type=Path), help="Where the SQLite store and tlogs live.")
+@click.option("--prefix", help="Zenoh key prefix (default columba).")
+@click.option("--zenoh-mode", type=click.Choice(["router", "client", "peer"]), help="Zenoh session mode.")
+@click.option("--zenoh-listen", multiple=True, help="Zenoh listen endpoint (repeatable).")
+@click.option("--zenoh-connect", multiple=True, help="Zenoh router to connect to (repeatable).")
+@click.option("--zenoh-config", type=click.Path(path_type=Path), help="Zenoh JSON5 config file.")
+@click.option("--mavlink-port", type=int, help="UDP port of the vehicles' GCS stream (default 14550).")
+@click.option("--mavlink-bind", help="Address to bind the MAVLink port (default 127.0.0.1).")
+@click.option("--tlog-dir", type=click.Path(path_type=Path), help="Where .tlog files go (default DATA_DIR/tlogs).")
+@click.option("--lost-timeout", "lost_timeout_s", type=float, help="Seconds of silence before a vehicle is lost.")
+@invalid_input_exits_2
+def serve(
+    config_file: Path | None,
+    data_dir: Path | None,
+    prefix: str | None,
+    zenoh_mode: str | None,
+    zenoh_listen: tuple[str, ...],
+    zenoh_connect: tuple[str, ...],
+    zenoh_config: Path | None,
+    mavlink_port: int | None,
+    mavlink_bind: str | None,
+    tlog_dir: Path | None,
+    lost_timeout_s: float | None,
+) -> None:
+    """Serve missions over Zenoh and monitor the swarm's MAVLink telemetry."""
+    from gcs.config import load_config
+    from gcs.daemon import main
+
+    overrides: dict[str, Any] = {
+        "data_dir": str(data_dir) if data_dir else None,
+        "prefix": prefix,
+        "tlog_dir": str(tlog_dir) if tlog_dir else None,
+        "lost_timeout_s": lost_timeout_s,
+        "zenoh": {
+            "mode": zenoh_mode,
+            "listen": list(zenoh_listen) or None,
+            "connect": list(zenoh_connect) or None,
+            "config_file": str(zenoh_config) if zenoh_config else None,
+        },
+        "mavlink": {"port": mavlink_port, "bind": mavlink_bind},
+    }
+    config = load_config(config_file, overrides)
+    sys.exit(main(config))

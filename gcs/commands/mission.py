@@ -1,0 +1,258 @@
+"""``columba mission ...``: upload missions to the GCS daemon, follow and command them.
+
+Exit status: 0 success; 2 invalid mission (one stderr line naming the field); 1 the
+mission failed in flight (or was aborted/landed early), a refused command, or no daemon.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import click
+
+from gcs.errors import EXIT_FAILED, EXIT_INVALID, invalid_input_exits_2
+from gcs.zenoh_session import DEFAULT_ENDPOINT
+
+RESULT_KEYS = (
+    "completed",
+    "pass_through_time_s",
+    "min_separation_m",
+    "conflicts",
+    "min_boundary_clearance_m",
+    "tube_exits",
+)
+
+
+def _fail(message: str, status: int = EXIT_FAILED) -> None:
+    print(f"columba: error: {message}", file=sys.stderr)
+    sys.exit(status)
+
+
+def _client(ctx: click.Context) -> Any:
+    from gcs.client import GcsClient, GcsUnreachable
+
+    opts = ctx.obj
+    try:
+        return GcsClient.connect(list(opts["connect"]), prefix=opts["prefix"], config_file=opts["zenoh_config"])
+    except GcsUnreachable as err:
+        _fail(str(err))
+
+
+@click.group(name="mission")
+@click.option("--connect", multiple=True, default=[DEFAULT_ENDPOINT], show_default=True, envvar="COLUMBA_ZENOH",
+              help="Zenoh router(s) where the GCS daemon is reachable (repeatable).")
+@click.option("--zenoh-config", type=click.Path(exists=True, path_type=Path), help="Zenoh JSON5 client config.")
+@click.option("--prefix", default="columba", show_default=True, help="Zenoh key prefix.")
+@click.pass_context
+def command(ctx: click.Context, connect: tuple[str, ...], zenoh_config: Path | None, prefix: str) -> None:
+    """Upload, follow and command missions on the GCS daemon."""
+    ctx.obj = {"connect": connect if not zenoh_config or connect != (DEFAULT_ENDPOINT,) else (),
+               "zenoh_config": zenoh_config, "prefix": prefix}
+
+
+# ---------------------------------------------------------------------------- upload
+@command.command(name="upload")
+@click.argument("file", type=click.Path(path_type=Path))
+@click.option("--start", is_flag=True, help="Start the mission once planned.")
+@click.option("--wait", is_flag=True, help="Follow the mission until it ends; print the result.")
+@click.option("--json", "as_json", is_flag=True, help="Machine-readable output.")
+@click.option("--timeout", "timeout_s", type=float, default=None, help="Give up waiting after this many seconds.")
+@click.pass_context
+@invalid_input_exits_2
+def upload(ctx: click.Context, file: Path, start: bool, wait: bool, as_json: bool, timeout_s: float | None) -> None:
+    """Upload (validate, plan, store, distribute) a mission FILE."""
+    from gcs.client import GcsUnreachable
+    from planner.mission import MissionError
+
+    if not file.is_file():
+        raise MissionError("cannot read: no such file", source=str(file))
+    client = _client(ctx)
+    try:
+        reply = client.upload(file, start=start)
+        if not reply.ok:
+            _fail(reply.error or "upload refused", EXIT_INVALID)
+        assert reply.mission_id is not None
+        if not as_json:
+            _print_summary(reply.mission_id, reply.version, reply.summary)
+        if start and reply.summary.get("start", {"ok": True}).get("ok") is False:
+            _fail(f"start refused: {reply.summary['start'].get('error')}")
+        out: dict[str, Any] = {"ok": True, "mission_id": reply.mission_id, "version": reply.version,
+                               "summary": reply.summary}
+        status_code = 0
+        if wait:
+            progress = _Progress(sys.stderr if as_json else sys.stdout)
+            try:
+                final = client.wait(reply.mission_id, timeout_s=timeout_s, on_status=progress.update)
+            except TimeoutError as err:
+                progress.close()
+                _fail(str(err))
+            progress.close()
+            result = final.get("result") or {}
+            out.update(phase=final.get("phase"), result=result)
+            if not as_json:
+                _print_result(final)
+            status_code = 0 if final.get("phase") == "completed" else EXIT_FAILED
+        if as_json:
+            print(json.dumps(out, indent=2))
+        sys.exit(status_code)
+    except GcsUnreachable as err:
+        _fail(str(err))
+    finally:
+        client.close()
+
+
+def _print_summary(mission_id: str, version: int | None, summary: dict[str, Any]) -> None:
+    how = "unchanged" if summary.get("unchanged") else "planned"
+    line = f"mission {mission_id} v{version} {how}: {summary.get('vehicles')} vehicles"
+    if summary.get("tube_length_m") is not None:
+        line += f", tube {summary['tube_length_m']:.2f} m (min radius {summary.get('min_radius_m', 0):.2f} m)"
+    if summary.get("ratio_to_exact") is not None:
+        line += f", {summary['ratio_to_exact']:.3f} x exact shortest path"
+    if summary.get("plan_time_s") is not None:
+        line += f", planned in {summary['plan_time_s']:.2f} s"
+    print(line)
+    if "start" in summary and summary["start"].get("ok"):
+        print(f"started (command seq {summary['start'].get('seq')})")
+
+
+def _fmt(value: Any, unit: str = "") -> str:
+    if value is None:
+        return "-"
+    if isinstance(value, float):
+        return f"{value:.3f}{unit}"
+    return f"{value}{unit}"
+
+
+def _print_result(status: dict[str, Any]) -> None:
+    result = status.get("result") or {}
+    print(f"mission {status.get('mission_id')}: {status.get('phase')}")
+    width = max(len(k) for k in RESULT_KEYS)
+    for key in RESULT_KEYS:
+        unit = " s" if key.endswith("_s") else (" m" if key.endswith("_m") else "")
+        print(f"  {key:<{width}}  {_fmt(result.get(key), unit)}")
+    if result.get("lost_vehicles"):
+        print(f"  {'lost_vehicles':<{width}}  {result['lost_vehicles']}")
+    for failure in result.get("failures", []):
+        print(f"  failure: {failure.get('kind')} {json.dumps({k: v for k, v in failure.items() if k != 'kind'})}")
+
+
+class _Progress:
+    """A one-line progress display on a terminal; plain lines (on change, or every 5 s) otherwise."""
+
+    def __init__(self, stream: Any) -> None:
+        self.stream = stream
+        self.tty = bool(getattr(stream, "isatty", lambda: False)())
+        self._last_line = ""
+        self._last_print = 0.0
+
+    def update(self, status: dict[str, Any]) -> None:
+        line = self._line(status)
+        if self.tty:
+            self.stream.write("\r\x1b[2K" + line)
+            self.stream.flush()
+        elif line.split(" | ")[0] != self._last_line.split(" | ")[0] or time.monotonic() - self._last_print > 5.0:
+            self.stream.write(line + "\n")
+            self.stream.flush()
+            self._last_print = time.monotonic()
+        self._last_line = line
+
+    def close(self) -> None:
+        if self.tty and self._last_line:
+            self.stream.write("\n")
+            self.stream.flush()
+
+    @staticmethod
+    def _line(status: dict[str, Any]) -> str:
+        m = status.get("monitor") or {}
+        vehicles = status.get("vehicles") or []
+        progresses = [v["progress"] for v in vehicles if v.get("progress") is not None]
+        mean = sum(progresses) / len(progresses) if progresses else 0.0
+        bar_n = 20
+        filled = int(round(mean * bar_n))
+        bar = "#" * filled + "." * (bar_n - filled)
+        parts = [
+            f"{status.get('phase')}",
+            f"[{bar}] {100 * mean:5.1f}%",
+            f"{m.get('finished', 0)}/{m.get('count', len(vehicles))} past finish",
+            f"up {status.get('vehicles_up', 0)}",
+            f"t {_fmt(status.get('elapsed_s'), ' s')}",
+            f"min sep {_fmt(m.get('min_separation_m'), ' m')}",
+            f"conflicts {m.get('conflicts', 0)}",
+            f"exits {m.get('tube_exits', 0)}",
+        ]
+        if status.get("vehicles_lost"):
+            parts.append(f"lost {status['vehicles_lost']}")
+        return " | ".join(parts)
+
+
+# ---------------------------------------------------------------------------- status
+@command.command(name="status")
+@click.option("--json", "as_json", is_flag=True, help="The daemon's status reply as JSON.")
+@click.pass_context
+def status(ctx: click.Context, as_json: bool) -> None:
+    """Show the current mission, its vehicles and the monitor's numbers."""
+    from gcs.client import GcsUnreachable
+
+    client = _client(ctx)
+    try:
+        st = client.status()
+    except GcsUnreachable as err:
+        _fail(str(err))
+    finally:
+        client.close()
+    if as_json:
+        print(json.dumps(st, indent=2))
+        return
+    if st.get("mission_id") is None:
+        print("no mission")
+        return
+    print(f"mission {st['mission_id']} v{st.get('version')}: {st.get('phase')}")
+    print(_Progress._line(st))
+    if st.get("result"):
+        _print_result(st)
+    print(f"  {'sysid':>5} {'up':>3} {'lost':>4} {'progress':>8} {'boundary_m':>10} {'state_age_s':>11} {'tele_age_s':>10}")
+    for v in st.get("vehicles", []):
+        print(
+            f"  {v['sysid']:>5} {'yes' if v['up'] else 'no':>3} {'yes' if v['lost'] else 'no':>4}"
+            f" {_fmt(v.get('progress')):>8} {_fmt(v.get('boundary_distance_m')):>10}"
+            f" {_fmt(v.get('state_age_s')):>11} {_fmt(v.get('telemetry_age_s')):>10}"
+        )
+
+
+# ---------------------------------------------------------------------------- commands
+def _command(ctx: click.Context, name: str, mission_id: str | None) -> None:
+    from gcs.client import GcsUnreachable
+
+    client = _client(ctx)
+    try:
+        ack = client.command(name, mission_id)
+    except GcsUnreachable as err:
+        _fail(str(err))
+    finally:
+        client.close()
+    if not ack.get("ok"):
+        _fail(f"{name} refused: {ack.get('error')}")
+    print(f"{name}: mission {ack.get('mission_id')} {ack.get('phase')} (command seq {ack.get('seq')})")
+
+
+def _make_command(name: str, help_text: str) -> click.Command:
+    @click.command(name=name, help=help_text)
+    @click.option("--mission", "mission_id", help="Only if this is the current mission id.")
+    @click.pass_context
+    def _cmd(ctx: click.Context, mission_id: str | None) -> None:
+        _command(ctx, name, mission_id)
+
+    return _cmd
+
+
+for _name, _help in (
+    ("start", "Start the planned mission: arm, take off, offboard, go (or resume after hold)."),
+    ("hold", "All vehicles hold position."),
+    ("land", "All vehicles land."),
+    ("abort", "All vehicles hold, then land; the mission ends as aborted."),
+):
+    command.add_command(_make_command(_name, _help))

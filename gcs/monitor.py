@@ -1,0 +1,346 @@
+"""The independent safety monitor: separation and tube keeping from the vehicles' telemetry.
+
+The daemon never trusts what agents claim about safety.  It listens to the vehicles'
+own MAVLink stream on the GCS port (PX4 sends its GCS link to 14550), decodes frames
+with pymavlink, and from each ``LOCAL_POSITION_NED`` (north/east/down [m] in the
+mission's shared local frame) takes the vehicle's position in the paper's plane
+(:func:`planner.frames.ned_to_plane`).
+
+Two pieces, one per concern:
+
+* :class:`SafetyMonitor` (no sockets, no clock): the latest position of every mission
+  vehicle; :meth:`SafetyMonitor.evaluate` (called at the monitor rate) measures
+
+  - ``min_separation_m``: the smallest horizontal distance between any two vehicles
+    (horizontal only: every vehicle flies at the mission altitude, and ignoring height
+    can only make the figure smaller);
+  - ``conflicts``: the number of times a pair came closer than ``2 r_p`` (their discs
+    touch); a pair that stays close counts once until it separates again;
+  - ``min_boundary_clearance_m``: the smallest distance from a vehicle's centre to the
+    tube boundary while it is in the tube's span (``0 <= along < length``);
+  - ``tube_exits``: the number of times a vehicle in the span went outside the boundary;
+  - each vehicle's arc length along the tube and progress, and whether it is past the
+    finishing line (latched: vehicles stop beyond it).
+
+  Metrics accumulate only while the monitor is ``active`` (the daemon activates it at
+  the start command), so vehicles parked in the start formation are not judged.
+
+* :class:`MavlinkListener`: a UDP socket and a thread; decodes each datagram, hands
+  every frame's raw bytes to a :class:`~gcs.tlog.TlogRecorder` and positions and
+  heartbeats to a callback.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import socket
+import threading
+import time
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from gcs.tlog import TlogRecorder
+from planner.frames import ned_to_plane
+from planner.tube import Tube
+
+log = logging.getLogger(__name__)
+
+MAX_EVENTS = 200  # events kept for the status reply; counters keep counting past it
+
+
+@dataclass
+class VehicleTrack:
+    """The latest telemetry of one vehicle and its tube-keeping state."""
+
+    sysid: int
+    xy: tuple[float, float] = (math.nan, math.nan)  # plane [m]
+    altitude_m: float = math.nan  # up [m]
+    v_xy: tuple[float, float] = (0.0, 0.0)  # plane [m/s]
+    stamp_s: float = -math.inf  # receive time [Unix s]
+    along_m: float = math.nan
+    boundary_distance_m: float = math.nan
+    outside: bool = False  # currently outside the boundary within the span
+    finished: bool = False
+    finished_at_s: float | None = None
+
+    @property
+    def known(self) -> bool:
+        return math.isfinite(self.xy[0])
+
+
+class SafetyMonitor:
+    """Separation, conflicts, tube keeping and progress of one mission's vehicles."""
+
+    def __init__(self, tube: Tube, *, r_p: float, sysids: Iterable[int]) -> None:
+        self.tube = tube
+        self.r_p = float(r_p)
+        self.conflict_distance_m = 2.0 * self.r_p
+        self.tracks: dict[int, VehicleTrack] = {int(i): VehicleTrack(int(i)) for i in sysids}
+        self.active = False
+        self.min_separation_m = math.inf
+        self.conflicts = 0
+        self.min_boundary_clearance_m = math.inf
+        self.tube_exits = 0
+        self.samples = 0
+        self.events: list[dict[str, Any]] = []
+        self._close_pairs: set[tuple[int, int]] = set()
+        self._lock = threading.Lock()
+
+    # ------------------------------------------------------------------ input
+    def observe(
+        self,
+        sysid: int,
+        stamp_s: float,
+        north_m: float,
+        east_m: float,
+        down_m: float,
+        v_north_m_s: float = 0.0,
+        v_east_m_s: float = 0.0,
+    ) -> None:
+        """One LOCAL_POSITION_NED of ``sysid`` (ignored if not a mission vehicle)."""
+        track = self.tracks.get(sysid)
+        if track is None:
+            return
+        x, y = ned_to_plane((north_m, east_m))
+        vx, vy = ned_to_plane((v_north_m_s, v_east_m_s))
+        with self._lock:
+            track.xy = (float(x), float(y))
+            track.altitude_m = -float(down_m)
+            track.v_xy = (float(vx), float(vy))
+            track.stamp_s = stamp_s
+
+    def activate(self) -> None:
+        with self._lock:
+            self.active = True
+
+    def deactivate(self) -> None:
+        with self._lock:
+            self.active = False
+
+    # ------------------------------------------------------------------ evaluation
+    def evaluate(self, now_s: float) -> None:
+        """Measure the current positions; accumulate the metrics if active."""
+        with self._lock:
+            tracks = [t for t in self.tracks.values() if t.known]
+            if not tracks:
+                return
+            pts = np.array([t.xy for t in tracks], dtype=float)
+            proj = self.tube.project(pts)
+            length = self.tube.length
+            for k, track in enumerate(tracks):
+                along = float(proj.along[k])
+                track.along_m = along
+                track.boundary_distance_m = float(proj.boundary_distance[k])
+                if not self.active:
+                    continue
+                if bool(proj.past_finish[k]) and not track.finished:
+                    track.finished = True
+                    track.finished_at_s = now_s
+                in_span = 0.0 <= along < length and not track.finished
+                if not in_span:
+                    track.outside = False
+                    continue
+                bd = track.boundary_distance_m
+                self.min_boundary_clearance_m = min(self.min_boundary_clearance_m, bd)
+                if bd < 0.0 and not track.outside:
+                    track.outside = True
+                    self.tube_exits += 1
+                    self._event("tube_exit", now_s, sysid=track.sysid, along_m=round(along, 3),
+                                boundary_distance_m=round(bd, 3))
+                elif bd > 0.0:
+                    track.outside = False
+            if not self.active:
+                return
+            self.samples += 1
+            if len(tracks) >= 2:
+                tree = cKDTree(pts)
+                dist, _ = tree.query(pts, k=2)
+                self.min_separation_m = min(self.min_separation_m, float(dist[:, 1].min()))
+                ids = [t.sysid for t in tracks]
+                close = {
+                    (min(ids[a], ids[b]), max(ids[a], ids[b]))
+                    for a, b in tree.query_pairs(self.conflict_distance_m)
+                }
+                for pair in sorted(close - self._close_pairs):
+                    self.conflicts += 1
+                    d = math.dist(self.tracks[pair[0]].xy, self.tracks[pair[1]].xy)
+                    self._event("conflict", now_s, sysids=list(pair), distance_m=round(d, 3))
+                self._close_pairs = close
+
+    def _event(self, kind: str, now_s: float, **data: Any) -> None:
+        if len(self.events) < MAX_EVENTS:
+            self.events.append({"kind": kind, "t": round(now_s, 3), **data})
+
+    # ------------------------------------------------------------------ queries
+    def finished(self, sysids: Iterable[int] | None = None) -> bool:
+        """Whether every listed (default: every) vehicle is past the finishing line."""
+        with self._lock:
+            ids = list(self.tracks) if sysids is None else list(sysids)
+            return bool(ids) and all(self.tracks[i].finished for i in ids if i in self.tracks)
+
+    def telemetry_stamp(self, sysid: int) -> float:
+        track = self.tracks.get(sysid)
+        return track.stamp_s if track is not None else -math.inf
+
+    def progress(self, sysid: int) -> dict[str, Any]:
+        with self._lock:
+            t = self.tracks[sysid]
+            length = self.tube.length
+            along = t.along_m if math.isfinite(t.along_m) else None
+            return {
+                "xy": [round(t.xy[0], 3), round(t.xy[1], 3)] if t.known else None,
+                "altitude_m": round(t.altitude_m, 3) if t.known else None,
+                "along_m": round(along, 3) if along is not None else None,
+                "progress": round(min(max(along / length, 0.0), 1.0), 4) if along is not None else None,
+                "boundary_distance_m": (
+                    round(t.boundary_distance_m, 3) if math.isfinite(t.boundary_distance_m) else None
+                ),
+                "finished": t.finished,
+            }
+
+    def metrics(self) -> dict[str, Any]:
+        """The metrics so far (JSON-ready; ``None`` where nothing was measured yet)."""
+        with self._lock:
+            return {
+                "min_separation_m": _finite_or_none(self.min_separation_m),
+                "conflicts": self.conflicts,
+                "conflict_distance_m": self.conflict_distance_m,
+                "min_boundary_clearance_m": _finite_or_none(self.min_boundary_clearance_m),
+                "tube_exits": self.tube_exits,
+                "finished": sum(t.finished for t in self.tracks.values()),
+                "count": len(self.tracks),
+                "samples": self.samples,
+                "events": list(self.events),
+                "finished_sysids": sorted(t.sysid for t in self.tracks.values() if t.finished),
+            }
+
+    def restore(self, metrics: dict[str, Any]) -> None:
+        """Continue from a snapshot (a daemon restarted mid-mission)."""
+        with self._lock:
+            if metrics.get("min_separation_m") is not None:
+                self.min_separation_m = float(metrics["min_separation_m"])
+            if metrics.get("min_boundary_clearance_m") is not None:
+                self.min_boundary_clearance_m = float(metrics["min_boundary_clearance_m"])
+            self.conflicts = int(metrics.get("conflicts", 0))
+            self.tube_exits = int(metrics.get("tube_exits", 0))
+            self.samples = int(metrics.get("samples", 0))
+            self.events = list(metrics.get("events", []))[:MAX_EVENTS]
+            for sysid in metrics.get("finished_sysids", []):
+                if sysid in self.tracks:
+                    self.tracks[sysid].finished = True
+
+
+def _finite_or_none(value: float) -> float | None:
+    return round(value, 4) if math.isfinite(value) else None
+
+
+# ---------------------------------------------------------------------- MAVLink edge
+PositionCallback = Callable[[int, float, Any], None]
+
+
+class MavlinkListener:
+    """Receives the vehicles' MAVLink on a UDP port; records and forwards what matters.
+
+    ``on_message(sysid, stamp_s, msg)`` is called (on the listener thread) for every
+    decoded ``LOCAL_POSITION_NED`` and ``HEARTBEAT``; every decoded frame's raw bytes
+    go to ``recorder``.
+    """
+
+    FORWARDED = frozenset({"LOCAL_POSITION_NED", "HEARTBEAT"})
+
+    def __init__(
+        self,
+        bind: str,
+        port: int,
+        *,
+        on_message: PositionCallback,
+        recorder: TlogRecorder | None = None,
+        clock: Callable[[], float] = time.time,
+    ) -> None:
+        self._bind = bind
+        self._requested_port = port
+        self._on_message = on_message
+        self._recorder = recorder
+        self._clock = clock
+        self._sock: socket.socket | None = None
+        self._thread: threading.Thread | None = None
+        self._stop = threading.Event()
+        self._parsers: dict[tuple[str, int], Any] = {}
+        self.frames = 0
+        self.bad_frames = 0
+        self.last_seen: dict[int, float] = {}
+
+    @property
+    def port(self) -> int:
+        if self._sock is None:
+            raise RuntimeError("listener not started")
+        return int(self._sock.getsockname()[1])
+
+    def start(self) -> None:
+        sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4 * 1024 * 1024)
+        sock.bind((self._bind, self._requested_port))
+        sock.settimeout(0.2)
+        self._sock = sock
+        self._stop.clear()
+        self._thread = threading.Thread(target=self._run, name="gcs-mavlink", daemon=True)
+        self._thread.start()
+        log.info("monitoring MAVLink on udp://%s:%d", self._bind, self.port)
+
+    def stop(self) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=2.0)
+        if self._sock is not None:
+            self._sock.close()
+            self._sock = None
+
+    def _parser(self, addr: tuple[str, int]) -> Any:
+        parser = self._parsers.get(addr)
+        if parser is None:
+            from pymavlink.dialects.v20 import common as mavlink2
+
+            parser = mavlink2.MAVLink(None, srcSystem=255, srcComponent=190)
+            parser.robust_parsing = True
+            self._parsers[addr] = parser
+        return parser
+
+    def _run(self) -> None:
+        assert self._sock is not None
+        sock = self._sock
+        while not self._stop.is_set():
+            try:
+                data, addr = sock.recvfrom(65535)
+            except TimeoutError:
+                continue
+            except OSError:
+                if self._stop.is_set():
+                    return
+                raise
+            stamp = self._clock()
+            try:
+                msgs = self._parser(addr).parse_buffer(data) or []
+            except Exception as err:  # a malformed datagram must not stop the monitor
+                self.bad_frames += 1
+                log.debug("undecodable datagram from %s: %s", addr, err)
+                continue
+            for msg in msgs:
+                kind = msg.get_type()
+                if kind == "BAD_DATA":
+                    self.bad_frames += 1
+                    continue
+                sysid = msg.get_srcSystem()
+                self.frames += 1
+                self.last_seen[sysid] = stamp
+                if self._recorder is not None:
+                    self._recorder.record(sysid, bytes(msg.get_msgbuf()), stamp)
+                if kind in self.FORWARDED:
+                    try:
+                        self._on_message(sysid, stamp, msg)
+                    except Exception:  # the callback's bug must not stop the recording
+                        log.exception("monitor callback failed for %s from %d", kind, sysid)
