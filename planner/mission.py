@@ -169,6 +169,13 @@ class PlannerSpec(_Model):
     population: int = Field(default=30, ge=4, le=10_000)
     iterations: int = Field(default=200, ge=2, le=100_000)
     evaluations: int | None = Field(default=None, ge=10)
+    # PIO (planner.pio): map-and-compass factor R and the two phases' iterations.
+    # None: R = 0.2, Nc1 = 3/4 of ``iterations``, Nc2 = the rest.
+    map_compass_factor: NonNegative | None = None
+    nc1: int | None = Field(default=None, ge=1, le=100_000)
+    nc2: int | None = Field(default=None, ge=0, le=100_000)
+    # Spend what the operators leave of the budget on a compass-search polish.
+    polish: bool = True
 
 
 class HierarchyEdge(_Model):
@@ -177,18 +184,20 @@ class HierarchyEdge(_Model):
 
 
 class FormationSpec(_Model):
-    """How vehicles are packed in the tube's start terminal.
+    """How vehicles are packed in the tube's start terminal (:mod:`planner.formation`).
 
-    ``grid``: rows across the tube, ``spacing_m`` apart, filled from the start
-    terminal backwards along the tube's initial tangent; ``jitter_m`` adds a seeded
-    random offset to each vehicle (clipped so spacing never drops below
-    ``spacing_m - 2 * jitter_m``).
+    ``grid``: rows across the tube, filled from the start terminal forward along the
+    tube, the top leader in front; ``jitter_m`` adds a seeded random offset of at most
+    that much to each vehicle.  Slots are ``spacing_m + 2 jitter_m`` apart, so vehicles
+    start at least ``spacing_m`` apart and at least ``wall_margin_m`` (default half the
+    spacing) inside the tube.
     """
 
     kind: Literal["grid"] = "grid"
     spacing_m: Positive = 0.8
     jitter_m: NonNegative = 0.0
     seed: int = 0
+    wall_margin_m: NonNegative | None = None
 
 
 class SwarmSpec(_Model):
@@ -230,6 +239,9 @@ class ControllerSpec(_Model):
     gain_l: Positive | None = None
     dt: Positive | None = None
     time_limit_s: Positive | None = None
+    barrier: Literal["paper", "gap"] | None = None
+    saturation: Literal["clip", "priority"] | None = None
+    wall_offset_m: NonNegative | None = None
 
 
 class Mission(_Model):
