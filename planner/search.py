@@ -1,0 +1,216 @@
+"""What every population planner shares: the search box, the initial flock, the polish.
+
+PIO and its rivals (PSO, GA, PPPIO) differ only in their operators.  So that Table 3
+compares operators and nothing else, they all start from the same
+:func:`initial_population` and finish with the same :func:`compass_polish`, on the same
+:class:`~planner.cost.PathCost` and the same evaluation budget.
+
+Decision variables: ``D`` free 2-D waypoints [m; (D, 2)] inside the environment
+bounds.  (The classic PIO formulation optimises only lateral offsets at equally spaced
+stations on the start-goal line; on the Table 2 scenario that formulation cannot do
+better than 1.0035 of the exact optimum with 8 waypoints, because the stations cannot
+crowd around the one arc that matters, so Columba uses full 2-D waypoints.)
+
+Initialisation -- stated plainly, because it is a large part of why planning is fast:
+part of the flock (``seeded_fraction``) is the *exact reference path* (see
+:mod:`planner.exact`) resampled at ``D`` equally spaced arc-length stations and
+perturbed with Gaussian noise; the first seeded pigeon is the unperturbed resample.
+That resample is in the right homotopy class but is *not* optimal for ``D`` waypoints
+(equal stations waste waypoints on the straight tangent runs; on Table 2 it is about
+0.5 % long), so the operators still have to move the waypoints onto the arc.  The rest
+of the flock is random: the start-goal line bent by a random lateral bump plus
+per-waypoint noise, which keeps other homotopy classes in play.  Without a reference
+the whole flock is random (``benchmarks/planners.py`` reports that variant too).
+
+The polish is a compass (pattern) search on the best path: every waypoint tries a
+step in each of the four axis directions, all ``4 D`` trials are scored in one
+vectorised call, the improving moves are taken, and the step halves when nothing
+improves.  It spends whatever budget the operators left and is counted like any other
+evaluation.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from planner.cost import BudgetExhausted, PathCost
+
+FloatArray = NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class SearchResult:
+    """Outcome of one population planner run.
+
+    Attributes:
+        planner: algorithm name.
+        waypoints: best intermediate waypoints [m; (D, 2)].
+        cost: its cost.
+        length_m: its length [m] (start and goal included).
+        feasible: whether every segment keeps the clearance.
+        evaluations: paths evaluated (operators plus polish).
+        history: best cost after each operator iteration (non-increasing).
+    """
+
+    planner: str
+    waypoints: FloatArray
+    cost: float
+    length_m: float
+    feasible: bool
+    evaluations: int
+    history: tuple[float, ...]
+
+
+@dataclass(frozen=True)
+class SearchSpace:
+    """Box of the decision variables: every waypoint inside the environment bounds."""
+
+    lo: FloatArray  # (D, 2)
+    hi: FloatArray  # (D, 2)
+
+    @classmethod
+    def for_cost(cls, cost: PathCost, waypoints: int) -> "SearchSpace":
+        x0, x1, y0, y1 = cost.bounds
+        lo = np.tile([x0, y0], (waypoints, 1)).astype(float)
+        hi = np.tile([x1, y1], (waypoints, 1)).astype(float)
+        return cls(lo, hi)
+
+    @property
+    def dims(self) -> int:
+        return int(self.lo.shape[0])
+
+    @property
+    def span(self) -> FloatArray:
+        return self.hi - self.lo
+
+    def clip(self, x: FloatArray) -> FloatArray:
+        return np.clip(x, self.lo, self.hi)
+
+
+#: Share of the evaluation budget the operators may use when the polish is on.
+OPERATOR_SHARE = 0.75
+
+
+def operator_budget(cost: PathCost, polish: bool) -> int:
+    """Evaluations the operators of any planner may use before the polish takes over."""
+    if cost.budget is None:
+        return 1 << 60
+    share = OPERATOR_SHARE if polish else 1.0
+    return int(share * cost.budget)
+
+
+def resample_polyline(points: ArrayLike, count: int) -> FloatArray:
+    """``count`` interior points at equally spaced arc length along a polyline."""
+    p = np.asarray(points, dtype=float)
+    s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(p, axis=0), axis=1))])
+    u = np.linspace(0.0, s[-1], count + 2)[1:-1]
+    return np.column_stack([np.interp(u, s, p[:, 0]), np.interp(u, s, p[:, 1])])
+
+
+def initial_population(
+    cost: PathCost,
+    space: SearchSpace,
+    size: int,
+    rng: np.random.Generator,
+    reference: ArrayLike | None = None,
+    *,
+    seeded_fraction: float = 0.5,
+    seed_sigma_m: float | None = None,
+) -> FloatArray:
+    """The initial flock ``(size, D, 2)``; see the module docstring for the recipe."""
+    d = space.dims
+    start, goal = cost.start, cost.goal
+    chord = goal - start
+    dist = float(np.linalg.norm(chord))
+    normal = np.array([-chord[1], chord[0]]) / dist
+    u = np.arange(1, d + 1) / (d + 1)
+    width = float(np.linalg.norm(space.span[0])) / 2.0
+    # Random part: start-goal line bent by a random bump, plus noise.
+    amp = rng.uniform(-width, width, size=(size, 1))
+    bump = np.sin(np.pi * u)[None, :] * amp
+    noise = rng.normal(0.0, 0.05 * dist, size=(size, d))
+    pop = start + u[None, :, None] * chord + (bump + noise)[..., None] * normal
+    pop += rng.normal(0.0, 0.02 * dist, size=pop.shape)  # along-track jitter
+    if reference is not None:
+        n_seed = max(1, int(round(seeded_fraction * size)))
+        sigma = 0.02 * dist if seed_sigma_m is None else seed_sigma_m
+        base = resample_polyline(reference, d)
+        pop[:n_seed] = base + rng.normal(0.0, sigma, size=(n_seed, d, 2))
+        pop[0] = base
+    return space.clip(pop)
+
+
+def compass_polish(
+    cost: PathCost,
+    space: SearchSpace,
+    best: FloatArray,
+    best_cost: float,
+    *,
+    step_m: float | None = None,
+    min_step_m: float = 1e-5,
+) -> tuple[FloatArray, float]:
+    """Compass search from ``best`` until the step is tiny or the budget is spent."""
+    d = space.dims
+    x = best.copy()
+    f = float(best_cost)
+    h = 0.01 * float(np.linalg.norm(cost.goal - cost.start)) if step_m is None else step_m
+    dirs = np.array([[1.0, 0.0], [-1.0, 0.0], [0.0, 1.0], [0.0, -1.0]])
+    while h >= min_step_m and cost.remaining >= 4 * d + 1:
+        # Trial k*4 + j moves waypoint k by h * dirs[j].
+        trials = np.repeat(x[None], 4 * d, axis=0)
+        idx = np.arange(4 * d)
+        trials[idx, idx // 4] += h * dirs[idx % 4]
+        trials = space.clip(trials)
+        try:
+            ft = cost(trials)
+        except BudgetExhausted:
+            break
+        gain = f - ft.reshape(d, 4)
+        best_dir = gain.argmax(axis=1)
+        improving = gain[np.arange(d), best_dir] > 0.0
+        if not improving.any():
+            h *= 0.5
+            continue
+        # Take every waypoint's best improving move at once, if that combination helps;
+        # otherwise take only the single best move (neighbouring waypoints interact).
+        combo = x.copy()
+        combo[improving] += h * dirs[best_dir[improving]]
+        combo = space.clip(combo)
+        k_best = int(np.argmin(ft))
+        if improving.sum() > 1:
+            try:
+                fc = float(cost(combo)[0])
+            except BudgetExhausted:
+                fc = np.inf
+            if fc < ft[k_best]:
+                x, f = combo, fc
+                continue
+        x, f = trials[k_best], float(ft[k_best])
+    return x, f
+
+
+def finish(
+    name: str,
+    cost: PathCost,
+    space: SearchSpace,
+    best: FloatArray,
+    best_cost: float,
+    history: list[float],
+    *,
+    polish: bool = True,
+) -> SearchResult:
+    """Polish (optionally) and package the best path of a run."""
+    if polish:
+        best, best_cost = compass_polish(cost, space, best, best_cost)
+    return SearchResult(
+        planner=name,
+        waypoints=best,
+        cost=float(best_cost),
+        length_m=float(cost.length(best[None])[0]),
+        feasible=bool(cost.feasible(best[None])[0]),
+        evaluations=cost.evaluations,
+        history=tuple(history),
+    )
