@@ -137,8 +137,8 @@ def _merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
     for key, value in over.items():
         if value is None:
             continue
-        if isinstance(value, dict) and isinstance(out.get(key), dict):
-            out[key] = _merge(out[key], value)
+        if isinstance(value, dict) and isinstance(out.get(key, {}), dict):
+            out[key] = _merge(out.get(key, {}), value)
         else:
             out[key] = value
     return out

@@ -323,8 +323,14 @@ class MavlinkListener:
                     return
                 raise
             stamp = self._clock()
+            parser = self._parser(addr)
+            # A UDP datagram holds whole frames: a truncated frame must not swallow the
+            # start of the next datagram, so every datagram starts from a clean parser.
+            parser.buf = bytearray()
+            parser.buf_index = 0
+            parser.expected_length = 8  # pymavlink's HEADER_LEN_V1 + 2
             try:
-                msgs = self._parser(addr).parse_buffer(data) or []
+                msgs = parser.parse_buffer(data) or []
             except Exception as err:  # a malformed datagram must not stop the monitor
                 self.bad_frames += 1
                 log.debug("undecodable datagram from %s: %s", addr, err)

@@ -1,0 +1,224 @@
+"""The independent safety monitor: separation, conflicts, tube keeping, progress.
+
+Pure-monitor cases check the metrics' definitions against brute-force computations;
+the UDP cases send real MAVLink 2 frames (pymavlink) over real loopback sockets and check
+that the monitor measures what the frames say, in the plane (x = east, y = north).
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+import socket
+import time
+
+import numpy as np
+import pytest
+from pymavlink.dialects.v20 import common as mavlink2
+
+from gcs.monitor import MavlinkListener, SafetyMonitor
+from planner.mission import GivenTube
+from planner.tube import Tube
+
+R_P = 0.25
+
+
+def straight_tube(length: float = 10.0, radius: float = 1.5) -> Tube:
+    return Tube.from_given(GivenTube(centerline=[(0.0, 0.0), (length, 0.0)], radius=[radius, radius]))
+
+
+def put(monitor: SafetyMonitor, sysid: int, x: float, y: float, t: float = 0.0) -> None:
+    """Place vehicle ``sysid`` at plane (x, y): NED north = y, east = x."""
+    monitor.observe(sysid, t, north_m=y, east_m=x, down_m=-5.0)
+
+
+def test_inactive_monitor_judges_nothing() -> None:
+    m = SafetyMonitor(straight_tube(), r_p=R_P, sysids=[1, 2])
+    put(m, 1, 1.0, 0.0)
+    put(m, 2, 1.1, 0.0)  # far too close, but the mission has not started
+    m.evaluate(0.0)
+    metrics = m.metrics()
+    assert metrics["conflicts"] == 0 and metrics["min_separation_m"] is None
+    assert m.progress(1)["along_m"] == pytest.approx(1.0, abs=1e-6)  # progress is still tracked
+
+
+def test_conflict_counts_once_per_close_approach() -> None:
+    m = SafetyMonitor(straight_tube(), r_p=R_P, sysids=[1, 2, 3])
+    m.activate()
+    put(m, 3, 8.0, 0.0)
+    gaps = [1.0, 0.45, 0.40, 0.45, 1.0, 0.30, 1.0]  # two separate approaches under 2 r_p = 0.5
+    for k, gap in enumerate(gaps):
+        put(m, 1, 2.0, 0.0)
+        put(m, 2, 2.0 + gap, 0.0)
+        m.evaluate(float(k))
+    metrics = m.metrics()
+    assert metrics["conflicts"] == 2
+    assert metrics["min_separation_m"] == pytest.approx(0.30, abs=1e-6)
+    assert [e["sysids"] for e in metrics["events"] if e["kind"] == "conflict"] == [[1, 2], [1, 2]]
+
+
+def test_tube_exit_and_boundary_clearance() -> None:
+    m = SafetyMonitor(straight_tube(radius=1.5), r_p=R_P, sysids=[1])
+    m.activate()
+    for k, y in enumerate([0.0, 1.0, 1.6, 1.7, 1.0, 1.6]):  # out, stays out, back, out again
+        put(m, 1, 5.0, y)
+        m.evaluate(float(k))
+    metrics = m.metrics()
+    assert metrics["tube_exits"] == 2
+    assert metrics["min_boundary_clearance_m"] == pytest.approx(1.5 - 1.7, abs=1e-6)
+
+
+def test_outside_the_span_is_not_an_exit() -> None:
+    m = SafetyMonitor(straight_tube(radius=1.0), r_p=R_P, sysids=[1, 2])
+    m.activate()
+    put(m, 1, -0.5, 1.5)  # before the start terminal
+    put(m, 2, 11.0, 3.0)  # past the finishing line
+    m.evaluate(0.0)
+    assert m.metrics()["tube_exits"] == 0
+    assert m.finished([2]) and not m.finished([1])
+
+
+def test_completion_needs_every_vehicle_past_the_finish_and_latches() -> None:
+    m = SafetyMonitor(straight_tube(length=10.0), r_p=R_P, sysids=[1, 2])
+    m.activate()
+    put(m, 1, 10.2, 0.0)
+    put(m, 2, 9.0, 0.0)
+    m.evaluate(1.0)
+    assert not m.finished()
+    assert m.progress(1)["finished"] and m.progress(1)["progress"] == 1.0
+    put(m, 2, 10.1, 0.5)
+    m.evaluate(2.0)
+    assert m.finished()
+    put(m, 1, 9.9, 0.0)  # drifting back after finishing does not un-finish it
+    m.evaluate(3.0)
+    assert m.finished()
+
+
+@pytest.mark.parametrize("seed", range(20))
+def test_separation_and_conflicts_match_brute_force(seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    n = int(rng.integers(2, 40))
+    pts = rng.uniform([0.0, -1.4], [10.0, 1.4], size=(n, 2))
+    m = SafetyMonitor(straight_tube(), r_p=R_P, sysids=range(1, n + 1))
+    m.activate()
+    for i, (x, y) in enumerate(pts, start=1):
+        put(m, i, float(x), float(y))
+    m.evaluate(0.0)
+    pair_d = [math.dist(pts[a], pts[b]) for a, b in itertools.combinations(range(n), 2)]
+    metrics = m.metrics()
+    assert metrics["min_separation_m"] == pytest.approx(min(pair_d), abs=1e-4)
+    assert metrics["conflicts"] == sum(d < 2 * R_P for d in pair_d)
+
+
+def test_restore_continues_from_a_snapshot() -> None:
+    m = SafetyMonitor(straight_tube(), r_p=R_P, sysids=[1, 2])
+    m.activate()
+    put(m, 1, 2.0, 0.0)
+    put(m, 2, 2.4, 0.0)
+    m.evaluate(0.0)
+    put(m, 1, 10.5, 0.0)
+    m.evaluate(1.0)
+    snap = m.metrics()
+    fresh = SafetyMonitor(straight_tube(), r_p=R_P, sysids=[1, 2])
+    fresh.restore(snap)
+    fresh.activate()
+    put(fresh, 1, 10.5, 0.0)
+    put(fresh, 2, 6.0, 0.0)
+    fresh.evaluate(2.0)
+    after = fresh.metrics()
+    assert after["conflicts"] == 1 and after["min_separation_m"] == pytest.approx(0.4, abs=1e-6)
+    assert after["finished_sysids"] == [1]
+
+
+# ------------------------------------------------------------------ real MAVLink over UDP
+class Vehicle:
+    """A MAVLink 2 sender for one system id over a real UDP socket."""
+
+    def __init__(self, sysid: int, port: int) -> None:
+        self.mav = mavlink2.MAVLink(None, srcSystem=sysid, srcComponent=1)
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.addr = ("127.0.0.1", port)
+        self.boot = time.monotonic()
+
+    def position(self, x: float, y: float, altitude: float = 5.0, vx: float = 0.0, vy: float = 0.0) -> None:
+        ms = int((time.monotonic() - self.boot) * 1000)
+        msg = self.mav.local_position_ned_encode(ms, y, x, -altitude, vy, vx, 0.0)
+        self.sock.sendto(msg.pack(self.mav), self.addr)
+
+    def heartbeat(self) -> None:
+        msg = self.mav.heartbeat_encode(2, 12, 1 | 128, 6 << 16, 4)
+        self.sock.sendto(msg.pack(self.mav), self.addr)
+
+    def close(self) -> None:
+        self.sock.close()
+
+
+def wait_for(predicate, timeout_s: float = 5.0) -> bool:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if predicate():
+            return True
+        time.sleep(0.01)
+    return predicate()
+
+
+@pytest.mark.timeout(30)
+def test_monitor_measures_real_mavlink_frames() -> None:
+    tube = straight_tube()
+    monitor = SafetyMonitor(tube, r_p=R_P, sysids=[1, 2, 3])
+    monitor.activate()
+    heartbeats: list[tuple[int, int]] = []
+
+    def on_message(sysid: int, stamp: float, msg) -> None:
+        if msg.get_type() == "LOCAL_POSITION_NED":
+            monitor.observe(sysid, stamp, msg.x, msg.y, msg.z, msg.vx, msg.vy)
+        else:
+            heartbeats.append((sysid, msg.custom_mode))
+
+    listener = MavlinkListener("127.0.0.1", 0, on_message=on_message)
+    listener.start()
+    vehicles = [Vehicle(i, listener.port) for i in (1, 2, 3)]
+    try:
+        # Vehicles 1 and 2 fly side by side; the gap closes to 0.42 m (a conflict) at step 5.
+        gaps = [1.2, 1.0, 0.8, 0.6, 0.5, 0.42, 0.6, 0.9]
+        true_min = math.inf
+        for k, gap in enumerate(gaps):
+            x = 1.0 + k
+            vehicles[0].position(x, -gap / 2)
+            vehicles[1].position(x, gap / 2)
+            vehicles[2].position(x - 3.0 if k else 0.5, 0.0)
+            for v in vehicles:
+                v.heartbeat()
+            assert wait_for(lambda: all(monitor.tracks[i].stamp_s > -math.inf for i in (1, 2, 3)))
+            assert wait_for(lambda: abs(monitor.tracks[2].xy[1] - gap / 2) < 1e-5)
+            assert wait_for(lambda: abs(monitor.tracks[1].xy[1] + gap / 2) < 1e-5)
+            monitor.evaluate(float(k))
+            true_min = min(true_min, gap, math.dist((x, 0), (x - 3.0 if k else 0.5, 0.0)))
+        metrics = monitor.metrics()
+        assert metrics["min_separation_m"] == pytest.approx(true_min, abs=1e-5)
+        assert metrics["conflicts"] == 1
+        # plane x is east: vehicle 1 ended at x = 8 m, progress 0.8 along the 10 m tube
+        assert monitor.progress(1)["along_m"] == pytest.approx(8.0, abs=1e-4)
+        assert monitor.progress(1)["altitude_m"] == pytest.approx(5.0)
+        assert {s for s, _ in heartbeats} == {1, 2, 3} and all(mode == 6 << 16 for _, mode in heartbeats)
+    finally:
+        for v in vehicles:
+            v.close()
+        listener.stop()
+
+
+@pytest.mark.timeout(30)
+def test_garbage_datagrams_do_not_stop_the_monitor() -> None:
+    got: list[int] = []
+    listener = MavlinkListener("127.0.0.1", 0, on_message=lambda s, t, m: got.append(s))
+    listener.start()
+    vehicle = Vehicle(7, listener.port)
+    try:
+        vehicle.sock.sendto(b"\xfd\x09garbage that is not mavlink" * 3, vehicle.addr)
+        vehicle.sock.sendto(b"", vehicle.addr)
+        vehicle.position(1.0, 2.0)
+        assert wait_for(lambda: got == [7])
+        assert listener.bad_frames >= 1
+    finally:
+        vehicle.close()
+        listener.stop()

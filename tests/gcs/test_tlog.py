@@ -1,0 +1,112 @@
+"""Telemetry logs: what the monitor receives is recorded per vehicle and pymavlink reads it back."""
+
+from __future__ import annotations
+
+import socket
+import struct
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+from pymavlink import mavutil
+from pymavlink.dialects.v20 import common as mavlink2
+
+from gcs.monitor import MavlinkListener
+from gcs.tlog import TlogRecorder, tlog_name
+
+
+def wait_for(predicate, timeout_s: float = 5.0) -> bool:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if predicate():
+            return True
+        time.sleep(0.01)
+    return predicate()
+
+
+def read_tlog(path: Path) -> list:
+    conn = mavutil.mavlink_connection(str(path), dialect="common")
+    msgs = []
+    try:
+        while (msg := conn.recv_match()) is not None:
+            msgs.append(msg)
+    finally:
+        conn.close()
+    return msgs
+
+
+@pytest.mark.timeout(30)
+def test_each_vehicle_stream_is_a_tlog_pymavlink_reads(tmp_path: Path) -> None:
+    recorder = TlogRecorder(tmp_path)
+    listener = MavlinkListener("127.0.0.1", 0, on_message=lambda *a: None, recorder=recorder)
+    listener.start()
+    sent: dict[int, list[tuple[float, float]]] = {1: [], 2: []}
+    t_before = time.time()
+    try:
+        sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        mavs = {i: mavlink2.MAVLink(None, srcSystem=i, srcComponent=1) for i in sent}
+        for k in range(25):
+            for i, mav in mavs.items():
+                x, y = float(k), float(i)
+                sent[i].append((x, y))
+                frames = mav.local_position_ned_encode(k * 50, y, x, -5.0, 0.0, 1.0, 0.0).pack(mav)
+                if k % 5 == 0:  # two frames in one datagram: each must be a record of its own
+                    frames += mav.heartbeat_encode(2, 12, 129, 6 << 16, 4).pack(mav)
+                sock.sendto(frames, ("127.0.0.1", listener.port))
+            time.sleep(0.002)
+        sock.close()
+        assert wait_for(lambda: listener.frames >= 2 * (25 + 5))
+    finally:
+        listener.stop()
+        recorder.close()
+    t_after = time.time()
+
+    assert sorted(p.name for p in tmp_path.iterdir()) == [tlog_name(1), tlog_name(2)]
+    for sysid, points in sent.items():
+        msgs = read_tlog(tmp_path / tlog_name(sysid))
+        assert all(m.get_srcSystem() == sysid for m in msgs)
+        pos = [m for m in msgs if m.get_type() == "LOCAL_POSITION_NED"]
+        assert [c for m in pos for c in (m.y, m.x)] == pytest.approx([c for p in points for c in p])  # east=x, north=y
+        assert sum(m.get_type() == "HEARTBEAT" for m in msgs) == 5
+        stamps = [m._timestamp for m in msgs]
+        assert stamps == sorted(stamps)
+        assert t_before - 1 <= stamps[0] and stamps[-1] <= t_after + 1
+
+
+def test_record_format_is_big_endian_microseconds_then_frame(tmp_path: Path) -> None:
+    mav = mavlink2.MAVLink(None, srcSystem=9, srcComponent=1)
+    frame = mav.heartbeat_encode(2, 12, 129, 0, 4).pack(mav)
+    recorder = TlogRecorder(tmp_path)
+    recorder.record(9, frame, stamp_s=1_700_000_000.123456)
+    recorder.close()
+    data = (tmp_path / tlog_name(9)).read_bytes()
+    assert struct.unpack(">Q", data[:8])[0] == 1_700_000_000_123_456
+    assert data[8:] == frame
+
+
+def test_restarted_recorder_appends(tmp_path: Path) -> None:
+    mav = mavlink2.MAVLink(None, srcSystem=4, srcComponent=1)
+    for run in range(2):
+        recorder = TlogRecorder(tmp_path)
+        recorder.record(4, mav.heartbeat_encode(2, 12, 129, run, 4).pack(mav), stamp_s=1000.0 + run)
+        recorder.close()
+    msgs = read_tlog(tmp_path / tlog_name(4))
+    assert [m.custom_mode for m in msgs] == [0, 1]
+
+
+def test_mavlogdump_reads_the_tlog(tmp_path: Path) -> None:
+    mav = mavlink2.MAVLink(None, srcSystem=3, srcComponent=1)
+    recorder = TlogRecorder(tmp_path)
+    for k in range(3):
+        recorder.record(3, mav.local_position_ned_encode(k, 1.0, 2.0 + k, -5.0, 0, 0, 0).pack(mav), 2000.0 + k)
+    recorder.close()
+    tool = Path(sys.executable).with_name("mavlogdump.py")
+    assert tool.exists(), "pymavlink installs mavlogdump.py next to the interpreter"
+    out = subprocess.run(
+        [sys.executable, str(tool), "--types", "LOCAL_POSITION_NED", str(tmp_path / tlog_name(3))],
+        capture_output=True, text=True, timeout=60, check=True,
+    ).stdout
+    lines = [line for line in out.splitlines() if "LOCAL_POSITION_NED" in line]
+    assert len(lines) == 3 and "y : 4.0" in lines[-1]
