@@ -1,0 +1,172 @@
+"""``columba sim spawn``: run N simulated PX4 multicopters in one process.
+
+Vehicle i is MAVLink system i, component 1; it streams to ``--target-host``:(base port
++ i - 1) (MAVSDK: ``udpin://127.0.0.1:14540`` for vehicle 1) and to the GCS port, and
+answers whoever talks to it.  One line on stdout when ready; SIGINT/SIGTERM stop it
+cleanly; SIGUSR1 (and exit) writes ``--stats-file``.
+"""
+
+from __future__ import annotations
+
+import signal
+import sys
+from pathlib import Path
+from types import FrameType
+
+import click
+
+from gcs.errors import EXIT_FAILED, EXIT_INVALID, invalid_input_exits_2
+
+
+def _parse_rates(values: tuple[str, ...]) -> dict[str, float]:
+    from vehicle_sim.config import DEFAULT_RATES_HZ, ConfigError
+
+    rates = dict(DEFAULT_RATES_HZ)
+    for item in values:
+        name, sep, hz = item.partition("=")
+        name = name.strip().upper()
+        if not sep or name not in DEFAULT_RATES_HZ:
+            raise ConfigError(f"--rate: expected MESSAGE=HZ with MESSAGE one of {', '.join(DEFAULT_RATES_HZ)}, got {item!r}")
+        try:
+            rates[name] = float(hz)
+        except ValueError as err:
+            raise ConfigError(f"--rate {name}: not a number: {hz!r}") from err
+    return rates
+
+
+def _optional_seconds(value: float) -> float | None:
+    return None if value < 0 else value
+
+
+@click.group()
+def command() -> None:
+    """Simulated PX4 vehicles speaking MAVLink over UDP."""
+
+
+@command.command("spawn")
+@click.option("-n", "--count", type=int, default=None, help="Number of vehicles [default: the mission's swarm.count, else 1].")
+@click.option("--base-port", type=int, default=14540, show_default=True, help="Vehicle i streams to BASE_PORT + i - 1.")
+@click.option("--gcs-port", type=int, default=14550, show_default=True, help="Ground station port (0: none).")
+@click.option("--mission", "mission_path", type=click.Path(dir_okay=False, path_type=Path), default=None,
+              help="Mission TOML: vehicles start in its start-terminal formation.")
+@click.option("--origin", default=None, help="Geodetic origin of local NED: LAT,LON[,ALT]  [default: PX4 SITL home].")
+@click.option("--target-host", default="127.0.0.1", show_default=True, help="Host the streams are sent to.")
+@click.option("--bind", "bind_address", default="127.0.0.1", show_default=True, help="Address the vehicle sockets bind.")
+@click.option("--local-base-port", type=int, default=0, show_default=True,
+              help="Vehicle i's socket binds LOCAL_BASE_PORT + i - 1 (0: ephemeral).")
+@click.option("--takeoff-alt", type=float, default=2.5, show_default=True, help="NAV_TAKEOFF default altitude [m] (MIS_TAKEOFF_ALT).")
+@click.option("--offboard-loss-timeout", type=float, default=1.0, show_default=True,
+              help="COM_OF_LOSS_T [s]: setpoint silence before the failsafe hold.")
+@click.option("--failsafe-land-delay", type=float, default=5.0, show_default=True,
+              help="Hold this long [s] after offboard loss, then land (negative: hold forever).")
+@click.option("--disarm-after-land", type=float, default=2.0, show_default=True, help="COM_DISARM_LAND [s] (negative: never).")
+@click.option("--disarm-preflight", type=float, default=10.0, show_default=True, help="COM_DISARM_PRFLT [s] (negative: never).")
+@click.option("--v-max", type=float, default=5.0, show_default=True, help="Horizontal speed limit [m/s].")
+@click.option("--a-max", type=float, default=15.0, show_default=True, help="Acceleration limit [m/s^2] (0: none).")
+@click.option("--gain-l", type=float, default=4.0, show_default=True, help="Velocity-tracking gain l [1/s] of the vehicle model.")
+@click.option("--spacing", type=float, default=2.0, show_default=True, help="Default grid spacing [m] (without --mission).")
+@click.option("--signing-key", "signing_key", type=click.Path(dir_okay=False, path_type=Path), default=None,
+              help="MAVLink 2 signing key file (32 raw bytes, hex or base64): unsigned commands are rejected.")
+@click.option("--rate", "rates", multiple=True, metavar="MESSAGE=HZ", help="Stream rate, e.g. LOCAL_POSITION_NED=50 (repeatable).")
+@click.option("--physics-rate", type=float, default=100.0, show_default=True, help="Physics steps per second.")
+@click.option("--stats-file", type=click.Path(dir_okay=False, path_type=Path), default=None,
+              help="Write per-vehicle statistics (setpoint arrival times, counters) here on SIGUSR1 and at exit.")
+@invalid_input_exits_2
+def spawn(
+    count: int | None, base_port: int, gcs_port: int, mission_path: Path | None, origin: str | None,
+    target_host: str, bind_address: str, local_base_port: int, takeoff_alt: float, offboard_loss_timeout: float,
+    failsafe_land_delay: float, disarm_after_land: float, disarm_preflight: float, v_max: float, a_max: float,
+    gain_l: float, spacing: float, signing_key: Path | None, rates: tuple[str, ...], physics_rate: float,
+    stats_file: Path | None,
+) -> None:
+    """Spawn N simulated multicopters (MAVLink 2, PX4 conventions) and run until signalled."""
+    from vehicle_sim.config import (
+        DEFAULT_ORIGIN,
+        ConfigError,
+        SimConfig,
+        VehicleLimits,
+        initial_positions_from_mission,
+        load_signing_key,
+        parse_origin,
+    )
+    from vehicle_sim.server import SimServer
+
+    try:
+        initial = None
+        if mission_path is not None:
+            from planner.mission import load_mission
+
+            mission = load_mission(mission_path)
+            count = mission.swarm.count if count is None else count
+            try:
+                initial = initial_positions_from_mission(mission, count)
+            except ValueError as err:
+                from planner.mission import MissionError
+
+                if isinstance(err, MissionError):
+                    raise
+                raise MissionError(str(err), source=str(mission_path)) from err
+        config = SimConfig(
+            count=1 if count is None else count,
+            base_port=base_port,
+            gcs_port=gcs_port or None,
+            target_host=target_host,
+            bind_address=bind_address,
+            local_base_port=local_base_port,
+            origin=DEFAULT_ORIGIN if origin is None else parse_origin(origin),
+            initial_positions_ned=initial,
+            grid_spacing_m=spacing,
+            takeoff_altitude_m=takeoff_alt,
+            offboard_loss_timeout_s=offboard_loss_timeout,
+            failsafe_land_delay_s=_optional_seconds(failsafe_land_delay),
+            disarm_after_land_s=_optional_seconds(disarm_after_land),
+            disarm_preflight_s=_optional_seconds(disarm_preflight),
+            limits=VehicleLimits(v_max_m_s=v_max, a_max_m_s2=a_max or None, gain_l=gain_l),
+            rates_hz=_parse_rates(rates),
+            physics_rate_hz=physics_rate,
+            signing_key=None if signing_key is None else load_signing_key(signing_key),
+        )
+    except ConfigError as err:
+        print(f"columba: error: {err}", file=sys.stderr)
+        sys.exit(EXIT_INVALID)
+
+    server = SimServer(config)
+    try:
+        server.open()
+    except OSError as err:
+        print(f"columba: error: cannot bind the vehicle sockets on {bind_address}: {err.strerror}", file=sys.stderr)
+        sys.exit(EXIT_FAILED)
+
+    def _stop(signum: int, frame: FrameType | None) -> None:
+        server.request_stop()
+
+    def _dump(signum: int, frame: FrameType | None) -> None:
+        if stats_file is not None:
+            server.write_stats(stats_file)
+
+    signal.signal(signal.SIGINT, _stop)
+    signal.signal(signal.SIGTERM, _stop)
+    if hasattr(signal, "SIGUSR1"):
+        signal.signal(signal.SIGUSR1, _dump)
+
+    n = config.count
+    first, last = server.local_address(1), server.local_address(n)
+    gcs = f", GCS {target_host}:{config.gcs_port}" if config.gcs_port else ""
+    signed = ", signed" if config.signing_key else ""
+    print(
+        f"columba sim: {n} vehicle{'s' if n != 1 else ''} ready: sysid 1-{n} -> {target_host}:"
+        f"{base_port}-{base_port + n - 1}{gcs}; sockets {first[0]}:{first[1]}..{last[1]}{signed}",
+        flush=True,
+    )
+    try:
+        server.run_forever()
+    finally:
+        if stats_file is not None:
+            server.write_stats(stats_file)
+    counters = server.counters()
+    print(
+        f"columba sim: stopped; rx {counters['rx_frames']} frames ({counters['setpoints_accepted']} setpoints), "
+        f"tx {counters['tx_messages']} messages; {counters['rx_bad_crc']} bad frames, "
+        f"{counters['rx_garbage_bytes']} garbage bytes",
+        flush=True,
+    )

@@ -1,0 +1,244 @@
+"""Simulator configuration: one frozen, validated description of a simulated fleet.
+
+Units are in the names.  Positions are local NED [m] about the shared origin (the
+mission plane's origin, see :mod:`planner.frames`); the geodetic ``origin`` only feeds
+GLOBAL_POSITION_INT and HOME_POSITION.  Defaults mirror PX4 parameters where one exists
+(COM_OF_LOSS_T, MIS_TAKEOFF_ALT, MPC_* speeds, COM_DISARM_LAND, COM_DISARM_PRFLT).
+"""
+
+from __future__ import annotations
+
+import base64
+import binascii
+import dataclasses
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+# PX4 SITL's default home (Zurich), so clients that show a map see something familiar.
+DEFAULT_ORIGIN = (47.397742, 8.545594, 488.0)
+
+# message name -> default rate [Hz].  The lower the better for scale; these meet what
+# MAVSDK, QGroundControl and the agents need (LOCAL_POSITION_NED >= 30 Hz).
+DEFAULT_RATES_HZ: Mapping[str, float] = {
+    "HEARTBEAT": 1.0,
+    "SYS_STATUS": 1.0,
+    "EXTENDED_SYS_STATE": 2.0,
+    "LOCAL_POSITION_NED": 30.0,
+    "GLOBAL_POSITION_INT": 5.0,
+    "ATTITUDE": 5.0,
+    "POSITION_TARGET_LOCAL_NED": 2.0,
+    "HOME_POSITION": 0.2,
+    "GPS_RAW_INT": 1.0,
+    "VFR_HUD": 1.0,
+}
+
+
+class ConfigError(ValueError):
+    """An invalid simulator setting; the message names the field."""
+
+
+@dataclass(frozen=True)
+class VehicleLimits:
+    """One vehicle's physical limits and loop gains.
+
+    ``gain_l`` is the paper's velocity-tracking gain ``l`` [1/s] (time constant 1/l);
+    ``a_max_m_s2`` clamps the velocity change (``None``: the paper's model exactly).
+    """
+
+    v_max_m_s: float = 5.0
+    a_max_m_s2: float | None = 15.0
+    gain_l: float = 4.0
+    climb_max_m_s: float = 3.0  # MPC_Z_VEL_MAX_UP
+    descent_max_m_s: float = 1.5  # MPC_Z_VEL_MAX_DN
+    takeoff_speed_m_s: float = 1.5  # MPC_TKO_SPEED
+    land_speed_m_s: float = 0.7  # MPC_LAND_SPEED
+    position_gain: float = 1.0  # [1/s] position error -> velocity command (hold, goto)
+    altitude_gain: float = 1.5  # [1/s] altitude error -> climb rate
+    yaw_rate_max_deg_s: float = 90.0
+
+    def __post_init__(self) -> None:
+        for f in dataclasses.fields(self):
+            value = getattr(self, f.name)
+            if value is None and f.name == "a_max_m_s2":
+                continue
+            if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
+                raise ConfigError(f"limits.{f.name}: must be a positive finite number, got {value!r}")
+
+
+@dataclass(frozen=True)
+class SimConfig:
+    """Everything that defines a simulated fleet; see ``columba sim spawn --help``."""
+
+    count: int = 1
+    base_port: int = 14540
+    gcs_port: int | None = 14550
+    target_host: str = "127.0.0.1"
+    bind_address: str = "127.0.0.1"
+    # local UDP port of vehicle i's socket is local_base_port + i - 1; 0 = ephemeral
+    local_base_port: int = 0
+    origin: tuple[float, float, float] = DEFAULT_ORIGIN  # lat [deg], lon [deg], alt AMSL [m]
+    # NED [m] per vehicle (altitude ignored: vehicles start landed); None = default grid
+    initial_positions_ned: tuple[tuple[float, float, float], ...] | None = None
+    grid_spacing_m: float = 2.0
+    takeoff_altitude_m: float = 2.5  # MIS_TAKEOFF_ALT
+    offboard_loss_timeout_s: float = 1.0  # COM_OF_LOSS_T
+    failsafe_land_delay_s: float | None = 5.0  # hold this long after offboard loss, then land
+    offboard_entry_window_s: float = 1.0
+    offboard_entry_min_setpoints: int = 3  # in the window, i.e. a stream > 2 Hz
+    disarm_after_land_s: float | None = 2.0  # COM_DISARM_LAND
+    disarm_preflight_s: float | None = 10.0  # COM_DISARM_PRFLT
+    limits: VehicleLimits = field(default_factory=VehicleLimits)
+    vehicle_limits: Mapping[int, VehicleLimits] = field(default_factory=dict)
+    rates_hz: Mapping[str, float] = field(default_factory=lambda: dict(DEFAULT_RATES_HZ))
+    physics_rate_hz: float = 100.0
+    supervisor_rate_hz: float = 20.0
+    # MAVLink 2 signing: one key for every vehicle and/or per-vehicle keys (sysid -> key)
+    signing_key: bytes | None = None
+    vehicle_signing_keys: Mapping[int, bytes] = field(default_factory=dict)
+    # a client that talked to a vehicle keeps receiving its telemetry this long
+    peer_timeout_s: float = 5.0
+    setpoint_log_capacity: int = 200_000
+
+    def __post_init__(self) -> None:
+        if not (1 <= self.count <= 250 * 40):
+            raise ConfigError(f"count: must be between 1 and 10000, got {self.count}")
+        for name in ("base_port", "local_base_port"):
+            port = getattr(self, name)
+            if not (0 <= port <= 65535) or (name == "base_port" and port == 0):
+                raise ConfigError(f"{name}: not a UDP port: {port}")
+        if self.base_port + self.count - 1 > 65535:
+            raise ConfigError(f"base_port: {self.base_port} + {self.count} vehicles exceeds port 65535")
+        if self.local_base_port and self.local_base_port + self.count - 1 > 65535:
+            raise ConfigError("local_base_port: range exceeds port 65535")
+        if self.gcs_port is not None and not (1 <= self.gcs_port <= 65535):
+            raise ConfigError(f"gcs_port: not a UDP port: {self.gcs_port}")
+        lat, lon, alt = self.origin
+        if not (math.isfinite(lat) and -90 < lat < 90 and math.isfinite(lon) and -180 <= lon <= 180
+                and math.isfinite(alt)):
+            raise ConfigError(f"origin: not a latitude, longitude, altitude: {self.origin}")
+        if self.initial_positions_ned is not None:
+            if len(self.initial_positions_ned) != self.count:
+                raise ConfigError(
+                    f"initial_positions_ned: {len(self.initial_positions_ned)} positions for {self.count} vehicles"
+                )
+            for i, p in enumerate(self.initial_positions_ned):
+                if len(p) != 3 or not all(math.isfinite(c) for c in p):
+                    raise ConfigError(f"initial_positions_ned[{i}]: not a finite NED point: {p}")
+        positive = ("grid_spacing_m", "takeoff_altitude_m", "offboard_loss_timeout_s",
+                    "offboard_entry_window_s", "physics_rate_hz", "supervisor_rate_hz", "peer_timeout_s")
+        for name in positive:
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0):
+                raise ConfigError(f"{name}: must be positive, got {value!r}")
+        for name in ("failsafe_land_delay_s", "disarm_after_land_s", "disarm_preflight_s"):
+            value = getattr(self, name)
+            if value is not None and not (math.isfinite(value) and value >= 0):
+                raise ConfigError(f"{name}: must be >= 0 or None (never), got {value!r}")
+        if self.offboard_entry_min_setpoints < 1:
+            raise ConfigError("offboard_entry_min_setpoints: must be >= 1")
+        for name, rate in self.rates_hz.items():
+            if name not in DEFAULT_RATES_HZ:
+                raise ConfigError(f"rates_hz.{name}: not a streamed message ({', '.join(DEFAULT_RATES_HZ)})")
+            if not (math.isfinite(rate) and rate >= 0):
+                raise ConfigError(f"rates_hz.{name}: must be >= 0 Hz (0 = off), got {rate!r}")
+        for sysid in [*self.vehicle_limits, *self.vehicle_signing_keys]:
+            if not (1 <= sysid <= self.count):
+                raise ConfigError(f"vehicle {sysid}: no such vehicle (count is {self.count})")
+        for key in [self.signing_key, *self.vehicle_signing_keys.values()]:
+            if key is not None and len(key) != 32:
+                raise ConfigError(f"signing key: must be 32 bytes, got {len(key)}")
+
+    def rate_hz(self, message: str) -> float:
+        return float(self.rates_hz.get(message, DEFAULT_RATES_HZ[message]))
+
+    def limits_of(self, sysid: int) -> VehicleLimits:
+        return self.vehicle_limits.get(sysid, self.limits)
+
+    def signing_key_of(self, sysid: int) -> bytes | None:
+        return self.vehicle_signing_keys.get(sysid, self.signing_key)
+
+    def offboard_port(self, sysid: int) -> int:
+        """Where vehicle ``sysid`` sends its stream (an offboard client listens there)."""
+        return self.base_port + sysid - 1
+
+
+def default_grid_ned(count: int, spacing_m: float) -> tuple[tuple[float, float, float], ...]:
+    """A square-ish grid of ``count`` ground positions, ``spacing_m`` apart, from the origin.
+
+    Rows run east (plane x), successive rows step north (plane y).
+    """
+    cols = max(1, math.ceil(math.sqrt(count)))
+    return tuple(
+        (float((i // cols) * spacing_m), float((i % cols) * spacing_m), 0.0) for i in range(count)
+    )
+
+
+def parse_signing_key(data: bytes, source: str = "signing key") -> bytes:
+    """A 32-byte MAVLink 2 signing key from raw bytes, hex or base64 text.
+
+    Raises ConfigError naming ``source`` when the content is none of these.
+    """
+    if len(data) == 32:
+        return bytes(data)
+    text = data.strip()
+    if len(text) == 64:
+        try:
+            return binascii.unhexlify(text)
+        except (binascii.Error, ValueError):
+            pass
+    try:
+        key = base64.b64decode(text, validate=True)
+    except (binascii.Error, ValueError):
+        key = b""
+    if len(key) == 32:
+        return key
+    raise ConfigError(f"{source}: not a 32-byte key (raw, 64 hex digits or base64), got {len(data)} bytes")
+
+
+def load_signing_key(path: str | Path) -> bytes:
+    """Read a signing key file (see :func:`parse_signing_key`)."""
+    p = Path(path)
+    try:
+        data = p.read_bytes()
+    except OSError as err:
+        raise ConfigError(f"{p}: cannot read signing key: {err.strerror}") from err
+    return parse_signing_key(data, str(p))
+
+
+def parse_origin(text: str) -> tuple[float, float, float]:
+    """``"LAT,LON[,ALT]"`` to ``(lat_deg, lon_deg, alt_m)``."""
+    parts = [p.strip() for p in text.split(",")]
+    if len(parts) not in (2, 3):
+        raise ConfigError(f"origin: expected LAT,LON[,ALT], got {text!r}")
+    try:
+        values = [float(p) for p in parts]
+    except ValueError as err:
+        raise ConfigError(f"origin: expected numbers LAT,LON[,ALT], got {text!r}") from err
+    if len(values) == 2:
+        values.append(0.0)
+    return values[0], values[1], values[2]
+
+
+def positions_from_plane(xy: Sequence[Sequence[float]]) -> tuple[tuple[float, float, float], ...]:
+    """Plane (x, y) [m] start positions to ground NED (x -> east, y -> north)."""
+    from planner.frames import plane_to_ned
+
+    ned = plane_to_ned(xy, 0.0)
+    return tuple((float(n), float(e), 0.0) for n, e, _ in ned)
+
+
+def initial_positions_from_mission(mission: object, count: int) -> tuple[tuple[float, float, float], ...]:
+    """Ground NED start positions: the mission's start-terminal formation.
+
+    The tube is the one ``planner.plan.plan_mission`` returns (seeded, so the GCS
+    daemon plans the same tube), packed by ``planner.formation.start_positions``.
+    Raises MissionError / ValueError from the planner if the swarm does not fit.
+    """
+    from planner.formation import start_positions
+    from planner.plan import plan_mission
+
+    plan = plan_mission(mission)  # type: ignore[arg-type]
+    xy = start_positions(plan.tube, count, mission.swarm.formation)  # type: ignore[attr-defined]
+    return positions_from_plane(xy)

@@ -1,0 +1,628 @@
+"""The running simulator: every vehicle's sockets, physics and telemetry in one loop.
+
+``SimServer(config)`` is usable in-process (tests, other helpers, benchmarks)::
+
+    with SimServer(SimConfig(count=3, base_port=free_port)) as sim:
+        sim.local_address(1)     # where vehicle 1's socket is bound
+        sim.vehicle_state(1)     # armed, mode, position ...
+
+and by the CLI through :meth:`SimServer.run_forever`.  One thread runs a selector over
+all vehicle sockets, steps the vectorised physics at ``physics_rate_hz``, runs the
+vehicles' state machines at ``supervisor_rate_hz`` and sends whatever telemetry is due
+(a per-vehicle, per-message schedule held in numpy arrays).  Nothing a peer sends can
+stop the loop: every frame is split, CRC-checked, signature-checked and dispatched
+defensively, and every oddity is counted (:meth:`SimServer.counters`).
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+import threading
+import time
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from vehicle_sim.config import DEFAULT_RATES_HZ, SimConfig, default_grid_ned
+from vehicle_sim.fleet import Fleet
+from vehicle_sim.mavlink_io import FrameEncoder, LinkCounters, MessageCodec, RawFrame, split_frames
+from vehicle_sim.modes import MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, FlightMode, mode_from_px4
+from vehicle_sim.network import Address, Network, UdpEndpoint
+from vehicle_sim.signing import SignatureVerifier, Signer, Verdict
+from vehicle_sim.telemetry import Snapshot, TelemetryBuilder
+from vehicle_sim.vehicle import FORCE_DISARM_MAGIC, MavResult, SetpointRejected, Vehicle, parse_setpoint
+
+log = logging.getLogger("columba.sim")
+
+STREAMS: tuple[str, ...] = tuple(DEFAULT_RATES_HZ)
+
+# MAV_CMD numbers the simulator understands
+CMD_NAV_LOITER_UNLIM = 17
+CMD_NAV_RETURN_TO_LAUNCH = 20
+CMD_NAV_LAND = 21
+CMD_NAV_TAKEOFF = 22
+CMD_DO_SET_MODE = 176
+CMD_DO_CHANGE_SPEED = 178
+CMD_DO_SET_HOME = 179
+CMD_DO_REPOSITION = 192
+CMD_COMPONENT_ARM_DISARM = 400
+CMD_GET_HOME_POSITION = 410
+CMD_SET_MESSAGE_INTERVAL = 511
+CMD_REQUEST_MESSAGE = 512
+CMD_REQUEST_AUTOPILOT_CAPABILITIES = 520
+
+_LATENCY_LOG = 10_000
+
+
+@dataclass(frozen=True)
+class VehicleState:
+    """A consistent snapshot of one vehicle (local NED [m], [m/s])."""
+
+    sysid: int
+    armed: bool
+    mode: FlightMode
+    custom_mode: int
+    landed: bool
+    landed_state: int
+    failsafe: bool
+    position_ned: tuple[float, float, float]
+    velocity_ned: tuple[float, float, float]
+    yaw_rad: float
+    offboard_available: bool
+
+
+class SimServer:
+    """Many simulated PX4 multicopters behind one selector (see the module docstring)."""
+
+    def __init__(
+        self,
+        config: SimConfig,
+        *,
+        clock: Callable[[], float] = time.monotonic,
+        wall_clock: Callable[[], float] = time.time,
+    ) -> None:
+        self.config = config
+        self.clock = clock
+        self.wall_clock = wall_clock
+        n = config.count
+        initial = config.initial_positions_ned or default_grid_ned(n, config.grid_spacing_m)
+        self.fleet = Fleet(initial, [config.limits_of(i + 1) for i in range(n)])
+        self.vehicles = [Vehicle(i + 1, config, tuple(initial[i])) for i in range(n)]
+        self._guidance_seen = [-1] * n
+        self.codec = MessageCodec()
+        signers = [config.signing_key_of(i + 1) for i in range(n)]
+        self.encoders = [FrameEncoder(i + 1, 1, Signer(k) if k else None) for i, k in enumerate(signers)]
+        self._keys = signers
+        self.verifiers: list[SignatureVerifier | None] = [None] * n
+        self.link_counters = [LinkCounters() for _ in range(n)]
+        self.snapshot = Snapshot()
+        self.network: Network | None = None
+        self._lock = threading.RLock()
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._running = False
+        self.boot_time_s = self.clock()
+        self.telemetry = TelemetryBuilder(
+            self.codec, self.encoders, self.vehicles, self.snapshot, config.origin, self.boot_time_s, wall_clock
+        )
+        m = len(STREAMS)
+        default = np.array([_interval(config.rate_hz(name)) for name in STREAMS])
+        self._default_interval = default
+        self.interval_s = np.tile(default, (n, 1))
+        self.due_s = np.full((n, m), np.inf)
+        self._stream_builders = [self.telemetry.builders[name] for name in STREAMS]
+        self._lpn_col = STREAMS.index("LOCAL_POSITION_NED")
+        self._pending_setpoint = [math.nan] * n
+        self.latencies_s: list[deque[float]] = [deque(maxlen=_LATENCY_LOG) for _ in range(n)]
+        self.tx_by_message = np.zeros((n, m), dtype=np.int64)
+        self.cpu_seconds = 0.0  # CPU time of the loop thread
+        self.loop_overruns = 0  # physics ticks dropped because the loop fell behind
+        self.handler_errors = 0
+        self.error: BaseException | None = None
+
+    # ---- lifecycle -----------------------------------------------------------------
+
+    def open(self) -> SimServer:
+        """Bind every vehicle's socket (idempotent).  Raises OSError if a bind fails."""
+        if self.network is not None:
+            return self
+        cfg = self.config
+        net = Network()
+        try:
+            for i in range(cfg.count):
+                sysid = i + 1
+                port = cfg.local_base_port + i if cfg.local_base_port else 0
+                dests: list[Address] = [(cfg.target_host, cfg.offboard_port(sysid))]
+                if cfg.gcs_port is not None:
+                    dests.append((cfg.target_host, cfg.gcs_port))
+                net.add(UdpEndpoint(i, (cfg.bind_address, port), dests))
+        except OSError:
+            net.close()
+            raise
+        now_wall = self.wall_clock()
+        self.verifiers = [SignatureVerifier(k, now_wall) if k else None for k in self._keys]
+        self.network = net
+        now = self.clock()
+        self.boot_time_s = self.telemetry.boot_time_s = now
+        # spread each stream's phase over its interval, so 250 heartbeats do not leave at once
+        rng = np.random.default_rng(12345)
+        phase = rng.random(self.interval_s.shape)
+        with np.errstate(invalid="ignore"):
+            self.due_s = np.where(np.isfinite(self.interval_s), now + phase * self.interval_s, np.inf)
+        self.due_s[:, STREAMS.index("HEARTBEAT")] = now + phase[:, 0] * 0.2  # heartbeat soon
+        for i, v in enumerate(self.vehicles):
+            self._sync_guidance(i)
+        self.snapshot.refresh(self.fleet)
+        return self
+
+    def start(self) -> SimServer:
+        """Open the sockets and run the loop in a background thread."""
+        self.open()
+        if self._thread is None:
+            self._stop.clear()
+            self._thread = threading.Thread(target=self._run_guarded, name="columba-sim", daemon=True)
+            self._thread.start()
+        return self
+
+    def run_forever(self) -> None:
+        """Open and run the loop in the calling thread until :meth:`request_stop`."""
+        self.open()
+        self._stop.clear()
+        try:
+            self._loop()
+        finally:
+            self.close()
+
+    def request_stop(self) -> None:
+        """Ask the loop to end (safe from signal handlers and other threads)."""
+        self._stop.set()
+        if self.network is not None:
+            self.network.wake()
+
+    def stop(self) -> None:
+        """Stop the loop thread and close every socket."""
+        self.request_stop()
+        if self._thread is not None:
+            self._thread.join(timeout=5.0)
+            self._thread = None
+        self.close()
+
+    def close(self) -> None:
+        with self._lock:
+            if self.network is not None:
+                self.network.close()
+                self.network = None
+
+    def __enter__(self) -> SimServer:
+        return self.start()
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
+
+    @property
+    def running(self) -> bool:
+        return self._running
+
+    # ---- public queries (thread-safe) ------------------------------------------------
+
+    def local_address(self, sysid: int) -> Address:
+        """The (host, port) vehicle ``sysid``'s socket is bound to."""
+        if self.network is None:
+            raise RuntimeError("simulator not open")
+        return self.network.endpoints[sysid - 1].local_address
+
+    def vehicle_state(self, sysid: int) -> VehicleState:
+        with self._lock:
+            i = sysid - 1
+            v = self.vehicles[i]
+            p = self.fleet.position_ned[i]
+            vel = self.fleet.velocity_ned[i]
+            return VehicleState(
+                sysid=sysid, armed=v.armed, mode=v.mode, custom_mode=v.mode.custom_mode, landed=v.landed,
+                landed_state=int(v.landed_state()), failsafe=v.failsafe,
+                position_ned=(float(p[0]), float(p[1]), float(p[2])),
+                velocity_ned=(float(vel[0]), float(vel[1]), float(vel[2])),
+                yaw_rad=float(self.fleet.yaw_rad[i]), offboard_available=v.offboard_available(self.clock()),
+            )
+
+    def counters(self, sysid: int | None = None) -> dict[str, int]:
+        """Link counters of one vehicle, or summed over the fleet."""
+        with self._lock:
+            if sysid is not None:
+                return self.link_counters[sysid - 1].as_dict()
+            total = LinkCounters()
+            for c in self.link_counters:
+                total.add(c)
+            out = total.as_dict()
+            out["handler_errors"] = self.handler_errors
+            out["loop_overruns"] = self.loop_overruns
+            return out
+
+    def setpoint_times(self, sysid: int) -> list[float]:
+        """Arrival times [s, this server's monotonic clock] of accepted setpoints."""
+        with self._lock:
+            return list(self.vehicles[sysid - 1].setpoint_times)
+
+    def setpoint_gap_stats(self, sysid: int) -> dict[str, float | None]:
+        """Gaps between consecutive accepted setpoints [s]: count, p50, p99, max."""
+        return _gap_stats(self.setpoint_times(sysid))
+
+    def latency_stats(self, sysid: int) -> dict[str, float | None]:
+        """Setpoint arrival to the next LOCAL_POSITION_NED sent [s]: count, p50, p99, max."""
+        with self._lock:
+            values = list(self.latencies_s[sysid - 1])
+        return _summary(values)
+
+    def stats(self) -> dict[str, Any]:
+        """Everything a benchmark wants, JSON-ready."""
+        with self._lock:
+            per_vehicle = {}
+            for i, v in enumerate(self.vehicles):
+                times = list(v.setpoint_times)
+                per_vehicle[str(v.sysid)] = {
+                    "setpoints": len(times),
+                    "setpoint_gap_s": _gap_stats(times),
+                    "setpoint_to_telemetry_s": _summary(list(self.latencies_s[i])),
+                    "counters": self.link_counters[i].as_dict(),
+                    "tx_by_message": {name: int(self.tx_by_message[i, j]) for j, name in enumerate(STREAMS)},
+                }
+            return {
+                "count": self.config.count,
+                "uptime_s": self.clock() - self.boot_time_s,
+                "cpu_s": self.cpu_seconds,
+                "counters": self.counters(),
+                "vehicles": per_vehicle,
+            }
+
+    def write_stats(self, path: str | Path, include_times: bool = True) -> None:
+        data = self.stats()
+        if include_times:
+            with self._lock:
+                for v in self.vehicles:
+                    data["vehicles"][str(v.sysid)]["setpoint_times_s"] = list(v.setpoint_times)
+        Path(path).write_text(json.dumps(data, indent=1))
+
+    def set_message_rate(self, sysid: int, message: str, rate_hz: float | None) -> None:
+        """Change one stream's rate (None = the configured default, 0 = off)."""
+        with self._lock:
+            self._set_interval(sysid - 1, STREAMS.index(message), None if rate_hz is None else _interval(rate_hz))
+
+    # ---- the loop ----------------------------------------------------------------------
+
+    def _run_guarded(self) -> None:
+        try:
+            self._loop()
+        except BaseException as err:  # pragma: no cover - reported, not swallowed
+            self.error = err
+            log.exception("simulator loop died")
+            raise
+
+    def _loop(self) -> None:
+        cfg = self.config
+        net = self.network
+        assert net is not None
+        dt = 1.0 / cfg.physics_rate_hz
+        supervise_every = max(1, round(cfg.physics_rate_hz / cfg.supervisor_rate_hz))
+        tick = 0
+        next_tick = self.clock()
+        next_peer_expiry = next_tick + 1.0
+        cpu0 = time.thread_time()
+        self._running = True
+        try:
+            while not self._stop.is_set():
+                ready = net.poll(next_tick - self.clock())
+                with self._lock:
+                    if ready:
+                        now = self.clock()
+                        for ep in ready:
+                            for data, address in ep.receive():
+                                self._on_datagram(ep, data, address, now)
+                    now = self.clock()
+                    if now < next_tick:
+                        continue
+                    steps = 0
+                    while now >= next_tick and steps < 4:
+                        self.fleet.step(dt)
+                        next_tick += dt
+                        steps += 1
+                        tick += 1
+                        if tick % supervise_every == 0:
+                            self._supervise(now)
+                    if now >= next_tick:
+                        self.loop_overruns += int((now - next_tick) / dt) + 1
+                        next_tick = now + dt
+                    self.snapshot.refresh(self.fleet)
+                    self._send_due(now)
+                    if now >= next_peer_expiry:
+                        next_peer_expiry = now + 1.0
+                        for ep in net.endpoints:
+                            ep.expire_peers(now, cfg.peer_timeout_s)
+                        wall = self.wall_clock()
+                        for ver in self.verifiers:
+                            if ver is not None:
+                                ver.advance_clock(wall)
+                    self.cpu_seconds = time.thread_time() - cpu0
+        finally:
+            self._running = False
+            self.cpu_seconds = time.thread_time() - cpu0
+
+    def _supervise(self, now: float) -> None:
+        pos = self.fleet.position_ned.tolist()
+        vel = self.fleet.velocity_ned.tolist()
+        for i, v in enumerate(self.vehicles):
+            v.update(now, pos[i], vel[i])
+            if v.guidance_version != self._guidance_seen[i]:
+                self.fleet.set_guidance(i, v.guidance)
+                self._guidance_seen[i] = v.guidance_version
+
+    def _sync_guidance(self, i: int) -> None:
+        v = self.vehicles[i]
+        if v.guidance_version != self._guidance_seen[i]:
+            self.fleet.set_guidance(i, v.guidance)
+            self._guidance_seen[i] = v.guidance_version
+
+    def _send_due(self, now: float) -> None:
+        rows, cols = np.nonzero(self.due_s <= now)
+        if rows.size == 0:
+            return
+        net = self.network
+        assert net is not None
+        builders = self._stream_builders
+        lpn = self._lpn_col
+        endpoints = net.endpoints
+        for i, m in zip(rows.tolist(), cols.tolist()):
+            frame = builders[m](i, now)
+            self._broadcast(endpoints[i], frame)
+            if m == lpn:
+                t = self._pending_setpoint[i]
+                if t == t:  # not NaN
+                    self.latencies_s[i].append(now - t)
+                    self._pending_setpoint[i] = math.nan
+        np.add.at(self.tx_by_message, (rows, cols), 1)
+        due = self.due_s[rows, cols] + self.interval_s[rows, cols]
+        # never burst to catch up: a late message moves the schedule
+        self.due_s[rows, cols] = np.where(due < now, now + self.interval_s[rows, cols], due)
+
+    def _broadcast(self, ep: UdpEndpoint, frame: bytes) -> None:
+        c = self.link_counters[ep.index]
+        c.tx_messages += 1
+        for address in ep.targets:
+            if ep.send(frame, address):
+                c.tx_datagrams += 1
+                c.tx_bytes += len(frame)
+            else:
+                c.tx_errors += 1
+
+    def _reply(self, ep: UdpEndpoint, frame: bytes, address: Address) -> None:
+        c = self.link_counters[ep.index]
+        c.tx_messages += 1
+        if ep.send(frame, address):
+            c.tx_datagrams += 1
+            c.tx_bytes += len(frame)
+        else:
+            c.tx_errors += 1
+
+    # ---- input ---------------------------------------------------------------------------
+
+    def _on_datagram(self, ep: UdpEndpoint, data: bytes, address: Address, now: float) -> None:
+        i = ep.index
+        c = self.link_counters[i]
+        c.rx_datagrams += 1
+        c.rx_bytes += len(data)
+        verifier = self.verifiers[i]
+        for raw in split_frames(data, c):
+            if raw.version == 1:
+                c.rx_mavlink1 += 1
+            try:
+                msg = self.codec.decode(raw.data)
+            except Exception:  # pymavlink raises MAVError, struct.error, UnicodeError ...
+                c.rx_bad_crc += 1
+                continue
+            if msg.get_msgId() < 0 or msg.get_type().startswith("UNKNOWN"):
+                c.rx_unknown_msgid += 1
+                continue
+            if verifier is not None:
+                verdict = verifier.check(raw.data)
+                if verdict is not Verdict.OK:
+                    if verdict is Verdict.UNSIGNED:
+                        c.rx_unsigned_rejected += 1
+                    elif verdict is Verdict.REPLAY or verdict is Verdict.STALE:
+                        c.rx_replay += 1
+                    else:
+                        c.rx_bad_signature += 1
+                    continue
+            c.rx_frames += 1
+            ep.note_peer(address, now)
+            try:
+                self._dispatch(ep, msg, raw, address, now)
+            except Exception:
+                self.handler_errors += 1
+                log.exception("vehicle %d: error handling %s", i + 1, msg.get_type())
+            self._sync_guidance(i)
+
+    def _dispatch(self, ep: UdpEndpoint, msg: Any, raw: RawFrame, address: Address, now: float) -> None:
+        i = ep.index
+        sysid = i + 1
+        c = self.link_counters[i]
+        kind = msg.get_type()
+        if kind == "SET_POSITION_TARGET_LOCAL_NED":
+            if msg.target_system != sysid or msg.target_component not in (0, 1):
+                c.rx_wrong_target += 1
+                return
+            try:
+                sp = parse_setpoint(
+                    msg.coordinate_frame, msg.type_mask, (msg.x, msg.y, msg.z), (msg.vx, msg.vy, msg.vz),
+                    (msg.afx, msg.afy, msg.afz), msg.yaw, msg.yaw_rate,
+                )
+            except SetpointRejected as err:
+                c.setpoints_rejected += 1
+                log.debug("vehicle %d: setpoint rejected: %s", sysid, err)
+                return
+            c.setpoints_accepted += 1
+            self.vehicles[i].on_setpoint(sp, now)
+            if self._pending_setpoint[i] != self._pending_setpoint[i]:
+                self._pending_setpoint[i] = now
+        elif kind == "COMMAND_LONG" or kind == "COMMAND_INT":
+            if msg.target_system not in (0, sysid) or msg.target_component not in (0, 1):
+                c.rx_wrong_target += 1
+                return
+            c.commands += 1
+            if kind == "COMMAND_LONG":
+                params = [msg.param1, msg.param2, msg.param3, msg.param4, msg.param5, msg.param6, msg.param7]
+            else:
+                params = [msg.param1, msg.param2, msg.param3, msg.param4, msg.x / 1e7, msg.y / 1e7, msg.z]
+            result, follow_up = self._command(i, msg.command, params, now)
+            self._reply(ep, self.telemetry.command_ack(i, msg.command, int(result), raw.sysid, raw.compid), address)
+            if follow_up is not None:
+                self._reply(ep, follow_up, address)
+        elif kind == "TIMESYNC":
+            if msg.tc1 == 0:
+                self._reply(ep, self.telemetry.timesync(i, int(self.wall_clock() * 1e9), msg.ts1), address)
+        elif kind == "PARAM_REQUEST_LIST":
+            if msg.target_system in (0, sysid):
+                params = self._params(i)
+                for index, (name, value) in enumerate(params):
+                    self._reply(ep, self.telemetry.param_value(i, name, value, index, len(params)), address)
+        elif kind == "PARAM_REQUEST_READ" or kind == "PARAM_SET":
+            # parameters are read-only here: PARAM_SET is answered with the unchanged value
+            if msg.target_system in (0, sysid):
+                params = self._params(i)
+                names = [n for n, _ in params]
+                index = msg.param_index if kind == "PARAM_REQUEST_READ" else -1
+                if not (0 <= index < len(params)):
+                    index = names.index(msg.param_id) if msg.param_id in names else -1
+                if index >= 0:
+                    name, value = params[index]
+                    self._reply(ep, self.telemetry.param_value(i, name, value, index, len(params)), address)
+        elif kind == "MISSION_REQUEST_LIST":
+            if msg.target_system in (0, sysid):
+                self._reply(ep, self.telemetry.mission_count(i, raw.sysid, raw.compid, msg.mission_type), address)
+        elif kind != "HEARTBEAT":
+            c.rx_ignored += 1
+
+    def _params(self, i: int) -> list[tuple[str, float]]:
+        cfg = self.config
+        lim = self.vehicles[i].limits
+        return [
+            ("MAV_SYS_ID", float(i + 1)),
+            ("COM_OF_LOSS_T", cfg.offboard_loss_timeout_s),
+            ("MIS_TAKEOFF_ALT", cfg.takeoff_altitude_m),
+            ("MPC_XY_VEL_MAX", lim.v_max_m_s),
+            ("MPC_Z_VEL_MAX_UP", lim.climb_max_m_s),
+            ("MPC_Z_VEL_MAX_DN", lim.descent_max_m_s),
+            ("MPC_LAND_SPEED", lim.land_speed_m_s),
+            ("COM_DISARM_LAND", -1.0 if cfg.disarm_after_land_s is None else cfg.disarm_after_land_s),
+            ("COM_DISARM_PRFLT", -1.0 if cfg.disarm_preflight_s is None else cfg.disarm_preflight_s),
+        ]
+
+    def _command(self, i: int, command: int, p: list[float], now: float) -> tuple[MavResult, bytes | None]:
+        v = self.vehicles[i]
+        pos = tuple(self.fleet.position_ned[i].tolist())
+        vel = tuple(self.fleet.velocity_ned[i].tolist())
+        if command == CMD_COMPONENT_ARM_DISARM:
+            if not math.isfinite(p[0]):
+                return MavResult.DENIED, None
+            return v.arm(p[0] >= 0.5, round(p[1]) == FORCE_DISARM_MAGIC if math.isfinite(p[1]) else False, now), None
+        if command == CMD_NAV_TAKEOFF:
+            altitude = None
+            if math.isfinite(p[6]):
+                altitude = p[6] - self.config.origin[2]  # param 7 is AMSL, as in PX4
+                if altitude <= 0.0:
+                    return MavResult.DENIED, None
+            return v.takeoff(altitude, now, pos), None
+        if command == CMD_NAV_LAND:
+            return v.set_mode(FlightMode.LAND, now, pos, vel), None
+        if command == CMD_NAV_RETURN_TO_LAUNCH:
+            return v.set_mode(FlightMode.RTL, now, pos, vel), None
+        if command == CMD_NAV_LOITER_UNLIM:
+            return v.set_mode(FlightMode.HOLD, now, pos, vel), None
+        if command == CMD_DO_SET_MODE:
+            if not all(math.isfinite(x) for x in p[:3]) or not (int(p[0]) & MAV_MODE_FLAG_CUSTOM_MODE_ENABLED):
+                return MavResult.UNSUPPORTED, None
+            mode = mode_from_px4(int(p[1]), int(p[2]))
+            if mode is None:
+                return MavResult.UNSUPPORTED, None
+            return v.set_mode(mode, now, pos, vel), None
+        if command == CMD_DO_REPOSITION:
+            north, east = pos[0], pos[1]
+            if math.isfinite(p[4]) and math.isfinite(p[5]):
+                north, east = self.telemetry.local(p[4], p[5])
+            down = pos[2]
+            if math.isfinite(p[6]):
+                down = -(p[6] - self.config.origin[2])
+            return v.goto((north, east, down)), None
+        if command == CMD_DO_CHANGE_SPEED:
+            speed = p[1]
+            if not math.isfinite(speed) or speed == -1.0:
+                return MavResult.ACCEPTED, None
+            return v.set_speed_cap(None if speed == -2.0 else speed), None
+        if command == CMD_DO_SET_HOME:
+            if p[0] >= 0.5:
+                v.home_ned = (pos[0], pos[1], 0.0)
+            elif math.isfinite(p[4]) and math.isfinite(p[5]):
+                north, east = self.telemetry.local(p[4], p[5])
+                v.home_ned = (north, east, 0.0)
+            else:
+                return MavResult.DENIED, None
+            return MavResult.ACCEPTED, None
+        if command == CMD_SET_MESSAGE_INTERVAL:
+            return self._message_interval(i, p), None
+        if command == CMD_REQUEST_MESSAGE:
+            if not math.isfinite(p[0]):
+                return MavResult.DENIED, None
+            return self._request_message(i, int(p[0]), now)
+        if command == CMD_REQUEST_AUTOPILOT_CAPABILITIES:
+            return MavResult.ACCEPTED, self.telemetry.autopilot_version(i, now)
+        if command == CMD_GET_HOME_POSITION:
+            return MavResult.ACCEPTED, self.telemetry.home_position(i, now)
+        return MavResult.UNSUPPORTED, None
+
+    def _message_interval(self, i: int, p: list[float]) -> MavResult:
+        if not (math.isfinite(p[0]) and math.isfinite(p[1])):
+            return MavResult.DENIED
+        spec = self.codec.spec_by_id(int(p[0]))
+        if spec is None or spec.name not in STREAMS:
+            return MavResult.UNSUPPORTED
+        interval_us = p[1]
+        if interval_us == 0:
+            interval = None  # default rate
+        elif interval_us < 0:
+            interval = math.inf  # off
+        else:
+            interval = max(interval_us / 1e6, 1.0 / self.config.physics_rate_hz)
+        self._set_interval(i, STREAMS.index(spec.name), interval)
+        return MavResult.ACCEPTED
+
+    def _set_interval(self, i: int, col: int, interval: float | None) -> None:
+        value = self._default_interval[col] if interval is None else interval
+        self.interval_s[i, col] = value
+        # the first message at the new rate goes out on the next tick
+        self.due_s[i, col] = self.clock() if math.isfinite(value) else math.inf
+
+    def _request_message(self, i: int, msgid: int, now: float) -> tuple[MavResult, bytes | None]:
+        spec = self.codec.spec_by_id(msgid)
+        if spec is None or spec.name not in self.telemetry.builders:
+            return MavResult.UNSUPPORTED, None
+        return MavResult.ACCEPTED, self.telemetry.builders[spec.name](i, now)
+
+
+def _interval(rate_hz: float) -> float:
+    return math.inf if rate_hz <= 0 else 1.0 / rate_hz
+
+
+def _summary(values: list[float]) -> dict[str, float | None]:
+    if not values:
+        return {"count": 0, "p50": None, "p99": None, "max": None}
+    a = np.asarray(values)
+    return {"count": int(a.size), "p50": float(np.percentile(a, 50)), "p99": float(np.percentile(a, 99)),
+            "max": float(a.max())}
+
+
+def _gap_stats(times: list[float]) -> dict[str, float | None]:
+    return _summary(np.diff(np.asarray(times)).tolist() if len(times) > 1 else [])
