@@ -108,6 +108,24 @@ class PathCost:
         )
         return length, violation + out.sum(axis=1)
 
+    def charge(self, n: int) -> None:
+        """Count ``n`` path evaluations made outside :meth:`__call__` (e.g. gradients)."""
+        if self.budget is not None and self.evaluations + n > self.budget:
+            raise BudgetExhausted(f"budget of {self.budget} evaluations exhausted")
+        self.evaluations += n
+
+    def segment_margins(self, waypoints: ArrayLike) -> FloatArray:
+        """Clearance minus the required clearance, per segment and obstacle.
+
+        ``(P, D + 1, C + polygons)`` [m] for a population ``(P, D, 2)``; not counted
+        (callers :meth:`charge` for it).  Non-negative everywhere means feasible.
+        """
+        path = self.full_paths(np.asarray(waypoints, dtype=float))
+        if not self.obstacles.count:
+            return np.zeros((path.shape[0], path.shape[1] - 1, 0))
+        each = self.obstacles.segment_clearances_each(path[:, :-1], path[:, 1:])
+        return each - self.clearance_m
+
     def __call__(self, waypoints: ArrayLike) -> FloatArray:
         """Cost of each path of a population ``(P, D, 2)`` (or one path ``(D, 2)``)."""
         w = np.asarray(waypoints, dtype=float)
@@ -115,9 +133,7 @@ class PathCost:
         if single:
             w = w[None]
         n = w.shape[0]
-        if self.budget is not None and self.evaluations + n > self.budget:
-            raise BudgetExhausted(f"budget of {self.budget} evaluations exhausted")
-        self.evaluations += n
+        self.charge(n)
         length, violation = self.parts(w)
         cost = length + self.penalty_per_m * violation + np.where(
             violation > FEASIBILITY_TOL_M, self.infeasible_cost_m, 0.0
@@ -134,6 +150,10 @@ class PathCost:
         """Whether each path keeps the clearance on every segment (not counted)."""
         _, violation = self.parts(waypoints)
         return violation <= FEASIBILITY_TOL_M
+
+    def margins_ok(self, waypoints: ArrayLike) -> bool:
+        """Whether one path ``(D, 2)`` keeps the clearance and the bounds (not counted)."""
+        return bool(self.feasible(np.asarray(waypoints, dtype=float)[None])[0])
 
     def length(self, waypoints: ArrayLike) -> FloatArray:
         """Length [m] of each path (not counted as an evaluation)."""

@@ -192,6 +192,86 @@ def compass_polish(
     return x, f
 
 
+class _OutOfBudget(Exception):
+    pass
+
+
+def sqp_polish(
+    cost: PathCost,
+    space: SearchSpace,
+    best: FloatArray,
+    best_cost: float,
+    *,
+    margin_m: float = 1e-4,
+    max_iterations: int = 100,
+) -> tuple[FloatArray, float]:
+    """Local refinement by SLSQP: minimise length s.t. every segment keeps the clearance.
+
+    Length has an analytic gradient; the constraints are every (segment, obstacle)
+    clearance minus ``clearance_m + margin_m`` (the margin absorbs SLSQP's constraint
+    tolerance) with a forward-difference Jacobian computed in one vectorised call of
+    ``2 D + 1`` paths.  Every path whose geometry is evaluated is charged to the
+    budget.  The best *feasible* iterate seen is returned (``best`` if none beats it).
+    """
+    from scipy.optimize import minimize
+
+    d = space.dims
+    n = 2 * d
+    start, goal = cost.start, cost.goal
+    h = 1e-7
+    keep = [best.copy(), float(best_cost)]
+
+    def full(x: FloatArray) -> FloatArray:
+        return np.vstack([start, x.reshape(d, 2), goal])
+
+    def length(x: FloatArray) -> tuple[float, FloatArray]:
+        p = full(x)
+        seg = np.diff(p, axis=0)
+        lens = np.linalg.norm(seg, axis=1)
+        unit = seg / np.maximum(lens, 1e-12)[:, None]
+        return float(lens.sum()), (unit[:-1] - unit[1:]).ravel()
+
+    def margins(xs: FloatArray) -> FloatArray:
+        w = xs.reshape(xs.shape[0], d, 2)
+        return cost.segment_margins(w).reshape(xs.shape[0], -1) - margin_m
+
+    def fun(x: FloatArray) -> tuple[float, FloatArray]:
+        if cost.remaining < 1:
+            raise _OutOfBudget
+        cost.charge(1)
+        return length(x)
+
+    def con(x: FloatArray) -> FloatArray:
+        return margins(x[None])[0]  # same path as fun(x): charged there
+
+    def con_jac(x: FloatArray) -> FloatArray:
+        if cost.remaining < n:
+            raise _OutOfBudget
+        cost.charge(n)
+        xs = np.vstack([x, x + h * np.eye(n)])
+        m = margins(xs)
+        return ((m[1:] - m[0]) / h).T
+
+    def remember(x: FloatArray) -> None:
+        w = space.clip(x.reshape(d, 2))
+        if cost.margins_ok(w) and (f := length(w.ravel())[0]) < keep[1]:
+            keep[0], keep[1] = w.copy(), f
+
+    if cost.obstacles.count == 0 or cost.remaining < n + 2:
+        return best, best_cost
+    bounds = list(zip(space.lo.ravel(), space.hi.ravel()))
+    try:
+        res = minimize(
+            fun, best.ravel(), jac=True, method="SLSQP", bounds=bounds,
+            constraints=[{"type": "ineq", "fun": con, "jac": con_jac}],
+            callback=remember, options={"maxiter": max_iterations, "ftol": 1e-12},
+        )
+        remember(res.x)
+    except _OutOfBudget:
+        pass
+    return keep[0], keep[1]
+
+
 def finish(
     name: str,
     cost: PathCost,
@@ -204,6 +284,7 @@ def finish(
 ) -> SearchResult:
     """Polish (optionally) and package the best path of a run."""
     if polish:
+        best, best_cost = sqp_polish(cost, space, best, best_cost)
         best, best_cost = compass_polish(cost, space, best, best_cost)
     return SearchResult(
         planner=name,

@@ -1,0 +1,118 @@
+"""``columba plan MISSION``: plan a mission's virtual tube and report its quality.
+
+Prints a short human summary, or with ``--json`` one JSON object with ``planner``,
+``seed``, ``path_length_m``, ``exact_length_m``, ``ratio_to_exact``, ``clearance_m``,
+``plan_time_s``, ``evaluations``, ``feasible``, ``waypoints`` and ``tube``
+(``centerline``, ``radius``, ``length_m``, ``min_radius_m``).  ``--plot FILE`` writes a
+PNG like the paper's Figure 14.
+
+Exit status: 0 planned; 1 the planner failed on a valid mission; 2 invalid input
+(one line on stderr naming the file or option and the field).
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import click
+
+from gcs.errors import EXIT_FAILED, invalid_input_exits_2
+from planner.mission import MissionError, load_mission
+
+PLANNERS = ("pio", "pso", "ga", "pppio", "exact")
+
+
+def _parse_seed(text: str | None) -> int | None:
+    if text is None:
+        return None
+    try:
+        return int(text, 10)
+    except ValueError:
+        raise MissionError(f"must be an integer, got {text!r}", source="columba plan", field="--seed") from None
+
+
+def main(
+    mission_path: str | Path,
+    *,
+    planner: str | None = None,
+    seed: int | None = None,
+    plot: str | Path | None = None,
+) -> dict[str, Any]:
+    """Load, validate and plan a mission; returns the ``--json`` object.
+
+    Raises :class:`MissionError` for invalid input and :class:`planner.plan.PlanningError`
+    when the planner fails.
+    """
+    from planner.plan import plan_mission
+
+    if planner is not None and planner not in PLANNERS:
+        raise MissionError(
+            f"unknown planner {planner!r}; choose one of {', '.join(PLANNERS)}",
+            source="columba plan",
+            field="--planner",
+        )
+    mission = load_mission(mission_path)
+    t0 = time.perf_counter()
+    plan = plan_mission(mission, algorithm=planner, seed=seed)
+    plan_time_s = time.perf_counter() - t0
+    out = {"mission": mission.id, **plan.to_dict(), "plan_time_s": plan_time_s}
+    if plot is not None:
+        from gcs.figures.tube import write_plan_figure
+
+        write_plan_figure(plot, mission, plan)
+        out["plot"] = str(plot)
+    return out
+
+
+def summary(result: dict[str, Any]) -> str:
+    """The human summary of a ``main`` result."""
+    tube = result["tube"]
+    radius = tube["radius"]
+    lines = [f"{result['mission']}: planner {result['planner']}"
+             + (f" (seed {result['seed']})" if result["seed"] is not None else "")]
+    if result["exact_length_m"] is not None:
+        lines.append(
+            f"  path {result['path_length_m']:.4f} m, exact {result['exact_length_m']:.4f} m at "
+            f"{result['clearance_m']:g} m clearance: ratio {result['ratio_to_exact']:.5f}"
+        )
+    else:
+        lines.append(f"  given tube, centre line {result['path_length_m']:.3f} m")
+    lines.append(
+        f"  {len(result['waypoints'])} waypoints, {result['evaluations']} evaluations, "
+        f"{'feasible' if result['feasible'] else 'NOT feasible'}, planned in {result['plan_time_s']:.3f} s"
+    )
+    lines.append(
+        f"  tube: {len(tube['centerline'])} samples, length {tube['length_m']:.3f} m, "
+        f"radius {min(radius):.3f}..{max(radius):.3f} m"
+    )
+    if "plot" in result:
+        lines.append(f"  figure: {result['plot']}")
+    return "\n".join(lines)
+
+
+@click.command("plan")
+@click.argument("mission", metavar="MISSION")
+@click.option("--planner", "planner", default=None, metavar="|".join(PLANNERS),
+              help="Planner to use (default: the mission's, normally pio).")
+@click.option("--seed", "seed", default=None, metavar="N", help="Random seed (default: the mission's).")
+@click.option("--json", "as_json", is_flag=True, help="Print one JSON object instead of a summary.")
+@click.option("--plot", "plot", default=None, metavar="FILE", help="Write a PNG of the tube (like Figure 14).")
+@invalid_input_exits_2
+def command(mission: str, planner: str | None, seed: str | None, as_json: bool, plot: str | None) -> None:
+    """Plan MISSION's virtual tube and compare it with the exact shortest path."""
+    from planner.plan import PlanningError
+    from planner.tube_fit import TubeFitError
+
+    try:
+        result = main(mission, planner=planner, seed=_parse_seed(seed), plot=plot)
+    except (PlanningError, TubeFitError) as err:
+        print(f"columba: error: {mission}: planning failed: {err}", file=sys.stderr)
+        sys.exit(EXIT_FAILED)
+    if as_json:
+        click.echo(json.dumps(result))
+    else:
+        click.echo(summary(result))
