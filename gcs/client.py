@@ -23,7 +23,11 @@ from planner.mission import MissionError
 TERMINAL_PHASES = frozenset({"completed", "failed", "aborted", "landing"})
 
 
-class GcsUnreachable(RuntimeError):
+class GcsError(RuntimeError):
+    """The daemon answered a query with an error (e.g. no plan yet)."""
+
+
+class GcsUnreachable(GcsError):
     """No GCS daemon answered."""
 
 
@@ -76,7 +80,7 @@ class GcsClient:
                 return bytes(reply.ok.payload.to_bytes())
             errors.append(reply.err.payload.to_string())
         if errors:
-            raise GcsUnreachable(f"{key}: {errors[0]}")
+            raise GcsError(f"{key}: {errors[0]}")
         raise GcsUnreachable(f"no GCS daemon answered {key} within {timeout_s:g} s")
 
     def upload(
