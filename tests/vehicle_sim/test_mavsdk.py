@@ -1,0 +1,92 @@
+"""MAVSDK 4.x (the native binding, a real MAVLink client) flies a simulated vehicle.
+
+connect -> health -> arm -> take off -> offboard VelocityNedYaw -> the position moves
+that way -> offboard stop (hold) -> land -> disarm.  The simulator runs with PX4's
+default timings (COM_OF_LOSS_T = 1 s, takeoff altitude 2.5 m).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+
+import pytest
+
+mavsdk = pytest.importorskip("mavsdk")
+
+from mavsdk import ComponentType, Configuration, ConnectionResult, Mavsdk  # noqa: E402
+from mavsdk.plugins.action import Action  # noqa: E402
+from mavsdk.plugins.offboard import Offboard, VelocityNedYaw  # noqa: E402
+from mavsdk.plugins.telemetry import Telemetry  # noqa: E402
+
+from vehicle_sim.modes import FlightMode  # noqa: E402
+
+
+def _poll(pred, timeout_s: float, period_s: float = 0.1):
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        value = pred()
+        if value:
+            return value
+        time.sleep(period_s)
+    return pred()
+
+
+@pytest.mark.timeout(90)
+def test_mavsdk_flies_offboard_velocity(make_sim, free_ports):
+    base = free_ports(2)
+    sim = make_sim(2, base_port=base, disarm_after_land_s=30.0)
+    drone = Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
+    try:
+        assert drone.add_any_connection(f"udpin://127.0.0.1:{base}") == ConnectionResult.SUCCESS
+        system = drone.first_autopilot(10.0)
+        assert system is not None, "MAVSDK saw no autopilot"
+        assert system.get_system_id() == 1
+        telemetry, action, offboard = Telemetry(system), Action(system), Offboard(system)
+
+        health = _poll(lambda: (h := telemetry.health()).is_armable and h.is_local_position_ok and h, 10.0)
+        assert health, f"never armable: {telemetry.health()}"
+
+        action.arm()
+        assert _poll(telemetry.armed, 3.0)
+        action.takeoff()
+        assert _poll(telemetry.in_air, 10.0), "takeoff never left the ground"
+        # climbs to PX4's default 2.5 m and holds there
+        assert _poll(lambda: telemetry.position_velocity_ned().position.down_m < -2.3, 10.0)
+        start = telemetry.position_velocity_ned().position
+
+        # MAVSDK re-sends the setpoint at 20 Hz once set; PX4 wants the stream before the switch
+        offboard.set_velocity_ned(VelocityNedYaw(1.0, -0.5, 0.0, 0.0))
+        time.sleep(0.6)
+        offboard.start()
+        assert sim.vehicle_state(1).mode is FlightMode.OFFBOARD
+        time.sleep(3.0)
+        assert offboard.is_active()
+        moved = telemetry.position_velocity_ned()
+        d_north = moved.position.north_m - start.north_m
+        d_east = moved.position.east_m - start.east_m
+        # ~3 s at (1.0, -0.5) m/s, less the 0.25 s velocity time constant
+        assert 2.0 < d_north < 3.6, d_north
+        assert -1.8 < d_east < -1.0, d_east
+        assert math.isclose(moved.velocity.north_m_s, 1.0, abs_tol=0.05)
+        assert math.isclose(moved.velocity.east_m_s, -0.5, abs_tol=0.05)
+        assert abs(moved.position.down_m - start.down_m) < 0.2
+        # the simulator saw the stream at MAVSDK's 20 Hz
+        gaps = sim.setpoint_gap_stats(1)
+        assert gaps["count"] > 40 and 0.03 < gaps["p50"] < 0.07
+
+        offboard.stop()  # DO_SET_MODE (129, 4, 3): hold
+        assert _poll(lambda: sim.vehicle_state(1).mode is FlightMode.HOLD, 2.0)
+        assert _poll(lambda: abs(telemetry.position_velocity_ned().velocity.north_m_s) < 0.05, 3.0)
+
+        action.land()
+        assert _poll(lambda: not telemetry.in_air(), 15.0), "never landed"
+        action.disarm()
+        assert _poll(lambda: not telemetry.armed(), 3.0)
+        state = sim.vehicle_state(1)
+        assert not state.armed and state.landed and abs(state.position_ned[2]) < 0.05
+        # vehicle 2 never moved: MAVSDK's commands were for system 1 only
+        assert not sim.vehicle_state(2).armed
+        assert sim.counters()["handler_errors"] == 0
+    finally:
+        drone.destroy()
