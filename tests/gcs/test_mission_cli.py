@@ -1,0 +1,241 @@
+"""``columba mission ...`` and ``columba gcs serve`` as a user runs them: real processes.
+
+Exit status 0 success, 2 invalid mission (one stderr line naming the field), 1 mission
+failed in flight (or refused command, or no daemon).  Vehicles are pymavlink senders on
+real UDP sockets feeding the daemon's monitor.
+"""
+
+from __future__ import annotations
+
+import itertools
+import json
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import pytest
+from pymavlink.dialects.v20 import common as mavlink2
+
+from gcs.config import load_config
+from gcs.daemon import GcsDaemon
+from gcs.protocol import SwarmPlan
+
+pytestmark = pytest.mark.timeout(120)
+
+LENGTH_M = 10.0
+RESULT_KEYS = ["completed", "pass_through_time_s", "min_separation_m", "conflicts",
+               "min_boundary_clearance_m", "tube_exits"]
+
+
+def mission_toml(count: int = 3) -> str:
+    return f"""
+id = "cli-line"
+[environment]
+bounds = [-2.0, 14.0, -5.0, 5.0]
+[route]
+start = [0.0, 0.0]
+goal = [{LENGTH_M}, 0.0]
+[tube]
+given = {{ centerline = [[0.0, 0.0], [{LENGTH_M}, 0.0]], radius = [1.5, 1.5] }}
+[swarm]
+count = {count}
+altitude_m = 3.0
+"""
+
+
+def free_port(kind: int = socket.SOCK_STREAM) -> int:
+    with socket.socket(socket.AF_INET, kind) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def columba(*args: str) -> list[str]:
+    exe = Path(sys.executable).with_name("columba")
+    return [str(exe), *args] if exe.exists() else [sys.executable, "-m", "gcs.cli", *args]
+
+
+class Gcs:
+    def __init__(self, data_dir: Path) -> None:
+        self.endpoint = f"tcp/127.0.0.1:{free_port()}"
+        self.daemon = GcsDaemon(load_config(overrides={
+            "data_dir": str(data_dir), "zenoh": {"listen": [self.endpoint]}, "mavlink": {"port": 0},
+        }))
+
+    def run(self, *args: str, timeout: float = 60.0) -> subprocess.CompletedProcess[str]:
+        return subprocess.run(columba("mission", "--connect", self.endpoint, *args),
+                              capture_output=True, text=True, timeout=timeout)
+
+    def popen(self, *args: str) -> subprocess.Popen[str]:
+        return subprocess.Popen(columba("mission", "--connect", self.endpoint, *args),
+                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+
+@pytest.fixture
+def gcs(tmp_path: Path):
+    g = Gcs(tmp_path / "data")
+    g.daemon.start()
+    try:
+        yield g
+    finally:
+        g.daemon.stop()
+
+
+@pytest.fixture
+def mission_file(tmp_path: Path) -> Path:
+    path = tmp_path / "line.toml"
+    path.write_text(mission_toml())
+    return path
+
+
+def fly_when_started(daemon: GcsDaemon, *, swerve: bool = False) -> threading.Thread:
+    """A thread: once the mission flies, move its vehicles along the tube past the finish."""
+
+    def run() -> None:
+        deadline = time.monotonic() + 30
+        while daemon.status()["phase"] != "flying":
+            if time.monotonic() > deadline:
+                return
+            time.sleep(0.05)
+        with daemon._lock:  # noqa: SLF001 - the test plays the vehicles of this plan
+            plan: SwarmPlan = daemon._active.plan  # noqa: SLF001
+        port = daemon.mavlink_port
+        socks = {v.sysid: socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for v in plan.vehicles}
+        mavs = {i: mavlink2.MAVLink(None, srcSystem=i, srcComponent=1) for i in socks}
+        try:
+            for k in itertools.count():
+                done = True
+                for v in plan.vehicles:
+                    x = v.start_xy[0] + 0.1 * k
+                    y = v.start_xy[1] + (2.0 if swerve and v.sysid == 1 and 4 < x < 6 else 0.0)
+                    done = done and x > LENGTH_M + 0.3
+                    frame = mavs[v.sysid].local_position_ned_encode(k, y, x, -3.0, 0, 5.0, 0).pack(mavs[v.sysid])
+                    socks[v.sysid].sendto(frame, ("127.0.0.1", port))
+                time.sleep(0.02)
+                if done:
+                    return
+        finally:
+            for s in socks.values():
+                s.close()
+
+    t = threading.Thread(target=run, daemon=True)
+    t.start()
+    return t
+
+
+# ============================================================================ upload
+def test_upload_prints_a_summary_and_json(gcs: Gcs, mission_file: Path) -> None:
+    proc = gcs.run("upload", str(mission_file))
+    assert proc.returncode == 0, proc.stderr
+    assert "mission cli-line v1 planned: 3 vehicles" in proc.stdout
+    proc = gcs.run("upload", str(mission_file), "--json")
+    assert proc.returncode == 0, proc.stderr
+    out = json.loads(proc.stdout)
+    assert (out["mission_id"], out["version"], out["summary"]["unchanged"]) == ("cli-line", 1, True)
+
+
+def test_an_invalid_mission_exits_2_with_one_line_naming_the_field(gcs: Gcs, tmp_path: Path) -> None:
+    bad = tmp_path / "bad.toml"
+    bad.write_text(mission_toml().replace("count = 3", "count = -1"))
+    proc = gcs.run("upload", str(bad), "--start", "--wait")
+    assert proc.returncode == 2
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and str(bad) in lines[0] and "swarm.count" in lines[0]
+    missing = gcs.run("upload", str(tmp_path / "nope.toml"))
+    assert missing.returncode == 2 and "nope.toml" in missing.stderr
+    assert gcs.daemon.status()["phase"] == "idle"  # nothing stored
+
+
+def test_upload_start_wait_exits_0_with_the_result(gcs: Gcs, mission_file: Path) -> None:
+    flight = fly_when_started(gcs.daemon)
+    proc = gcs.run("upload", str(mission_file), "--start", "--wait", "--timeout", "60")
+    flight.join(timeout=30)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    lines = proc.stdout.splitlines()
+    assert any(line.startswith("flying | [") for line in lines)  # plain progress lines (not a tty)
+    assert "mission cli-line: completed" in proc.stdout
+    table = {line.split()[0]: line.split()[1] for line in lines if line.startswith("  ") and len(line.split()) >= 2}
+    assert table["completed"] == "True" and table["conflicts"] == "0" and table["tube_exits"] == "0"
+    assert float(table["min_separation_m"]) >= 0.8 - 1e-3  # the formation spacing, never closed
+    assert float(table["pass_through_time_s"]) > 0
+
+
+def test_upload_wait_json_reports_a_failed_flight_and_exits_1(gcs: Gcs, mission_file: Path) -> None:
+    flight = fly_when_started(gcs.daemon, swerve=True)
+    proc = gcs.run("upload", str(mission_file), "--start", "--wait", "--json")
+    flight.join(timeout=30)
+    assert proc.returncode == 1, proc.stdout + proc.stderr
+    out = json.loads(proc.stdout)
+    assert out["phase"] == "failed"
+    assert all(key in out["result"] for key in RESULT_KEYS)
+    assert out["result"]["completed"] is False and out["result"]["tube_exits"] == 1
+    assert out["result"]["conflicts"] == 0
+
+
+# ============================================================================ status and commands
+def test_status_and_commands(gcs: Gcs, mission_file: Path) -> None:
+    proc = gcs.run("status", "--json")
+    assert proc.returncode == 0 and json.loads(proc.stdout)["phase"] == "idle"
+    assert gcs.run("upload", str(mission_file)).returncode == 0
+    start = gcs.run("start")
+    assert start.returncode == 0 and "flying" in start.stdout
+    hold = gcs.run("hold")
+    assert hold.returncode == 0 and "holding" in hold.stdout
+    status = json.loads(gcs.run("status", "--json").stdout)
+    assert (status["mission_id"], status["phase"], len(status["vehicles"])) == ("cli-line", "holding", 3)
+    human = gcs.run("status")
+    assert human.returncode == 0 and "mission cli-line v1: holding" in human.stdout
+    abort = gcs.run("abort")
+    assert abort.returncode == 0 and "aborted" in abort.stdout
+    assert gcs.daemon.status()["command"]["command"] == "abort"
+    again = gcs.run("start")  # an aborted mission is not restarted by accident
+    assert again.returncode == 1 and "cannot start" in again.stderr
+
+
+def test_no_daemon_exits_1(tmp_path: Path, mission_file: Path) -> None:
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    proc = subprocess.run(columba("mission", "--connect", endpoint, "upload", str(mission_file)),
+                          capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 1
+    assert len(proc.stderr.strip().splitlines()) == 1 and endpoint in proc.stderr
+
+
+# ============================================================================ the real service
+def test_gcs_serve_as_a_process(tmp_path: Path, mission_file: Path) -> None:
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    data = tmp_path / "served"
+    mav_port = free_port(socket.SOCK_DGRAM)
+    daemon = subprocess.Popen(
+        columba("gcs", "serve", "--data-dir", str(data), "--zenoh-listen", endpoint,
+                "--mavlink-port", str(mav_port)),
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )
+    try:
+        def upload() -> subprocess.CompletedProcess[str]:
+            return subprocess.run(columba("mission", "--connect", endpoint, "upload", str(mission_file), "--json"),
+                                  capture_output=True, text=True, timeout=60)
+
+        deadline = time.monotonic() + 30
+        proc = upload()
+        while proc.returncode != 0 and time.monotonic() < deadline:  # the daemon is still starting
+            time.sleep(0.3)
+            proc = upload()
+        assert proc.returncode == 0, proc.stderr
+        assert json.loads(proc.stdout)["version"] == 1
+        # the monitor listens where it was told: a frame sent there shows up in the tlog
+        mav = mavlink2.MAVLink(None, srcSystem=1, srcComponent=1)
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+            s.sendto(mav.heartbeat_encode(2, 12, 129, 0, 4).pack(mav), ("127.0.0.1", mav_port))
+        daemon.send_signal(signal.SIGTERM)
+        assert daemon.wait(timeout=20) == 0
+        assert (data / "gcs.sqlite3").exists()
+        assert (data / "tlogs" / "vehicle-001.tlog").stat().st_size > 8
+    finally:
+        if daemon.poll() is None:
+            daemon.kill()
+            daemon.wait()
+        daemon.stdout.close()
+        daemon.stderr.close()
