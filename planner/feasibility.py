@@ -11,7 +11,8 @@ names the field:
   obstacle inside the bounds (decided by the exact planner, :mod:`planner.exact`);
 * ``tube.given`` / ``tube.sine``: the given tube intersects an obstacle, i.e. some
   centre-line sample's disc of its radius reaches into an obstacle;
-* ``environment.polygons[i]``: a degenerate (zero-area) polygon.
+* ``environment.polygons[i]``: a degenerate (zero-area) polygon;
+* ``planner.evaluations``: a budget smaller than one flock.
 """
 
 from __future__ import annotations
@@ -53,6 +54,14 @@ def check_mission(mission: Mission, source: str = "<mission>") -> None:
     for i, poly in enumerate(env.polygons):
         if abs(_polygon_area(np.asarray(poly.vertices, dtype=float))) < 1e-12:
             raise MissionError("polygon has zero area", source=source, field=f"environment.polygons[{i}]")
+    spec = mission.planner
+    if spec.evaluations is not None and spec.evaluations < spec.population:
+        raise MissionError(
+            f"{spec.evaluations} is smaller than planner.population ({spec.population}): "
+            "the first flock could not even be scored",
+            source=source,
+            field="planner.evaluations",
+        )
     obstacles = Obstacles.from_environment(env)
 
     if mission.tube.given is not None:

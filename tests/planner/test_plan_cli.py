@@ -1,0 +1,110 @@
+"""``columba plan``: the JSON contract, the figure, the planners and the exit codes."""
+
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+from gcs.cli import cli
+from planner.geometry import Obstacles
+from planner.mission import load_mission
+
+TABLE2 = "configs/paper_table2.toml"
+
+
+def run(*args: str) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(
+        [sys.executable, "-m", "gcs.cli", "plan", *args], capture_output=True, text=True, timeout=120
+    )
+
+
+def test_json_output_has_the_documented_keys_and_consistent_values() -> None:
+    proc = run(TABLE2, "--json")
+    assert proc.returncode == 0, proc.stderr
+    out = json.loads(proc.stdout)
+    for key in ("planner", "seed", "path_length_m", "exact_length_m", "ratio_to_exact", "clearance_m",
+                "plan_time_s", "waypoints", "tube"):
+        assert key in out, key
+    assert out["planner"] == "pio" and out["seed"] == 0
+    assert out["clearance_m"] == 0.4
+    assert out["exact_length_m"] == pytest.approx(7.4248, abs=1e-4)
+    assert out["ratio_to_exact"] == pytest.approx(out["path_length_m"] / out["exact_length_m"])
+    assert 1.0 <= out["ratio_to_exact"] <= 1.01
+    assert out["plan_time_s"] > 0.0
+    w = np.array(out["waypoints"])
+    np.testing.assert_allclose(w[[0, -1]], [[1.0, 3.0], [8.0, 3.0]])
+    assert sum(math.dist(a, b) for a, b in zip(w[:-1], w[1:])) == pytest.approx(out["path_length_m"], rel=1e-6)
+    tube = out["tube"]
+    c, r = np.array(tube["centerline"]), np.array(tube["radius"])
+    assert c.shape == (r.shape[0], 2) and r.shape[0] > 100
+    assert tube["min_radius_m"] == pytest.approx(r.min(), abs=1e-6)
+    assert tube["length_m"] == pytest.approx(np.linalg.norm(np.diff(c, axis=0), axis=1).sum(), rel=1e-4)
+    # The tube as printed is obstacle-free.
+    obs = Obstacles.from_environment(load_mission(TABLE2).environment)
+    assert (obs.distance(c) - r).min() >= -1e-5  # JSON rounds to 1e-6
+
+
+@pytest.mark.parametrize("planner", ["pso", "ga", "pppio", "exact"])
+def test_every_planner_is_selectable(planner: str) -> None:
+    result = CliRunner().invoke(cli, ["plan", TABLE2, "--planner", planner, "--seed", "3", "--json"])
+    assert result.exit_code == 0, result.output
+    out = json.loads(result.output)
+    assert out["planner"] == planner
+    assert out["seed"] == (None if planner == "exact" else 3)
+    assert out["feasible"] is True and out["ratio_to_exact"] >= 1.0
+
+
+def test_summary_and_plot(tmp_path: Path) -> None:
+    png = tmp_path / "tube.png"
+    result = CliRunner().invoke(cli, ["plan", TABLE2, "--plot", str(png)])
+    assert result.exit_code == 0, result.output
+    assert "ratio" in result.output and "exact 7.4248 m" in result.output
+    data = png.read_bytes()
+    assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 20_000
+    import matplotlib.image
+
+    img = matplotlib.image.imread(str(png))
+    assert img.shape[0] >= 600 and img.shape[1] >= 600
+    assert img[..., :3].std() > 0.05  # not a blank canvas
+
+
+def test_given_tube_mission_returns_its_tube(tmp_path: Path) -> None:
+    mission = tmp_path / "given.toml"
+    mission.write_text(
+        'id = "given"\n[environment]\nbounds = [0.0, 20.0, -5.0, 5.0]\n[route]\nstart = [0.0, 0.0]\ngoal = [10.0, 0.0]\n'
+        "[tube]\ngiven = { centerline = [[0.0, 0.0], [10.0, 0.0]], radius = [1.0, 1.5] }\n",
+        encoding="utf-8",
+    )
+    proc = run(str(mission), "--json")
+    assert proc.returncode == 0, proc.stderr
+    out = json.loads(proc.stdout)
+    assert out["planner"] == "given" and out["exact_length_m"] is None and out["ratio_to_exact"] is None
+    assert out["tube"]["length_m"] == pytest.approx(10.0)
+    assert out["tube"]["min_radius_m"] == pytest.approx(1.0)
+
+
+@pytest.mark.parametrize(
+    ("args", "words"),
+    [
+        (["--planner", "astar"], "--planner: unknown planner 'astar'"),
+        (["--seed", "x1"], "--seed: must be an integer"),
+    ],
+)
+def test_bad_options_exit_2_with_one_line(args: list[str], words: str) -> None:
+    proc = run(TABLE2, *args)
+    assert proc.returncode == 2
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and words in lines[0], proc.stderr
+
+
+def test_missing_mission_file_exits_2(tmp_path: Path) -> None:
+    proc = run(str(tmp_path / "none.toml"))
+    assert proc.returncode == 2
+    assert proc.stderr.strip().splitlines() == [f"columba: error: {tmp_path / 'none.toml'}: cannot read: No such file or directory"]
