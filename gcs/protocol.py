@@ -4,7 +4,9 @@ Key expressions (``prefix`` defaults to ``columba``):
 
 =============================================  =======================================
 ``{prefix}/mission/upload``                    queryable (GCS): payload = mission TOML
-                                               text; reply = JSON :class:`UploadReply`
+                                               text; optional attachment = JSON
+                                               ``{"start": bool, "source": name}``;
+                                               reply = JSON :class:`UploadReply`
 ``{prefix}/mission/status``                    queryable (GCS): reply = JSON status
 ``{prefix}/mission/command``                   queryable (GCS): payload = JSON
                                                :class:`CommandRequest`; reply = ack JSON
@@ -18,6 +20,11 @@ Key expressions (``prefix`` defaults to ``columba``):
 ``{prefix}/alive/agent/{sysid}``               liveliness token (agent)
 ``{prefix}/alive/gcs``                         liveliness token (GCS daemon)
 =============================================  =======================================
+
+``plan/current`` and ``swarm/command`` answer with a Zenoh error reply (``reply.err``)
+until a mission is planned.  ``swarm/command`` ``seq`` is global and increasing across
+missions (the GCS logs it in SQLite); a new plan version is followed by an ``idle``
+command for that mission, and a completed mission by ``land``.
 
 Plane coordinates are the paper's (x, y) [m]; the agents map them to NED at the MAVLink
 edge (x -> east, y -> north).
