@@ -6,7 +6,8 @@ velocity command each vehicle's :class:`~vehicle_sim.vehicle.Guidance` asks for 
 position target becomes a proportional velocity command plus feed-forward).  Altitude is
 a separate loop: an altitude (or climb-rate) command, clipped to the climb and descent
 limits, tracked through the same first-order model in one dimension.  The ground is at
-down = 0; a pinned vehicle (disarmed, or on the ground with no climb demanded) stays put.
+down = 0; a pinned vehicle (disarmed, or on the ground with no climb demanded) sits on
+the ground and stays put.
 
 Attitude is derived for telemetry only: roll and pitch from the horizontal acceleration
 (a multicopter tilts to accelerate), yaw from the yaw setpoint or yaw rate.
@@ -114,8 +115,11 @@ class Fleet:
         below = new_p[:, 2] > 0.0
         new_p[below, 2] = 0.0
         new_v[below, 2] = np.minimum(new_v[below, 2], 0.0)
+        # pinned vehicles sit on the ground (the land detector fires a few cm above it;
+        # a forced disarm in the air drops the vehicle)
         pinned = self.pinned
         new_p[pinned] = p[pinned]
+        new_p[pinned, 2] = 0.0
         new_v[pinned] = 0.0
         self.accel_ned = (new_v - v) / dt
         self.position_ned = new_p

@@ -589,6 +589,8 @@ class SimServer:
         spec = self.codec.spec_by_id(int(p[0]))
         if spec is None or spec.name not in STREAMS:
             return MavResult.UNSUPPORTED
+        if spec.name == "HEARTBEAT":
+            return MavResult.DENIED  # the link's liveness signal is not negotiable
         interval_us = p[1]
         if interval_us == 0:
             interval = None  # default rate
