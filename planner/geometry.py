@@ -35,14 +35,18 @@ def point_segment_distance(p: FloatArray, a: FloatArray, b: FloatArray) -> Float
     """Distance from points ``p`` to segments ``a``-``b``, broadcasting over leading dims.
 
     All arguments end in a dimension of size 2; zero-length segments are handled.
+    Written out per component (no einsum, no temporaries of the broadcast shape beyond
+    what is needed) because the planners call it for every segment of every path.
     """
-    ab = b - a
-    len2 = np.einsum("...i,...i->...", ab, ab)
-    u = np.einsum("...i,...i->...", p - a, ab) / np.where(len2 > 0.0, len2, 1.0)
+    ax, ay = a[..., 0], a[..., 1]
+    abx, aby = b[..., 0] - ax, b[..., 1] - ay
+    apx, apy = p[..., 0] - ax, p[..., 1] - ay
+    len2 = abx * abx + aby * aby
+    u = (apx * abx + apy * aby) / np.where(len2 > 0.0, len2, 1.0)
     u = np.clip(u, 0.0, 1.0)
-    foot = a + u[..., None] * ab
-    d = p - foot
-    return np.sqrt(np.einsum("...i,...i->...", d, d))
+    dx = apx - u * abx
+    dy = apy - u * aby
+    return np.sqrt(dx * dx + dy * dy)
 
 
 def _cross(u: FloatArray, v: FloatArray) -> FloatArray:

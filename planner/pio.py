@@ -23,17 +23,21 @@ flock has halved down to one pigeon the landmark operator cannot move it any mor
 (``X_c`` is that pigeon), so the phase ends there and the remaining budget goes to the
 polish.
 
-What makes it fast (honestly):
+What makes it fast and close to optimal (honestly):
 
 * the whole flock is scored in one vectorised numpy call per iteration
   (:class:`planner.cost.PathCost`: segment-to-disc distances of every segment of
-  every path at once) -- about 30 us per iteration on Table 2;
-* part of the initial flock is seeded from the exact tangent-graph path resampled at
+  every path at once), so the operators' 4,500 evaluations take about 20 ms;
+* half of the initial flock is seeded from the exact tangent-graph path resampled at
   equal arc length (:func:`planner.search.initial_population`), so PIO searches the
-  right homotopy class from the start; the resample is not optimal for ``D``
-  waypoints and PIO's job is to redistribute them;
-* a compass-search polish spends the budget the operators leave
-  (:func:`planner.search.compass_polish`); the rivals get the same one.
+  right homotopy class from the start; the resample is not feasible or optimal for
+  ``D`` waypoints and PIO's job is to redistribute them;
+* the budget the operators leave (a quarter) goes to an SLSQP + compass-search polish
+  (:mod:`planner.search`), which does most of the last percent on Table 2; the rivals
+  get the same.  On their own (``polish=False``) the PIO operators reach about 1.013
+  of the exact optimum there -- they converge early, because ``exp(-R t)`` erases the
+  velocity memory within ~20 iterations and every move is then a random fraction of
+  the way to the global best.  ``benchmarks/planners.py`` prints both.
 """
 
 from __future__ import annotations

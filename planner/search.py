@@ -2,31 +2,41 @@
 
 PIO and its rivals (PSO, GA, PPPIO) differ only in their operators.  So that Table 3
 compares operators and nothing else, they all start from the same
-:func:`initial_population` and finish with the same :func:`compass_polish`, on the same
-:class:`~planner.cost.PathCost` and the same evaluation budget.
+:func:`initial_population` and finish with the same polish, on the same
+:class:`~planner.cost.PathCost` and the same evaluation budget (the operators may use
+``OPERATOR_SHARE`` of it; the polish spends the rest).
 
 Decision variables: ``D`` free 2-D waypoints [m; (D, 2)] inside the environment
 bounds.  (The classic PIO formulation optimises only lateral offsets at equally spaced
 stations on the start-goal line; on the Table 2 scenario that formulation cannot do
-better than 1.0035 of the exact optimum with 8 waypoints, because the stations cannot
-crowd around the one arc that matters, so Columba uses full 2-D waypoints.)
+better than about 1.0035 of the exact optimum with 8 waypoints, because the stations
+cannot crowd around the one arc that matters, so Columba uses full 2-D waypoints.)
 
-Initialisation -- stated plainly, because it is a large part of why planning is fast:
-part of the flock (``seeded_fraction``) is the *exact reference path* (see
-:mod:`planner.exact`) resampled at ``D`` equally spaced arc-length stations and
-perturbed with Gaussian noise; the first seeded pigeon is the unperturbed resample.
-That resample is in the right homotopy class but is *not* optimal for ``D`` waypoints
-(equal stations waste waypoints on the straight tangent runs; on Table 2 it is about
-0.5 % long), so the operators still have to move the waypoints onto the arc.  The rest
-of the flock is random: the start-goal line bent by a random lateral bump plus
-per-waypoint noise, which keeps other homotopy classes in play.  Without a reference
-the whole flock is random (``benchmarks/planners.py`` reports that variant too).
+Initialisation -- stated plainly, because it is a large part of why planning is fast
+and reliable: part of the flock (``seeded_fraction``, half by default) is the *exact
+reference path* (see :mod:`planner.exact`) resampled at ``D`` equally spaced
+arc-length stations and perturbed with Gaussian noise; the first seeded pigeon is the
+unperturbed resample.  That resample is in the right homotopy class but is neither
+optimal nor even feasible for ``D`` waypoints (its chords cut the arcs; equal stations
+waste waypoints on the straight tangent runs), so the operators still have to move the
+waypoints.  The rest of the flock is random: the start-goal line bent by a random
+lateral bump plus per-waypoint noise, which keeps other homotopy classes in play.
+Without a reference the whole flock is random (``benchmarks/planners.py`` reports
+that variant too).
 
-The polish is a compass (pattern) search on the best path: every waypoint tries a
-step in each of the four axis directions, all ``4 D`` trials are scored in one
-vectorised call, the improving moves are taken, and the step halves when nothing
-improves.  It spends whatever budget the operators left and is counted like any other
-evaluation.
+The polish, also stated plainly because on Table 2 it does most of the last 1 %:
+
+1. :func:`sqp_polish` -- SLSQP on the best path: minimise the length subject to every
+   (segment, obstacle) clearance, with the length's analytic gradient and a
+   forward-difference constraint Jacobian scored as one vectorised population of
+   ``2 D + 1`` paths, all charged to the budget;
+2. :func:`compass_polish` -- a compass (pattern) search with what is left: every
+   waypoint tries a step in each of the four axis directions, all ``4 D`` trials are
+   scored in one vectorised call, improving moves are taken, the step halves when
+   nothing improves.
+
+The benchmark prints every planner with and without the polish, so what the
+operators achieve on their own is on the record.
 """
 
 from __future__ import annotations
@@ -203,7 +213,7 @@ def sqp_polish(
     best_cost: float,
     *,
     margin_m: float = 1e-4,
-    max_iterations: int = 100,
+    max_iterations: int = 40,
 ) -> tuple[FloatArray, float]:
     """Local refinement by SLSQP: minimise length s.t. every segment keeps the clearance.
 

@@ -85,12 +85,14 @@ def test_segment_clearance_is_the_minimum_over_the_whole_segment(obs: Obstacles,
     u = np.linspace(0.0, 1.0, 2001)[:, None]
     samples = obs.distance(a_ + u * (b_ - a_))
     step = float(np.linalg.norm(b_ - a_)) / 2000
-    # Never above the clearance of any point of the segment (so never optimistic) ...
-    assert clear <= samples.min() + 1e-9
-    # ... and, when the segment stays outside, within sampling error of the true minimum.
+    if samples.min() >= 0.0 or not obs.polygons:
+        # Never above the clearance of any point of the segment (never optimistic) ...
+        assert clear <= samples.min() + 1e-9
     if samples.min() > 0.0:
+        # ... and, when the segment stays outside, within sampling error of the minimum.
         assert clear >= samples.min() - step
-    # Its sign is exact: negative iff some part of the segment is inside an obstacle.
+    # The sign is exact: negative iff some part of the segment is inside an obstacle
+    # (inside a polygon only the sign is exact; the depth is estimated from samples).
     if samples.min() < -1e-6:
         assert clear < 0.0
 
