@@ -58,6 +58,7 @@ CMD_REQUEST_MESSAGE = 512
 CMD_REQUEST_AUTOPILOT_CAPABILITIES = 520
 
 _LATENCY_LOG = 10_000
+_MAX_LOCAL_M = 100_000.0  # geodetic targets further than this from the origin are refused
 
 
 @dataclass(frozen=True)
@@ -356,7 +357,11 @@ class SimServer:
         pos = self.fleet.position_ned.tolist()
         vel = self.fleet.velocity_ned.tolist()
         for i, v in enumerate(self.vehicles):
-            v.update(now, pos[i], vel[i])
+            try:
+                v.update(now, pos[i], vel[i])
+            except Exception:
+                self.handler_errors += 1
+                log.exception("vehicle %d: state machine error", i + 1)
             if v.guidance_version != self._guidance_seen[i]:
                 self.fleet.set_guidance(i, v.guidance)
                 self._guidance_seen[i] = v.guidance_version
@@ -377,7 +382,12 @@ class SimServer:
         lpn = self._lpn_col
         endpoints = net.endpoints
         for i, m in zip(rows.tolist(), cols.tolist()):
-            frame = builders[m](i, now)
+            try:
+                frame = builders[m](i, now)
+            except Exception:  # a bug must cost one message, not the fleet
+                self.handler_errors += 1
+                log.exception("vehicle %d: cannot build %s", i + 1, STREAMS[m])
+                continue
             self._broadcast(endpoints[i], frame)
             if m == lpn:
                 t = self._pending_setpoint[i]
@@ -552,10 +562,15 @@ class SimServer:
         if command == CMD_DO_REPOSITION:
             north, east = pos[0], pos[1]
             if math.isfinite(p[4]) and math.isfinite(p[5]):
-                north, east = self.telemetry.local(p[4], p[5])
+                local = self._local_or_none(p[4], p[5])
+                if local is None:
+                    return MavResult.DENIED, None
+                north, east = local
             down = pos[2]
             if math.isfinite(p[6]):
                 down = -(p[6] - self.config.origin[2])
+                if not -_MAX_LOCAL_M < down <= 0.0:
+                    return MavResult.DENIED, None
             return v.goto((north, east, down)), None
         if command == CMD_DO_CHANGE_SPEED:
             speed = p[1]
@@ -565,9 +580,8 @@ class SimServer:
         if command == CMD_DO_SET_HOME:
             if p[0] >= 0.5:
                 v.home_ned = (pos[0], pos[1], 0.0)
-            elif math.isfinite(p[4]) and math.isfinite(p[5]):
-                north, east = self.telemetry.local(p[4], p[5])
-                v.home_ned = (north, east, 0.0)
+            elif (local := self._local_or_none(p[4], p[5])) is not None:
+                v.home_ned = (local[0], local[1], 0.0)
             else:
                 return MavResult.DENIED, None
             return MavResult.ACCEPTED, None
@@ -582,6 +596,15 @@ class SimServer:
         if command == CMD_GET_HOME_POSITION:
             return MavResult.ACCEPTED, self.telemetry.home_position(i, now)
         return MavResult.UNSUPPORTED, None
+
+    def _local_or_none(self, lat_deg: float, lon_deg: float) -> tuple[float, float] | None:
+        """Local (north, east) [m] of a geodetic point near the origin, else None."""
+        if not (math.isfinite(lat_deg) and math.isfinite(lon_deg) and abs(lat_deg) < 90 and abs(lon_deg) <= 180):
+            return None
+        north, east = self.telemetry.local(lat_deg, lon_deg)
+        if abs(north) > _MAX_LOCAL_M or abs(east) > _MAX_LOCAL_M:
+            return None  # the flat-earth frame (and a multicopter) does not reach that far
+        return north, east
 
     def _message_interval(self, i: int, p: list[float]) -> MavResult:
         if not (math.isfinite(p[0]) and math.isfinite(p[1])):
