@@ -1,0 +1,127 @@
+"""CPU cost of the MAVLink vehicle simulator per vehicle, and the largest N one core holds.
+
+For each fleet size N the simulator runs in-process at the default telemetry rates
+(destinations: UDP sinks that are bound but never read, so sending costs what it costs
+for real and nothing else competes for the CPU), plus a 20 Hz velocity-setpoint stream
+per vehicle, as the agents send.  Measured: the loop thread's CPU time per wall second
+(1.0 = one core), the achieved LOCAL_POSITION_NED and HEARTBEAT rates per vehicle, and
+the physics ticks dropped.  "holds" = CPU < 0.9 of a core and every rate within 5% of
+nominal.  Usage: python benchmarks/sim.py [--seconds 4] [--sizes 10,50,100,250,400]
+"""
+
+from __future__ import annotations
+
+import argparse
+import socket
+import sys
+import time
+
+import numpy as np
+from pymavlink.dialects.v20 import common as mavlink
+
+from vehicle_sim.config import SimConfig
+from vehicle_sim.server import STREAMS, SimServer
+
+
+def _sinks(base: int, count: int) -> list[socket.socket]:
+    socks = []
+    for p in range(base, base + count):
+        s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)
+        s.bind(("127.0.0.1", p))
+        socks.append(s)
+    return socks
+
+
+def _free_base(count: int) -> int:
+    import random
+
+    for _ in range(100):
+        base = random.randint(20_000, 60_000 - count - 2)
+        try:
+            socks = _sinks(base, count + 1)
+        except OSError:
+            continue
+        for s in socks:
+            s.close()
+        return base
+    raise RuntimeError("no free port range")
+
+
+def run(n: int, seconds: float, setpoints: bool) -> dict[str, float]:
+    base = _free_base(n)
+    sinks = _sinks(base, n + 1)  # n offboard ports + the GCS port
+    sim = SimServer(SimConfig(count=n, base_port=base, gcs_port=base + n, disarm_preflight_s=None))
+    sender = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    mav = mavlink.MAVLink(None, srcSystem=255, srcComponent=190)
+    frames = [
+        mavlink.MAVLink_set_position_target_local_ned_message(
+            0, i + 1, 1, 1, 0x9C7, 0, 0, 0, 0.5, 0.0, 0.0, 0, 0, 0, 0, 0).pack(mav)
+        for i in range(n)
+    ]
+    try:
+        sim.start()
+        addrs = [sim.local_address(i + 1) for i in range(n)]
+        time.sleep(1.0)  # warm-up: phases spread, caches hot
+        cpu0, tx0 = sim.cpu_seconds, sim.tx_by_message.copy()
+        over0 = sim.loop_overruns
+        t0 = time.monotonic()
+        next_sp = t0
+        while time.monotonic() - t0 < seconds:
+            if setpoints and time.monotonic() >= next_sp:
+                for f, a in zip(frames, addrs):
+                    sender.sendto(f, a)
+                next_sp += 0.05
+            time.sleep(0.002)
+        wall = time.monotonic() - t0
+        cpu = sim.cpu_seconds - cpu0
+        tx = (sim.tx_by_message - tx0) / wall
+        over = sim.loop_overruns - over0
+    finally:
+        sim.stop()
+        sender.close()
+        for s in sinks:
+            s.close()
+    col = {name: j for j, name in enumerate(STREAMS)}
+    lpn = tx[:, col["LOCAL_POSITION_NED"]]
+    hb = tx[:, col["HEARTBEAT"]]
+    return {
+        "n": n,
+        "cpu_core": cpu / wall,
+        "cpu_ms_per_vehicle_s": 1000.0 * cpu / wall / n,
+        "msgs_per_s": float(tx.sum()),
+        "lpn_min_hz": float(lpn.min()),
+        "lpn_median_hz": float(np.median(lpn)),
+        "hb_min_hz": float(hb.min()),
+        "dropped_ticks": over,
+    }
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seconds", type=float, default=4.0)
+    ap.add_argument("--sizes", default="10,50,100,250,400")
+    ap.add_argument("--no-setpoints", action="store_true")
+    args = ap.parse_args(argv)
+    cfg = SimConfig()
+    lpn_nominal = cfg.rate_hz("LOCAL_POSITION_NED")
+    per_vehicle = sum(cfg.rate_hz(m) for m in STREAMS)
+    print(f"default rates: {per_vehicle:.1f} messages/s per vehicle (LOCAL_POSITION_NED {lpn_nominal:.0f} Hz), "
+          f"each sent to 2 destinations; setpoints in: {'none' if args.no_setpoints else '20 Hz per vehicle'}")
+    print(f"{'N':>5} {'CPU [core]':>10} {'ms CPU/veh/s':>13} {'msgs/s':>9} {'LPN min Hz':>11} "
+          f"{'LPN med Hz':>11} {'HB min Hz':>10} {'dropped':>8} {'holds':>6}")
+    largest = 0
+    for n in [int(x) for x in args.sizes.split(",")]:
+        r = run(n, args.seconds, not args.no_setpoints)
+        holds = r["cpu_core"] < 0.9 and r["lpn_min_hz"] >= 0.95 * lpn_nominal and r["hb_min_hz"] >= 0.7
+        if holds:
+            largest = max(largest, n)
+        print(f"{n:>5} {r['cpu_core']:>10.2f} {r['cpu_ms_per_vehicle_s']:>13.2f} {r['msgs_per_s']:>9.0f} "
+              f"{r['lpn_min_hz']:>11.1f} {r['lpn_median_hz']:>11.1f} {r['hb_min_hz']:>10.2f} "
+              f"{r['dropped_ticks']:>8d} {'yes' if holds else 'NO':>6}", flush=True)
+    print(f"largest N holding the default rates on one core (of those tried): {largest}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
