@@ -89,6 +89,8 @@ class SafetyMonitor:
         self.samples = 0
         self.events: list[dict[str, Any]] = []
         self._close_pairs: set[tuple[int, int]] = set()
+        # latest raw NED sample per vehicle since the last evaluate
+        self._ned: dict[int, tuple[float, float, float, float, float, float]] = {}
         self._lock = threading.Lock()
 
     # ------------------------------------------------------------------ input
@@ -102,17 +104,30 @@ class SafetyMonitor:
         v_north_m_s: float = 0.0,
         v_east_m_s: float = 0.0,
     ) -> None:
-        """One LOCAL_POSITION_NED of ``sysid`` (ignored if not a mission vehicle)."""
-        track = self.tracks.get(sysid)
-        if track is None:
+        """One LOCAL_POSITION_NED of ``sysid`` (ignored if not a mission vehicle).
+
+        Kept in NED as received (this runs per frame); :meth:`evaluate` maps all vehicles
+        to the plane at once with :func:`planner.frames.ned_to_plane`.
+        """
+        if sysid in self.tracks:
+            with self._lock:
+                self._ned[sysid] = (stamp_s, north_m, east_m, down_m, v_north_m_s, v_east_m_s)
+
+    def _absorb(self) -> None:
+        """Move the positions received since the last call into the tracks (under the lock)."""
+        if not self._ned:
             return
-        x, y = ned_to_plane((north_m, east_m))
-        vx, vy = ned_to_plane((v_north_m_s, v_east_m_s))
-        with self._lock:
-            track.xy = (float(x), float(y))
-            track.altitude_m = -float(down_m)
-            track.v_xy = (float(vx), float(vy))
-            track.stamp_s = stamp_s
+        pending, self._ned = self._ned, {}
+        ids = list(pending)
+        rows = np.array([pending[i] for i in ids], dtype=float)
+        xy = ned_to_plane(rows[:, 1:3])
+        v_xy = ned_to_plane(rows[:, 4:6])
+        for k, sysid in enumerate(ids):
+            track = self.tracks[sysid]
+            track.stamp_s = float(rows[k, 0])
+            track.xy = (float(xy[k, 0]), float(xy[k, 1]))
+            track.altitude_m = -float(rows[k, 3])
+            track.v_xy = (float(v_xy[k, 0]), float(v_xy[k, 1]))
 
     def activate(self) -> None:
         with self._lock:
@@ -126,6 +141,7 @@ class SafetyMonitor:
     def evaluate(self, now_s: float) -> None:
         """Measure the current positions; accumulate the metrics if active."""
         with self._lock:
+            self._absorb()
             tracks = [t for t in self.tracks.values() if t.known]
             if not tracks:
                 return
@@ -184,11 +200,15 @@ class SafetyMonitor:
             return bool(ids) and all(self.tracks[i].finished for i in ids if i in self.tracks)
 
     def telemetry_stamp(self, sysid: int) -> float:
+        pending = self._ned.get(sysid)
+        if pending is not None:
+            return pending[0]
         track = self.tracks.get(sysid)
         return track.stamp_s if track is not None else -math.inf
 
     def progress(self, sysid: int) -> dict[str, Any]:
         with self._lock:
+            self._absorb()
             t = self.tracks[sysid]
             length = self.tube.length
             along = t.along_m if math.isfinite(t.along_m) else None
@@ -242,16 +262,56 @@ def _finite_or_none(value: float) -> float | None:
 # ---------------------------------------------------------------------- MAVLink edge
 PositionCallback = Callable[[int, float, Any], None]
 
+_MARKER_V1 = 0xFE
+_MARKER_V2 = 0xFD
+_SIGNED = 0x01  # MAVLink 2 incompat flag: a 13-byte signature follows the CRC
+MSGID_HEARTBEAT = 0
+MSGID_LOCAL_POSITION_NED = 32
+
+
+def split_frames(data: bytes) -> tuple[list[tuple[int, int, int, int]], int]:
+    """The MAVLink frames in one UDP datagram: ``([(start, end, sysid, msgid)], bad_bytes)``.
+
+    Only the framing is read here (marker, length, ids); bytes that are not a frame
+    (a bad prefix or a truncated tail) are skipped and counted.  CRCs are checked by
+    :func:`crc_ok` or pymavlink's decoder.
+    """
+    frames: list[tuple[int, int, int, int]] = []
+    bad = 0
+    i, n = 0, len(data)
+    while i < n:
+        marker = data[i]
+        if marker == _MARKER_V2 and i + 10 <= n:
+            end = i + 12 + data[i + 1] + (13 if data[i + 2] & _SIGNED else 0)
+            sysid, msgid = data[i + 5], data[i + 7] | data[i + 8] << 8 | data[i + 9] << 16
+        elif marker == _MARKER_V1 and i + 6 <= n:
+            end = i + 8 + data[i + 1]
+            sysid, msgid = data[i + 3], data[i + 5]
+        else:
+            end = n + 1
+        if end > n:  # not a frame start, or truncated: resynchronise on the next marker
+            j = i + 1
+            while j < n and data[j] != _MARKER_V2 and data[j] != _MARKER_V1:
+                j += 1
+            bad += j - i
+            i = j
+            continue
+        frames.append((i, end, sysid, msgid))
+        i = end
+    return frames, bad
+
 
 class MavlinkListener:
     """Receives the vehicles' MAVLink on a UDP port; records and forwards what matters.
 
-    ``on_message(sysid, stamp_s, msg)`` is called (on the listener thread) for every
-    decoded ``LOCAL_POSITION_NED`` and ``HEARTBEAT``; every decoded frame's raw bytes
-    go to ``recorder``.
+    Every frame whose CRC checks is appended to ``recorder`` (raw bytes, one ``.tlog``
+    per sysid).  ``HEARTBEAT`` and ``LOCAL_POSITION_NED`` frames are decoded with
+    pymavlink and passed to ``on_message(sysid, stamp_s, msg)`` on the listener thread.
+    Only those two are decoded: at 250 vehicles x ~50 frames/s, decoding everything would
+    cost three times the CPU (see ``benchmarks/gcs_monitor.py``).
     """
 
-    FORWARDED = frozenset({"LOCAL_POSITION_NED", "HEARTBEAT"})
+    FORWARDED = frozenset({MSGID_HEARTBEAT, MSGID_LOCAL_POSITION_NED})
 
     def __init__(
         self,
@@ -262,6 +322,8 @@ class MavlinkListener:
         recorder: TlogRecorder | None = None,
         clock: Callable[[], float] = time.time,
     ) -> None:
+        from pymavlink.dialects.v20 import common as mavlink2
+
         self._bind = bind
         self._requested_port = port
         self._on_message = on_message
@@ -270,9 +332,11 @@ class MavlinkListener:
         self._sock: socket.socket | None = None
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
-        self._parsers: dict[tuple[str, int], Any] = {}
+        self._decoder = mavlink2.MAVLink(None, srcSystem=255, srcComponent=190)
+        self._crc_extra = {msgid: cls.crc_extra for msgid, cls in mavlink2.mavlink_map.items()}
         self.frames = 0
         self.bad_frames = 0
+        self.unknown_frames = 0
         self.last_seen: dict[int, float] = {}
 
     @property
@@ -300,53 +364,58 @@ class MavlinkListener:
             self._sock.close()
             self._sock = None
 
-    def _parser(self, addr: tuple[str, int]) -> Any:
-        parser = self._parsers.get(addr)
-        if parser is None:
-            from pymavlink.dialects.v20 import common as mavlink2
-
-            parser = mavlink2.MAVLink(None, srcSystem=255, srcComponent=190)
-            parser.robust_parsing = True
-            self._parsers[addr] = parser
-        return parser
-
     def _run(self) -> None:
         assert self._sock is not None
         sock = self._sock
         while not self._stop.is_set():
             try:
-                data, addr = sock.recvfrom(65535)
+                data = sock.recv(65535)
             except TimeoutError:
                 continue
             except OSError:
                 if self._stop.is_set():
                     return
                 raise
-            stamp = self._clock()
-            parser = self._parser(addr)
-            # A UDP datagram holds whole frames: a truncated frame must not swallow the
-            # start of the next datagram, so every datagram starts from a clean parser.
-            parser.buf = bytearray()
-            parser.buf_index = 0
-            parser.expected_length = 8  # pymavlink's HEADER_LEN_V1 + 2
-            try:
-                msgs = parser.parse_buffer(data) or []
-            except Exception as err:  # a malformed datagram must not stop the monitor
-                self.bad_frames += 1
-                log.debug("undecodable datagram from %s: %s", addr, err)
-                continue
-            for msg in msgs:
-                kind = msg.get_type()
-                if kind == "BAD_DATA":
+            self.handle_datagram(data, self._clock())
+
+    def crc_ok(self, frame: bytes, msgid: int) -> bool:
+        from pymavlink.generator.mavcrc import x25crc
+
+        extra = self._crc_extra.get(msgid)
+        if extra is None:
+            return False
+        tail = 2 + (13 if frame[0] == _MARKER_V2 and frame[2] & _SIGNED else 0)
+        crc = x25crc(frame[1:-tail])
+        crc.accumulate(bytes((extra,)))
+        return crc.crc == (frame[-tail] | frame[-tail + 1] << 8)
+
+    def handle_datagram(self, data: bytes, stamp: float) -> None:
+        """Split, check, record and forward one datagram (public for benchmarks)."""
+        frames, bad = split_frames(data)
+        if bad:
+            self.bad_frames += 1
+        for start, end, sysid, msgid in frames:
+            frame = data[start:end]
+            if msgid in self.FORWARDED:
+                try:
+                    msg = self._decoder.decode(bytearray(frame))  # checks the CRC too
+                except Exception:  # a corrupt frame must not stop the monitor
                     self.bad_frames += 1
                     continue
-                sysid = msg.get_srcSystem()
-                self.frames += 1
-                self.last_seen[sysid] = stamp
-                if self._recorder is not None:
-                    self._recorder.record(sysid, bytes(msg.get_msgbuf()), stamp)
-                if kind in self.FORWARDED:
-                    try:
-                        self._on_message(sysid, stamp, msg)
-                    except Exception:  # the callback's bug must not stop the recording
-                        log.exception("monitor callback failed for %s from %d", kind, sysid)
+            else:
+                msg = None
+                if msgid not in self._crc_extra:
+                    self.unknown_frames += 1
+                    continue
+                if not self.crc_ok(frame, msgid):
+                    self.bad_frames += 1
+                    continue
+            self.frames += 1
+            self.last_seen[sysid] = stamp
+            if self._recorder is not None:
+                self._recorder.record(sysid, frame, stamp)
+            if msg is not None:
+                try:
+                    self._on_message(sysid, stamp, msg)
+                except Exception:  # the callback's bug must not stop the recording
+                    log.exception("monitor callback failed for %s from %d", msg.get_type(), sysid)

@@ -189,9 +189,9 @@ def test_monitor_measures_real_mavlink_frames() -> None:
             vehicles[2].position(x - 3.0 if k else 0.5, 0.0)
             for v in vehicles:
                 v.heartbeat()
-            assert wait_for(lambda: all(monitor.tracks[i].stamp_s > -math.inf for i in (1, 2, 3)))
-            assert wait_for(lambda: abs(monitor.tracks[2].xy[1] - gap / 2) < 1e-5)
-            assert wait_for(lambda: abs(monitor.tracks[1].xy[1] + gap / 2) < 1e-5)
+            assert wait_for(lambda: all(monitor.telemetry_stamp(i) > -math.inf for i in (1, 2, 3)))
+            assert wait_for(lambda: abs(monitor.progress(2)["xy"][1] - gap / 2) < 1e-3)
+            assert wait_for(lambda: abs(monitor.progress(1)["xy"][1] + gap / 2) < 1e-3)
             monitor.evaluate(float(k))
             true_min = min(true_min, gap, math.dist((x, 0), (x - 3.0 if k else 0.5, 0.0)))
         metrics = monitor.metrics()
@@ -222,3 +222,48 @@ def test_garbage_datagrams_do_not_stop_the_monitor() -> None:
     finally:
         vehicle.close()
         listener.stop()
+
+
+# ------------------------------------------------------------------ framing
+def test_split_frames_handles_v1_v2_signed_garbage_and_truncation() -> None:
+    from pymavlink.dialects.v10 import common as mavlink1
+
+    from gcs.monitor import split_frames
+
+    v2 = mavlink2.MAVLink(None, srcSystem=5, srcComponent=1)
+    signed = mavlink2.MAVLink(None, srcSystem=6, srcComponent=1)
+    signed.signing.secret_key = bytes(range(32))
+    signed.signing.sign_outgoing = True
+    signed.signing.link_id = 1
+    signed.signing.timestamp = 1
+    v1 = mavlink1.MAVLink(None, srcSystem=7, srcComponent=1)
+    a = v2.local_position_ned_encode(1, 1.0, 2.0, 3.0, 0, 0, 0).pack(v2)
+    b = signed.heartbeat_encode(2, 12, 129, 0, 4).pack(signed)
+    c = v1.heartbeat_encode(2, 12, 129, 0, 4).pack(v1)
+    assert len(b) == 12 + 9 + 13
+    data = b"junk" + a + b + b"\x00\x01" + c + a[:10]
+    frames, bad = split_frames(data)
+    assert [(data[s:e], sysid, msgid) for s, e, sysid, msgid in frames] == [(a, 5, 32), (b, 6, 0), (c, 7, 0)]
+    assert bad == 4 + 2 + 10
+
+
+@pytest.mark.timeout(30)
+def test_corrupt_frames_are_neither_recorded_nor_forwarded(tmp_path) -> None:
+    from gcs.tlog import TlogRecorder
+
+    got: list[int] = []
+    recorder = TlogRecorder(tmp_path)
+    listener = MavlinkListener("127.0.0.1", 0, on_message=lambda s, t, m: got.append(s), recorder=recorder)
+    v2 = mavlink2.MAVLink(None, srcSystem=8, srcComponent=1)
+    good_pos = v2.local_position_ned_encode(1, 1.0, 2.0, 3.0, 0, 0, 0).pack(v2)
+    good_att = v2.attitude_encode(1, 0.1, 0.2, 0.3, 0, 0, 0).pack(v2)
+    bad_pos = bytearray(good_pos)
+    bad_pos[15] ^= 0xFF
+    bad_att = bytearray(good_att)
+    bad_att[15] ^= 0xFF
+    for data in (bytes(bad_pos), bytes(bad_att), good_att, good_pos):
+        listener.handle_datagram(data, 100.0)
+    recorder.close()
+    assert got == [8] and listener.frames == 2 and listener.bad_frames == 2
+    assert (tmp_path / "vehicle-008.tlog").read_bytes().count(b"\xfd") >= 2
+    assert len((tmp_path / "vehicle-008.tlog").read_bytes()) == 2 * 8 + len(good_att) + len(good_pos)
