@@ -516,3 +516,43 @@ def test_planning_runs_off_the_zenoh_callback_thread(gcs: Gcs, client: GcsClient
     assert reply.ok, reply
     assert reply.summary["planner"] and reply.summary["path_length_m"] > 7.0
     assert n_during >= 2
+
+
+# ============================================================================ with the simulator
+def test_the_monitor_tracks_the_simulators_own_telemetry(gcs: Gcs, client: GcsClient) -> None:
+    """vehicle_sim's vehicles (real MAVLink on the GCS port) show up in status and tlogs."""
+    from pymavlink import mavutil
+
+    from vehicle_sim.config import SimConfig
+    from vehicle_sim.server import SimServer
+
+    assert client.upload(mission_toml(count=3)).ok
+    starts = _starts(client)
+    base = free_port(socket.SOCK_DGRAM)
+    # the plan's start positions, in NED (north = y, east = x), on the ground
+    initial = tuple((y, x, 0.0) for x, y in (starts[i] for i in (1, 2, 3)))
+    sim = SimServer(SimConfig(count=3, base_port=base, gcs_port=gcs.mavlink_port, initial_positions_ned=initial))
+    sim.start()
+    try:
+        def seen() -> list[dict[str, Any]]:
+            vs = client.status()["vehicles"]
+            return vs if all(v["xy"] is not None and v["armed"] is not None for v in vs) else []
+
+        vehicles = wait_for(seen, timeout_s=10.0)
+        assert vehicles, "no telemetry from the simulator reached the monitor"
+    finally:
+        sim.stop()
+        sim.close()
+    for v in vehicles:
+        assert v["xy"] == pytest.approx(list(starts[v["sysid"]]), abs=1e-3)
+        assert v["altitude_m"] == pytest.approx(0.0, abs=0.05) and v["armed"] is False
+        assert v["telemetry_age_s"] < 2.0 and not v["lost"]
+    gcs.stop()  # flush and close the tlogs
+    for sysid in (1, 2, 3):
+        log = mavutil.mavlink_connection(str(gcs.config.resolved_tlog_dir / f"vehicle-{sysid:03d}.tlog"))
+        kinds = set()
+        while (msg := log.recv_match()) is not None:
+            assert msg.get_srcSystem() == sysid
+            kinds.add(msg.get_type())
+        log.close()
+        assert {"HEARTBEAT", "LOCAL_POSITION_NED"} <= kinds
