@@ -6,12 +6,14 @@ for real and nothing else competes for the CPU), plus a 20 Hz velocity-setpoint 
 per vehicle, as the agents send.  Measured: the loop thread's CPU time per wall second
 (1.0 = one core), the achieved LOCAL_POSITION_NED and HEARTBEAT rates per vehicle, and
 the physics ticks dropped.  "holds" = CPU < 0.9 of a core and every rate within 5% of
-nominal.  Usage: python benchmarks/sim.py [--seconds 4] [--sizes 10,50,100,250,400]
+nominal.  Usage: python benchmarks/sim.py [--seconds 4] [--sizes 10,50,100,200,250,255]
+(255 is the most one process can serve: vehicle i is MAVLink system i, one byte.)
 """
 
 from __future__ import annotations
 
 import argparse
+import multiprocessing
 import socket
 import sys
 import time
@@ -48,38 +50,52 @@ def _free_base(count: int) -> int:
     raise RuntimeError("no free port range")
 
 
-def run(n: int, seconds: float, setpoints: bool) -> dict[str, float]:
-    base = _free_base(n)
-    sinks = _sinks(base, n + 1)  # n offboard ports + the GCS port
-    sim = SimServer(SimConfig(count=n, base_port=base, gcs_port=base + n, disarm_preflight_s=None))
-    sender = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+def _stream_setpoints(addrs: list[tuple[str, int]], seconds: float) -> None:
+    """20 Hz velocity setpoints to every vehicle, as n agents would send them."""
     mav = mavlink.MAVLink(None, srcSystem=255, srcComponent=190)
     frames = [
         mavlink.MAVLink_set_position_target_local_ned_message(
             0, i + 1, 1, 1, 0x9C7, 0, 0, 0, 0.5, 0.0, 0.0, 0, 0, 0, 0, 0).pack(mav)
-        for i in range(n)
+        for i in range(len(addrs))
     ]
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    end = time.monotonic() + seconds
+    next_t = time.monotonic()
+    while time.monotonic() < end:
+        for f, a in zip(frames, addrs):
+            sock.sendto(f, a)
+        next_t += 0.05
+        time.sleep(max(0.0, next_t - time.monotonic()))
+    sock.close()
+
+
+def run(n: int, seconds: float, setpoints: bool) -> dict[str, float]:
+    base = _free_base(n)
+    sinks = _sinks(base, n + 1)  # n offboard ports + the GCS port
+    sim = SimServer(SimConfig(count=n, base_port=base, gcs_port=base + n, disarm_preflight_s=None))
+    load = None
     try:
         sim.start()
         addrs = [sim.local_address(i + 1) for i in range(n)]
+        if setpoints:  # another process, so the load generator does not share our GIL
+            load = multiprocessing.Process(target=_stream_setpoints, args=(addrs, seconds + 1.5), daemon=True)
+            load.start()
         time.sleep(1.0)  # warm-up: phases spread, caches hot
         cpu0, tx0 = sim.cpu_seconds, sim.tx_by_message.copy()
         over0 = sim.loop_overruns
         t0 = time.monotonic()
-        next_sp = t0
-        while time.monotonic() - t0 < seconds:
-            if setpoints and time.monotonic() >= next_sp:
-                for f, a in zip(frames, addrs):
-                    sender.sendto(f, a)
-                next_sp += 0.05
-            time.sleep(0.002)
+        time.sleep(seconds)
         wall = time.monotonic() - t0
         cpu = sim.cpu_seconds - cpu0
         tx = (sim.tx_by_message - tx0) / wall
         over = sim.loop_overruns - over0
+        setpoints_in = sum(sim.counters(i + 1)["setpoints_accepted"] for i in range(n))
     finally:
+        if load is not None:
+            load.join(timeout=seconds + 5)
+            if load.is_alive():
+                load.kill()
         sim.stop()
-        sender.close()
         for s in sinks:
             s.close()
     col = {name: j for j, name in enumerate(STREAMS)}
@@ -94,13 +110,14 @@ def run(n: int, seconds: float, setpoints: bool) -> dict[str, float]:
         "lpn_median_hz": float(np.median(lpn)),
         "hb_min_hz": float(hb.min()),
         "dropped_ticks": over,
+        "setpoints_in": setpoints_in,
     }
 
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=4.0)
-    ap.add_argument("--sizes", default="10,50,100,250,400")
+    ap.add_argument("--sizes", default="10,50,100,200,250,255")
     ap.add_argument("--no-setpoints", action="store_true")
     args = ap.parse_args(argv)
     cfg = SimConfig()
@@ -109,7 +126,7 @@ def main(argv: list[str] | None = None) -> int:
     print(f"default rates: {per_vehicle:.1f} messages/s per vehicle (LOCAL_POSITION_NED {lpn_nominal:.0f} Hz), "
           f"each sent to 2 destinations; setpoints in: {'none' if args.no_setpoints else '20 Hz per vehicle'}")
     print(f"{'N':>5} {'CPU [core]':>10} {'ms CPU/veh/s':>13} {'msgs/s':>9} {'LPN min Hz':>11} "
-          f"{'LPN med Hz':>11} {'HB min Hz':>10} {'dropped':>8} {'holds':>6}")
+          f"{'LPN med Hz':>11} {'HB min Hz':>10} {'SP in/s':>8} {'dropped':>8} {'holds':>6}")
     largest = 0
     for n in [int(x) for x in args.sizes.split(",")]:
         r = run(n, args.seconds, not args.no_setpoints)
@@ -118,6 +135,7 @@ def main(argv: list[str] | None = None) -> int:
             largest = max(largest, n)
         print(f"{n:>5} {r['cpu_core']:>10.2f} {r['cpu_ms_per_vehicle_s']:>13.2f} {r['msgs_per_s']:>9.0f} "
               f"{r['lpn_min_hz']:>11.1f} {r['lpn_median_hz']:>11.1f} {r['hb_min_hz']:>10.2f} "
+              f"{r['setpoints_in'] / args.seconds:>8.0f} "
               f"{r['dropped_ticks']:>8d} {'yes' if holds else 'NO':>6}", flush=True)
     print(f"largest N holding the default rates on one core (of those tried): {largest}")
     return 0

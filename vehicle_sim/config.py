@@ -102,8 +102,9 @@ class SimConfig:
     setpoint_log_capacity: int = 200_000
 
     def __post_init__(self) -> None:
-        if not (1 <= self.count <= 250 * 40):
-            raise ConfigError(f"count: must be between 1 and 10000, got {self.count}")
+        if not (1 <= self.count <= 255):
+            # vehicle i is MAVLink system i, and a system id is one byte
+            raise ConfigError(f"count: must be between 1 and 255 (MAVLink system ids), got {self.count}")
         for name in ("base_port", "local_base_port"):
             port = getattr(self, name)
             if not (0 <= port <= 65535) or (name == "base_port" and port == 0):
