@@ -16,10 +16,12 @@ Initialisation -- stated plainly, because it is a large part of why planning is 
 and reliable: part of the flock (``seeded_fraction``, half by default) is the *exact
 reference path* (see :mod:`planner.exact`) resampled at ``D`` equally spaced
 arc-length stations and perturbed with Gaussian noise; the first seeded pigeon is the
-unperturbed resample.  That resample is in the right homotopy class but is neither
-optimal nor even feasible for ``D`` waypoints (its chords cut the arcs; equal stations
-waste waypoints on the straight tangent runs), so the operators still have to move the
-waypoints.  The rest of the flock is random: the start-goal line bent by a random
+unperturbed resample.  Its chords cut the arcs, so it is first made feasible by
+:func:`repair_path` (waypoints pushed out of the clearance zone) -- otherwise a
+feasible detour in another homotopy class can beat it on cost and take the flock.
+The repaired resample is feasible and in the right homotopy class but not optimal for
+``D`` waypoints (equal stations waste waypoints on the straight tangent runs, and the
+pushed waypoints overshoot), so the operators still have to move the waypoints.  The rest of the flock is random: the start-goal line bent by a random
 lateral bump plus per-waypoint noise, which keeps other homotopy classes in play.
 Without a reference the whole flock is random (``benchmarks/planners.py`` reports
 that variant too).
@@ -120,6 +122,46 @@ def resample_polyline(points: ArrayLike, count: int) -> FloatArray:
     return np.column_stack([np.interp(u, s, p[:, 0]), np.interp(u, s, p[:, 1])])
 
 
+def repair_path(cost: PathCost, waypoints: FloatArray, *, rounds: int = 40, samples: int = 33) -> FloatArray:
+    """Push waypoints out of the clearance zone until every segment keeps the clearance.
+
+    For each segment that intrudes, its deepest point (of ``samples`` along it) is found
+    and the segment's interior end points are moved along the obstacle-distance
+    gradient there by the missing clearance (plus 1 mm).  Used to make the resampled
+    exact path a *feasible* seed in the right homotopy class; it is geometry, not a
+    cost evaluation, and it does not optimise anything.  Returns the best attempt
+    (feasible unless ``rounds`` were not enough).
+    """
+    obs = cost.obstacles
+    w = np.asarray(waypoints, dtype=float).copy()
+    if obs.count == 0:
+        return w
+    u = np.linspace(0.0, 1.0, samples)
+    h = 1e-6
+    target = cost.clearance_m + 1e-3
+    for _ in range(rounds):
+        path = np.vstack([cost.start, w, cost.goal])
+        margin = obs.segment_clearance(path[:-1], path[1:]) - cost.clearance_m
+        bad = np.nonzero(margin < 0.0)[0]
+        if bad.size == 0:
+            break
+        a, b = path[bad], path[bad + 1]
+        pts = a[:, None, :] + u[None, :, None] * (b - a)[:, None, :]  # (B, S, 2)
+        dist = obs.distance(pts.reshape(-1, 2)).reshape(bad.size, samples)
+        worst = pts[np.arange(bad.size), dist.argmin(axis=1)]
+        grad = np.column_stack([
+            obs.distance(worst + [h, 0.0]) - obs.distance(worst - [h, 0.0]),
+            obs.distance(worst + [0.0, h]) - obs.distance(worst - [0.0, h]),
+        ])
+        grad /= np.maximum(np.linalg.norm(grad, axis=1, keepdims=True), 1e-12)
+        step = (target - dist.min(axis=1))[:, None] * grad
+        move = np.zeros_like(path)
+        np.add.at(move, bad, step)
+        np.add.at(move, bad + 1, step)
+        w = w + move[1:-1]
+    return w
+
+
 def initial_population(
     cost: PathCost,
     space: SearchSpace,
@@ -147,7 +189,7 @@ def initial_population(
     if reference is not None:
         n_seed = max(1, int(round(seeded_fraction * size)))
         sigma = 0.02 * dist if seed_sigma_m is None else seed_sigma_m
-        base = resample_polyline(reference, d)
+        base = repair_path(cost, resample_polyline(reference, d))
         pop[:n_seed] = base + rng.normal(0.0, sigma, size=(n_seed, d, 2))
         pop[0] = base
     return space.clip(pop)

@@ -150,7 +150,41 @@ def test_seeded_monte_carlo_fields_that_force_a_detour(seed: int) -> None:
     plan = plan_mission(mission)
     assert plan.path_length_m > 8.6 + 1e-6  # it had to bend around the disc on the line
     assert plan.exact_length_m == pytest.approx(exact.length_m)
-    assert plan.ratio_to_exact >= 1.0 - 1e-12
+    assert 1.0 - 1e-12 <= plan.ratio_to_exact <= 1.05  # and in the best homotopy class
     assert obs.path_clearance(plan.waypoints) >= clearance - 1e-9
     assert_obstacle_free(plan.tube, obs)
     assert plan.tube.min_radius >= clearance
+
+
+@pytest.mark.parametrize("algorithm", ["pio", "exact"])
+@pytest.mark.parametrize("seed", range(4))
+def test_polygon_fields_give_obstacle_free_tubes(algorithm: str, seed: int) -> None:
+    """A random convex polygon across the start-goal line plus discs: plan, fit, verify."""
+    rng = np.random.default_rng(500 + seed)
+    k = int(rng.integers(3, 8))
+    ang = np.sort(rng.uniform(0.0, 2 * np.pi, k))
+    size = rng.uniform(0.8, 1.8)
+    centre = np.array([rng.uniform(4.0, 6.0), 5.0 + rng.uniform(-0.4, 0.4)])
+    poly = centre + size * np.column_stack([np.cos(ang), np.sin(ang)])
+    discs = np.column_stack([rng.uniform(2.0, 8.0, 3), rng.uniform(2.0, 8.0, 3)])
+    radii = rng.uniform(0.2, 0.8, 3)
+    data = {
+        "id": "poly",
+        "environment": {
+            "bounds": [0.0, 10.0, 0.0, 10.0],
+            "obstacles": [{"center": c.tolist(), "radius": float(r)} for c, r in zip(discs, radii)],
+            "polygons": [{"vertices": poly.tolist()}],
+        },
+        "route": {"start": [0.7, 5.0], "goal": [9.3, 5.0]},
+        "tube": {"min_radius_m": 0.3, "max_radius_m": 1.0, "smoothing": 0.5},
+        "planner": {"seed": seed},
+    }
+    mission = parse_mission(data)
+    obs = Obstacles.from_environment(mission.environment)
+    assert obs.distance([[0.7, 5.0], [9.3, 5.0]]).min() > 0.3  # these seeds give valid fields
+    plan = plan_mission(mission, algorithm=algorithm)
+    assert obs.path_clearance(plan.waypoints) >= 0.3 - 1e-9
+    assert plan.ratio_to_exact >= 1.0 - 1e-12
+    assert plan.ratio_to_exact <= 1.05
+    assert_obstacle_free(plan.tube, obs)
+    assert plan.tube.min_radius >= 0.3
