@@ -83,13 +83,14 @@ def run(n: int, seconds: float, setpoints: bool) -> dict[str, float]:
         time.sleep(1.0)  # warm-up: phases spread, caches hot
         cpu0, tx0 = sim.cpu_seconds, sim.tx_by_message.copy()
         over0 = sim.loop_overruns
+        sp0 = sim.counters()["setpoints_accepted"]
         t0 = time.monotonic()
         time.sleep(seconds)
         wall = time.monotonic() - t0
         cpu = sim.cpu_seconds - cpu0
         tx = (sim.tx_by_message - tx0) / wall
         over = sim.loop_overruns - over0
-        setpoints_in = sum(sim.counters(i + 1)["setpoints_accepted"] for i in range(n))
+        setpoints_in = (sim.counters()["setpoints_accepted"] - sp0) / wall
     finally:
         if load is not None:
             load.join(timeout=seconds + 5)
@@ -135,7 +136,7 @@ def main(argv: list[str] | None = None) -> int:
             largest = max(largest, n)
         print(f"{n:>5} {r['cpu_core']:>10.2f} {r['cpu_ms_per_vehicle_s']:>13.2f} {r['msgs_per_s']:>9.0f} "
               f"{r['lpn_min_hz']:>11.1f} {r['lpn_median_hz']:>11.1f} {r['hb_min_hz']:>10.2f} "
-              f"{r['setpoints_in'] / args.seconds:>8.0f} "
+              f"{r['setpoints_in']:>8.0f} "
               f"{r['dropped_ticks']:>8d} {'yes' if holds else 'NO':>6}", flush=True)
     print(f"largest N holding the default rates on one core (of those tried): {largest}")
     return 0

@@ -1,0 +1,152 @@
+"""The pure parts: PX4 mode encoding, setpoint validation, the state machine's timers on
+an injected clock, the fleet physics against the paper's model, config validation."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from planner.dynamics import step
+from vehicle_sim.config import ConfigError, SimConfig, VehicleLimits, default_grid_ned, parse_origin
+from vehicle_sim.fleet import Fleet
+from vehicle_sim.modes import FlightMode, decode_custom_mode, encode_custom_mode, mode_from_px4
+from vehicle_sim.vehicle import Guidance, MavResult, SetpointRejected, Vehicle, parse_setpoint
+
+NAN = math.nan
+
+
+def test_px4_custom_mode_encoding():
+    assert FlightMode.OFFBOARD.custom_mode == 0x00060000
+    assert FlightMode.HOLD.custom_mode == 0x03040000
+    assert FlightMode.LAND.custom_mode == 0x06040000
+    assert FlightMode.TAKEOFF.custom_mode == 0x02040000
+    assert decode_custom_mode(encode_custom_mode(4, 5)) == (4, 5)
+    assert mode_from_px4(6, 0) is FlightMode.OFFBOARD and mode_from_px4(4, 3) is FlightMode.HOLD
+    assert mode_from_px4(1, 0) is None and mode_from_px4(4, 4) is None  # manual, mission
+    assert FlightMode.HOLD.base_mode(True) & 129 == 129
+
+
+def _sp(mask, pos=(NAN, NAN, NAN), vel=(0.0, 0.0, 0.0), frame=1, yaw=0.0, yaw_rate=0.0):
+    return parse_setpoint(frame, mask, pos, vel, (NAN, NAN, NAN), yaw, yaw_rate)
+
+
+def test_setpoint_masks():
+    v = _sp(0x9C7, vel=(1.0, 2.0, -0.5), yaw=0.3)
+    assert v.ne_position_m is None and v.ne_velocity_m_s == (1.0, 2.0) and v.yaw_rad == 0.3
+    v = _sp(0xDC7, vel=(1.0, 2.0, 0.0), yaw=NAN)  # yaw ignored: NaN is fine
+    assert v.yaw_rad is None and v.yaw_rate_rad_s is None
+    p = _sp(0xDF8, pos=(1.0, 2.0, -3.0), vel=(NAN, NAN, NAN), yaw=NAN)
+    assert p.ne_position_m == (1.0, 2.0) and p.down_position_m == -3.0
+    both = _sp(0xDC0, pos=(1.0, 2.0, -3.0), vel=(0.5, 0.0, 0.0), yaw=NAN)
+    assert both.ne_position_m == (1.0, 2.0) and both.ne_velocity_m_s == (0.5, 0.0)
+    for bad in (dict(mask=0x9C7, vel=(NAN, 0, 0)), dict(mask=0x9C7, frame=8), dict(mask=0xDFF),
+                dict(mask=0x9C7, vel=(0, 0, 1e4)), dict(mask=0x9C7, yaw=math.inf),
+                dict(mask=0x9C7 | 0x200), dict(mask=0x9C6, pos=(1.0, NAN, NAN))):
+        with pytest.raises(SetpointRejected):
+            _sp(**bad)
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.integers(0, 0xFFFF), st.lists(st.floats(allow_nan=True, allow_infinity=True), min_size=8, max_size=8),
+       st.integers(0, 30))
+def test_accepted_setpoints_are_always_finite(mask, values, frame):
+    try:
+        sp = parse_setpoint(frame, mask, tuple(values[:3]), tuple(values[3:6]), (0.0, 0.0, 0.0), values[6], values[7])
+    except SetpointRejected:
+        return
+    used = [*sp.ne_velocity_m_s, sp.down_velocity_m_s, *(sp.ne_position_m or ()),
+            *([] if sp.down_position_m is None else [sp.down_position_m])]
+    assert all(math.isfinite(x) for x in used)
+    assert sp.yaw_rad is None or math.isfinite(sp.yaw_rad)
+
+
+def _vehicle(**cfg):
+    return Vehicle(1, SimConfig(count=1, **cfg), (0.0, 0.0, 0.0))
+
+
+def test_offboard_entry_and_loss_on_an_injected_clock():
+    v = _vehicle(offboard_loss_timeout_s=1.0, failsafe_land_delay_s=2.0)
+    here, still = (0.0, 0.0, -3.0), (0.0, 0.0, 0.0)
+    v.landed = False
+    v.armed = True
+    sp = _sp(0x9C7, vel=(1.0, 0.0, 0.0))
+    v.on_setpoint(sp, 10.0)
+    assert v.set_mode(FlightMode.OFFBOARD, 10.0, here, still) is MavResult.TEMPORARILY_REJECTED
+    for k in range(1, 6):
+        v.on_setpoint(sp, 10.0 + 0.1 * k)
+    assert v.set_mode(FlightMode.OFFBOARD, 10.55, here, still) is MavResult.ACCEPTED
+    assert v.guidance.ne_velocity_m_s == (1.0, 0.0)
+    v.update(11.4, here, still)  # 0.9 s after the last setpoint: still offboard
+    assert v.mode is FlightMode.OFFBOARD and not v.failsafe
+    v.update(11.6, here, still)  # 1.1 s: failsafe hold
+    assert v.mode is FlightMode.HOLD and v.failsafe
+    assert v.guidance.ne_velocity_m_s == (0.0, 0.0)
+    v.update(13.5, here, still)
+    assert v.mode is FlightMode.HOLD
+    v.update(13.7, here, still)  # failsafe_land_delay_s after the loss: land
+    assert v.mode is FlightMode.LAND and v.guidance.down_velocity_m_s > 0
+
+
+def test_auto_disarm_timers():
+    v = _vehicle(disarm_preflight_s=10.0, disarm_after_land_s=2.0)
+    ground = (0.0, 0.0, 0.0)
+    assert v.arm(True, False, 0.0) is MavResult.ACCEPTED
+    v.update(9.9, ground, ground)
+    assert v.armed
+    v.update(10.1, ground, ground)
+    assert not v.armed  # never took off: COM_DISARM_PRFLT
+    v.arm(True, False, 20.0)
+    v.takeoff(None, 20.0, ground)
+    v.update(21.0, (0.0, 0.0, -1.0), (0.0, 0.0, -1.0))
+    assert not v.landed
+    v.set_mode(FlightMode.LAND, 22.0, (0.0, 0.0, -1.0), ground)
+    v.update(23.0, ground, ground)
+    assert v.landed and v.armed
+    v.update(25.1, ground, ground)
+    assert not v.armed  # COM_DISARM_LAND
+
+
+def test_fleet_is_the_papers_model():
+    """Horizontal motion equals planner.dynamics.step; altitude follows its own loop."""
+    lim = VehicleLimits(a_max_m_s2=None)
+    f = Fleet([[0, 0, 0], [5, 5, 0]], [lim, lim])
+    f.set_guidance(0, Guidance(ne_velocity_m_s=(1.5, -0.5), down_velocity_m_s=0.0, pinned=False))
+    f.set_guidance(1, Guidance(pinned=True))
+    p = np.zeros((1, 2))
+    v = np.zeros((1, 2))
+    for _ in range(200):
+        f.step(0.01)
+        p, v = step(p, v, [[1.5, -0.5]], lim.gain_l, lim.v_max_m_s, 0.01)
+    assert np.allclose(f.position_ned[0, :2], p[0]) and np.allclose(f.velocity_ned[0, :2], v[0])
+    assert np.allclose(f.position_ned[1], [5, 5, 0]) and np.allclose(f.velocity_ned[1], 0)
+    # altitude: climbs to a target within the climb limit, never below ground
+    f.set_guidance(0, Guidance(down_position_m=-2.0, pinned=False))
+    vz = []
+    for _ in range(600):
+        f.step(0.01)
+        vz.append(f.velocity_ned[0, 2])
+    assert abs(f.position_ned[0, 2] + 2.0) < 0.05 and min(vz) >= -lim.climb_max_m_s - 1e-9
+    f.set_guidance(0, Guidance(down_velocity_m_s=5.0, pinned=False))
+    for _ in range(400):
+        f.step(0.01)
+        assert f.position_ned[0, 2] <= 0.0
+
+
+def test_config_validation():
+    with pytest.raises(ConfigError, match="count"):
+        SimConfig(count=256)
+    with pytest.raises(ConfigError, match="rates_hz.NOPE"):
+        SimConfig(rates_hz={"NOPE": 1.0})
+    with pytest.raises(ConfigError, match="initial_positions_ned"):
+        SimConfig(count=2, initial_positions_ned=((0, 0, 0),))
+    with pytest.raises(ConfigError, match="v_max_m_s"):
+        VehicleLimits(v_max_m_s=-1)
+    with pytest.raises(ConfigError, match="origin"):
+        parse_origin("1;2")
+    assert parse_origin("47.1,8.2") == (47.1, 8.2, 0.0)
+    grid = default_grid_ned(5, 2.0)
+    assert len(set(grid)) == 5 and all(p[2] == 0 for p in grid)
