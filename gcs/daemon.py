@@ -669,6 +669,9 @@ class GcsDaemon:
                 started = active.record.started_at or now
                 if flying and m.finished(flying):
                     self._finish(active, now)
+                elif not flying:  # every vehicle lost: nothing left that could finish
+                    self._failure(active, "all_vehicles_lost", now, counts=True)
+                    self._finish(active, now)
                 elif now - started > active.time_limit_s:
                     self._failure(active, "time_limit", now, limit_s=active.time_limit_s, counts=True)
                     self._finish(active, now)

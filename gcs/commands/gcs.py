@@ -65,4 +65,15 @@ def serve(
         "mavlink": {"port": mavlink_port, "bind": mavlink_bind},
     }
     config = load_config(config_file, overrides)
-    sys.exit(main(config))
+    try:
+        status = main(config)
+    except OSError as err:  # e.g. the MAVLink port is taken by another ground station
+        print(f"columba: error: cannot bind udp://{config.mavlink.bind}:{config.mavlink.port}: {err.strerror}",
+              file=sys.stderr)
+        sys.exit(1)
+    except Exception as err:
+        if type(err).__name__ != "ZError":
+            raise
+        print(f"columba: error: cannot open the Zenoh session: {err}", file=sys.stderr)
+        sys.exit(1)
+    sys.exit(status)

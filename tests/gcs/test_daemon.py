@@ -556,3 +556,22 @@ def test_the_monitor_tracks_the_simulators_own_telemetry(gcs: Gcs, client: GcsCl
             kinds.add(msg.get_type())
         log.close()
         assert {"HEARTBEAT", "LOCAL_POSITION_NED"} <= kinds
+
+
+def test_a_mission_whose_every_vehicle_is_lost_fails_without_waiting_for_the_time_limit(
+        gcs: Gcs, client: GcsClient) -> None:
+    assert client.upload(mission_toml(count=2), start=True).ok
+    starts = _starts(client)
+    fleet = Fleet(gcs.mavlink_port, list(starts))
+    try:
+        for _ in range(5):
+            fleet.send(starts)
+            time.sleep(0.05)
+        # then silence: both vehicles go quiet mid-mission
+        final = client.wait("line", timeout_s=8.0)
+    finally:
+        fleet.close()
+    assert final["phase"] == "failed"
+    kinds = [f["kind"] for f in final["result"]["failures"]]
+    assert kinds.count("lost_vehicle") == 2 and kinds[-1] == "all_vehicles_lost"
+    assert final["result"]["lost_vehicles"] == [1, 2]

@@ -239,3 +239,17 @@ def test_gcs_serve_as_a_process(tmp_path: Path, mission_file: Path) -> None:
             daemon.wait()
         daemon.stdout.close()
         daemon.stderr.close()
+
+
+def test_gcs_serve_reports_a_taken_port_in_one_line(tmp_path: Path) -> None:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as taken:
+        taken.bind(("127.0.0.1", 0))
+        port = taken.getsockname()[1]
+        proc = subprocess.run(
+            columba("gcs", "serve", "--data-dir", str(tmp_path / "d"), "--zenoh-listen",
+                    f"tcp/127.0.0.1:{free_port()}", "--mavlink-port", str(port)),
+            capture_output=True, text=True, timeout=60,
+        )
+    assert proc.returncode == 1
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and f"127.0.0.1:{port}" in lines[0], proc.stderr
