@@ -31,11 +31,28 @@ Two choices the paper leaves open, made explicit as parameters:
 ``saturation`` -- how the sum is kept within ``v_max`` (the vehicle cannot fly faster).
     ``"clip"`` (paper): the sum is scaled down to ``v_max`` as a whole, so a large
     migration or leader term can dilute the repulsion.
-    ``"priority"`` (Columba's default): the safety terms ``s = v_t + v_m`` are served
-    first -- if ``|s| >= v_max`` the command is ``s`` scaled to ``v_max``; otherwise the
-    task terms ``u = v_l + v_f`` are added with the largest ``alpha in [0, 1]`` such that
-    ``|s + alpha u| <= v_max``.  Repulsion is therefore never scaled down because of
-    the task, and an agent at a barrier spends its whole speed budget moving away.
+    ``"priority"`` (Columba's default): the terms are served in order of what they
+    protect -- the tube wall ``v_t`` first (scaled to ``v_max`` if larger), then the
+    inter-vehicle term ``v_m``, then the task ``v_l + v_f``; each lower tier is added
+    with the largest factor in ``[0, 1]`` that keeps the total within ``v_max``, after
+    removing its component against the wall term's direction while the wall term is
+    active.  Repulsion is never diluted by the task, neighbours can never push a
+    vehicle into the wall, and an agent at a barrier spends its whole speed budget
+    moving away from it.
+
+Three more limits, also off in :data:`PAPER`: ``pair_cap`` bounds each inter-vehicle
+term (so one deep intrusion does not drown every other term); ``follow_cap`` bounds
+``|v_f|`` (leaders far ahead along a winding tube pull along a straight line, through
+the wall; capped below ``v_max`` the migration term always keeps progress along the
+tube); ``wall_step`` keeps the two walls' terms, which cancel on the centre line and
+are very stiff near it in a narrow tube, from moving ``xi`` more than that fraction of
+the way to the centre line in one control period (otherwise a command held for ``dt``
+throws ``xi`` across the tube and back -- chattering without progress).
+
+Past the finishing line an agent keeps migrating along the tube's final tangent for
+``exit_distance_m`` (0 = the paper's eq. 11: stop at the line) so that the vehicles
+behind are not met by a wall of stopped ones; the tube-boundary and leader-follower
+terms end at the line.
 
 Everything here is pure numpy; the per-agent :func:`pigeon_command` is what the
 distributed agent calls at its control rate, :func:`pigeon_commands` the vectorised
@@ -86,17 +103,35 @@ class ControlParams:
     saturation: Saturation = "priority"
     wall_offset_m: float = 0.0  # "gap" barrier: xi keeps this far from the wall [m]
     gap_floor_m: float = 1e-3  # barrier gaps are clamped to at least this [m]
-    repulsion_cap: float = float("inf")  # each barrier term's magnitude is at most this [m/s]
+    pair_cap: float | None = None  # each inter-vehicle term's magnitude is at most this [m/s]
+    exit_distance_m: float = 0.0  # migration continues this far past the finishing line [m]
+    follow_cap: float | None = None  # |v_f| is limited to this [m/s]; None = unlimited
+    wall_step: float | None = None  # v_t may move xi at most this fraction of |lateral| per dt
+    filter_gamma: float | None = None  # discrete safety filter rate (0, 1]; None = off
+    filter_iterations: int = 8  # projection sweeps of the safety filter
+    latency_margin_s: float = 0.0  # assumed age of neighbour states for the filter [s]
 
     def __post_init__(self) -> None:
         for name in ("r_p", "r_s", "r_c", "r_d", "v_max", "gain_l", "dt", "time_limit_s", "gap_floor_m"):
             value = getattr(self, name)
             if not (np.isfinite(value) and value > 0):
                 raise ValueError(f"controller.{name} must be a positive number, got {value!r}")
-        for name in ("k1", "k2", "k3", "k4", "k5", "wall_offset_m"):
+        for name in ("k1", "k2", "k3", "k4", "k5", "wall_offset_m", "exit_distance_m"):
             value = getattr(self, name)
             if not (np.isfinite(value) and value >= 0):
                 raise ValueError(f"controller.{name} must be a non-negative number, got {value!r}")
+        if self.pair_cap is not None and not (np.isfinite(self.pair_cap) and self.pair_cap > 0):
+            raise ValueError(f"controller.pair_cap must be a positive number or None, got {self.pair_cap!r}")
+        if self.follow_cap is not None and not (np.isfinite(self.follow_cap) and self.follow_cap >= 0):
+            raise ValueError(f"controller.follow_cap must be a non-negative number or None, got {self.follow_cap!r}")
+        if self.wall_step is not None and not (0 < self.wall_step <= 2):
+            raise ValueError(f"controller.wall_step must be in (0, 2] or None, got {self.wall_step!r}")
+        if self.filter_gamma is not None and not (0 < self.filter_gamma <= 1):
+            raise ValueError(f"controller.filter_gamma must be in (0, 1] or None, got {self.filter_gamma!r}")
+        if self.filter_iterations < 1:
+            raise ValueError("controller.filter_iterations must be at least 1")
+        if not (np.isfinite(self.latency_margin_s) and self.latency_margin_s >= 0):
+            raise ValueError("controller.latency_margin_s must be a non-negative number")
         if self.barrier not in ("paper", "gap"):
             raise ValueError(f"controller.barrier must be 'paper' or 'gap', got {self.barrier!r}")
         if self.saturation not in ("clip", "priority"):
@@ -115,14 +150,21 @@ class ControlParams:
     @property
     def neighbour_range_m(self) -> float:
         """Filtered-position distance beyond which a neighbour has no influence [m]."""
-        return self.pair_offset_m + self.r_c
+        reach = self.pair_offset_m + self.r_c
+        if self.filter_gamma is not None:
+            # the filter's pair constraint can bind while gap < 2 dt v_max / gamma
+            reach = max(reach, 2.0 * self.r_s + self.v_max * self.latency_margin_s
+                        + 2.0 * self.dt * self.v_max / self.filter_gamma)
+        return reach
 
     # ------------------------------------------------------------ exchange
     @classmethod
     def from_spec(cls, spec: "ControllerSpec | None", base: "ControlParams | None" = None) -> "ControlParams":
         """Parameters from a mission's ``[controller]``; fields left out take ``base``
-        (Columba's :data:`DEFAULTS` unless given)."""
-        base = DEFAULTS if base is None else base
+        (default: :data:`PAPER` if the spec says ``preset = "paper"``, else Columba's
+        :data:`DEFAULTS`)."""
+        if base is None:
+            base = PAPER if spec is not None and getattr(spec, "preset", "columba") == "paper" else DEFAULTS
         if spec is None:
             return base
         given = {
@@ -164,7 +206,8 @@ DEFAULTS = ControlParams(
     k1=1.0, k2=1.0, k3=1.0, k4=0.5, k5=0.5,
     r_p=0.25, r_s=0.35, r_c=0.8, r_d=0.6, v_max=3.0,
     gain_l=4.0, dt=0.05, time_limit_s=120.0,
-    barrier="gap", saturation="priority", wall_offset_m=0.15, repulsion_cap=6.0,
+    barrier="gap", saturation="priority", wall_offset_m=0.15, pair_cap=6.0, exit_distance_m=3.0, follow_cap=1.5, wall_step=0.5,
+    filter_gamma=0.5, latency_margin_s=0.05,
 )
 
 
@@ -177,47 +220,150 @@ def _barrier(gap: FloatArray, band: float, floor: float, cap: float = np.inf) ->
 
 
 def _cap3(params: ControlParams) -> float:
-    return params.repulsion_cap / params.k3 if params.k3 > 0 else np.inf
+    if params.pair_cap is None or params.k3 == 0:
+        return np.inf
+    return params.pair_cap / params.k3
 
 
-def _boundary_terms(proj: Projection, params: ControlParams, active: NDArray[np.bool_]) -> FloatArray:
+def _boundary_terms(proj: Projection, params: ControlParams, active: NDArray[np.bool_], tube: Tube) -> FloatArray:
     """v_t for every projected point: the nearest boundary point on each side.
 
     In 2-D the boundary points within range are the left one, at distance
     ``radius - lateral`` (repelling along ``-normal``), and the right one, at
-    ``radius + lateral`` (repelling along ``+normal``).
+    ``radius + lateral`` (repelling along ``+normal``).  With the ``"gap"`` barrier the
+    start terminal is a wall too (at arc length ``along``, repelling along the initial
+    tangent): a packed formation must not be pushed out of the tube backwards.
     """
     off = params.wall_offset_eff_m
     d_left = proj.radius - proj.lateral - off
     d_right = proj.radius + proj.lateral - off
-    cap = params.repulsion_cap / params.k2 if params.k2 > 0 else np.inf
-    mag = _barrier(d_right, params.r_d, params.gap_floor_m, cap) - _barrier(d_left, params.r_d, params.gap_floor_m, cap)
+    mag = _barrier(d_right, params.r_d, params.gap_floor_m) - _barrier(d_left, params.r_d, params.gap_floor_m)
     mag = np.where(active, params.k2 * mag, 0.0)
-    return mag[:, None] * proj.normal
+    if params.wall_step is not None:
+        # The two walls' terms cancel on the centre line and are very stiff near it in a
+        # narrow tube; held for a control period they would throw xi across the centre
+        # line and back (chattering, no progress).  Never command more than wall_step
+        # of the way to the centre line in one period.
+        limit = params.wall_step * np.abs(proj.lateral) / params.dt
+        mag = np.clip(mag, -limit, limit)
+    out = mag[:, None] * proj.normal
+    if params.barrier == "gap":
+        rear = np.where(active, params.k2 * _barrier(proj.along - off, params.r_d, params.gap_floor_m), 0.0)
+        out = out + rear[:, None] * tube.tangent[0]
+    return out
 
 
-def _saturate(safety: FloatArray, task: FloatArray, params: ControlParams) -> FloatArray:
-    """Combine safety and task terms within v_max (see the module docstring)."""
-    vmax = params.v_max
-    if params.saturation == "clip":
-        total = safety + task
-        norm = np.linalg.norm(total, axis=1, keepdims=True)
-        return total * (vmax / np.maximum(norm, vmax))
-    s_norm = np.linalg.norm(safety, axis=1)
-    out = np.empty_like(safety)
-    over = s_norm >= vmax
-    out[over] = safety[over] * (vmax / s_norm[over])[:, None]
-    s, u = safety[~over], task[~over]
-    # largest alpha in [0, 1] with |s + alpha u| <= vmax: root of |u|^2 a^2 + 2 s.u a + |s|^2 - vmax^2
-    uu = np.einsum("ij,ij->i", u, u)
-    su = np.einsum("ij,ij->i", s, u)
-    ss = np.einsum("ij,ij->i", s, s)
+def _add_within(base: FloatArray, extra: FloatArray, vmax: float) -> FloatArray:
+    """``base + alpha * extra`` with the largest ``alpha in [0, 1]`` keeping the norm
+    within ``vmax`` (``base`` already within it)."""
+    uu = np.einsum("ij,ij->i", extra, extra)
+    su = np.einsum("ij,ij->i", base, extra)
+    ss = np.einsum("ij,ij->i", base, base)
+    # root of |u|^2 a^2 + 2 s.u a + |s|^2 - vmax^2 = 0
     disc = np.maximum(su * su - uu * (ss - vmax * vmax), 0.0)
     with np.errstate(divide="ignore", invalid="ignore"):
         root = np.where(uu > 0, (-su + np.sqrt(disc)) / uu, 1.0)
-    alpha = np.clip(root, 0.0, 1.0)
-    out[~over] = s + alpha[:, None] * u
-    return out
+    # a saturated higher tier takes the whole budget (else the far root of the quadratic
+    # would let ``extra`` reverse it)
+    root = np.where(ss >= vmax * vmax * (1.0 - 1e-12), 0.0, root)
+    return base + np.clip(root, 0.0, 1.0)[:, None] * extra
+
+
+def _not_against(x: FloatArray, unit: FloatArray, active: NDArray[np.bool_]) -> FloatArray:
+    """Remove from ``x`` its component against ``unit`` where ``active``."""
+    along = np.einsum("ij,ij->i", x, unit)
+    return x - np.where(active & (along < 0), along, 0.0)[:, None] * unit
+
+
+def _saturate(wall: FloatArray, mutual: FloatArray, task: FloatArray, params: ControlParams) -> FloatArray:
+    """Combine the terms within v_max (see the module docstring)."""
+    vmax = params.v_max
+    if params.saturation == "clip":
+        total = wall + mutual + task
+        norm = np.linalg.norm(total, axis=1, keepdims=True)
+        return total * (vmax / np.maximum(norm, vmax))
+    w_norm = np.linalg.norm(wall, axis=1, keepdims=True)
+    w = wall * (vmax / np.maximum(w_norm, vmax))
+    active = w_norm[:, 0] > 0
+    unit = wall / np.maximum(w_norm, 1e-300)
+    out = _add_within(w, _not_against(mutual, unit, active), vmax)
+    return _add_within(out, _not_against(task, unit, active), vmax)
+
+
+def _safety_filter(
+    cmd: FloatArray,
+    proj: Projection,
+    walls_on: NDArray[np.bool_],
+    pair_i: NDArray[np.intp],
+    pair_unit: FloatArray,
+    pair_dist: FloatArray,
+    params: ControlParams,
+    tube: Tube,
+) -> FloatArray:
+    """Discrete-time safety filter (Columba's addition; off in :data:`PAPER`).
+
+    Because ``xi_{k+1} = xi_k + dt v_c`` exactly under a command held for ``dt``, and
+    ``|x + d| >= |x| + x.d/|x|``, a pair's gap ``g = |xi_ij| - 2 r_s`` cannot shrink
+    below ``(1 - gamma) g`` in one period if each agent's approach speed towards the
+    other is at most ``gamma g / (2 dt)``; likewise the wall gap ``d - wall_offset_m``
+    with ``gamma d / dt`` towards the wall (first order in the wall's curvature), and the
+    start terminal's cross-section.
+    Neighbour gaps are reduced by ``v_max * latency_margin_s`` (the neighbour may have
+    moved that far since its state was sent).  Each agent projects its command onto
+    these half-planes (``filter_iterations`` simultaneous sweeps), then the result is
+    scaled to ``v_max`` -- which keeps every constraint whose bound is non-negative,
+    since scaling towards zero never leaves such a half-plane.
+    """
+    gamma, dt, vmax = float(params.filter_gamma), params.dt, params.v_max  # type: ignore[arg-type]
+    n = cmd.shape[0]
+    units = [pair_unit]
+    gap = pair_dist - 2.0 * params.r_s
+    # the latency margin only tightens a positive gap down to "do not approach"; a gap
+    # already negative asks the pair to separate, gently (a packed start has many)
+    gap_eff = np.maximum(gap - vmax * params.latency_margin_s, np.minimum(gap, 0.0))
+    bounds = [np.maximum(gamma * gap_eff / (2.0 * dt), -0.5 * vmax)]
+    owners = [pair_i]
+    rows = np.flatnonzero(walls_on)
+    for side in (+1.0, -1.0):  # +1: left wall (outward = +normal), -1: right wall
+        gap = proj.radius[rows] - side * proj.lateral[rows] - params.wall_offset_m
+        units.append(side * proj.normal[rows])
+        bounds.append(np.maximum(gamma * gap / dt, -vmax))
+        owners.append(rows)
+    # the start terminal (arc length ``along``), towards it = against the initial tangent
+    units.append(np.broadcast_to(-tube.tangent[0], (len(rows), 2)))
+    bounds.append(np.maximum(gamma * (proj.along[rows] - params.wall_offset_m) / dt, -vmax))
+    owners.append(rows)
+    unit = np.concatenate(units)
+    bound = np.concatenate(bounds)
+    owner = np.concatenate(owners)
+    keep = bound < vmax  # the others can never bind on a command within v_max
+    unit, bound, owner = unit[keep], bound[keep], owner[keep]
+    out = cmd.copy()
+    if len(owner):
+        for _ in range(params.filter_iterations):
+            excess = np.einsum("ij,ij->i", out[owner], unit) - bound
+            bad = excess > 1e-12
+            if not np.any(bad):
+                break
+            corr = np.zeros((n, 2))
+            np.add.at(corr, owner[bad], excess[bad, None] * unit[bad])
+            out -= corr
+    norm = np.linalg.norm(out, axis=1, keepdims=True)
+    return out * (vmax / np.maximum(norm, vmax))
+
+
+def _migration(proj: Projection, done: NDArray[np.bool_], tube: Tube, params: ControlParams) -> FloatArray:
+    """v_l: ``k1 v_max t_c(xi)`` inside the tube; past the finishing line it continues
+    along the tube's final tangent until ``exit_distance_m`` beyond the line, then 0."""
+    running = ~done | ((params.exit_distance_m > 0) & (proj.along < tube.length + params.exit_distance_m))
+    return np.where(running[:, None], params.k1 * params.v_max * proj.tangent, 0.0)
+
+
+def _cap_follow(follow: FloatArray, params: ControlParams) -> FloatArray:
+    if params.follow_cap is None:
+        return follow
+    norm = np.linalg.norm(follow, axis=1, keepdims=True)
+    return follow * (params.follow_cap / np.maximum(norm, params.follow_cap))  # no-op when within
 
 
 def _finished(proj: Projection, finished: ArrayLike | None) -> NDArray[np.bool_]:
@@ -263,8 +409,8 @@ def pigeon_command(
         raise ValueError("leaders_xi and leaders_v must have the same shape")
     proj = tube.project(xi)
     done = _finished(proj, finished)
-    migration = np.where(done[:, None], 0.0, params.k1 * params.v_max * proj.tangent)
-    boundary = _boundary_terms(proj, params, ~done)
+    migration = _migration(proj, done, tube, params)
+    boundary = _boundary_terms(proj, params, ~done, tube)
     rel = xi - nb  # (K, 2)
     dist = np.linalg.norm(rel, axis=1)
     near = dist <= params.neighbour_range_m
@@ -276,7 +422,15 @@ def pigeon_command(
         mutual = (mag[:, None] * unit).sum(axis=0, keepdims=True)
     follow = -(params.k4 * (xi - lx) + params.k5 * (v - lv)).sum(axis=0, keepdims=True)
     follow = np.where(done[:, None], 0.0, follow)
-    return _saturate(boundary + mutual, migration + follow, params)[0]
+    follow = _cap_follow(follow, params)
+    cmd = _saturate(boundary, mutual, migration + follow, params)
+    if params.filter_gamma is not None:
+        rel_all = xi - nb
+        d_all = np.linalg.norm(rel_all, axis=1)
+        close = d_all <= params.neighbour_range_m
+        unit = -rel_all[close] / np.maximum(d_all[close], 1e-12)[:, None]  # towards the neighbour
+        cmd = _safety_filter(cmd, proj, ~done, np.zeros(int(close.sum()), dtype=np.intp), unit, d_all[close], params, tube)
+    return cmd[0]
 
 
 # ---------------------------------------------------------------- all agents
@@ -306,6 +460,8 @@ def pigeon_commands(
     finished: ArrayLike | None = None,
     edges: tuple[NDArray[np.intp], NDArray[np.intp]] | None = None,
     obstacles_xi: ArrayLike | None = None,
+    known_xi: ArrayLike | None = None,
+    known_v: ArrayLike | None = None,
 ) -> FloatArray:
     """Every agent's command at once [m/s; (N, 2)].
 
@@ -319,36 +475,53 @@ def pigeon_commands(
         edges: precomputed :func:`leader_edges` (saves rebuilding it every step).
         obstacles_xi: extra stationary points every agent avoids like a neighbour
             [m; (K, 2)] (e.g. vehicles that have stopped reporting).
+        known_xi, known_v: the other vehicles' states as the agents know them (e.g.
+            delayed by telemetry latency), row-aligned with ``xi``; used for the
+            neighbour and leader terms while each agent's own terms use ``xi``, ``v``.
+            None = the true states.
     """
     xi = np.asarray(xi, dtype=float).reshape(-1, 2)
     v = np.asarray(v, dtype=float).reshape(-1, 2)
     n = xi.shape[0]
     proj = tube.project(xi)
     done = _finished(proj, finished)
-    migration = np.where(done[:, None], 0.0, params.k1 * params.v_max * proj.tangent)
-    boundary = _boundary_terms(proj, params, ~done)
+    migration = _migration(proj, done, tube, params)
+    boundary = _boundary_terms(proj, params, ~done, tube)
 
-    mutual = np.zeros((n, 2))
+    # directed interactions (agent i, the point it avoids): rel = xi_i - point
     rng = params.neighbour_range_m
-    tree = cKDTree(xi)
-    pairs = tree.query_pairs(rng, output_type="ndarray")
-    if len(pairs):
-        a, b = pairs[:, 0], pairs[:, 1]
-        rel = xi[a] - xi[b]
-        dist = np.linalg.norm(rel, axis=1)
-        mag = params.k3 * _barrier(dist - params.pair_offset_m, params.r_c, params.gap_floor_m, _cap3(params))
-        f = (mag / np.maximum(dist, 1e-12))[:, None] * rel
-        np.add.at(mutual, a, f)
-        np.add.at(mutual, b, -f)
+    owner: list[NDArray[np.intp]] = []
+    rels: list[FloatArray] = []
+    if known_xi is not None:
+        kx = np.asarray(known_xi, dtype=float).reshape(-1, 2)
+        kv = v if known_v is None else np.asarray(known_v, dtype=float).reshape(-1, 2)
+        hits = cKDTree(xi).sparse_distance_matrix(cKDTree(kx), rng, output_type="ndarray")
+        i, j = hits["i"].astype(np.intp), hits["j"].astype(np.intp)
+        keep = i != j
+        owner.append(i[keep])
+        rels.append(xi[i[keep]] - kx[j[keep]])
+    else:
+        kx, kv = xi, v
+        pairs = cKDTree(xi).query_pairs(rng, output_type="ndarray")
+        if len(pairs):
+            a, b = pairs[:, 0].astype(np.intp), pairs[:, 1].astype(np.intp)
+            rel = xi[a] - xi[b]
+            owner += [a, b]
+            rels += [rel, -rel]
     if obstacles_xi is not None:
         obs = np.asarray(obstacles_xi, dtype=float).reshape(-1, 2)
         if len(obs):
-            for k, js in enumerate(cKDTree(obs).query_ball_point(xi, rng)):
-                if js:
-                    rel = xi[k] - obs[js]
-                    dist = np.linalg.norm(rel, axis=1)
-                    mag = params.k3 * _barrier(dist - params.pair_offset_m, params.r_c, params.gap_floor_m, _cap3(params))
-                    mutual[k] += ((mag / np.maximum(dist, 1e-12))[:, None] * rel).sum(axis=0)
+            hits = cKDTree(xi).sparse_distance_matrix(cKDTree(obs), rng, output_type="ndarray")
+            i, j = hits["i"].astype(np.intp), hits["j"].astype(np.intp)
+            owner.append(i)
+            rels.append(xi[i] - obs[j])
+    pi = np.concatenate(owner) if owner else np.empty(0, dtype=np.intp)
+    prel = np.concatenate(rels) if rels else np.empty((0, 2))
+    pdist = np.linalg.norm(prel, axis=1)
+    punit = prel / np.maximum(pdist, 1e-12)[:, None]  # away from the point
+    mag = params.k3 * _barrier(pdist - params.pair_offset_m, params.r_c, params.gap_floor_m, _cap3(params))
+    mutual = np.zeros((n, 2))
+    np.add.at(mutual, pi, mag[:, None] * punit)
 
     follow = np.zeros((n, 2))
     if edges is None and hierarchy is not None:
@@ -357,7 +530,11 @@ def pigeon_commands(
         edges = leader_edges(hierarchy, ids)
     if edges is not None and len(edges[0]):
         fol, lead = edges
-        err = params.k4 * (xi[fol] - xi[lead]) + params.k5 * (v[fol] - v[lead])
+        err = params.k4 * (xi[fol] - kx[lead]) + params.k5 * (v[fol] - kv[lead])
         np.add.at(follow, fol, -err)
         follow[done] = 0.0
-    return _saturate(boundary + mutual, migration + follow, params)
+        follow = _cap_follow(follow, params)
+    cmd = _saturate(boundary, mutual, migration + follow, params)
+    if params.filter_gamma is not None:
+        cmd = _safety_filter(cmd, proj, ~done, pi, -punit, pdist, params, tube)
+    return cmd

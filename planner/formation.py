@@ -2,15 +2,16 @@
 
 ``grid`` (the only kind so far): rows across the tube, one row every ``pitch`` metres
 of arc length starting ``wall_margin_m`` inside the start terminal and going forward;
-in each row the slots are ``pitch`` apart, one on the centre line and as many more
-(in symmetric pairs) as fit at least ``wall_margin_m + jitter_m`` inside the boundary.  A slot closer than ``pitch``
+in each row the slots are ``pitch`` apart, centred on the centre line, as many as fit
+at least ``wall_margin_m + jitter_m`` inside the boundary.  A slot closer than ``pitch``
 to an already placed vehicle (which happens on the inside of a bend) is skipped.
 ``pitch = spacing_m + 2 jitter_m``, so after each vehicle is moved by a seeded random
 offset of at most ``jitter_m`` every pair is still at least ``spacing_m`` apart and every
 vehicle at least ``wall_margin_m`` inside the tube.
 
-Rows are returned front first: vehicle 0 (the top leader in sysid order) is at the
-front of the formation, on the centre line, and the followers pack in behind it.
+Rows are returned front first, slots nearest the centre line first: vehicle 0 (the
+top leader in sysid order) is at the front of the formation, at most ``pitch / 2`` off
+the centre line, and the followers pack in behind it.
 ``wall_margin_m`` defaults to half the spacing.
 """
 
@@ -57,7 +58,6 @@ def start_positions(tube: Tube, count: int, formation: FormationSpec | None = No
         half = float(tube.radius_at(s)) - need
         if half >= 0:
             m = int(np.floor(2.0 * half / pitch + 1e-9)) + 1
-            m -= 1 - m % 2  # odd, so every row has a slot on the centre line
             lats = (np.arange(m) - (m - 1) / 2.0) * pitch
             # centre slot first so a row with one vehicle is on the centre line
             lats = lats[np.argsort(np.abs(lats), kind="stable")]

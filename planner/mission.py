@@ -226,6 +226,9 @@ class ControllerSpec(_Model):
     """
 
     kind: Literal["pigeon", "flocking"] = "pigeon"
+    # which parameter set fills the fields left out: Columba's defaults or the paper's
+    # section 5.1 values (planner.control.PAPER)
+    preset: Literal["columba", "paper"] = "columba"
     k1: NonNegative | None = None
     k2: NonNegative | None = None
     k3: NonNegative | None = None
@@ -242,6 +245,12 @@ class ControllerSpec(_Model):
     barrier: Literal["paper", "gap"] | None = None
     saturation: Literal["clip", "priority"] | None = None
     wall_offset_m: NonNegative | None = None
+    pair_cap: Positive | None = None
+    exit_distance_m: NonNegative | None = None
+    follow_cap: NonNegative | None = None
+    wall_step: Annotated[float, Field(gt=0, le=2)] | None = None
+    filter_gamma: Annotated[float, Field(gt=0, le=1)] | None = None
+    latency_margin_s: NonNegative | None = None
 
 
 class Mission(_Model):

@@ -73,21 +73,28 @@ def test_lone_leader_on_the_centre_line_migrates_at_v_max_along_the_tangent(tube
     np.testing.assert_allclose(cmd, DEFAULTS.v_max * tube.project(xi).tangent[0], atol=1e-9)
 
 
-def test_migration_stops_past_the_finishing_line() -> None:
+def test_migration_past_the_finishing_line() -> None:
+    """The paper stops migrating at the line; Columba's default runs out exit_distance_m
+    along the final tangent first, so arrivals do not meet a wall of stopped vehicles."""
     t = straight()
     none = np.empty((0, 2))
-    cmd = pigeon_command([21.0, 0.0], [3.0, 0.0], t, DEFAULTS, neighbours_xi=none, leaders_xi=none, leaders_v=none)
-    np.testing.assert_allclose(cmd, 0.0)
-    forced = pigeon_command([19.0, 0.0], [3.0, 0.0], t, DEFAULTS, neighbours_xi=none,
-                            leaders_xi=none, leaders_v=none, finished=True)
-    np.testing.assert_allclose(forced, 0.0)
+
+    def cmd(params: ControlParams, x: float, **kw: object) -> np.ndarray:
+        return pigeon_command([x, 0.0], [3.0, 0.0], t, params, neighbours_xi=none, leaders_xi=none,
+                              leaders_v=none, **kw)
+
+    np.testing.assert_allclose(cmd(PAPER, 20.5), 0.0)
+    np.testing.assert_allclose(cmd(DEFAULTS, 20.5), [DEFAULTS.v_max, 0.0], atol=1e-9)
+    np.testing.assert_allclose(cmd(DEFAULTS, 20.0 + DEFAULTS.exit_distance_m + 0.1), 0.0)
+    # the agent may say it is finished; the run-out is still measured from the line
+    np.testing.assert_allclose(cmd(PAPER, 19.0, finished=True), 0.0)
 
 
 @pytest.mark.parametrize("params", [PAPER, DEFAULTS], ids=["paper", "defaults"])
 def test_boundary_term_pushes_inward_and_grows_towards_the_wall(params: ControlParams) -> None:
     t = straight(1.0)
     none = np.empty((0, 2))
-    no_migration = dataclasses.replace(params, k1=0.0, v_max=1e9, repulsion_cap=np.inf)
+    no_migration = dataclasses.replace(params, k1=0.0, v_max=1e9, pair_cap=None)
     pushes = []
     for y in (0.62, 0.7, 0.78, 0.83):
         cmd = pigeon_command([5.0, y], [0.0, 0.0], t, no_migration, neighbours_xi=none, leaders_xi=none, leaders_v=none)
@@ -114,13 +121,14 @@ def test_inter_vehicle_repulsion_is_mutual_and_local(params: ControlParams) -> N
 
 
 def test_priority_saturation_keeps_repulsion_whole_against_the_task() -> None:
-    """A follower pulled straight into a neighbour by a far leader."""
+    """A follower pulled straight into a neighbour by a far leader (filter and caps off,
+    so the saturation alone is tested)."""
     t = straight(3.0)
     none = np.empty((0, 2))
     leader = (np.array([[15.0, 0.0]]), np.zeros((1, 2)))  # pull k4 * 10 = 5 m/s forward
     for sat in ("priority", "clip"):
-        p = dataclasses.replace(DEFAULTS, k1=0.0, saturation=sat)
-        # barely inside the band: repulsion small, so the task is scaled, never the safety term
+        p = dataclasses.replace(DEFAULTS, k1=0.0, saturation=sat, filter_gamma=None, follow_cap=None)
+        # barely inside the band: repulsion small, the task is scaled to fit, not the repulsion
         nb = np.array([[5.0 + 2 * p.r_s + 0.5, 0.0]])
         rep = pigeon_command([5.0, 0.0], [0.0, 0.0], t, p, neighbours_xi=nb, leaders_xi=none, leaders_v=none)
         pulled = pigeon_command([5.0, 0.0], [0.0, 0.0], t, p, neighbours_xi=nb, leaders_xi=leader[0], leaders_v=leader[1])
@@ -135,6 +143,44 @@ def test_priority_saturation_keeps_repulsion_whole_against_the_task() -> None:
             np.testing.assert_allclose(pulled, rep, atol=1e-12)
         else:
             assert rep[0] == pytest.approx(-p.v_max) and rep[0] + 1.0 < pulled[0] < 0  # diluted
+
+
+def test_priority_saturation_never_lets_neighbours_push_into_the_wall() -> None:
+    t = straight(1.0)
+    none = np.empty((0, 2))
+    p = dataclasses.replace(DEFAULTS, k1=0.0, filter_gamma=None)
+    xi = np.array([5.0, 0.6])  # near the left wall
+    nb = np.array([[5.0, 0.6 - 2 * p.r_s - 0.05], [5.2, 0.6 - 2 * p.r_s - 0.02]])  # two below, pushing up
+    cmd = pigeon_command(xi, [0.0, 0.0], t, p, neighbours_xi=nb, leaders_xi=none, leaders_v=none)
+    assert cmd[1] < 0  # still towards the centre line
+    clip = pigeon_command(xi, [0.0, 0.0], t, dataclasses.replace(p, saturation="clip", wall_step=None),
+                          neighbours_xi=nb, leaders_xi=none, leaders_v=none)
+    assert np.linalg.norm(clip) <= p.v_max + 1e-9
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.integers(0, 100_000))
+def test_safety_filter_keeps_every_gap_from_closing_faster_than_gamma(seed: int) -> None:
+    """With the filter, one held command shrinks no pair gap (|xi_ij| - 2 r_s) and no wall
+    gap below (1 - gamma) of its value (pairs: both agents' commands applied)."""
+    rng = np.random.default_rng(seed)
+    t = straight(1.2)
+    p = dataclasses.replace(DEFAULTS, latency_margin_s=0.0)
+    n = 8
+    # spread out so every pair starts with a positive gap
+    xi = np.column_stack([rng.uniform(1.0, 19.0, n), rng.uniform(-0.5, 0.5, n)])
+    xi = xi[np.argsort(xi[:, 0])]
+    xi[:, 0] = 1.0 + np.cumsum(np.full(n, 2 * p.r_s + 0.05)) + np.cumsum(rng.uniform(0, 0.4, n))
+    v = rng.normal(scale=2.0, size=(n, 2))
+    cmd = pigeon_commands(xi, v, t, p, Hierarchy.auto(range(1, n + 1)))
+    nxt = xi + p.dt * cmd
+    d0 = np.linalg.norm(xi[:, None] - xi[None], axis=2) - 2 * p.r_s
+    d1 = np.linalg.norm(nxt[:, None] - nxt[None], axis=2) - 2 * p.r_s
+    iu = np.triu_indices(n, 1)
+    assert np.all(d1[iu] >= (1 - p.filter_gamma) * d0[iu] - 1e-9)
+    w0 = t.project(xi).boundary_distance - p.wall_offset_m
+    w1 = t.project(nxt).boundary_distance - p.wall_offset_m
+    assert np.all(w1 >= (1 - p.filter_gamma) * np.minimum(w0, 10) - 1e-9)
 
 
 def test_leader_follower_term_matches_eq_20() -> None:

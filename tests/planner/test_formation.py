@@ -40,12 +40,11 @@ def test_start_positions_are_spaced_and_inside(n: int, spacing: float, jitter: f
     assert not np.any(proj.past_finish)
 
 
-def test_leader_in_front_on_the_centre_line_and_seeded_jitter() -> None:
+def test_leader_in_front_near_the_centre_line_and_seeded_jitter() -> None:
     tube = Tube.from_samples([[0.0, 0.0], [30.0, 0.0]], [2.0, 2.0])
     for spacing in (0.6, 0.8, 1.0):
         p = start_positions(tube, 10, FormationSpec(spacing_m=spacing))
-        assert p[0, 1] == pytest.approx(0.0) and p[0, 0] == pytest.approx(p[:, 0].max())
-    assert p[0, 1] == pytest.approx(0.0) and p[0, 0] == pytest.approx(p[:, 0].max())
+        assert abs(p[0, 1]) <= spacing / 2 + 1e-9 and p[0, 0] == pytest.approx(p[:, 0].max())
     a = start_positions(tube, 10, FormationSpec(spacing_m=0.8, jitter_m=0.1, seed=1, wall_margin_m=0.4))
     b = start_positions(tube, 10, FormationSpec(spacing_m=0.8, jitter_m=0.1, seed=1, wall_margin_m=0.4))
     c = start_positions(tube, 10, FormationSpec(spacing_m=0.8, jitter_m=0.1, seed=2, wall_margin_m=0.4))
