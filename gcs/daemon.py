@@ -26,7 +26,8 @@ What it does (the key expressions are in :mod:`gcs.protocol`):
 * **Verdict**: when every vehicle still up is past the finishing line the mission ends:
   ``completed``, or ``failed`` if a conflict (< 2 r_p), a tube exit or a lost vehicle
   happened (the :class:`~gcs.config.FailurePolicy`), or if the time limit (the plan's
-  ``time_limit_s`` plus ``takeoff_allowance_s``) ran out.  Then ``land`` is commanded.
+  ``time_limit_s`` plus ``takeoff_allowance_s``, time spent holding excluded) ran out, or
+  every vehicle is lost.  Then ``land`` is commanded.
 * **Restart**: the current mission, plan, phase, last command and metrics come back
   from SQLite; the plan and command are re-announced with their version and ``seq``
   unchanged, so agents flying on them are not disturbed.
@@ -87,6 +88,8 @@ class _Active:
     time_limit_s: float
     lost: set[int] = field(default_factory=set)
     failures: list[dict[str, Any]] = field(default_factory=list)
+    held_s: float = 0.0  # time spent holding (not counted against the time limit)
+    hold_since: float | None = None
 
     @property
     def id(self) -> str:
@@ -532,6 +535,11 @@ class GcsDaemon:
             self._set_phase(active, new_phase, now=now, started_at=started_at, result=result)
             if name == "start":
                 active.monitor.activate()
+                if active.hold_since is not None:
+                    active.held_s += now - active.hold_since
+                    active.hold_since = None
+            elif new_phase == "holding" and active.hold_since is None:
+                active.hold_since = now
             elif new_phase == "aborted" or (new_phase == "landing" and phase == "planned"):
                 active.monitor.deactivate()
             seq = self._issue(name, active.id)
@@ -672,7 +680,7 @@ class GcsDaemon:
                 elif not flying:  # every vehicle lost: nothing left that could finish
                     self._failure(active, "all_vehicles_lost", now, counts=True)
                     self._finish(active, now)
-                elif now - started > active.time_limit_s:
+                elif now - started - active.held_s > active.time_limit_s:
                     self._failure(active, "time_limit", now, limit_s=active.time_limit_s, counts=True)
                     self._finish(active, now)
             if now - self._last_persist >= 1.0 / self.config.persist_rate_hz and active.phase in IN_FLIGHT:
