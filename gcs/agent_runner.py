@@ -1,0 +1,253 @@
+"""Several agents in one process: a packaging choice to save memory, nothing shared but I/O.
+
+Each :class:`~gcs.agent.Agent` keeps its own state, its own MAVSDK link (own UDP port,
+own ``Mavsdk`` instance), its own state publisher and liveliness token.  What the
+process shares is plumbing whose cost would otherwise grow with the number of agents:
+
+* one Zenoh session (a *peer*: it connects to the daemon's router and also listens on
+  loopback, so agent processes gossip their way to direct links and keep hearing each
+  other while the daemon restarts);
+* one subscription to every vehicle's state, decoded once into a :class:`Heard` table
+  that every agent reads (the agents of one process hear exactly the same messages);
+* one liveliness subscription, one plan subscription, one swarm-command subscription;
+* one thread pool for MAVSDK's blocking lifecycle calls.
+
+Start-up: the plan is queried (``Keys.plan_current``) and re-queried until one arrives;
+the latest swarm command is queried (``Keys.swarm_command``) so a restarted agent
+resumes a flight; both are then followed by subscription.
+
+``main(settings)`` is the typed entry point used by ``columba agent run`` and the tests.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import logging
+import signal
+import time
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from gcs.agent import Agent, AgentConfig, Heard
+from gcs.protocol import DEFAULT_PREFIX, Keys, SwarmCommand, SwarmPlan
+from gcs.vehicle_link import DEFAULT_BASE_PORT, VehicleLink, quiet_mavsdk_logs
+from gcs.zenoh_session import DEFAULT_ENDPOINT, ZenohSettings, open_session
+
+log = logging.getLogger(__name__)
+
+
+def parse_sysids(text: str) -> tuple[int, ...]:
+    """``"3"``, ``"1-20"`` or ``"1-4,7,9-10"`` -> sorted unique sysids (1..255)."""
+    out: set[int] = set()
+    for part in str(text).split(","):
+        part = part.strip()
+        if not part:
+            continue
+        try:
+            if "-" in part:
+                a, b = (int(x) for x in part.split("-", 1))
+                if a > b:
+                    raise ValueError
+                out.update(range(a, b + 1))
+            else:
+                out.add(int(part))
+        except ValueError:
+            raise ValueError(f"sysids: {part!r} is not a number or a range A-B") from None
+    if not out:
+        raise ValueError("sysids: no vehicle given")
+    bad = [i for i in out if not 1 <= i <= 255]
+    if bad:
+        raise ValueError(f"sysids: {bad[0]} is outside 1..255")
+    return tuple(sorted(out))
+
+
+@dataclass(frozen=True)
+class RunnerSettings:
+    sysids: tuple[int, ...]
+    base_port: int = DEFAULT_BASE_PORT
+    connect: tuple[str, ...] = (DEFAULT_ENDPOINT,)
+    listen: tuple[str, ...] = ("tcp/127.0.0.1:0",)
+    prefix: str = DEFAULT_PREFIX
+    agent: AgentConfig = field(default_factory=AgentConfig)
+    stats_path: Path | None = None  # write per-agent stats JSON here at exit (benchmarks)
+    zenoh_config: Path | None = None
+
+
+class AgentRunner:
+    """Runs the agents of ``settings.sysids`` until :meth:`stop` (or a signal)."""
+
+    def __init__(self, settings: RunnerSettings) -> None:
+        self.settings = settings
+        self.keys = Keys(settings.prefix)
+        self.heard = Heard()
+        self.agents: dict[int, Agent] = {}
+        self._stop = asyncio.Event()
+        self._session = None
+        self._declared: list = []
+        self._loop: asyncio.AbstractEventLoop | None = None
+        self._executor = ThreadPoolExecutor(max_workers=min(64, 4 + 2 * len(settings.sysids)), thread_name_prefix="mavsdk")
+        self.started_mono = time.monotonic()
+
+    def stop(self) -> None:
+        self._stop.set()
+
+    # ------------------------------------------------------------------ zenoh
+    def _open(self):
+        s = self.settings
+        zs = ZenohSettings(
+            mode="peer", listen=list(s.listen), connect=list(s.connect), config_file=s.zenoh_config,
+        )
+        return open_session(zs)
+
+    def _on_plan_sample(self, sample) -> None:
+        try:
+            plan = SwarmPlan.model_validate_json(sample.payload.to_bytes())
+        except Exception as err:
+            log.warning("ignoring an invalid plan on %s: %s", sample.key_expr, err)
+            return
+        self._loop.call_soon_threadsafe(self._apply_plan, plan)
+
+    def _on_command_sample(self, sample) -> None:
+        try:
+            cmd = SwarmCommand.model_validate_json(sample.payload.to_bytes())
+        except Exception as err:
+            log.warning("ignoring an invalid swarm command: %s", err)
+            return
+        self._loop.call_soon_threadsafe(self._apply_command, cmd)
+
+    def _on_liveliness(self, sample) -> None:
+        import zenoh
+
+        try:
+            sysid = Keys.sysid_of(str(sample.key_expr))
+        except ValueError:
+            return
+        self.heard.set_alive(sysid, sample.kind == zenoh.SampleKind.PUT)
+
+    def _apply_plan(self, plan: SwarmPlan) -> None:
+        for agent in self.agents.values():
+            agent.set_plan(plan)
+
+    def _apply_command(self, cmd: SwarmCommand) -> None:
+        for agent in self.agents.values():
+            agent.submit(cmd)
+
+    def _query(self, key: str, timeout_s: float = 2.0) -> list[bytes]:
+        out = []
+        for reply in self._session.get(key, timeout=timeout_s):
+            if reply.ok is not None:
+                out.append(reply.ok.payload.to_bytes())
+        return out
+
+    async def _fetch_initial(self) -> None:
+        """Query the current plan (retrying until one exists), then the latest command."""
+        loop = asyncio.get_running_loop()
+        while not self._stop.is_set():
+            payloads = await loop.run_in_executor(self._executor, self._query, self.keys.plan_current)
+            plans = []
+            for data in payloads:
+                try:
+                    plans.append(SwarmPlan.model_validate_json(data))
+                except Exception as err:
+                    log.warning("ignoring an invalid plan reply: %s", err)
+            if plans:
+                for plan in plans:
+                    self._apply_plan(plan)
+                break
+            if any(a.plan is not None for a in self.agents.values()):
+                break  # a publication arrived meanwhile
+            await asyncio.sleep(1.0)
+        payloads = await loop.run_in_executor(self._executor, self._query, self.keys.swarm_command)
+        for data in payloads:
+            try:
+                self._apply_command(SwarmCommand.model_validate_json(data))
+            except Exception as err:
+                log.warning("ignoring an invalid command reply: %s", err)
+
+    # ------------------------------------------------------------------ run
+    async def run(self) -> None:
+        self._loop = asyncio.get_running_loop()
+        loop = self._loop
+        loop.set_default_executor(self._executor)
+        quiet_mavsdk_logs()
+        s = self.settings
+        self._session = await loop.run_in_executor(self._executor, self._open)
+        session = self._session
+        keys = self.keys
+        heard = self.heard
+        self._declared.append(session.declare_subscriber(keys.state_any, lambda smp: heard.record_bytes(smp.payload.to_bytes())))
+        self._declared.append(session.liveliness().declare_subscriber(keys.agent_alive_any, self._on_liveliness, history=True))
+        self._declared.append(session.declare_subscriber(keys.plan_any, self._on_plan_sample))
+        self._declared.append(session.declare_subscriber(keys.swarm_command, self._on_command_sample))
+
+        links = {i: VehicleLink(i, base_port=s.base_port, executor=self._executor) for i in s.sysids}
+        for i, link in links.items():
+            pub = session.declare_publisher(keys.state(i))
+            self._declared.append(pub)
+            self.agents[i] = Agent(i, link, heard, pub.put, s.agent)
+        tasks: list[asyncio.Task] = []
+        try:
+            # Connect every link concurrently (first_autopilot waits without a thread).
+            results = await asyncio.gather(
+                *(link.connect(s.agent.connect_timeout_s) for link in links.values()), return_exceptions=True
+            )
+            for (i, link), res in zip(links.items(), results):
+                if isinstance(res, BaseException):
+                    log.error("agent %d: %s", i, res)
+                    self.agents.pop(i)
+                    link.close()
+            if not self.agents:
+                raise RuntimeError("no vehicle connected")
+            for i, agent in self.agents.items():
+                self._declared.append(session.liveliness().declare_token(keys.agent_alive(i)))
+                tasks.append(asyncio.create_task(agent.run(), name=f"agent-{i}"))
+            log.info("agents %s up", sorted(self.agents))
+            tasks.append(asyncio.create_task(self._fetch_initial()))
+            await self._stop.wait()
+        finally:
+            for t in tasks:
+                t.cancel()
+            await asyncio.gather(*tasks, return_exceptions=True)
+            self._write_stats()
+            for link in links.values():
+                link.close()
+            for d in reversed(self._declared):
+                try:
+                    d.undeclare()
+                except Exception:
+                    pass
+            try:
+                session.close()
+            except Exception:
+                pass
+            self._executor.shutdown(wait=False, cancel_futures=True)
+
+    def _write_stats(self) -> None:
+        path = self.settings.stats_path
+        if path is None:
+            return
+        data = {
+            str(i): {"setpoints": a.stats.setpoints, "latency_s": a.stats.latency_s, "phase": a.phase}
+            for i, a in self.agents.items()
+        }
+        Path(path).write_text(json.dumps({"elapsed_s": time.monotonic() - self.started_mono, "agents": data}))
+
+
+def main(settings: RunnerSettings) -> int:
+    """Run until SIGINT/SIGTERM; exit status 0 (1 if no vehicle could be connected)."""
+
+    async def amain() -> int:
+        runner = AgentRunner(settings)
+        loop = asyncio.get_running_loop()
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            loop.add_signal_handler(sig, runner.stop)
+        try:
+            await runner.run()
+        except RuntimeError as err:
+            log.error("%s", err)
+            return 1
+        return 0
+
+    return asyncio.run(amain())
