@@ -75,7 +75,13 @@ def plan_figure(mission: Mission, plan: "PlanResult") -> Any:
     """A matplotlib Figure of a plan: obstacles, tube, centre line, waypoints."""
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(6.4, 6.4), dpi=120)
+    left, right = plan.tube.boundaries()
+    pts = np.vstack([left, right])
+    x0, x1, y0, y1 = mission.environment.bounds
+    if mission.tube.given is not None or mission.tube.sine is not None:
+        x0, x1, y0, y1 = pts[:, 0].min(), pts[:, 0].max(), pts[:, 1].min(), pts[:, 1].max()
+    aspect = (y1 - y0) / max(x1 - x0, 1e-9)
+    fig, ax = plt.subplots(figsize=(7.0, float(np.clip(7.0 * aspect, 2.8, 7.0)) + 0.8), dpi=120)
     draw_tube(ax, plan.tube, mission)
     w = np.asarray(plan.waypoints)
     if plan.planner not in ("given", "sine", "exact"):
@@ -84,7 +90,7 @@ def plan_figure(mission: Mission, plan: "PlanResult") -> Any:
     if plan.ratio_to_exact is not None:
         title += f", path {plan.path_length_m:.3f} m ({plan.ratio_to_exact:.4f} x exact)"
     ax.set_title(title, fontsize=10)
-    ax.legend(loc="upper right", fontsize=8)
+    ax.legend(loc="best", fontsize=8, framealpha=0.8)
     fig.tight_layout()
     return fig
 

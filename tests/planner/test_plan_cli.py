@@ -108,3 +108,25 @@ def test_missing_mission_file_exits_2(tmp_path: Path) -> None:
     proc = run(str(tmp_path / "none.toml"))
     assert proc.returncode == 2
     assert proc.stderr.strip().splitlines() == [f"columba: error: {tmp_path / 'none.toml'}: cannot read: No such file or directory"]
+
+
+def test_planner_failure_on_a_valid_mission_exits_1(tmp_path: Path) -> None:
+    # An S-shaped corridor between two walls: a route exists (the exact planner finds
+    # it, so the mission is valid), but no path with a single waypoint can follow it.
+    mission = tmp_path / "s.toml"
+    mission.write_text(
+        'id = "s-corridor"\n[environment]\nbounds = [0.0, 10.0, 0.0, 10.0]\n'
+        "polygons = [\n"
+        "  { vertices = [[2.8, 0.0], [3.2, 0.0], [3.2, 7.0], [2.8, 7.0]] },\n"
+        "  { vertices = [[5.8, 3.0], [6.2, 3.0], [6.2, 10.0], [5.8, 10.0]] },\n"
+        "]\n[route]\nstart = [1.0, 1.0]\ngoal = [9.0, 9.0]\n"
+        "[tube]\nmin_radius_m = 0.3\nmax_radius_m = 1.0\n"
+        "[planner]\nwaypoints = 1\npopulation = 4\nevaluations = 12\npolish = false\n",
+        encoding="utf-8",
+    )
+    exact = run(str(mission), "--planner", "exact", "--json")
+    assert exact.returncode == 0, exact.stderr
+    proc = run(str(mission))
+    assert proc.returncode == 1
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and "planning failed" in lines[0] and "no collision-free path" in lines[0]
