@@ -676,7 +676,7 @@ class GcsDaemon:
                 flying = [i for i in active.sysids if i not in active.lost]
                 started = active.record.started_at or now
                 if flying and m.finished(flying):
-                    self._finish(active, now)
+                    self._finish(active, now, passed_at=m.finish_time(flying) or now)
                 elif not flying:  # every vehicle lost: nothing left that could finish
                     self._failure(active, "all_vehicles_lost", now, counts=True)
                     self._finish(active, now)
@@ -693,21 +693,26 @@ class GcsDaemon:
             log.warning("mission %s: %s; aborting (failure.abort_on_failure)", active.id, kind)
             self.command("abort", active.id)
 
-    def _finish(self, active: _Active, now: float) -> None:
+    def _finish(self, active: _Active, now: float, *, passed_at: float | None = None) -> None:
+        """The verdict; ``passed_at``: when the last vehicle crossed the finishing line."""
         failed = any(f["counts"] for f in active.failures)
-        result = self._result(active, now, completed=not failed)
+        result = self._result(active, now, completed=not failed, passed_at=passed_at)
         self._set_phase(active, "failed" if failed else "completed", now=now, result=result)
         active.monitor.deactivate()
         log.info("mission %s %s: %s", active.id, active.phase, json.dumps(result))
         if self.config.land_on_completion:
             self._issue("land", active.id)
 
-    def _result(self, active: _Active, now: float, *, completed: bool) -> dict[str, Any]:
+    def _result(self, active: _Active, now: float, *, completed: bool,
+                passed_at: float | None = None) -> dict[str, Any]:
+        """The mission's numbers; ``pass_through_time_s`` (start command to the last
+        vehicle past the finishing line) whenever they all passed, failed or not."""
         m = active.monitor.metrics()
         started = active.record.started_at
+        through = round(passed_at - started, 3) if (passed_at is not None and started is not None) else None
         return {
             "completed": completed,
-            "pass_through_time_s": round(now - started, 3) if (completed and started is not None) else None,
+            "pass_through_time_s": through,
             "elapsed_s": round(now - started, 3) if started is not None else None,
             "min_separation_m": m["min_separation_m"],
             "conflicts": m["conflicts"],

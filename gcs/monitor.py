@@ -199,6 +199,12 @@ class SafetyMonitor:
             ids = list(self.tracks) if sysids is None else list(sysids)
             return bool(ids) and all(self.tracks[i].finished for i in ids if i in self.tracks)
 
+    def finish_time(self, sysids: Iterable[int]) -> float | None:
+        """When the last of ``sysids`` crossed the finishing line (None if unknown)."""
+        with self._lock:
+            times = [self.tracks[i].finished_at_s for i in sysids if i in self.tracks]
+            return None if not times or any(t is None for t in times) else max(t for t in times if t is not None)
+
     def telemetry_stamp(self, sysid: int) -> float:
         pending = self._ned.get(sysid)
         if pending is not None:

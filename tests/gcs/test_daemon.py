@@ -157,13 +157,19 @@ class Fleet:
 
 
 def fly(fleet: Fleet, starts: dict[int, tuple[float, float]], *, to_x: float, dx: float = 0.1,
-        lateral: dict[int, Any] | None = None, period_s: float = 0.02) -> list[dict[int, tuple[float, float]]]:
-    """Move every vehicle +x by ``dx`` per step until all are past ``to_x``; returns the sent positions."""
+        lateral: dict[int, Any] | None = None, period_s: float = 0.02,
+        crossed: list[float] | None = None) -> list[dict[int, tuple[float, float]]]:
+    """Move every vehicle +x by ``dx`` per step until all are past ``to_x``; returns the sent positions.
+
+    ``crossed`` receives the Unix time at which the last vehicle was sent past ``LENGTH_M``.
+    """
     lateral = lateral or {}
     sent = []
     for k in itertools.count():
         pos = {i: (x + k * dx, y + (lateral[i](x + k * dx) if i in lateral else 0.0)) for i, (x, y) in starts.items()}
         fleet.send(pos)
+        if crossed is not None and not crossed and min(p[0] for p in pos.values()) >= LENGTH_M:
+            crossed.append(time.time())
         sent.append(pos)
         time.sleep(period_s)
         if min(p[0] for p in pos.values()) > to_x:
@@ -408,13 +414,16 @@ def test_a_flown_mission_completes_with_the_monitors_numbers_then_lands(gcs: Gcs
     reply = client.upload(mission_toml(), start=True)
     starts = _starts(client)
     fleet = Fleet(gcs.mavlink_port, list(starts))
+    crossed: list[float] = []
     try:
-        sent = fly(fleet, starts, to_x=LENGTH_M + 0.3)
+        sent = fly(fleet, starts, to_x=LENGTH_M + 0.3, crossed=crossed)
         final = client.wait("line", timeout_s=10.0)
     finally:
         fleet.close()
     result = final["result"]
     assert final["phase"] == "completed" and result["completed"] is True
+    # from the start command to the last vehicle over the line (one monitor period late at most, + noise)
+    assert result["pass_through_time_s"] == pytest.approx(crossed[0] - final["started_at"], abs=0.5)
     # parallel motion: the separation stays the formation's
     assert result["min_separation_m"] == pytest.approx(min_pair_distance(sent), abs=1e-4)
     assert result["conflicts"] == 0 and result["tube_exits"] == 0
@@ -438,6 +447,7 @@ def test_a_tube_exit_fails_the_mission_and_the_numbers_are_reported(gcs: Gcs, cl
     result = final["result"]
     assert final["phase"] == "failed" and result["completed"] is False
     assert result["tube_exits"] == 1 and result["min_boundary_clearance_m"] < 0
+    assert result["pass_through_time_s"] > 0  # failed, but every vehicle passed: still reported
     assert [f["kind"] for f in result["failures"]] == ["tube_exit"]
     assert final["command"]["command"] == "land"
 
