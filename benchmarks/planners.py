@@ -24,6 +24,11 @@ Rows:
   user would write it, over 8 lateral offsets (the classic formulation) and over 8
   free 2-D waypoints; ``polish=False`` so the budget is what it says.
 
+Then the end-to-end ``plan_mission`` time (plan + exact reference + tube fit, what
+``columba plan`` reports as ``plan_time_s``), and the planners on ``--fields`` seeded
+random disc fields (one disc always on the start-goal line), each against its own
+exact optimum.
+
 Speed is measured here, never asserted in tests; the machine is shared, so read the
 medians side by side rather than as absolute numbers.
 """
@@ -133,6 +138,45 @@ def de_run(mission: Mission, seed: int, *, lateral: bool, evaluations: int = 10_
     return Run(float(cost.length(w[None])[0]), bool(cost.feasible(w[None])[0]), elapsed, cost.evaluations)
 
 
+def random_field(seed: int) -> Mission:
+    """A seeded random disc field with one disc on the start-goal line (a detour is forced)."""
+    from planner.exact import NoRouteError
+    from planner.mission import parse_mission
+
+    rng = np.random.default_rng(seed)
+    while True:
+        n = int(rng.integers(3, 9))
+        centres = np.column_stack([rng.uniform(2.0, 8.0, n), rng.uniform(2.0, 8.0, n)])
+        centres[0] = [rng.uniform(3.0, 7.0), 5.0 + rng.uniform(-0.3, 0.3)]
+        radii = rng.uniform(0.3, 1.3, n)
+        obs = Obstacles.discs(centres, radii)
+        if obs.distance([[0.7, 5.0], [9.3, 5.0]]).min() <= 0.4:
+            continue
+        try:
+            shortest_path(obs, (0.7, 5.0), (9.3, 5.0), 0.4, (0.0, 10.0, 0.0, 10.0))
+        except NoRouteError:
+            continue
+        return parse_mission({
+            "id": f"field-{seed}",
+            "environment": {
+                "bounds": [0.0, 10.0, 0.0, 10.0],
+                "obstacles": [{"center": c.tolist(), "radius": float(r)} for c, r in zip(centres, radii)],
+            },
+            "route": {"start": [0.7, 5.0], "goal": [9.3, 5.0]},
+            "tube": {"min_radius_m": 0.4, "max_radius_m": 1.0, "smoothing": 0.5},
+        })
+
+
+def plan_mission_run(mission: Mission, seed: int) -> tuple[Run, float]:
+    """End to end as ``columba plan`` times it: plan + exact reference + tube fit."""
+    from planner.plan import plan_mission
+
+    t0 = time.perf_counter()
+    plan = plan_mission(mission, seed=seed)
+    elapsed = time.perf_counter() - t0
+    return Run(plan.path_length_m, plan.feasible, elapsed, plan.evaluations), float(plan.exact_length_m or 0.0)
+
+
 def table(rows: list[tuple[str, list[Run]]], exact_m: float) -> str:
     head = (
         f"{'planner':<26} {'median length [m]':>17} {'ratio to exact':>14} {'worst ratio':>11} "
@@ -155,6 +199,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--mission", default="configs/paper_table2.toml")
     parser.add_argument("--seeds", type=int, default=25)
     parser.add_argument("--no-de", action="store_true", help="skip the (slow) differential evolution rows")
+    parser.add_argument("--fields", type=int, default=30, help="random obstacle fields to plan on (0: none)")
     args = parser.parse_args(argv)
     mission = load_mission(args.mission)
     seeds = range(args.seeds)
@@ -181,6 +226,30 @@ def main(argv: list[str] | None = None) -> None:
         f"(population {spec.population}, iterations {spec.iterations}), {spec.waypoints} waypoints"
     )
     print(table(rows, exact.length_m))
+    runs = [plan_mission_run(mission, s)[0] for s in seeds]
+    print(
+        f"plan_mission end to end (pio + exact reference + tube fit, what `columba plan` reports as "
+        f"plan_time_s): median {statistics.median(r.time_s for r in runs):.4f} s"
+    )
+    if args.fields:
+        print()
+        print(f"{args.fields} seeded random disc fields (3-8 discs, one on the start-goal line, clearance 0.4 m), "
+              "ratio to each field's exact optimum:")
+        head = f"{'planner':<26} {'median ratio':>12} {'worst ratio':>11} {'feasible':>8} {'median time [s]':>15}"
+        print(head)
+        print("-" * len(head))
+        fields = [random_field(10_000 + k) for k in range(args.fields)]
+        exacts = []
+        for f in fields:
+            c = make_cost(f, None)
+            exacts.append(shortest_path(c.obstacles, c.start, c.goal, c.clearance_m, c.bounds).length_m)
+        for name, polish in (("pio", True), ("pso", True), ("pppio", True), ("ga", True), ("pio", False)):
+            rs = [population_run(f, name, k, polish=polish, seeded=True) for k, f in enumerate(fields)]
+            ratios = [r.length_m / e for r, e in zip(rs, exacts)]
+            label = name if polish else f"{name} operators only"
+            print(f"{label:<26} {statistics.median(ratios):>12.5f} {max(ratios):>11.5f} "
+                  f"{sum(r.feasible for r in rs) / len(rs):>8.2f} {statistics.median(r.time_s for r in rs):>15.4f}")
+    print()
     print("paper (MATLAB, i5-11300H, waypoint-only obstacle checks): PSO 8.037 m / 1.216 s, "
           "PIO 7.117 m / 1.536 s, PPPIO 7.013 m / 1.704 s, GA 9.282 m / 1.449 s")
 
