@@ -179,7 +179,7 @@ class _Progress:
             f"[{bar}] {100 * mean:5.1f}%",
             f"{m.get('finished', 0)}/{m.get('count', len(vehicles))} past finish",
             f"up {status.get('vehicles_up', 0)}",
-            f"t {_fmt(status.get('elapsed_s'), ' s')}",
+            f"t {status['elapsed_s']:.1f} s" if status.get("elapsed_s") is not None else "t -",
             f"min sep {_fmt(m.get('min_separation_m'), ' m')}",
             f"conflicts {m.get('conflicts', 0)}",
             f"exits {m.get('tube_exits', 0)}",
