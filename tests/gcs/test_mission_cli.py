@@ -253,3 +253,32 @@ def test_gcs_serve_reports_a_taken_port_in_one_line(tmp_path: Path) -> None:
     assert proc.returncode == 1
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1 and f"127.0.0.1:{port}" in lines[0], proc.stderr
+
+
+def test_wait_on_a_terminal_redraws_one_progress_line(gcs: Gcs, mission_file: Path) -> None:
+    import os
+    import pty
+
+    master, slave = pty.openpty()
+    flight = fly_when_started(gcs.daemon)
+    try:
+        proc = subprocess.Popen(columba("mission", "--connect", gcs.endpoint, "upload", str(mission_file),
+                                        "--start", "--wait"), stdout=slave, stderr=subprocess.PIPE)
+        os.close(slave)
+        chunks = []
+        while True:
+            try:
+                chunk = os.read(master, 4096)
+            except OSError:  # the child closed the terminal
+                break
+            if not chunk:
+                break
+            chunks.append(chunk)
+        assert proc.wait(timeout=60) == 0
+        proc.stderr.close()
+    finally:
+        os.close(master)
+        flight.join(timeout=30)
+    out = b"".join(chunks).decode()
+    assert out.count("\r\x1b[2K") >= 2  # the same line redrawn in place
+    assert "100.0%" in out and "mission cli-line: completed" in out
