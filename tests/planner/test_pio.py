@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import math
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 from hypothesis import HealthCheck, assume, given, settings
@@ -18,7 +20,7 @@ from planner.plan import PlanningError, plan_mission
 from planner.rivals import ga, pppio, pso
 from planner.search import SearchSpace, initial_population
 
-TABLE2 = "configs/paper_table2.toml"
+TABLE2 = str(Path(__file__).resolve().parents[2] / "configs" / "paper_table2.toml")
 
 
 def table2_cost(budget: int | None = 6000) -> tuple[PathCost, np.ndarray]:

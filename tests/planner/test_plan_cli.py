@@ -16,12 +16,13 @@ from gcs.cli import cli
 from planner.geometry import Obstacles
 from planner.mission import load_mission
 
-TABLE2 = "configs/paper_table2.toml"
+TABLE2 = str(Path(__file__).resolve().parents[2] / "configs" / "paper_table2.toml")
 
 
 def run(*args: str) -> subprocess.CompletedProcess[str]:
     return subprocess.run(
-        [sys.executable, "-m", "gcs.cli", "plan", *args], capture_output=True, text=True, timeout=120
+        [sys.executable, "-m", "gcs.cli", "plan", *args], capture_output=True, text=True, timeout=120,
+        cwd=Path(__file__).resolve().parents[2]
     )
 
 

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 from hypothesis import HealthCheck, assume, given, settings
@@ -13,7 +15,7 @@ from planner.mission import load_mission, parse_mission
 from planner.plan import plan_mission
 from planner.tube_fit import TubeFitError, fit_tube, generating_curve, smooth_radius
 
-TABLE2 = "configs/paper_table2.toml"
+TABLE2 = str(Path(__file__).resolve().parents[2] / "configs" / "paper_table2.toml")
 
 
 def assert_obstacle_free(tube, obs: Obstacles) -> None:  # type: ignore[no-untyped-def]
