@@ -104,7 +104,7 @@ def evaluate_ms(n: int, calls: int = 200) -> tuple[float, float]:
 def main() -> None:
     lean, lean_tlog, full = intake()
     print("MAVLink intake (frames per CPU-second, one core; simulator's GCS frame mix)")
-    print(f"| path | frames/s | ratio |\n|---|---|---|")
+    print("| path | frames/s | ratio |\n|---|---|---|")
     print(f"| listener: split + CRC + decode 2 types + monitor | {lean:,.0f} | {lean / full:.2f} |")
     print(f"| listener, also recording .tlog | {lean_tlog:,.0f} | {lean_tlog / full:.2f} |")
     print(f"| pymavlink parse_buffer of every frame (decode only) | {full:,.0f} | 1.00 |")

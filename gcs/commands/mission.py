@@ -214,7 +214,8 @@ def status(ctx: click.Context, as_json: bool) -> None:
     print(_Progress._line(st))
     if st.get("result"):
         _print_result(st)
-    print(f"  {'sysid':>5} {'up':>3} {'lost':>4} {'progress':>8} {'boundary_m':>10} {'state_age_s':>11} {'tele_age_s':>10}")
+    print(f"  {'sysid':>5} {'up':>3} {'lost':>4} {'progress':>8} {'boundary_m':>10}"
+          f" {'state_age_s':>11} {'tele_age_s':>10}")
     for v in st.get("vehicles", []):
         print(
             f"  {v['sysid']:>5} {'yes' if v['up'] else 'no':>3} {'yes' if v['lost'] else 'no':>4}"

@@ -302,8 +302,8 @@ def test_commands_are_acknowledged_logged_and_published_in_sequence(gcs: Gcs, cl
     finally:
         got.close()
         watcher.close()
-    assert [(c.seq, c.command) for c in published] == list(zip([*seqs, abort["seq"]],
-                                                               ["start", "hold", "start", "land", "abort"]))
+    expected = zip([*seqs, abort["seq"]], ["start", "hold", "start", "land", "abort"], strict=True)
+    assert [(c.seq, c.command) for c in published] == list(expected)
     assert all(c.mission_id == "line" for c in published)
     store = Store(gcs.config.database_path)
     try:
