@@ -12,7 +12,7 @@ names the field:
 * ``tube.given`` / ``tube.sine``: the given tube intersects an obstacle, i.e. some
   centre-line sample's disc of its radius reaches into an obstacle;
 * ``environment.polygons[i]``: a degenerate (zero-area) polygon;
-* ``planner.evaluations``: a budget smaller than one flock.
+* ``planner.evaluations``: a budget smaller than one flock; ``planner.seed``: negative.
 """
 
 from __future__ import annotations
@@ -55,6 +55,8 @@ def check_mission(mission: Mission, source: str = "<mission>") -> None:
         if abs(_polygon_area(np.asarray(poly.vertices, dtype=float))) < 1e-12:
             raise MissionError("polygon has zero area", source=source, field=f"environment.polygons[{i}]")
     spec = mission.planner
+    if spec.seed < 0:
+        raise MissionError(f"must be a non-negative integer, got {spec.seed}", source=source, field="planner.seed")
     if spec.evaluations is not None and spec.evaluations < spec.population:
         raise MissionError(
             f"{spec.evaluations} is smaller than planner.population ({spec.population}): "

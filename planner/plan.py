@@ -142,6 +142,8 @@ def plan_path(
     if algo == "exact":
         return algo, None, exact.points, 0, True, exact
     used_seed = spec.seed if seed is None else seed
+    if used_seed < 0:
+        raise ValueError(f"seed must be a non-negative integer, got {used_seed}")
     cost = PathCost(obstacles, start, goal, clearance, env.bounds, budget=evaluation_budget(spec))
     result = run_planner(algo, cost, spec, np.random.default_rng(used_seed), exact.points)
     path = np.vstack([start, result.waypoints, goal])

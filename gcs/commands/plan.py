@@ -30,9 +30,12 @@ def _parse_seed(text: str | None) -> int | None:
     if text is None:
         return None
     try:
-        return int(text, 10)
+        seed = int(text, 10)
     except ValueError:
-        raise MissionError(f"must be an integer, got {text!r}", source="columba plan", field="--seed") from None
+        seed = -1
+    if seed < 0:
+        raise MissionError(f"must be a non-negative integer, got {text!r}", source="columba plan", field="--seed")
+    return seed
 
 
 def main(
@@ -63,7 +66,12 @@ def main(
     if plot is not None:
         from gcs.figures.tube import write_plan_figure
 
-        write_plan_figure(plot, mission, plan)
+        try:
+            write_plan_figure(plot, mission, plan)
+        except OSError as err:
+            raise MissionError(
+                f"cannot write {str(plot)!r}: {err.strerror or err}", source="columba plan", field="--plot"
+            ) from None
         out["plot"] = str(plot)
     return out
 

@@ -100,6 +100,7 @@ CASES = {
         "environment.polygons[0]",
         "zero area",
     ),
+    "negative seed": (VALID + "[planner]\nseed = -4\n", "planner.seed", "non-negative"),
     "not TOML": ("id = \n[[", "", "not valid TOML"),
 }
 

@@ -95,7 +95,9 @@ def test_given_tube_mission_returns_its_tube(tmp_path: Path) -> None:
     ("args", "words"),
     [
         (["--planner", "astar"], "--planner: unknown planner 'astar'"),
-        (["--seed", "x1"], "--seed: must be an integer"),
+        (["--seed", "x1"], "--seed: must be a non-negative integer"),
+        (["--seed", "-3"], "--seed: must be a non-negative integer"),
+        (["--plot", "/nonexistent-dir/tube.png"], "--plot: cannot write"),
     ],
 )
 def test_bad_options_exit_2_with_one_line(args: list[str], words: str) -> None:
