@@ -178,3 +178,18 @@ def test_plans_over_random_fields_keep_clearance_and_exact_is_never_longer(
     assert obs.path_clearance(plan.waypoints) >= clearance - 1e-9
     assert plan.exact_length_m <= plan.path_length_m + 1e-9
     assert plan.path_length_m >= math.dist(data["route"]["start"], data["route"]["goal"]) - 1e-9
+
+
+def test_predator_push_drives_the_flock_away_from_the_worst_and_spares_the_best() -> None:
+    from planner.rivals import predator_push
+
+    rng = np.random.default_rng(5)
+    x = rng.uniform(0, 10, size=(12, 4, 2))
+    f = rng.uniform(1, 2, size=12)
+    worst, best = int(np.argmax(f)), int(np.argmin(f))
+    pushed = predator_push(x, f, strength=0.5, scale_m=1.0, rng=rng)
+    np.testing.assert_array_equal(pushed[best], x[best])
+    np.testing.assert_array_equal(pushed[worst], x[worst])  # zero offset from itself
+    d_before = np.linalg.norm((x - x[worst]).reshape(12, -1), axis=1)
+    d_after = np.linalg.norm((pushed - x[worst]).reshape(12, -1), axis=1)
+    assert np.all(d_after >= d_before - 1e-12)
