@@ -11,9 +11,10 @@ Two pieces, one per concern:
 * :class:`SafetyMonitor` (no sockets, no clock): the latest position of every mission
   vehicle; :meth:`SafetyMonitor.evaluate` (called at the monitor rate) measures
 
-  - ``min_separation_m``: the smallest horizontal distance between any two vehicles
-    (horizontal only: every vehicle flies at the mission altitude, and ignoring height
-    can only make the figure smaller);
+  - ``min_separation_m``: the smallest distance between any two vehicles, in 3-D (in
+    flight every vehicle is at the mission altitude, so this is the paper's planar
+    distance; a vehicle that landed, e.g. after an offboard-loss failsafe, is not a
+    conflict for the ones flying over it);
   - ``conflicts``: the number of times a pair came closer than ``2 r_p`` (their discs
     touch); a pair that stays close counts once until it separates again;
   - ``min_boundary_clearance_m``: the smallest distance from a vehicle's centre to the
@@ -147,6 +148,7 @@ class SafetyMonitor:
                 return
             pts = np.array([t.xy for t in tracks], dtype=float)
             proj = self.tube.project(pts)
+            pts3 = np.column_stack([pts, [t.altitude_m for t in tracks]])
             length = self.tube.length
             for k, track in enumerate(tracks):
                 along = float(proj.along[k])
@@ -174,8 +176,8 @@ class SafetyMonitor:
                 return
             self.samples += 1
             if len(tracks) >= 2:
-                tree = cKDTree(pts)
-                dist, _ = tree.query(pts, k=2)
+                tree = cKDTree(pts3)
+                dist, _ = tree.query(pts3, k=2)
                 self.min_separation_m = min(self.min_separation_m, float(dist[:, 1].min()))
                 ids = [t.sysid for t in tracks]
                 close = {
@@ -184,7 +186,8 @@ class SafetyMonitor:
                 }
                 for pair in sorted(close - self._close_pairs):
                     self.conflicts += 1
-                    d = math.dist(self.tracks[pair[0]].xy, self.tracks[pair[1]].xy)
+                    a, b = self.tracks[pair[0]], self.tracks[pair[1]]
+                    d = math.dist((*a.xy, a.altitude_m), (*b.xy, b.altitude_m))
                     self._event("conflict", now_s, sysids=list(pair), distance_m=round(d, 3))
                 self._close_pairs = close
 

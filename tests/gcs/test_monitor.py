@@ -267,3 +267,15 @@ def test_corrupt_frames_are_neither_recorded_nor_forwarded(tmp_path) -> None:
     assert got == [8] and listener.frames == 2 and listener.bad_frames == 2
     assert (tmp_path / "vehicle-008.tlog").read_bytes().count(b"\xfd") >= 2
     assert len((tmp_path / "vehicle-008.tlog").read_bytes()) == 2 * 8 + len(good_att) + len(good_pos)
+
+
+def test_a_landed_vehicle_is_no_conflict_for_one_flying_over_it() -> None:
+    m = SafetyMonitor(straight_tube(), r_p=R_P, sysids=[1, 2, 3])
+    m.activate()
+    m.observe(1, 0.0, north_m=0.0, east_m=4.0, down_m=0.0)  # on the ground (failsafe landing)
+    m.observe(2, 0.0, north_m=0.1, east_m=4.0, down_m=-5.0)  # overhead at 5 m
+    m.observe(3, 0.0, north_m=0.0, east_m=4.3, down_m=-5.1)  # 0.3 m (+0.1 m up) from vehicle 2
+    m.evaluate(0.0)
+    metrics = m.metrics()
+    assert metrics["min_separation_m"] == pytest.approx(math.dist((0.1, 4.0, 5.0), (0.0, 4.3, 5.1)), abs=1e-4)
+    assert metrics["conflicts"] == 1 and metrics["events"][0]["sysids"] == [2, 3]
