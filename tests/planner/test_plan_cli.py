@@ -133,3 +133,29 @@ def test_planner_failure_on_a_valid_mission_exits_1(tmp_path: Path) -> None:
     assert proc.returncode == 1
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1 and "planning failed" in lines[0] and "no collision-free path" in lines[0]
+
+
+def test_draw_tube_draws_boundaries_centre_line_and_obstacles() -> None:
+    import matplotlib.pyplot as plt
+
+    from gcs.figures.tube import draw_tube
+    from planner.plan import plan_mission
+
+    mission = load_mission(TABLE2)
+    plan = plan_mission(mission)
+    fig, ax = plt.subplots()
+    try:
+        draw_tube(ax, plan.tube, mission)
+        left, right = plan.tube.boundaries()
+        drawn = [np.column_stack(line.get_data()) for line in ax.get_lines()]
+        assert any(d.shape == left.shape and np.allclose(d, left) for d in drawn)
+        assert any(d.shape == right.shape and np.allclose(d, right) for d in drawn)
+        assert any(d.shape == plan.tube.centerline.shape and np.allclose(d, plan.tube.centerline) for d in drawn)
+        assert len(ax.patches) >= 1 + len(mission.environment.obstacles)  # bounds + discs
+        # Without a mission: just the tube, start and goal at its ends.
+        fig2, ax2 = plt.subplots()
+        draw_tube(ax2, plan.tube, label=False)
+        assert len(ax2.patches) == 0 and len(ax2.get_lines()) >= 3
+        plt.close(fig2)
+    finally:
+        plt.close(fig)
