@@ -151,11 +151,11 @@ def test_draw_tube_draws_boundaries_centre_line_and_obstacles() -> None:
         assert any(d.shape == left.shape and np.allclose(d, left) for d in drawn)
         assert any(d.shape == right.shape and np.allclose(d, right) for d in drawn)
         assert any(d.shape == plan.tube.centerline.shape and np.allclose(d, plan.tube.centerline) for d in drawn)
-        assert len(ax.patches) >= 1 + len(mission.environment.obstacles)  # bounds + discs
+        assert len(ax.patches) == 2 + len(mission.environment.obstacles)  # bounds, discs, shading
         # Without a mission: just the tube, start and goal at its ends.
         fig2, ax2 = plt.subplots()
         draw_tube(ax2, plan.tube, label=False)
-        assert len(ax2.patches) == 0 and len(ax2.get_lines()) >= 3
+        assert len(ax2.patches) == 1 and len(ax2.get_lines()) >= 3  # only the shading
         plt.close(fig2)
     finally:
         plt.close(fig)
