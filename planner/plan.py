@@ -18,7 +18,7 @@ from typing import Any, Callable
 import numpy as np
 from numpy.typing import NDArray
 
-from planner.cost import PathCost
+from planner.cost import FEASIBILITY_TOL_M, PathCost
 from planner.exact import ExactPath, shortest_path
 from planner.geometry import Obstacles, path_length
 from planner.mission import Mission, PlannerSpec
@@ -140,7 +140,8 @@ def plan_path(
     goal = np.asarray(mission.route.goal, dtype=float)
     exact = shortest_path(obstacles, start, goal, clearance, env.bounds)
     if algo == "exact":
-        return algo, None, exact.points, 0, True, exact
+        feasible = obstacles.count == 0 or obstacles.path_clearance(exact.points) >= clearance - FEASIBILITY_TOL_M
+        return algo, None, exact.points, 0, bool(feasible), exact
     used_seed = spec.seed if seed is None else seed
     if used_seed < 0:
         raise ValueError(f"seed must be a non-negative integer, got {used_seed}")
