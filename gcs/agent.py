@@ -286,13 +286,18 @@ class Agent:
         fresh = ever & (now - stamp <= self.config.stale_after_s) & heard.alive[ids]
         # Fresh: their filtered position.  Stale or gone: standing still where last seen
         # (xi = p when v = 0).  Never heard: standing at the plan's start position.
-        nb = np.where(fresh[:, None], heard.xi[ids], np.where(ever[:, None], heard.p[ids], flight.others_start))
+        # Fresh states are carried forward by their age (xi' = v_c ~ v): at 3 m/s a
+        # state 50 ms old is 15 cm behind, a large part of the safety margin.
+        age = np.clip(now - stamp, 0.0, self.config.stale_after_s)
+        xi_now = heard.xi[ids] + heard.v[ids] * np.where(fresh, age, 0.0)[:, None]
+        nb = np.where(fresh[:, None], xi_now, np.where(ever[:, None], heard.p[ids], flight.others_start))
         lost = frozenset(int(j) for j in ids[~fresh])
         if lost != self._lost:
             self._rebuild_hierarchy(flight, lost)
         leaders = [le for le in self._hierarchy.leaders.get(self.sysid, ()) if le not in lost]
         if leaders:
-            lx, lv = heard.xi[leaders], heard.v[leaders]
+            rows = [int(np.flatnonzero(ids == le)[0]) for le in leaders]
+            lx, lv = xi_now[rows], heard.v[leaders]
         else:
             lx = lv = np.zeros((0, 2))
         return pigeon_command(

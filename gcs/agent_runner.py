@@ -213,6 +213,7 @@ class AgentRunner:
             self._write_stats()
             for link in links.values():
                 link.close()
+            log.info("links closed")
             for d in reversed(self._declared):
                 try:
                     d.undeclare()
@@ -223,6 +224,7 @@ class AgentRunner:
             except Exception:
                 pass
             self._executor.shutdown(wait=False, cancel_futures=True)
+            log.info("agents stopped")
 
     def _write_stats(self) -> None:
         path = self.settings.stats_path
@@ -251,3 +253,20 @@ def main(settings: RunnerSettings) -> int:
         return 0
 
     return asyncio.run(amain())
+
+
+def exit_hard(status: int) -> None:
+    """Leave the process without interpreter finalisation.
+
+    After a flight, the MAVSDK 4.1 native library aborts in its own teardown at
+    interpreter exit ("free(): invalid pointer") even though every instance and plugin
+    was destroyed explicitly.  Everything of ours is closed by then, so flush and go.
+    """
+    import logging as _logging
+    import os
+    import sys
+
+    _logging.shutdown()
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(status)

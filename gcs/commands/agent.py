@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import sys
 from pathlib import Path
 
 import click
@@ -36,7 +35,7 @@ def command() -> None:
 def run(sysid, sysids, base_port, connect, listen, zenoh_config, prefix, rate, stale_after, stats) -> None:
     """Run agents until interrupted (SIGINT/SIGTERM)."""
     from gcs.agent import AgentConfig
-    from gcs.agent_runner import RunnerSettings, main, parse_sysids
+    from gcs.agent_runner import RunnerSettings, exit_hard, main, parse_sysids
 
     if (sysid is None) == (sysids is None):
         raise click.UsageError("give exactly one of --sysid N or --sysids A-B")
@@ -50,4 +49,4 @@ def run(sysid, sysids, base_port, connect, listen, zenoh_config, prefix, rate, s
         sysids=ids, base_port=base_port, connect=tuple(connect), listen=tuple(listen), prefix=prefix,
         agent=AgentConfig(rate_hz=rate, stale_after_s=stale_after), stats_path=stats, zenoh_config=zenoh_config,
     )
-    sys.exit(main(settings))
+    exit_hard(main(settings))
