@@ -119,6 +119,9 @@ class SimServer:
         self.due_s = np.full((n, m), np.inf)
         self._stream_builders = [self.telemetry.builders[name] for name in STREAMS]
         self._lpn_col = STREAMS.index("LOCAL_POSITION_NED")
+        self._hb_col = STREAMS.index("HEARTBEAT")
+        self._ess_col = STREAMS.index("EXTENDED_SYS_STATE")
+        self._status_seen: list[tuple[object, ...] | None] = [None] * n
         self._pending_setpoint = [math.nan] * n
         self.latencies_s: list[deque[float]] = [deque(maxlen=_LATENCY_LOG) for _ in range(n)]
         self.tx_by_message = np.zeros((n, m), dtype=np.int64)
@@ -158,7 +161,8 @@ class SimServer:
             self.due_s = np.where(np.isfinite(self.interval_s), now + phase * self.interval_s, np.inf)
         self.due_s[:, STREAMS.index("HEARTBEAT")] = now + phase[:, 0] * 0.2  # heartbeat soon
         for i, v in enumerate(self.vehicles):
-            self._sync_guidance(i)
+            self._status_seen[i] = (v.mode, v.armed, v.landed, v.failsafe)  # keep the phases spread
+            self._sync_vehicle(i, now)
         self.snapshot.refresh(self.fleet)
         return self
 
@@ -266,7 +270,9 @@ class SimServer:
             per_vehicle = {}
             for i, v in enumerate(self.vehicles):
                 times = list(v.setpoint_times)
+                local = self.network.endpoints[i].local_address if self.network is not None else None
                 per_vehicle[str(v.sysid)] = {
+                    "local_address": None if local is None else f"{local[0]}:{local[1]}",
                     "setpoints": len(times),
                     "setpoint_gap_s": _gap_stats(times),
                     "setpoint_to_telemetry_s": _summary(list(self.latencies_s[i])),
@@ -362,15 +368,21 @@ class SimServer:
             except Exception:
                 self.handler_errors += 1
                 log.exception("vehicle %d: state machine error", i + 1)
-            if v.guidance_version != self._guidance_seen[i]:
-                self.fleet.set_guidance(i, v.guidance)
-                self._guidance_seen[i] = v.guidance_version
+            self._sync_vehicle(i, now)
 
-    def _sync_guidance(self, i: int) -> None:
+    def _sync_vehicle(self, i: int, now: float) -> None:
+        """Copy changed guidance into the fleet; announce a changed status at once."""
         v = self.vehicles[i]
         if v.guidance_version != self._guidance_seen[i]:
             self.fleet.set_guidance(i, v.guidance)
             self._guidance_seen[i] = v.guidance_version
+        status = (v.mode, v.armed, v.landed, v.failsafe)
+        if status != self._status_seen[i]:
+            # like PX4, a mode or arming change goes out now, not at the next 1 Hz beat
+            # (MAVSDK gives up on offboard if the heartbeat is slow to show it)
+            self._status_seen[i] = status
+            self.due_s[i, self._hb_col] = min(self.due_s[i, self._hb_col], now)
+            self.due_s[i, self._ess_col] = min(self.due_s[i, self._ess_col], now)
 
     def _send_due(self, now: float) -> None:
         rows, cols = np.nonzero(self.due_s <= now)
@@ -454,7 +466,7 @@ class SimServer:
             except Exception:
                 self.handler_errors += 1
                 log.exception("vehicle %d: error handling %s", i + 1, msg.get_type())
-            self._sync_guidance(i)
+            self._sync_vehicle(i, now)
 
     def _dispatch(self, ep: UdpEndpoint, msg: Any, raw: RawFrame, address: Address, now: float) -> None:
         i = ep.index

@@ -34,6 +34,48 @@ def _parse_rates(values: tuple[str, ...]) -> dict[str, float]:
     return rates
 
 
+def _parse_vehicle_limits(values: tuple[str, ...], base: object) -> dict[int, object]:
+    """``SYSID:v_max=3,a_max=5`` items to per-vehicle VehicleLimits (over ``base``)."""
+    import dataclasses
+
+    from vehicle_sim.config import ConfigError, VehicleLimits
+
+    names = {"v_max": "v_max_m_s", "a_max": "a_max_m_s2", "gain_l": "gain_l", "climb_max": "climb_max_m_s",
+             "descent_max": "descent_max_m_s"}
+    out: dict[int, object] = {}
+    for item in values:
+        sysid_text, sep, spec = item.partition(":")
+        try:
+            sysid = int(sysid_text)
+            changes = {}
+            for pair in spec.split(","):
+                key, eq, value = pair.partition("=")
+                if not eq or key.strip() not in names:
+                    raise ValueError(pair)
+                changes[names[key.strip()]] = float(value)
+        except ValueError as err:
+            raise ConfigError(
+                f"--vehicle-limit: expected SYSID:KEY=VALUE[,KEY=VALUE] with KEY in {', '.join(names)}, got {item!r}"
+            ) from err
+        if not sep:
+            raise ConfigError(f"--vehicle-limit: expected SYSID:KEY=VALUE, got {item!r}")
+        assert isinstance(base, VehicleLimits)
+        out[sysid] = dataclasses.replace(out.get(sysid, base), **changes)  # type: ignore[arg-type]
+    return out
+
+
+def _parse_vehicle_keys(values: tuple[str, ...]) -> dict[int, bytes]:
+    from vehicle_sim.config import ConfigError, load_signing_key
+
+    out: dict[int, bytes] = {}
+    for item in values:
+        sysid_text, sep, path = item.partition("=")
+        if not sep or not sysid_text.strip().isdigit():
+            raise ConfigError(f"--vehicle-signing-key: expected SYSID=FILE, got {item!r}")
+        out[int(sysid_text)] = load_signing_key(path)
+    return out
+
+
 def _optional_seconds(value: float) -> float | None:
     return None if value < 0 else value
 
@@ -67,6 +109,10 @@ def command() -> None:
 @click.option("--spacing", type=float, default=2.0, show_default=True, help="Default grid spacing [m] (without --mission).")
 @click.option("--signing-key", "signing_key", type=click.Path(dir_okay=False, path_type=Path), default=None,
               help="MAVLink 2 signing key file (32 raw bytes, hex or base64): unsigned commands are rejected.")
+@click.option("--vehicle-signing-key", "vehicle_keys", multiple=True, metavar="SYSID=FILE",
+              help="A signing key for one vehicle only (repeatable).")
+@click.option("--vehicle-limit", "vehicle_limits", multiple=True, metavar="SYSID:KEY=V[,KEY=V]",
+              help="Per-vehicle limits, KEY in v_max, a_max, gain_l, climb_max, descent_max (repeatable).")
 @click.option("--rate", "rates", multiple=True, metavar="MESSAGE=HZ", help="Stream rate, e.g. LOCAL_POSITION_NED=50 (repeatable).")
 @click.option("--physics-rate", type=float, default=100.0, show_default=True, help="Physics steps per second.")
 @click.option("--stats-file", type=click.Path(dir_okay=False, path_type=Path), default=None,
@@ -76,7 +122,8 @@ def spawn(
     count: int | None, base_port: int, gcs_port: int, mission_path: Path | None, origin: str | None,
     target_host: str, bind_address: str, local_base_port: int, takeoff_alt: float, offboard_loss_timeout: float,
     failsafe_land_delay: float, disarm_after_land: float, disarm_preflight: float, v_max: float, a_max: float,
-    gain_l: float, spacing: float, signing_key: Path | None, rates: tuple[str, ...], physics_rate: float,
+    gain_l: float, spacing: float, signing_key: Path | None, vehicle_keys: tuple[str, ...],
+    vehicle_limits: tuple[str, ...], rates: tuple[str, ...], physics_rate: float,
     stats_file: Path | None,
 ) -> None:
     """Spawn N simulated multicopters (MAVLink 2, PX4 conventions) and run until signalled."""
@@ -106,6 +153,7 @@ def spawn(
                 if isinstance(err, MissionError):
                     raise
                 raise MissionError(str(err), source=str(mission_path)) from err
+        limits = VehicleLimits(v_max_m_s=v_max, a_max_m_s2=a_max or None, gain_l=gain_l)
         config = SimConfig(
             count=1 if count is None else count,
             base_port=base_port,
@@ -121,7 +169,9 @@ def spawn(
             failsafe_land_delay_s=_optional_seconds(failsafe_land_delay),
             disarm_after_land_s=_optional_seconds(disarm_after_land),
             disarm_preflight_s=_optional_seconds(disarm_preflight),
-            limits=VehicleLimits(v_max_m_s=v_max, a_max_m_s2=a_max or None, gain_l=gain_l),
+            limits=limits,
+            vehicle_limits=_parse_vehicle_limits(vehicle_limits, limits),  # type: ignore[arg-type]
+            vehicle_signing_keys=_parse_vehicle_keys(vehicle_keys),
             rates_hz=_parse_rates(rates),
             physics_rate_hz=physics_rate,
             signing_key=None if signing_key is None else load_signing_key(signing_key),
@@ -152,10 +202,12 @@ def spawn(
     n = config.count
     first, last = server.local_address(1), server.local_address(n)
     gcs = f", GCS {target_host}:{config.gcs_port}" if config.gcs_port else ""
-    signed = ", signed" if config.signing_key else ""
+    signed = ", signed" if config.signing_key or config.vehicle_signing_keys else ""
+    local = (f"{first[0]}:{first[1]}-{last[1]}" if local_base_port
+             else f"{first[0]}, ephemeral ports (vehicle 1: {first[1]})")
     print(
         f"columba sim: {n} vehicle{'s' if n != 1 else ''} ready: sysid 1-{n} -> {target_host}:"
-        f"{base_port}-{base_port + n - 1}{gcs}; sockets {first[0]}:{first[1]}..{last[1]}{signed}",
+        f"{base_port}-{base_port + n - 1}{gcs}; sockets on {local}{signed}",
         flush=True,
     )
     try:

@@ -52,7 +52,11 @@ def test_mavsdk_flies_offboard_velocity(make_sim, free_ports):
         action.takeoff()
         assert _poll(telemetry.in_air, 10.0), "takeoff never left the ground"
         # climbs to PX4's default 2.5 m and holds there
-        assert _poll(lambda: telemetry.position_velocity_ned().position.down_m < -2.3, 10.0)
+        def settled():
+            pv = telemetry.position_velocity_ned()
+            return pv.position.down_m < -2.4 and abs(pv.velocity.down_m_s) < 0.05
+
+        assert _poll(settled, 10.0)
         start = telemetry.position_velocity_ned().position
 
         # MAVSDK re-sends the setpoint at 20 Hz once set; PX4 wants the stream before the switch
