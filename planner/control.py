@@ -40,6 +40,14 @@ Two choices the paper leaves open, made explicit as parameters:
     vehicle into the wall, and an agent at a barrier spends its whole speed budget
     moving away from it.
 
+``filter_gamma`` -- a discrete-time safety filter applied last (Columba's addition;
+    see :func:`_safety_filter`).  A command is held for a whole control period ``dt``;
+    the barriers alone, however steep, cannot stop a vehicle that is one period away
+    from contact at ``v_max``.  The filter bounds each agent's approach speed towards
+    every neighbour, each tube wall and the start terminal so that no gap can shrink by
+    more than the fraction ``gamma`` per period -- exact in ``xi``, because
+    ``xi_{k+1} = xi_k + dt v_c`` under a held command.
+
 Three more limits, also off in :data:`PAPER`: ``pair_cap`` bounds each inter-vehicle
 term (so one deep intrusion does not drown every other term); ``follow_cap`` bounds
 ``|v_f|`` (leaders far ahead along a winding tube pull along a straight line, through
@@ -108,7 +116,7 @@ class ControlParams:
     follow_cap: float | None = None  # |v_f| is limited to this [m/s]; None = unlimited
     wall_step: float | None = None  # v_t may move xi at most this fraction of |lateral| per dt
     filter_gamma: float | None = None  # discrete safety filter rate (0, 1]; None = off
-    filter_iterations: int = 8  # projection sweeps of the safety filter
+    filter_iterations: int = 10  # projection sweeps of the safety filter
     latency_margin_s: float = 0.0  # assumed age of neighbour states for the filter [s]
 
     def __post_init__(self) -> None:
@@ -188,7 +196,8 @@ class ControlParams:
         return dataclasses.replace(DEFAULTS, **data)
 
 
-# The paper's section 5.1 values.  l, dt and the time limit are not in the paper.
+# The paper's section 5.1 values, its barriers and a plain clip to v_max; everything
+# Columba adds is off.  l, dt and the time limit are not in the paper.
 PAPER = ControlParams(
     k1=1.0, k2=1.0, k3=1.0, k4=0.5, k5=0.5,
     r_p=0.25, r_s=0.25, r_c=0.4, r_d=0.4, v_max=3.0,
@@ -197,17 +206,21 @@ PAPER = ControlParams(
 )
 
 # Columba's defaults: what a user gets for real flights (20 Hz control, ~50 ms state
-# latency).  Same vehicle size and speed as the paper; the barriers measured from the
-# safety discs (r_s = r_p + 0.25 m: covers |v|/l for the relative velocities that
-# occur near a conflict plus 100 ms of stale neighbour states at v_max), wider influence
-# bands, and priority saturation.  Chosen so that the randomised safety test
-# (tests/planner/test_safety_montecarlo.py) sees no pair closer than 2 r_p and no exit.
+# latency).  The paper's gains, vehicle size and speed; barriers measured from safety
+# discs r_s = r_p + 0.1 m (2 r_s = 0.7 m between filtered positions) with 0.8 m / 0.6 m
+# influence bands beyond them; xi kept 0.15 m from the walls (covers |v_lateral| / l up
+# to 0.6 m/s); priority saturation (wall > neighbours > task); the discrete safety filter
+# at gamma = 0.5 per 50 ms period, with neighbour gaps shortened by 50 ms at v_max for
+# stale states; leader pull capped at half of v_max; a 3 m run-out past the line.
+# Chosen so the randomised safety test (tests/planner/test_safety_montecarlo.py: random
+# tubes, 2..50 vehicles, jitter, fresh and 50 ms-old neighbour states) sees no pair
+# closer than 2 r_p, no exit and every run completing.
 DEFAULTS = ControlParams(
     k1=1.0, k2=1.0, k3=1.0, k4=0.5, k5=0.5,
     r_p=0.25, r_s=0.35, r_c=0.8, r_d=0.6, v_max=3.0,
     gain_l=4.0, dt=0.05, time_limit_s=120.0,
-    barrier="gap", saturation="priority", wall_offset_m=0.15, pair_cap=6.0, exit_distance_m=3.0, follow_cap=1.5, wall_step=0.5,
-    filter_gamma=0.5, latency_margin_s=0.05,
+    barrier="gap", saturation="priority", wall_offset_m=0.15, pair_cap=6.0,
+    exit_distance_m=3.0, follow_cap=1.5, wall_step=0.5, filter_gamma=0.5, latency_margin_s=0.05,
 )
 
 
@@ -310,18 +323,18 @@ def _safety_filter(
     start terminal's cross-section.
     Neighbour gaps are reduced by ``v_max * latency_margin_s`` (the neighbour may have
     moved that far since its state was sent).  Each agent projects its command onto
-    these half-planes (``filter_iterations`` simultaneous sweeps), then the result is
+    these half-planes in turn (``filter_iterations`` cyclic sweeps), then the result is
     scaled to ``v_max`` -- which keeps every constraint whose bound is non-negative,
     since scaling towards zero never leaves such a half-plane.
     """
     gamma, dt, vmax = float(params.filter_gamma), params.dt, params.v_max  # type: ignore[arg-type]
     n = cmd.shape[0]
     units = [pair_unit]
-    gap = pair_dist - 2.0 * params.r_s
-    # the latency margin only tightens a positive gap down to "do not approach"; a gap
-    # already negative asks the pair to separate, gently (a packed start has many)
-    gap_eff = np.maximum(gap - vmax * params.latency_margin_s, np.minimum(gap, 0.0))
-    bounds = [np.maximum(gamma * gap_eff / (2.0 * dt), -0.5 * vmax)]
+    # A pair already inside 2 r_s (a packed start) is only forbidden to approach -- the
+    # barrier separates it -- so the zero command stays feasible however crowded it
+    # is.  The latency margin tightens a positive gap.
+    gap = np.maximum(pair_dist - 2.0 * params.r_s - vmax * params.latency_margin_s, 0.0)
+    bounds = [gamma * gap / (2.0 * dt)]
     owners = [pair_i]
     rows = np.flatnonzero(walls_on)
     for side in (+1.0, -1.0):  # +1: left wall (outward = +normal), -1: right wall
@@ -333,21 +346,42 @@ def _safety_filter(
     units.append(np.broadcast_to(-tube.tangent[0], (len(rows), 2)))
     bounds.append(np.maximum(gamma * (proj.along[rows] - params.wall_offset_m) / dt, -vmax))
     owners.append(rows)
+    kinds = [np.zeros(len(pair_i))] + [np.ones(len(rows))] * 3
     unit = np.concatenate(units)
     bound = np.concatenate(bounds)
     owner = np.concatenate(owners)
+    kind = np.concatenate(kinds)
     keep = bound < vmax  # the others can never bind on a command within v_max
-    unit, bound, owner = unit[keep], bound[keep], owner[keep]
+    unit, bound, owner, kind = unit[keep], bound[keep], owner[keep], kind[keep]
     out = cmd.copy()
     if len(owner):
+        # Cyclic projections (Gauss-Seidel), vectorised over agents: slot k holds each
+        # agent's k-th constraint in a canonical order (pairs by bound, then the walls
+        # last, so every sweep ends on the walls) -- independent of neighbour order, so
+        # the per-agent and vectorised forms agree.
+        order = np.lexsort((unit[:, 1], unit[:, 0], bound, kind, owner))
+        unit, bound, owner = unit[order], bound[order], owner[order]
+        starts = np.flatnonzero(np.r_[True, owner[1:] != owner[:-1]])
+        slot = np.arange(len(owner)) - np.repeat(starts, np.diff(np.r_[starts, len(owner)]))
+        agents = owner[starts]
+        row_of = np.full(n, -1)
+        row_of[agents] = np.arange(len(agents))
+        k_max = int(slot.max()) + 1
+        units_t = np.zeros((len(agents), k_max, 2))
+        bounds_t = np.full((len(agents), k_max), np.inf)
+        units_t[row_of[owner], slot] = unit
+        bounds_t[row_of[owner], slot] = bound
+        u = out[agents]
         for _ in range(params.filter_iterations):
-            excess = np.einsum("ij,ij->i", out[owner], unit) - bound
-            bad = excess > 1e-12
-            if not np.any(bad):
+            worst = 0.0
+            for k in range(k_max):
+                excess = np.einsum("ij,ij->i", u, units_t[:, k]) - bounds_t[:, k]
+                excess = np.where(excess > 0.0, excess, 0.0)
+                u -= excess[:, None] * units_t[:, k]
+                worst = max(worst, float(excess.max(initial=0.0)))
+            if worst < 1e-9:
                 break
-            corr = np.zeros((n, 2))
-            np.add.at(corr, owner[bad], excess[bad, None] * unit[bad])
-            out -= corr
+        out[agents] = u
     norm = np.linalg.norm(out, axis=1, keepdims=True)
     return out * (vmax / np.maximum(norm, vmax))
 

@@ -1,9 +1,11 @@
 """Start formations: packing the swarm into the tube's start terminal.
 
-``grid`` (the only kind so far): rows across the tube, one row every ``pitch`` metres
-of arc length starting ``wall_margin_m`` inside the start terminal and going forward;
-in each row the slots are ``pitch`` apart, centred on the centre line, as many as fit
-at least ``wall_margin_m + jitter_m`` inside the boundary.  A slot closer than ``pitch``
+``grid``: rows across the tube, one row every ``pitch`` metres of arc length starting
+``wall_margin_m`` inside the start terminal and going forward; in each row the slots
+are ``pitch`` apart, symmetric about the centre line (one on it), as many as fit at
+least ``wall_margin_m + jitter_m`` inside the boundary.  ``hex``: the same, with rows
+``pitch * sqrt(3) / 2`` apart and every other row shifted by ``pitch / 2`` (hexagonal
+packing, about 15 % denser: for long swarms in narrow tubes).  A slot closer than ``pitch``
 to an already placed vehicle (which happens on the inside of a bend) is skipped.
 ``pitch = spacing_m + 2 jitter_m``, so after each vehicle is moved by a seeded random
 offset of at most ``jitter_m`` every pair is still at least ``spacing_m`` apart and every
@@ -41,6 +43,8 @@ def start_positions(tube: Tube, count: int, formation: FormationSpec | None = No
     margin = getattr(formation, "wall_margin_m", None)
     margin = 0.5 * float(formation.spacing_m) if margin is None else float(margin)
     need = margin + jitter  # required boundary distance of a slot before jitter
+    hexagonal = formation.kind == "hex"
+    row_step = pitch * (np.sqrt(3.0) / 2.0 if hexagonal else 1.0)
 
     placed: list[FloatArray] = []
     row_of: list[int] = []
@@ -57,8 +61,13 @@ def start_positions(tube: Tube, count: int, formation: FormationSpec | None = No
             )
         half = float(tube.radius_at(s)) - need
         if half >= 0:
-            m = int(np.floor(2.0 * half / pitch + 1e-9)) + 1
-            lats = (np.arange(m) - (m - 1) / 2.0) * pitch
+            if hexagonal and row % 2 == 1:
+                k_max = int(np.floor(half / pitch - 0.5 + 1e-9))
+                lats = (np.arange(-k_max - 1, k_max + 1) + 0.5) * pitch if k_max >= 0 else np.empty(0)
+            else:
+                k_max = int(np.floor(half / pitch + 1e-9))
+                lats = np.arange(-k_max, k_max + 1) * pitch
+            m = max(len(lats), 1)
             # centre slot first so a row with one vehicle is on the centre line
             lats = lats[np.argsort(np.abs(lats), kind="stable")]
             foot = tube.point_at(s)
@@ -78,7 +87,7 @@ def start_positions(tube: Tube, count: int, formation: FormationSpec | None = No
                 placed.append(c)
                 row_of.append(row)
                 lateral_of.append(abs(float(lats[k])))
-        s += pitch
+        s += row_step
         row += 1
 
     pos = np.array(placed)

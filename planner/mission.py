@@ -193,7 +193,7 @@ class FormationSpec(_Model):
     spacing) inside the tube.
     """
 
-    kind: Literal["grid"] = "grid"
+    kind: Literal["grid", "hex"] = "grid"
     spacing_m: Positive = 0.8
     jitter_m: NonNegative = 0.0
     seed: int = 0

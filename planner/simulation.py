@@ -11,7 +11,9 @@ when every vehicle has passed the finishing line or at ``params.time_limit_s``.
 
 ``latency_s`` models telemetry delay for the pigeon controller: each agent uses its
 own state fresh but the other vehicles' states (neighbours and leaders) as they were
-``latency_s`` ago (rounded to physics steps), sampled at its control tick.
+``latency_s`` ago (rounded to physics steps), sampled at its control tick, and -- like
+the distributed agent with timestamped states -- extrapolated by their velocity over
+that age unless ``extrapolate=False``.
 
 Pure: no clocks, no printing; the same inputs give the same result.
 """
@@ -118,6 +120,7 @@ def simulate(
     flocking: FlockingParams | None = None,
     seed: int | None = None,
     latency_s: float = 0.0,
+    extrapolate: bool = True,
     physics_dt: float | None = None,
     time_limit_s: float | None = None,
     record: bool = True,
@@ -129,6 +132,9 @@ def simulate(
     Args:
         seed: start-jitter seed (overrides ``formation.seed``).
         latency_s: age of the neighbour/leader states the pigeon agents use [s].
+        extrapolate: agents move those states on by their velocity over their age
+            (as the distributed agent does with timestamped states); False = use them
+            as they are.
         physics_dt: largest physics / metrics step [s] (default min(dt, 10 ms)).
         record: keep trajectories (False for benchmarks: only metrics and series).
     """
@@ -202,6 +208,10 @@ def simulate(
             xi = filtered_position(p, v, l)
             if delay:
                 known_xi, known_v = history[0]
+                if extrapolate:
+                    # what an agent does with a timestamped state: move it on by its
+                    # velocity over its age (xi' = v_c, which v tracks)
+                    known_xi = known_xi + known_v * (delay * h)
                 cmd = pigeon_commands(xi, v, tube, params, hierarchy, ids=ids_t, edges=edges,
                                       known_xi=known_xi, known_v=known_v)
             else:

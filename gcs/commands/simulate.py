@@ -1,0 +1,136 @@
+"""``columba simulate MISSION``: fly a mission's swarm through its tube offline.
+
+The tube is the mission's (planned, or given / sinusoidal outright), the swarm and
+formation the mission's, the controller ``pigeon`` (the paper's law with the mission's
+parameters; unset ones take Columba's defaults) or the ``flocking`` baseline.  Prints a
+short summary, or with ``--json`` one JSON object with at least ``controller``, ``n``,
+``completed``, ``pass_through_time_s``, ``lower_bound_time_s``, ``min_separation_m``,
+``conflicts`` (pair-events closer than 2 r_p), ``conflicts_rp`` (closer than r_p),
+``min_boundary_clearance_m`` and ``tube_exits``.  ``--plot-dir DIR`` writes PNGs like
+the paper's Figures 6-9.
+
+Exit status: 0 simulated (whatever the metrics say); 1 the tube could not be planned;
+2 invalid input (one line on stderr naming the file or option and the field).
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+from typing import Any
+
+import click
+
+from gcs.errors import EXIT_FAILED, invalid_input_exits_2
+from planner.mission import MissionError, load_mission
+
+CONTROLLERS = ("pigeon", "flocking")
+
+
+def _parse_int(text: str | None, option: str) -> int | None:
+    if text is None:
+        return None
+    try:
+        return int(text, 10)
+    except ValueError:
+        raise MissionError(f"must be an integer, got {text!r}", source="columba simulate", field=option) from None
+
+
+def _parse_latency(text: str | None) -> float:
+    if text is None:
+        return 0.0
+    try:
+        value = float(text)
+    except ValueError:
+        value = -1.0
+    if not (value >= 0.0 and value < 10_000):
+        raise MissionError(f"must be a number of milliseconds >= 0, got {text!r}",
+                           source="columba simulate", field="--latency-ms")
+    return value / 1000.0
+
+
+def main(
+    mission_path: str | Path,
+    *,
+    controller: str | None = None,
+    seed: int | None = None,
+    plot_dir: str | Path | None = None,
+    latency_s: float = 0.0,
+) -> dict[str, Any]:
+    """Load, validate and simulate a mission; returns the ``--json`` object.
+
+    Raises :class:`MissionError` for invalid input (including a swarm that does not fit
+    in the tube's start terminal).
+    """
+    from planner.simulation import simulate
+
+    if controller is not None and controller not in CONTROLLERS:
+        raise MissionError(f"unknown controller {controller!r}; choose pigeon or flocking",
+                           source="columba simulate", field="--controller")
+    mission = load_mission(mission_path)
+    try:
+        result = simulate(mission, controller=controller, seed=seed, latency_s=latency_s,  # type: ignore[arg-type]
+                          record=plot_dir is not None)
+    except ValueError as err:
+        if isinstance(err, MissionError):
+            raise
+        raise MissionError(str(err).removeprefix("swarm.formation: "), source=str(mission_path),
+                           field="swarm.formation" if "fit" in str(err) else "controller") from None
+    out = {"mission": mission.id, **result.to_dict()}
+    if plot_dir is not None:
+        from gcs.figures.swarm import write_swarm_figures
+
+        out["plots"] = [str(p) for p in write_swarm_figures(result, plot_dir, mission)]
+    return out
+
+
+def _fmt(value: float | None, unit: str, digits: int = 3) -> str:
+    return "-" if value is None else f"{value:.{digits}f} {unit}"
+
+
+def summary(r: dict[str, Any]) -> str:
+    """The human summary of a ``main`` result."""
+    done = "completed" if r["completed"] else f"did NOT complete ({r['passed']}/{r['n']} passed)"
+    ratio = f" ({r['ratio_to_lower_bound']:.2f} x the lower bound)" if r["ratio_to_lower_bound"] else ""
+    lines = [
+        f"{r['mission']}: {r['controller']}, {r['n']} vehicles, {done}",
+        f"  pass-through {_fmt(r['pass_through_time_s'], 's', 2)}{ratio}; lower bound "
+        f"{_fmt(r['lower_bound_time_s'], 's', 2)}",
+        f"  min separation {_fmt(r['min_separation_m'], 'm')} at {_fmt(r['min_separation_time_s'], 's', 2)} "
+        f"(r_p {r['r_p_m']:g} m, 2 r_p {2 * r['r_p_m']:g} m); conflicts < 2 r_p: {r['conflicts']}, "
+        f"< r_p: {r['conflicts_rp']}",
+        f"  min boundary clearance {_fmt(r['min_boundary_clearance_m'], 'm')}; tube exits: {r['tube_exits']}",
+    ]
+    for p in r.get("plots", []):
+        lines.append(f"  figure: {p}")
+    return "\n".join(lines)
+
+
+@click.command("simulate")
+@click.argument("mission", metavar="MISSION")
+@click.option("--controller", "controller", default=None, metavar="pigeon|flocking",
+              help="Controller (default: the mission's, normally pigeon).")
+@click.option("--seed", "seed", default=None, metavar="N", help="Start-jitter seed (default: the mission's).")
+@click.option("--latency-ms", "latency_ms", default=None, metavar="MS",
+              help="Age of the neighbour states the pigeon agents use (default 0).")
+@click.option("--json", "as_json", is_flag=True, help="Print one JSON object instead of a summary.")
+@click.option("--plot-dir", "plot_dir", default=None, metavar="DIR",
+              help="Write PNGs like the paper's Figures 6-9 into DIR.")
+@invalid_input_exits_2
+def command(mission: str, controller: str | None, seed: str | None, latency_ms: str | None,
+            as_json: bool, plot_dir: str | None) -> None:
+    """Simulate MISSION's swarm passing through its virtual tube."""
+    from planner.plan import PlanningError
+    from planner.tube_fit import TubeFitError
+
+    try:
+        result = main(mission, controller=controller, seed=_parse_int(seed, "--seed"),
+                      plot_dir=plot_dir, latency_s=_parse_latency(latency_ms))
+    except (PlanningError, TubeFitError) as err:
+        print(f"columba: error: {mission}: planning failed: {err}", file=sys.stderr)
+        sys.exit(EXIT_FAILED)
+    if as_json:
+        click.echo(json.dumps(result))
+    else:
+        click.echo(summary(result))
