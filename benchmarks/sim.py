@@ -5,7 +5,7 @@ For each fleet size N the simulator runs in-process at the default telemetry rat
 for real and nothing else competes for the CPU), plus a 20 Hz velocity-setpoint stream
 per vehicle, as the agents send.  Measured: the loop thread's CPU time per wall second
 (1.0 = one core), the achieved LOCAL_POSITION_NED and HEARTBEAT rates per vehicle, and
-the physics ticks dropped.  "holds" = CPU < 0.9 of a core and every rate within 5% of
+the loop stalls (steps integrated late).  "holds" = CPU < 0.9 of a core and every rate within 5% of
 nominal.  Usage: python benchmarks/sim.py [--seconds 4] [--sizes 10,50,100,200,250,255]
 (255 is the most one process can serve: vehicle i is MAVLink system i, one byte.)
 """
@@ -127,7 +127,7 @@ def main(argv: list[str] | None = None) -> int:
     print(f"default rates: {per_vehicle:.1f} messages/s per vehicle (LOCAL_POSITION_NED {lpn_nominal:.0f} Hz), "
           f"each sent to 2 destinations; setpoints in: {'none' if args.no_setpoints else '20 Hz per vehicle'}")
     print(f"{'N':>5} {'CPU [core]':>10} {'ms CPU/veh/s':>13} {'msgs/s':>9} {'LPN min Hz':>11} "
-          f"{'LPN med Hz':>11} {'HB min Hz':>10} {'SP in/s':>8} {'dropped':>8} {'holds':>6}")
+          f"{'LPN med Hz':>11} {'HB min Hz':>10} {'SP in/s':>8} {'stalls':>8} {'holds':>6}")
     largest = 0
     for n in [int(x) for x in args.sizes.split(",")]:
         r = run(n, args.seconds, not args.no_setpoints)

@@ -58,6 +58,7 @@ CMD_REQUEST_MESSAGE = 512
 CMD_REQUEST_AUTOPILOT_CAPABILITIES = 520
 
 _LATENCY_LOG = 10_000
+_MAX_CATCH_UP_S = 0.25  # longest single physics step after a stall (longer stalls lose time)
 _MAX_LOCAL_M = 100_000.0  # geodetic targets further than this from the origin are refused
 
 
@@ -126,7 +127,7 @@ class SimServer:
         self.latencies_s: list[deque[float]] = [deque(maxlen=_LATENCY_LOG) for _ in range(n)]
         self.tx_by_message = np.zeros((n, m), dtype=np.int64)
         self.cpu_seconds = 0.0  # CPU time of the loop thread
-        self.loop_overruns = 0  # physics ticks dropped because the loop fell behind
+        self.loop_overruns = 0  # times the loop fell behind and integrated a longer step
         self.handler_errors = 0
         self.error: BaseException | None = None
 
@@ -163,22 +164,24 @@ class SimServer:
         for i, v in enumerate(self.vehicles):
             self._status_seen[i] = (v.mode, v.armed, v.landed, v.failsafe)  # keep the phases spread
             self._sync_vehicle(i, now)
-        self.snapshot.refresh(self.fleet)
+        self.snapshot.refresh(self.fleet, now)
         return self
 
     def start(self) -> SimServer:
         """Open the sockets and run the loop in a background thread."""
         self.open()
         if self._thread is None:
-            self._stop.clear()
             self._thread = threading.Thread(target=self._run_guarded, name="columba-sim", daemon=True)
             self._thread.start()
         return self
 
     def run_forever(self) -> None:
-        """Open and run the loop in the calling thread until :meth:`request_stop`."""
+        """Open and run the loop in the calling thread until :meth:`request_stop`.
+
+        A stop requested before the loop starts (a signal right after the ready line)
+        is honoured: a server runs once.
+        """
         self.open()
-        self._stop.clear()
         try:
             self._loop()
         finally:
@@ -317,13 +320,13 @@ class SimServer:
         dt = 1.0 / cfg.physics_rate_hz
         supervise_every = max(1, round(cfg.physics_rate_hz / cfg.supervisor_rate_hz))
         tick = 0
-        next_tick = self.clock()
-        next_peer_expiry = next_tick + 1.0
+        physics_t = self.clock()  # the time the fleet's state describes
+        next_peer_expiry = physics_t + 1.0
         cpu0 = time.thread_time()
         self._running = True
         try:
             while not self._stop.is_set():
-                ready = net.poll(next_tick - self.clock())
+                ready = net.poll(physics_t + dt - self.clock())
                 with self._lock:
                     if ready:
                         now = self.clock()
@@ -331,20 +334,26 @@ class SimServer:
                             for data, address in ep.receive():
                                 self._on_datagram(ep, data, address, now)
                     now = self.clock()
-                    if now < next_tick:
+                    if now < physics_t + dt:
                         continue
                     steps = 0
-                    while now >= next_tick and steps < 4:
+                    while now >= physics_t + dt and steps < 4:
                         self.fleet.step(dt)
-                        next_tick += dt
+                        physics_t += dt
                         steps += 1
                         tick += 1
                         if tick % supervise_every == 0:
                             self._supervise(now)
-                    if now >= next_tick:
-                        self.loop_overruns += int((now - next_tick) / dt) + 1
-                        next_tick = now + dt
-                    self.snapshot.refresh(self.fleet)
+                    if now >= physics_t + dt:
+                        # starved (a busy machine): integrate the lost time in one step --
+                        # the model is exact for any dt -- so simulated time keeps up with
+                        # the clock and telemetry stays consistent with its timestamps
+                        lag = now - physics_t
+                        self.loop_overruns += 1
+                        self.fleet.step(min(lag, _MAX_CATCH_UP_S))
+                        physics_t = now
+                        self._supervise(now)
+                    self.snapshot.refresh(self.fleet, physics_t)
                     self._send_due(now)
                     if now >= next_peer_expiry:
                         next_peer_expiry = now + 1.0

@@ -48,8 +48,10 @@ class Snapshot:
         self.pitch: list[float] = []
         self.yaw: list[float] = []
         self.yaw_rate: list[float] = []
+        self.time_s = 0.0  # the clock time the state describes
 
-    def refresh(self, fleet: Fleet) -> None:
+    def refresh(self, fleet: Fleet, time_s: float) -> None:
+        self.time_s = time_s
         self.position = fleet.position_ned.tolist()
         self.velocity = fleet.velocity_ned.tolist()
         self.roll = fleet.roll_rad.tolist()
@@ -106,7 +108,8 @@ class TelemetryBuilder:
         return enc.encode(self._spec[name], values, self.wall_clock() if enc.signer else 0.0)
 
     def _boot_ms(self, now: float) -> int:
-        return int((now - self.boot_time_s) * 1000.0) & 0xFFFFFFFF
+        """time_boot_ms of the state being reported (not of the send)."""
+        return int((self.snap.time_s - self.boot_time_s) * 1000.0) & 0xFFFFFFFF
 
     def geodetic(self, north_m: float, east_m: float) -> tuple[float, float]:
         """(lat, lon) [deg] of a local NED point."""

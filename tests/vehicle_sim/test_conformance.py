@@ -243,12 +243,13 @@ def test_velocity_tracking_matches_the_model(link):
     k0 = max(k for k, s in enumerate(speeds) if s < 0.01)
     t0 = samples[k0][0]
     target = math.hypot(*vc)
+    # the switch happened between sample k0 (at rest) and k0 + 1, at a physics tick
+    window = samples[k0 + 1][0] - t0 + 0.011
     for t, vx, vy, *_ in samples[k0 + 1:]:
         tau = t - t0
-        expected = target * (1 - math.exp(-l * tau))
-        # the exact switch instant lies within one 10 ms physics tick after t0, one LPN period before
-        lo = target * (1 - math.exp(-l * max(tau - 0.045, 0.0)))
-        assert lo - 0.03 <= math.hypot(vx, vy) <= expected + 0.03, (tau, vx, vy)
+        hi = target * (1 - math.exp(-l * tau))
+        lo = target * (1 - math.exp(-l * max(tau - window, 0.0)))
+        assert lo - 0.03 <= math.hypot(vx, vy) <= hi + 0.03, (tau, vx, vy)
         # direction is the command's
         assert abs(math.atan2(vy, vx) - math.atan2(vc[1], vc[0])) < 0.05
     final = samples[-1]
