@@ -17,7 +17,7 @@ from __future__ import annotations
 import collections
 import enum
 import math
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, replace
 
 from vehicle_sim.config import SimConfig, VehicleLimits
 from vehicle_sim.modes import FlightMode
@@ -375,10 +375,7 @@ class Vehicle:
         self._refresh_guidance()
 
     def _climb_demanded(self) -> bool:
-        g = self.guidance
-        if g.down_position_m is not None:
-            return g.down_position_m < -_ALTITUDE_AIRBORNE_M
-        return g.down_velocity_m_s < -0.05
+        return _climbs(self.guidance)
 
     def _refresh_guidance(self) -> None:
         pinned = not self.armed or (self.landed and not self._climb_demanded())

@@ -12,7 +12,7 @@ import time
 
 import pytest
 
-from vehicle_sim.modes import FlightMode, MainMode, encode_custom_mode
+from vehicle_sim.modes import FlightMode, encode_custom_mode
 from vehicle_sim.telemetry import EARTH_RADIUS_M
 
 pytestmark = pytest.mark.timeout(60)
@@ -322,3 +322,27 @@ def test_default_offboard_loss_timeout_is_one_second(make_sim, make_client):
     time.sleep(0.6)
     st = sim.vehicle_state(1)
     assert st.mode is FlightMode.HOLD and st.failsafe
+
+
+def test_one_process_many_vehicles(make_sim, make_client, free_ports):
+    """40 vehicles behind one selector: the GCS port sees all, each answers only for itself."""
+    n = 40
+    base = free_ports(n + 1)
+    sim = make_sim(n, base_port=base, gcs_port=base + n, offboard_loss_timeout_s=1.0)
+    gcs = make_client(port=base + n)
+    last = make_client(port=base + n - 1)  # vehicle 40's offboard client
+    seen = {m.get_srcSystem() for m in gcs.messages(2.5) if m.get_type() == "HEARTBEAT"}
+    assert seen == set(range(1, n + 1))
+    # a command to vehicle 17 through its own socket changes vehicle 17 only
+    assert gcs.command(sim.local_address(17), 17, 400, 1) == ACCEPTED
+    assert [sim.vehicle_state(i).armed for i in range(1, n + 1)].count(True) == 1
+    assert sim.vehicle_state(17).armed
+    # vehicle 40 flies offboard from its own client while the others idle
+    to = _fly_to_hover(sim, last, sysid=n)
+    last.stream_setpoints(to, n, 0.4, vel=(0.0, 1.0, 0.0))
+    assert last.command(to, n, 176, 129, 6, 0) == ACCEPTED
+    last.stream_setpoints(to, n, 1.5, vel=(0.0, 1.0, 0.0))
+    st = sim.vehicle_state(n)
+    assert st.mode is FlightMode.OFFBOARD and st.velocity_ned[1] == pytest.approx(1.0, abs=0.02)
+    assert all(sim.vehicle_state(i).velocity_ned == (0.0, 0.0, 0.0) for i in range(1, n))
+    assert sim.counters()["handler_errors"] == 0

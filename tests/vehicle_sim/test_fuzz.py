@@ -30,13 +30,9 @@ floats = st.floats(allow_nan=True, allow_infinity=True, width=32)
 
 def _frame(msgid: int, payload: bytes, sysid: int, compid: int, seq: int, signed: bool) -> bytes:
     """A MAVLink 2 frame with a correct CRC around arbitrary payload bytes."""
-    cls = mavlink.mavlink_map[msgid]
-    spec = MessageSpec(cls)
-    enc = FrameEncoder(sysid, compid)
-    enc.seq = seq
-    # pack zeros, then splice in the fuzzed payload and recompute the CRC
     from vehicle_sim import mavlink_io
 
+    spec = MessageSpec(mavlink.mavlink_map[msgid])
     payload = payload[:255] or b"\x00"
     header = mavlink_io._HEADER_V2.pack(0xFD, len(payload), 1 if signed else 0, 0, seq, sysid, compid,
                                         msgid & 0xFFFF, msgid >> 16)

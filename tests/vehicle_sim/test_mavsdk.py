@@ -11,15 +11,12 @@ import math
 import time
 
 import pytest
+from mavsdk import ComponentType, Configuration, ConnectionResult, Mavsdk
+from mavsdk.plugins.action import Action
+from mavsdk.plugins.offboard import Offboard, VelocityNedYaw
+from mavsdk.plugins.telemetry import Telemetry
 
-mavsdk = pytest.importorskip("mavsdk")
-
-from mavsdk import ComponentType, Configuration, ConnectionResult, Mavsdk  # noqa: E402
-from mavsdk.plugins.action import Action  # noqa: E402
-from mavsdk.plugins.offboard import Offboard, VelocityNedYaw  # noqa: E402
-from mavsdk.plugins.telemetry import Telemetry  # noqa: E402
-
-from vehicle_sim.modes import FlightMode  # noqa: E402
+from vehicle_sim.modes import FlightMode
 
 
 def _poll(pred, timeout_s: float, period_s: float = 0.1):
