@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import multiprocessing
+import select
 import socket
 import sys
 import time
@@ -69,6 +70,31 @@ def _stream_setpoints(addrs: list[tuple[str, int]], seconds: float) -> None:
     sock.close()
 
 
+def _count_received(sock: socket.socket, until: float) -> int:
+    """LOCAL_POSITION_NED frames (msgid 32) arriving on one client socket until ``until``."""
+    sock.setblocking(False)
+    count = 0
+    while True:
+        left = until - time.monotonic()
+        if left <= 0:
+            try:
+                while sock.recv(65535):
+                    pass
+            except BlockingIOError:
+                pass
+            return count
+        ready, _, _ = select.select([sock], [], [], left)
+        if not ready:
+            continue
+        try:
+            while True:
+                data = sock.recv(65535)
+                if len(data) > 9 and data[0] == 0xFD and data[7] == 32 and data[8] == 0 and data[9] == 0:
+                    count += 1
+        except BlockingIOError:
+            pass
+
+
 def run(n: int, seconds: float, setpoints: bool) -> dict[str, float]:
     base = _free_base(n)
     sinks = _sinks(base, n + 1)  # n offboard ports + the GCS port
@@ -84,8 +110,9 @@ def run(n: int, seconds: float, setpoints: bool) -> dict[str, float]:
         cpu0, tx0 = sim.cpu_seconds, sim.tx_by_message.copy()
         over0 = sim.loop_overruns
         sp0 = sim.counters()["setpoints_accepted"]
+        _count_received(sinks[n - 1], time.monotonic())  # drop what queued during warm-up
         t0 = time.monotonic()
-        time.sleep(seconds)
+        received = _count_received(sinks[n - 1], t0 + seconds)  # what vehicle n's client gets
         wall = time.monotonic() - t0
         cpu = sim.cpu_seconds - cpu0
         tx = (sim.tx_by_message - tx0) / wall
@@ -112,6 +139,7 @@ def run(n: int, seconds: float, setpoints: bool) -> dict[str, float]:
         "hb_min_hz": float(hb.min()),
         "dropped_ticks": over,
         "setpoints_in": setpoints_in,
+        "lpn_received_hz": received / wall,
     }
 
 
@@ -127,17 +155,29 @@ def main(argv: list[str] | None = None) -> int:
     print(f"default rates: {per_vehicle:.1f} messages/s per vehicle (LOCAL_POSITION_NED {lpn_nominal:.0f} Hz), "
           f"each sent to 2 destinations; setpoints in: {'none' if args.no_setpoints else '20 Hz per vehicle'}")
     print(f"{'N':>5} {'CPU [core]':>10} {'ms CPU/veh/s':>13} {'msgs/s':>9} {'LPN min Hz':>11} "
-          f"{'LPN med Hz':>11} {'HB min Hz':>10} {'SP in/s':>8} {'stalls':>8} {'holds':>6}")
+          f"{'LPN med Hz':>11} {'LPN rx Hz':>10} {'HB min Hz':>10} {'SP in/s':>8} {'stalls':>7} {'holds':>6}")
     largest = 0
+    results: list[dict[str, float]] = []
     for n in [int(x) for x in args.sizes.split(",")]:
         r = run(n, args.seconds, not args.no_setpoints)
-        holds = r["cpu_core"] < 0.9 and r["lpn_min_hz"] >= 0.95 * lpn_nominal and r["hb_min_hz"] >= 0.7
+        # (4 s windows quantise a 1 Hz heartbeat count to 0.75 / 1.0 / 1.25)
+        holds = (r["cpu_core"] < 0.9 and r["lpn_min_hz"] >= 0.95 * lpn_nominal and r["hb_min_hz"] >= 0.7
+                 and r["lpn_received_hz"] >= 0.95 * lpn_nominal)
         if holds:
             largest = max(largest, n)
         print(f"{n:>5} {r['cpu_core']:>10.2f} {r['cpu_ms_per_vehicle_s']:>13.2f} {r['msgs_per_s']:>9.0f} "
-              f"{r['lpn_min_hz']:>11.1f} {r['lpn_median_hz']:>11.1f} {r['hb_min_hz']:>10.2f} "
+              f"{r['lpn_min_hz']:>11.1f} {r['lpn_median_hz']:>11.1f} {r['lpn_received_hz']:>10.1f} {r['hb_min_hz']:>10.2f} "
               f"{r['setpoints_in']:>8.0f} "
-              f"{r['dropped_ticks']:>8d} {'yes' if holds else 'NO':>6}", flush=True)
+              f"{r['dropped_ticks']:>7d} {'yes' if holds else 'NO':>6}", flush=True)
+        results.append(r)
+    if len(results) >= 2:
+        # marginal cost: slope of CPU over N, free of the fixed per-tick physics cost
+        ns = np.array([r["n"] for r in results], dtype=float)
+        cpu = np.array([r["cpu_core"] for r in results])
+        slope, intercept = np.polyfit(ns, cpu, 1)
+        print(f"marginal CPU per vehicle: {1000 * slope:.2f} ms per second ({slope * 100:.3f}% of a core); "
+              f"fixed: {intercept:.2f} core; one core would hold ~{(0.9 - intercept) / slope:.0f} vehicles "
+              f"(MAVLink system ids stop at 255 per process)")
     print(f"largest N holding the default rates on one core (of those tried): {largest}")
     return 0
 
