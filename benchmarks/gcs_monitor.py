@@ -10,15 +10,24 @@ Measures, on this machine, side by side:
 2. ``SafetyMonitor.evaluate`` (projection on the tube, KD-tree separation and conflicts)
    for N vehicles: median and p99 milliseconds per call.
 3. The implied share of one core at the default monitor rate (20 Hz) for N vehicles.
+4. The whole daemon in-process under load from another process: N vehicles' GCS
+   MAVLink stream (the same frame mix, real UDP) and N agents' AgentState at 20 Hz over
+   Zenoh, for 10 s: the daemon process's CPU, the share of frames recorded, and the
+   status query's round trip (p50/p99) while loaded.
 
-    .venv/bin/python benchmarks/gcs_monitor.py
+    .venv/bin/python benchmarks/gcs_monitor.py [--daemon-only]
 """
 
 from __future__ import annotations
 
+import json
+import socket
 import statistics
+import subprocess
+import sys
 import tempfile
 import time
+from pathlib import Path
 
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink2
@@ -40,7 +49,9 @@ def frames_for(sysid: int) -> list[bytes]:
         "HEARTBEAT": lambda: mav.heartbeat_encode(2, 12, 129, 6 << 16, 4),
         "SYS_STATUS": lambda: mav.sys_status_encode(0, 0, 0, 500, 12000, -1, 90, 0, 0, 0, 0, 0, 0),
         "EXTENDED_SYS_STATE": lambda: mav.extended_sys_state_encode(0, 2),
-        "LOCAL_POSITION_NED": lambda: mav.local_position_ned_encode(1, 1.0, 2.0, -5.0, 0.1, 1.0, 0.0),
+        # a 1 m grid: (plane x = east, y = north) inside the benchmark's tube, no two alike
+        "LOCAL_POSITION_NED": lambda: mav.local_position_ned_encode(1, (sysid % 20) - 10.0, 1.0 + sysid // 20,
+                                                                    -5.0, 0.1, 1.0, 0.0),
         "GLOBAL_POSITION_INT": lambda: mav.global_position_int_encode(1, 473977420, 85455940, 493000, 5000, 0, 0, 0, 0),
         "ATTITUDE": lambda: mav.attitude_encode(1, 0.0, 0.0, 0.1, 0.0, 0.0, 0.0),
         "POSITION_TARGET_LOCAL_NED": lambda: mav.position_target_local_ned_encode(1, 1, 0x9C7, 0, 0, 0, 0.1, 1.0, 0,
@@ -70,8 +81,10 @@ def intake(n_vehicles: int = 50, repeats: int = 5) -> tuple[float, float, float]
             listener = MavlinkListener("127.0.0.1", 0, on_message=on_message, recorder=recorder)
             t = time.process_time()
             for _ in range(repeats):
-                for d in datagrams:
+                for k, d in enumerate(datagrams):
                     listener.handle_datagram(d, 1.0)
+                    if k % max(1, len(datagrams) // 20) == 0:  # the daemon drains at 20 Hz
+                        listener.drain()
             results.append(repeats * len(datagrams) / (time.process_time() - t))
             if recorder is not None:
                 recorder.close()
@@ -101,11 +114,124 @@ def evaluate_ms(n: int, calls: int = 200) -> tuple[float, float]:
     return statistics.median(times), times[int(0.99 * (len(times) - 1))]
 
 
+_LOAD = r"""
+import sys, time, json
+sys.path.insert(0, sys.argv[4])
+from gcs_monitor import frames_for
+from gcs.protocol import AgentState, Keys
+from gcs.zenoh_session import ZenohSettings, open_session
+import socket
+n, port, endpoint, duration = int(sys.argv[1]), int(sys.argv[2]), sys.argv[3], float(sys.argv[5])
+parts = sys.argv[6]  # m: MAVLink frames, s: agent states, q: status queries
+session = open_session(ZenohSettings.client_of(endpoint)) if ("s" in parts or "q" in parts) else None
+pubs = [session.declare_publisher(Keys().state(i)) for i in range(1, n + 1)] if session else []
+cycles = [frames_for(i) for i in range(1, n + 1)]  # 48 frames = one second of stream
+socks = [socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(n)]
+ticks = int(duration * 20)
+sent = 0
+rtts = []
+t0 = time.monotonic()
+for k in range(ticks):
+    lo, hi = (k % 20) * 48 // 20, (k % 20 + 1) * 48 // 20
+    for i in range(n):
+        if "m" in parts:
+            for f in cycles[i][lo:hi]:
+                socks[i].sendto(f, ("127.0.0.1", port))
+                sent += 1
+        if "s" in parts:
+            pubs[i].put(AgentState(i + 1, time.time(), (1.0, 0.0), (1.0, 0.0), (1.0, 0.0)).encode())
+    if k % 10 == 0 and "q" in parts:
+        q = time.perf_counter()
+        for r in session.get(Keys().status, timeout=5.0):
+            pass
+        rtts.append(time.perf_counter() - q)
+    delay = t0 + (k + 1) / 20 - time.monotonic()
+    if delay > 0:
+        time.sleep(delay)
+print(json.dumps({"sent": sent, "wall_s": time.monotonic() - t0, "rtts": rtts}))
+if session:
+    session.close()
+"""
+
+
+def daemon_under_load(n: int, duration_s: float = 10.0, parts: str = "msq") -> dict[str, float]:
+    from gcs.config import load_config
+    from gcs.daemon import GcsDaemon
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        endpoint = f"tcp/127.0.0.1:{s.getsockname()[1]}"
+    with tempfile.TemporaryDirectory() as tmp:
+        mission = Path(tmp) / "m.toml"
+        mission.write_text(f"""
+id = "bench"
+[environment]
+bounds = [-5.0, 45.0, -20.0, 20.0]
+[route]
+start = [0.0, 0.0]
+goal = [40.0, 0.0]
+[tube]
+given = {{ centerline = [[0.0, 0.0], [40.0, 0.0]], radius = [12.0, 12.0] }}
+[swarm]
+count = {n}
+formation = {{ spacing_m = 0.8 }}
+""")
+        daemon = GcsDaemon(load_config(overrides={"data_dir": tmp, "zenoh": {"listen": [endpoint]},
+                                                  "mavlink": {"port": 0}, "mission_timeout_s": 3600.0}))
+        daemon.start()
+        try:
+            reply = daemon.upload(mission.read_text())
+            assert reply.ok, reply.error
+            daemon.command("start")
+            cpu0, wall0 = time.process_time(), time.monotonic()
+            out = subprocess.run(
+                [sys.executable, "-c", _LOAD, str(n), str(daemon.mavlink_port), endpoint,
+                 str(Path(__file__).resolve().parent), str(duration_s), parts],
+                capture_output=True, text=True, check=True,
+            ).stdout
+            cpu, wall = time.process_time() - cpu0, time.monotonic() - wall0
+            frames = daemon._listener.frames  # noqa: SLF001 - benchmark reads the counter
+        finally:
+            daemon.stop()
+    load = json.loads(out)
+    rtts = sorted(load["rtts"]) or [float("nan")]
+    return {
+        "cpu_pct": 100.0 * cpu / wall,
+        "received_pct": 100.0 * frames / load["sent"] if load["sent"] else float("nan"),
+        "offered_frames_s": load["sent"] / load["wall_s"],
+        "status_p50_ms": 1e3 * statistics.median(rtts),
+        "status_p99_ms": 1e3 * rtts[int(0.99 * (len(rtts) - 1))],
+    }
+
+
+def print_daemon_table(parts_table: bool = False) -> None:
+    if parts_table:
+        print("Daemon CPU by load component, N = 250 (m: MAVLink stream, s: agent states, q: status at 2 Hz)")
+        print("| load | daemon CPU [% of one core] | frames recorded [%] | status p50 [ms] |")
+        print("|---|---|---|---|")
+        for parts in ("m", "s", "q", "msq"):
+            r = daemon_under_load(250, 6.0, parts)
+            print(f"| {parts} | {r['cpu_pct']:.1f} | {r['received_pct']:.1f} | {r['status_p50_ms']:.1f} |")
+        print()
+    print("Daemon process under load (N vehicles' MAVLink + N agents' states at 20 Hz, 10 s,"
+          " load from another process)")
+    print("| N | offered frames/s | frames recorded [%] | daemon CPU [% of one core] "
+          "| status p50 [ms] | status p99 [ms] |")
+    print("|---|---|---|---|---|---|")
+    for n in (10, 50, 100, 250):
+        r = daemon_under_load(n)
+        print(f"| {n} | {r['offered_frames_s']:,.0f} | {r['received_pct']:.1f} | {r['cpu_pct']:.1f} "
+              f"| {r['status_p50_ms']:.1f} | {r['status_p99_ms']:.1f} |")
+
+
 def main() -> None:
+    if "--daemon-only" in sys.argv:
+        print_daemon_table(parts_table="--parts" in sys.argv)
+        return
     lean, lean_tlog, full = intake()
     print("MAVLink intake (frames per CPU-second, one core; simulator's GCS frame mix)")
     print("| path | frames/s | ratio |\n|---|---|---|")
-    print(f"| listener: split + CRC + decode 2 types + monitor | {lean:,.0f} | {lean / full:.2f} |")
+    print(f"| listener: split + CRC, decode newest 2 types at 20 Hz + monitor | {lean:,.0f} | {lean / full:.2f} |")
     print(f"| listener, also recording .tlog | {lean_tlog:,.0f} | {lean_tlog / full:.2f} |")
     print(f"| pymavlink parse_buffer of every frame (decode only) | {full:,.0f} | 1.00 |")
     print()
@@ -116,6 +242,8 @@ def main() -> None:
         p50, p99 = evaluate_ms(n)
         intake_pct = 100.0 * n * FRAMES_PER_VEHICLE_S / lean_tlog
         print(f"| {n} | {p50:.3f} | {p99:.3f} | {intake_pct:.1f} | {100.0 * p50 * 20 / 1000:.1f} |")
+    print()
+    print_daemon_table(parts_table=True)
 
 
 if __name__ == "__main__":

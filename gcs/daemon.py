@@ -131,10 +131,14 @@ class GcsDaemon:
         self._last_command: SwarmCommand | None = None
         self._alive: dict[int, bool] = {}
         self._states: dict[int, tuple[AgentState, float]] = {}
-        self._telemetry: dict[int, float] = {}
         self._heartbeat: dict[int, tuple[int, int]] = {}  # sysid -> (base_mode, custom_mode)
         self._last_persist = 0.0
         self.bad_states = 0
+
+    @property
+    def _telemetry(self) -> dict[int, float]:
+        """Last frame time per sysid, straight from the listener thread's counters."""
+        return self._listener.last_seen if self._listener is not None else {}
 
     # ================================================================ lifecycle
     @property
@@ -614,7 +618,7 @@ class GcsDaemon:
         self._states[state.sysid] = (state, self._clock())
 
     def _on_mavlink(self, sysid: int, stamp_s: float, msg: Any) -> None:
-        self._telemetry[sysid] = stamp_s
+        """The newest HEARTBEAT / LOCAL_POSITION_NED of a vehicle (from ``drain``)."""
         kind = msg.get_type()
         if kind == "LOCAL_POSITION_NED":
             active = self._active
@@ -650,6 +654,8 @@ class GcsDaemon:
             self._stopping.wait(delay)
 
     def _tick(self, now: float) -> None:
+        if self._listener is not None:
+            self._listener.drain()  # decode each vehicle's newest frames, feed the monitor
         with self._lock:
             active = self._active
             if active is None:

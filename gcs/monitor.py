@@ -311,13 +311,16 @@ def split_frames(data: bytes) -> tuple[list[tuple[int, int, int, int]], int]:
 
 
 class MavlinkListener:
-    """Receives the vehicles' MAVLink on a UDP port; records and forwards what matters.
+    """Receives the vehicles' MAVLink on a UDP port; records everything, keeps the latest.
 
-    Every frame whose CRC checks is appended to ``recorder`` (raw bytes, one ``.tlog``
-    per sysid).  ``HEARTBEAT`` and ``LOCAL_POSITION_NED`` frames are decoded with
-    pymavlink and passed to ``on_message(sysid, stamp_s, msg)`` on the listener thread.
-    Only those two are decoded: at 250 vehicles x ~50 frames/s, decoding everything would
-    cost three times the CPU (see ``benchmarks/gcs_monitor.py``).
+    On the listener thread, every frame whose CRC checks is appended to ``recorder`` (raw
+    bytes, one ``.tlog`` per sysid) and counted in ``last_seen``; of ``HEARTBEAT`` and
+    ``LOCAL_POSITION_NED`` only the newest raw frame per vehicle is kept.  :meth:`drain`
+    (the daemon calls it at the monitor rate, just before evaluating) decodes those with
+    pymavlink and passes them to ``on_message(sysid, stamp_s, msg)``.  Decoding at the
+    monitor rate instead of the telemetry rate is what lets one thread take 250 vehicles'
+    streams (see ``benchmarks/gcs_monitor.py``); the monitor only ever used the latest
+    position of each vehicle anyway.
     """
 
     FORWARDED = frozenset({MSGID_HEARTBEAT, MSGID_LOCAL_POSITION_NED})
@@ -332,6 +335,7 @@ class MavlinkListener:
         clock: Callable[[], float] = time.time,
     ) -> None:
         from pymavlink.dialects.v20 import common as mavlink2
+        from pymavlink.generator.mavcrc import x25crc
 
         self._bind = bind
         self._requested_port = port
@@ -342,7 +346,10 @@ class MavlinkListener:
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
         self._decoder = mavlink2.MAVLink(None, srcSystem=255, srcComponent=190)
+        self._x25crc = x25crc
         self._crc_extra = {msgid: cls.crc_extra for msgid, cls in mavlink2.mavlink_map.items()}
+        self._latest: dict[tuple[int, int], tuple[float, bytes]] = {}
+        self._latest_lock = threading.Lock()
         self.frames = 0
         self.bad_frames = 0
         self.unknown_frames = 0
@@ -356,10 +363,9 @@ class MavlinkListener:
 
     def start(self) -> None:
         sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4 * 1024 * 1024)
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 8 * 1024 * 1024)
         sock.bind((self._bind, self._requested_port))
-        sock.settimeout(0.2)
-        self._sock = sock
+        self._sock = sock  # blocking: one syscall per datagram; stop() wakes it up
         self._stop.clear()
         self._thread = threading.Thread(target=self._run, name="gcs-mavlink", daemon=True)
         self._thread.start()
@@ -367,7 +373,10 @@ class MavlinkListener:
 
     def stop(self) -> None:
         self._stop.set()
-        if self._thread is not None:
+        if self._sock is not None and self._thread is not None:
+            host = "127.0.0.1" if self._bind in ("0.0.0.0", "") else self._bind
+            with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as wake:
+                wake.sendto(b"", (host, self.port))
             self._thread.join(timeout=2.0)
         if self._sock is not None:
             self._sock.close()
@@ -375,56 +384,62 @@ class MavlinkListener:
 
     def _run(self) -> None:
         assert self._sock is not None
-        sock = self._sock
-        while not self._stop.is_set():
+        recv = self._sock.recv
+        while True:
             try:
-                data = sock.recv(65535)
-            except TimeoutError:
-                continue
+                data = recv(65535)
             except OSError:
                 if self._stop.is_set():
                     return
                 raise
-            self.handle_datagram(data, self._clock())
+            if self._stop.is_set():
+                return
+            if data:
+                self.handle_datagram(data, self._clock())
 
     def crc_ok(self, frame: bytes, msgid: int) -> bool:
-        from pymavlink.generator.mavcrc import x25crc
-
         extra = self._crc_extra.get(msgid)
         if extra is None:
             return False
         tail = 2 + (13 if frame[0] == _MARKER_V2 and frame[2] & _SIGNED else 0)
-        crc = x25crc(frame[1:-tail])
+        crc = self._x25crc(frame[1:-tail])
         crc.accumulate(bytes((extra,)))
         return crc.crc == (frame[-tail] | frame[-tail + 1] << 8)
 
     def handle_datagram(self, data: bytes, stamp: float) -> None:
-        """Split, check, record and forward one datagram (public for benchmarks)."""
+        """Split, check, record and keep one datagram's frames (public for benchmarks)."""
         frames, bad = split_frames(data)
         if bad:
             self.bad_frames += 1
         for start, end, sysid, msgid in frames:
             frame = data[start:end]
-            if msgid in self.FORWARDED:
-                try:
-                    msg = self._decoder.decode(bytearray(frame))  # checks the CRC too
-                except Exception:  # a corrupt frame must not stop the monitor
-                    self.bad_frames += 1
-                    continue
-            else:
-                msg = None
-                if msgid not in self._crc_extra:
-                    self.unknown_frames += 1
-                    continue
-                if not self.crc_ok(frame, msgid):
-                    self.bad_frames += 1
-                    continue
+            if msgid not in self._crc_extra:
+                self.unknown_frames += 1
+                continue
+            if not self.crc_ok(frame, msgid):
+                self.bad_frames += 1
+                continue
             self.frames += 1
             self.last_seen[sysid] = stamp
             if self._recorder is not None:
                 self._recorder.record(sysid, frame, stamp)
-            if msg is not None:
-                try:
-                    self._on_message(sysid, stamp, msg)
-                except Exception:  # the callback's bug must not stop the recording
-                    log.exception("monitor callback failed for %s from %d", msg.get_type(), sysid)
+            if msgid in self.FORWARDED:
+                with self._latest_lock:
+                    self._latest[(sysid, msgid)] = (stamp, frame)
+
+    def drain(self) -> int:
+        """Decode the newest HEARTBEAT/LOCAL_POSITION_NED per vehicle since the last call
+        and hand them to ``on_message``; returns how many."""
+        with self._latest_lock:
+            pending, self._latest = self._latest, {}
+        for (sysid, _msgid), (stamp, frame) in pending.items():
+            try:
+                msg = self._decoder.decode(bytearray(frame))
+            except Exception:  # a frame pymavlink rejects must not stop the monitor
+                self.bad_frames += 1
+                continue
+            try:
+                self._on_message(sysid, stamp, msg)
+            except Exception:  # nor the callback's bug
+                log.exception("monitor callback failed for %s from %d", msg.get_type(), sysid)
+        return len(pending)

@@ -189,9 +189,13 @@ def test_monitor_measures_real_mavlink_frames() -> None:
             vehicles[2].position(x - 3.0 if k else 0.5, 0.0)
             for v in vehicles:
                 v.heartbeat()
-            assert wait_for(lambda: all(monitor.telemetry_stamp(i) > -math.inf for i in (1, 2, 3)))
-            assert wait_for(lambda: abs(monitor.progress(2)["xy"][1] - gap / 2) < 1e-3)
-            assert wait_for(lambda: abs(monitor.progress(1)["xy"][1] + gap / 2) < 1e-3)
+            def arrived(sysid: int, y: float) -> bool:
+                listener.drain()
+                xy = monitor.progress(sysid)["xy"]
+                return xy is not None and abs(xy[1] - y) < 1e-3
+
+            assert wait_for(lambda: arrived(1, -gap / 2) and arrived(2, gap / 2))
+            assert wait_for(lambda: listener.drain() >= 0 and monitor.telemetry_stamp(3) > -math.inf)
             monitor.evaluate(float(k))
             true_min = min(true_min, gap, math.dist((x, 0), (x - 3.0 if k else 0.5, 0.0)))
         metrics = monitor.metrics()
@@ -200,6 +204,7 @@ def test_monitor_measures_real_mavlink_frames() -> None:
         # plane x is east: vehicle 1 ended at x = 8 m, progress 0.8 along the 10 m tube
         assert monitor.progress(1)["along_m"] == pytest.approx(8.0, abs=1e-4)
         assert monitor.progress(1)["altitude_m"] == pytest.approx(5.0)
+        listener.drain()
         assert {s for s, _ in heartbeats} == {1, 2, 3} and all(mode == 6 << 16 for _, mode in heartbeats)
     finally:
         for v in vehicles:
@@ -217,7 +222,7 @@ def test_garbage_datagrams_do_not_stop_the_monitor() -> None:
         vehicle.sock.sendto(b"\xfd\x09garbage that is not mavlink" * 3, vehicle.addr)
         vehicle.sock.sendto(b"", vehicle.addr)
         vehicle.position(1.0, 2.0)
-        assert wait_for(lambda: got == [7])
+        assert wait_for(lambda: listener.drain() >= 0 and got == [7])
         assert listener.bad_frames >= 1
     finally:
         vehicle.close()
@@ -263,6 +268,7 @@ def test_corrupt_frames_are_neither_recorded_nor_forwarded(tmp_path) -> None:
     bad_att[15] ^= 0xFF
     for data in (bytes(bad_pos), bytes(bad_att), good_att, good_pos):
         listener.handle_datagram(data, 100.0)
+    assert listener.drain() == 1
     recorder.close()
     assert got == [8] and listener.frames == 2 and listener.bad_frames == 2
     assert (tmp_path / "vehicle-008.tlog").read_bytes().count(b"\xfd") >= 2
