@@ -6,8 +6,10 @@ The format is the one MAVProxy, QGroundControl and pymavlink use: each record is
 it back.  One file per vehicle (``vehicle-<sysid, 3 digits>.tlog``) in the tlog
 directory; a restarted daemon appends to the same files.
 
-Writes are buffered and flushed at least every ``flush_interval_s`` so a crash loses at
-most that much; :meth:`TlogRecorder.close` flushes everything.
+Records are buffered per vehicle and written with one ``write`` of whole records at
+least every ``flush_interval_s`` (or every 64 KiB), so a killed daemon loses at most that
+much and never leaves half a record for the next run to append after;
+:meth:`TlogRecorder.close` writes everything.
 """
 
 from __future__ import annotations
@@ -20,6 +22,7 @@ from pathlib import Path
 from typing import BinaryIO
 
 _STAMP = struct.Struct(">Q")
+_FLUSH_BYTES = 64 * 1024
 
 
 def tlog_name(sysid: int) -> str:
@@ -41,6 +44,7 @@ class TlogRecorder:
         self._flush_interval_s = flush_interval_s
         self._clock = clock
         self._files: dict[int, BinaryIO] = {}
+        self._pending: dict[int, bytearray] = {}
         self._last_flush = clock()
         self._lock = threading.Lock()
         self._closed = False
@@ -56,12 +60,14 @@ class TlogRecorder:
         with self._lock:
             if self._closed:
                 return
-            f = self._files.get(sysid)
-            if f is None:
-                f = open(self.path(sysid), "ab")  # noqa: SIM115 - kept open for the run
-                self._files[sysid] = f
-            f.write(_STAMP.pack(stamp_us) + frame)
+            buf = self._pending.get(sysid)
+            if buf is None:
+                buf = self._pending[sysid] = bytearray()
+            buf += _STAMP.pack(stamp_us)
+            buf += frame
             self.frames_written += 1
+            if len(buf) >= _FLUSH_BYTES:
+                self._write_locked(sysid)
             if now - self._last_flush >= self._flush_interval_s:
                 self._flush_locked()
                 self._last_flush = now
@@ -78,11 +84,22 @@ class TlogRecorder:
             self._files.clear()
             self._closed = True
 
+    def _write_locked(self, sysid: int) -> None:
+        buf = self._pending[sysid]
+        if not buf:
+            return
+        f = self._files.get(sysid)
+        if f is None:
+            # unbuffered: each write() below is whole records, in one system call
+            f = self._files[sysid] = open(self.path(sysid), "ab", buffering=0)  # noqa: SIM115
+        f.write(buf)
+        buf.clear()
+
     def _flush_locked(self) -> None:
-        for f in self._files.values():
-            f.flush()
+        for sysid in self._pending:
+            self._write_locked(sysid)
 
     @property
     def paths(self) -> list[Path]:
         with self._lock:
-            return [self.path(sysid) for sysid in sorted(self._files)]
+            return [self.path(sysid) for sysid in sorted(self._pending)]

@@ -110,3 +110,46 @@ def test_mavlogdump_reads_the_tlog(tmp_path: Path) -> None:
     ).stdout
     lines = [line for line in out.splitlines() if "LOCAL_POSITION_NED" in line]
     assert len(lines) == 3 and "y : 4.0" in lines[-1]
+
+
+_KILLED_WRITER = """
+import sys, time
+from pymavlink.dialects.v20 import common as mavlink2
+from gcs.tlog import TlogRecorder
+mav = mavlink2.MAVLink(None, srcSystem=2, srcComponent=1)
+rec = TlogRecorder(sys.argv[1], flush_interval_s=0.05)
+k = 0
+while True:
+    rec.record(2, mav.local_position_ned_encode(k, 1.0, float(k), -5.0, 0, 0, 0).pack(mav))
+    k += 1
+    if k == 3000:
+        print("ready", flush=True)
+    time.sleep(0.0002)
+"""
+
+
+@pytest.mark.timeout(60)
+def test_a_killed_recorder_leaves_only_whole_records(tmp_path: Path) -> None:
+    import os
+    import signal
+
+    proc = subprocess.Popen([sys.executable, "-c", _KILLED_WRITER, str(tmp_path)], stdout=subprocess.PIPE, text=True)
+    try:
+        assert proc.stdout.readline().strip() == "ready"
+        os.kill(proc.pid, signal.SIGKILL)
+        proc.wait(timeout=10)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+        proc.stdout.close()
+    data = (tmp_path / tlog_name(2)).read_bytes()
+    mav = mavlink2.MAVLink(None, srcSystem=2, srcComponent=1)
+    size = 8 + len(mav.local_position_ned_encode(0, 1.0, 0.0, -5.0, 0, 0, 0).pack(mav))
+    assert len(data) > 0 and len(data) % size == 0  # every record complete
+    # and a restarted recorder appends records pymavlink reads in order
+    rec = TlogRecorder(tmp_path)
+    rec.record(2, mav.local_position_ned_encode(0, 1.0, -1.0, -5.0, 0, 0, 0).pack(mav))
+    rec.close()
+    ys = [m.y for m in read_tlog(tmp_path / tlog_name(2))]
+    assert ys[-1] == -1.0 and ys[:-1] == [float(k) for k in range(len(ys) - 1)]
