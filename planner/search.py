@@ -266,6 +266,7 @@ def sqp_polish(
     budget.  The best *feasible* iterate seen is returned (``best`` if none beats it).
     """
     from scipy.optimize import minimize
+    from threadpoolctl import threadpool_limits
 
     d = space.dims
     n = 2 * d
@@ -312,12 +313,17 @@ def sqp_polish(
     if cost.obstacles.count == 0 or cost.remaining < n + 2:
         return best, best_cost
     bounds = list(zip(space.lo.ravel(), space.hi.ravel()))
+    # SLSQP solves tiny least-squares problems through LAPACK/BLAS.  A multi-threaded
+    # OpenBLAS wakes worker threads for them, which on a loaded 2-core machine made
+    # the whole plan 5-10x slower (the workers spin after each call and steal the
+    # CPU from the operators too); one thread is also simply faster at this size.
     try:
-        res = minimize(
-            fun, best.ravel(), jac=True, method="SLSQP", bounds=bounds,
-            constraints=[{"type": "ineq", "fun": con, "jac": con_jac}],
-            callback=remember, options={"maxiter": max_iterations, "ftol": 1e-12},
-        )
+        with threadpool_limits(limits=1, user_api="blas"):
+            res = minimize(
+                fun, best.ravel(), jac=True, method="SLSQP", bounds=bounds,
+                constraints=[{"type": "ineq", "fun": con, "jac": con_jac}],
+                callback=remember, options={"maxiter": max_iterations, "ftol": 1e-12},
+            )
         remember(res.x)
     except _OutOfBudget:
         pass
