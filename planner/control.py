@@ -400,10 +400,15 @@ def _cap_follow(follow: FloatArray, params: ControlParams) -> FloatArray:
     return follow * (params.follow_cap / np.maximum(norm, params.follow_cap))  # no-op when within
 
 
-def _finished(proj: Projection, finished: ArrayLike | None) -> NDArray[np.bool_]:
+def _finished(
+    tube: Tube, xi: FloatArray, v: FloatArray, params: ControlParams, finished: ArrayLike | None
+) -> NDArray[np.bool_]:
+    """Past the finishing line: the *vehicle* (``p = xi - v / l``), not its filtered
+    position, which runs ``|v| / l`` ahead -- stopping on ``xi`` would leave ``p``
+    creeping up to the line exponentially slowly."""
     if finished is None:
-        return np.asarray(proj.past_finish, dtype=bool)
-    return np.broadcast_to(np.asarray(finished, dtype=bool), proj.s.shape).copy()
+        return np.asarray(tube.project(xi - v / params.gain_l).past_finish, dtype=bool)
+    return np.broadcast_to(np.asarray(finished, dtype=bool), (xi.shape[0],)).copy()
 
 
 # ---------------------------------------------------------------- one agent
@@ -429,7 +434,7 @@ def pigeon_command(
         leaders_xi, leaders_v: filtered positions [m] and velocities [m/s] of this
             agent's leaders [(L, 2) each]; empty for the top leader.
         finished: whether the agent is past the finishing line; None = decide from
-            ``xi``.  A finished agent keeps only inter-vehicle avoidance: no migration
+            its position ``p = xi - v / l``.  A finished agent keeps only inter-vehicle avoidance: no migration
             (paper eq. 11), no tube-boundary term (the tube ends at the finishing line)
             and no leader-follower term (the hierarchy guides the passage; a vehicle
             past the line no longer pulls itself back towards leaders that stopped).
@@ -442,7 +447,7 @@ def pigeon_command(
     if lx.shape != lv.shape:
         raise ValueError("leaders_xi and leaders_v must have the same shape")
     proj = tube.project(xi)
-    done = _finished(proj, finished)
+    done = _finished(tube, xi, v, params, finished)
     migration = _migration(proj, done, tube, params)
     boundary = _boundary_terms(proj, params, ~done, tube)
     rel = xi - nb  # (K, 2)
@@ -505,7 +510,8 @@ def pigeon_commands(
         hierarchy: leader sets; None = no leader-follower term.
         ids: sysid of each row; default the hierarchy's vehicles in ascending order
             (or 1..N without a hierarchy).
-        finished: (N,) past-the-finishing-line flags; None = decide from ``xi``.
+        finished: (N,) past-the-finishing-line flags; None = decide from the
+            positions ``p = xi - v / l``.
         edges: precomputed :func:`leader_edges` (saves rebuilding it every step).
         obstacles_xi: extra stationary points every agent avoids like a neighbour
             [m; (K, 2)] (e.g. vehicles that have stopped reporting).
@@ -518,7 +524,7 @@ def pigeon_commands(
     v = np.asarray(v, dtype=float).reshape(-1, 2)
     n = xi.shape[0]
     proj = tube.project(xi)
-    done = _finished(proj, finished)
+    done = _finished(tube, xi, v, params, finished)
     migration = _migration(proj, done, tube, params)
     boundary = _boundary_terms(proj, params, ~done, tube)
 

@@ -22,11 +22,11 @@ Definitions (positions are vehicle centres ``p``; ``r_p`` is the physical radius
 * lower bound of the pass-through time (physical, ignoring acceleration; straight
   lines, because a vehicle may cut the inside of a bend):
   ``lower_bound_distance_s = max_i dist(p_i, finishing line) / v_max`` (the last
-  vehicle's distance at full speed) and ``lower_bound_capacity_s``: at the narrowest
-  section (width ``w = 2 r_min``) at most ``floor(w / 2 r_p) + 1`` vehicles cross side by
-  side; the others, discs kept ``2 r_p`` apart, cross at most at hexagonal packing
-  density ``1 / (2 sqrt(3) r_p^2)`` times ``v_max w`` vehicles per second; add the first
-  vehicle's distance to that section and the section's distance to the finishing line.
+  vehicle's distance at full speed) and ``lower_bound_capacity_s``: every vehicle
+  must cross the narrowest cross-section (width ``w = 2 r_min``); discs kept ``2 r_p``
+  apart can only cross it so fast (a packing bound, :func:`_crossing_time`); add the
+  first vehicle's distance to that section and the section's distance to the
+  finishing line.
   ``lower_bound_time_s`` is the larger of the two.
 """
 
@@ -67,17 +67,34 @@ def lower_bounds(tube: Tube, start: ArrayLike, v_max: float, r_p: float) -> tupl
     k = int(np.argmin(tube.radius))
     narrow = _section(tube, k)
     width = 2.0 * float(tube.radius[k])
-    front = int(np.argmin(to_finish))
-    # at most `lanes` centres side by side cross at once; beyond them, discs kept 2 r_p
-    # apart cross a segment of width w at most at hexagonal density * v_max * w
-    lanes = int(math.floor(width / (2.0 * r_p) + 1e-12)) + 1
-    density = 1.0 / (2.0 * math.sqrt(3.0) * r_p * r_p)
-    queue = max(0, n - lanes) / (density * v_max * width)
-    first = float(_distance_to_segment(p[front : front + 1], *narrow)[0]) if tube.s[k] > 0 else 0.0
+    first = float(np.min(_distance_to_segment(p, *narrow))) if tube.s[k] > 0 else 0.0
     mid = (narrow[0] + narrow[1]) / 2.0
     last_leg = max(0.0, float(_distance_to_segment(mid[None, :], *finish)[0]) - width / 2.0)
-    cap_bound = (first + last_leg) / v_max + queue
+    cap_bound = (first + last_leg) / v_max + _crossing_time(n, width, v_max, 2.0 * r_p)
     return dist_bound, cap_bound
+
+
+def _crossing_time(n: int, width: float, v_max: float, spacing: float) -> float:
+    """Least time between the first and the last of ``n`` vehicles crossing a segment of
+    length ``width`` at speeds <= ``v_max``, centres always >= ``spacing`` apart.
+
+    Whoever crosses within ``T`` after the first was, at the first crossing, within
+    ``v_max T`` of the segment on its upstream side: in the convex region ``K`` = the
+    segment swept ``v_max T`` upstream plus two quarter discs at its ends (area
+    ``A = w vT + pi (vT)^2 / 2``, perimeter ``P = w + (2 + pi) vT``).  By Groemer's
+    (Oler's) inequality at most ``2 A / (sqrt(3) d^2) + P / (2 d) + 1`` points ``d``
+    apart fit in ``K``; solve for the smallest ``T`` that admits ``n``.
+    """
+    if n <= 1:
+        return 0.0
+    d = spacing
+    a2 = (2.0 / (math.sqrt(3.0) * d * d)) * (math.pi / 2.0)  # coefficient of (vT)^2
+    a1 = (2.0 / (math.sqrt(3.0) * d * d)) * width + (2.0 + math.pi) / (2.0 * d)
+    a0 = width / (2.0 * d) + 1.0 - n
+    if a0 >= 0:
+        return 0.0
+    x = (-a1 + math.sqrt(a1 * a1 - 4.0 * a2 * a0)) / (2.0 * a2)
+    return x / v_max
 
 
 @dataclass

@@ -80,7 +80,7 @@ def test_migration_past_the_finishing_line() -> None:
     none = np.empty((0, 2))
 
     def cmd(params: ControlParams, x: float, **kw: object) -> np.ndarray:
-        return pigeon_command([x, 0.0], [3.0, 0.0], t, params, neighbours_xi=none, leaders_xi=none,
+        return pigeon_command([x, 0.0], [0.0, 0.0], t, params, neighbours_xi=none, leaders_xi=none,
                               leaders_v=none, **kw)
 
     np.testing.assert_allclose(cmd(PAPER, 20.5), 0.0)
@@ -88,6 +88,9 @@ def test_migration_past_the_finishing_line() -> None:
     np.testing.assert_allclose(cmd(DEFAULTS, 20.0 + DEFAULTS.exit_distance_m + 0.1), 0.0)
     # the agent may say it is finished; the run-out is still measured from the line
     np.testing.assert_allclose(cmd(PAPER, 19.0, finished=True), 0.0)
+    # "past the line" is the vehicle p = xi - v / l, not xi, which runs |v| / l ahead
+    ahead = pigeon_command([20.5, 0.0], [3.0, 0.0], t, PAPER, neighbours_xi=none, leaders_xi=none, leaders_v=none)
+    np.testing.assert_allclose(ahead, [PAPER.v_max, 0.0], atol=1e-9)
 
 
 @pytest.mark.parametrize("params", [PAPER, DEFAULTS], ids=["paper", "defaults"])
