@@ -585,3 +585,30 @@ def test_a_mission_whose_every_vehicle_is_lost_fails_without_waiting_for_the_tim
     kinds = [f["kind"] for f in final["result"]["failures"]]
     assert kinds.count("lost_vehicle") == 2 and kinds[-1] == "all_vehicles_lost"
     assert final["result"]["lost_vehicles"] == [1, 2]
+
+
+# ============================================================================ deployment
+def test_a_daemon_joining_an_existing_router_sees_agents_that_were_already_up(tmp_path: Path) -> None:
+    """The multi-machine set-up: a separate router (standing in for zenohd), the daemon as
+    its client; agents announced before the daemon started are seen at once (history)."""
+    router_ep = f"tcp/127.0.0.1:{free_port()}"
+    router = open_session(ZenohSettings(mode="router", listen=[router_ep]))
+    agent = open_session(ZenohSettings.client_of(router_ep))
+    token = agent.liveliness().declare_token(Keys().agent_alive(4))
+    daemon = GcsDaemon(load_config(overrides={
+        "data_dir": str(tmp_path / "data"), "zenoh": {"connect": [router_ep]}, "mavlink": {"port": 0},
+    }))
+    assert daemon.config.zenoh.settings().mode == "client"
+    daemon.start()
+    try:
+        with GcsClient.connect(router_ep) as c:  # the operator reaches the daemon through the router
+            assert c.upload(mission_toml(count=4)).ok
+            v4 = next(v for v in c.status()["vehicles"] if v["sysid"] == 4)
+            assert v4["up"] and not v4["lost"]
+            late = SwarmPlan.model_validate(query_json(agent, Keys().plan_current))
+            assert late.mission_id == "line" and len(late.vehicles) == 4
+    finally:
+        daemon.stop()
+        token.undeclare()
+        agent.close()
+        router.close()

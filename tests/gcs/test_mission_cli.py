@@ -282,3 +282,13 @@ def test_wait_on_a_terminal_redraws_one_progress_line(gcs: Gcs, mission_file: Pa
     out = b"".join(chunks).decode()
     assert out.count("\r\x1b[2K") >= 2  # the same line redrawn in place
     assert "100.0%" in out and "mission cli-line: completed" in out
+
+
+def test_the_cli_reaches_the_daemon_through_a_zenoh_json5_file(gcs: Gcs, tmp_path: Path) -> None:
+    conf = tmp_path / "client.json5"
+    conf.write_text('{ mode: "client", connect: { endpoints: ["%s"] }, scouting: { multicast: { enabled: false } } }'
+                    % gcs.endpoint)
+    proc = subprocess.run(columba("mission", "--zenoh-config", str(conf), "status", "--json"),
+                          capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 0, proc.stderr
+    assert json.loads(proc.stdout)["mavlink_port"] == gcs.daemon.mavlink_port
