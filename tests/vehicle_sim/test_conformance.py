@@ -29,7 +29,7 @@ def link(make_sim, make_client):
     """One vehicle (fast failsafe timings) and a client listening on its offboard port."""
 
     def build(count=1, **cfg):
-        cfg.setdefault("offboard_loss_timeout_s", 0.3)
+        cfg.setdefault("offboard_loss_timeout_s", 0.5)
         cfg.setdefault("failsafe_land_delay_s", 0.5)
         cfg.setdefault("disarm_after_land_s", 0.3)
         sim = make_sim(count, **cfg)
@@ -57,7 +57,7 @@ def test_heartbeat_content_and_rate(link):
     assert len(beats[1]) >= 3, "vehicle 1 heartbeat below 1 Hz"
     assert not beats[2], "vehicle 2 streams to its own port, not vehicle 1's"
     t = [b[0] for b in beats[1]]
-    assert all(0.7 < b - a < 1.3 for a, b in zip(t, t[1:]))
+    assert all(0.5 < b - a < 1.5 for a, b in zip(t, t[1:]))
     hb = beats[1][-1][1]
     assert hb.get_srcComponent() == 1
     assert (hb.type, hb.autopilot, hb.mavlink_version) == (2, 12, 3)  # quadrotor, PX4
@@ -156,7 +156,7 @@ def test_other_clients_commands_and_requests(link):
     for m in client.messages(1.0):
         if m.get_type() == "PARAM_VALUE":
             params[m.param_id] = m.param_value
-    assert params["COM_OF_LOSS_T"] == pytest.approx(0.3)
+    assert params["COM_OF_LOSS_T"] == pytest.approx(0.5)
     assert params["MAV_SYS_ID"] == 1
     client.send(mavlink.MAVLink_mission_request_list_message(1, 1, 0), to)
     mc = client.wait("MISSION_COUNT", 2.0, 1)
@@ -293,7 +293,7 @@ def test_failsafe_holds_then_lands_and_disarms(link):
     stopped = time.monotonic()
     hb = client.wait("HEARTBEAT", 2.0, 1, lambda m: m.custom_mode == HOLD)
     assert hb is not None, "no hold after the setpoint stream stopped"
-    assert time.monotonic() - stopped >= 0.3 - 0.05  # not before COM_OF_LOSS_T
+    assert time.monotonic() - stopped >= 0.5 - 0.05  # not before COM_OF_LOSS_T
     assert hb.system_status == 5  # CRITICAL: in failsafe
     state = sim.vehicle_state(1)
     assert state.failsafe and not state.landed

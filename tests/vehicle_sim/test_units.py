@@ -150,3 +150,23 @@ def test_config_validation():
     assert parse_origin("47.1,8.2") == (47.1, 8.2, 0.0)
     grid = default_grid_ned(5, 2.0)
     assert len(set(grid)) == 5 and all(p[2] == 0 for p in grid)
+
+
+def test_acceleration_limit_and_yaw():
+    lim = VehicleLimits(a_max_m_s2=2.0)
+    f = Fleet([[0, 0, 0]], [lim])
+    f.set_guidance(0, Guidance(ne_velocity_m_s=(4.0, 0.0), yaw_rad=1.0, pinned=False))
+    prev = 0.0
+    for _ in range(100):
+        f.step(0.01)
+        v = f.velocity_ned[0, 0]
+        assert v - prev <= 2.0 * 0.01 + 1e-12  # |dv| <= a_max dt
+        prev = v
+    assert prev == pytest.approx(2.0, abs=1e-9)  # one second at 2 m/s^2
+    assert f.yaw_rad[0] == pytest.approx(1.0, abs=1e-6)  # 90 deg/s reaches 1 rad within 1 s
+    assert f.pitch_rad[0] < 0  # nose down while accelerating north
+    # yaw ignored (0x0DC7): the heading stays where it is
+    f.set_guidance(0, Guidance(ne_velocity_m_s=(0.0, 1.0), pinned=False))
+    for _ in range(50):
+        f.step(0.01)
+    assert f.yaw_rad[0] == pytest.approx(1.0, abs=1e-6)
