@@ -769,6 +769,7 @@ class GcsDaemon:
                     "custom_mode": hb[1] if hb else None,
                     **active.monitor.progress(sysid),
                 }
+                entry["agent"] = None  # what the agent itself reports (not used for safety)
                 if state:
                     st = state[0]
                     entry["agent"] = {"along_m": round(st.along, 3), "flags": st.flags, "finished": st.finished}
