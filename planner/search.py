@@ -129,8 +129,8 @@ def repair_path(cost: PathCost, waypoints: FloatArray, *, rounds: int = 40, samp
     and the segment's interior end points are moved along the obstacle-distance
     gradient there by the missing clearance (plus 1 mm).  Used to make the resampled
     exact path a *feasible* seed in the right homotopy class; it is geometry, not a
-    cost evaluation, and it does not optimise anything.  Returns the best attempt
-    (feasible unless ``rounds`` were not enough).
+    cost evaluation, and it does not optimise anything.  Returns the repaired
+    waypoints (still intruding if ``rounds`` were not enough; the planners cope).
     """
     obs = cost.obstacles
     w = np.asarray(waypoints, dtype=float).copy()
