@@ -102,7 +102,19 @@ def summary(result: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
-@click.command("plan")
+class _OneLineUsageErrors(click.Command):
+    """Usage errors (missing MISSION, unknown option) as one stderr line and exit 2."""
+
+    def parse_args(self, ctx: click.Context, args: list[str]) -> list[str]:
+        try:
+            return super().parse_args(ctx, args)
+        except click.UsageError as err:
+            message = " ".join(err.format_message().split())
+            print(f"columba: error: columba plan: {message} (see columba plan --help)", file=sys.stderr)
+            sys.exit(2)
+
+
+@click.command("plan", cls=_OneLineUsageErrors)
 @click.argument("mission", metavar="MISSION")
 @click.option("--planner", "planner", default=None, metavar="|".join(PLANNERS),
               help="Planner to use (default: the mission's, normally pio).")

@@ -107,6 +107,14 @@ def test_bad_options_exit_2_with_one_line(args: list[str], words: str) -> None:
     assert len(lines) == 1 and words in lines[0], proc.stderr
 
 
+@pytest.mark.parametrize("args", [[], [TABLE2, "--frobnicate"], [TABLE2, "--seed"]])
+def test_usage_errors_exit_2_with_one_line(args: list[str]) -> None:
+    proc = run(*args)
+    assert proc.returncode == 2
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("columba: error: columba plan: "), proc.stderr
+
+
 def test_missing_mission_file_exits_2(tmp_path: Path) -> None:
     proc = run(str(tmp_path / "none.toml"))
     assert proc.returncode == 2
