@@ -167,13 +167,12 @@ class GcsDaemon:
             cfg.mavlink.bind, cfg.mavlink.port, on_message=self._on_mavlink, recorder=self._recorder,
             clock=self._clock,
         )
-        self._listener.start()
+        self._sample_kind_put = zenoh.SampleKind.PUT  # before the history callbacks fire
         try:
+            self._listener.start()
             self._session = open_session(cfg.zenoh.settings())
-        except Exception:
-            self._listener.stop()
-            self._recorder.close()
-            self._store.close()
+        except Exception:  # a taken port or no router: leave nothing half-open
+            self.stop()
             raise
         s = self._session
         k = self.keys
@@ -187,7 +186,6 @@ class GcsDaemon:
             s.liveliness().declare_subscriber(k.agent_alive_any, self._on_alive, history=True),
             s.liveliness().declare_token(k.gcs_alive),
         ]
-        self._sample_kind_put = zenoh.SampleKind.PUT
         # Re-announce what was recovered: same version and seq, so agents ignore it
         # unless they missed it.
         with self._lock:
@@ -227,7 +225,7 @@ class GcsDaemon:
             self._recorder = None
         with self._lock:
             if self._active is not None and self._store is not None and self._active.phase in IN_FLIGHT:
-                self._store.save_metrics(self._active.id, self._active.monitor.metrics(), now=self._clock())
+                self._store.save_metrics(self._active.id, self._metrics_snapshot(self._active), now=self._clock())
         if self._store is not None:
             self._store.close()
             self._store = None
