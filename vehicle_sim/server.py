@@ -521,8 +521,9 @@ class SimServer:
                 for index, (name, value) in enumerate(params):
                     self._reply(ep, self.telemetry.param_value(i, name, value, index, len(params)), address)
         elif kind == "PARAM_REQUEST_READ" or kind == "PARAM_SET":
-            # parameters are read-only here: PARAM_SET is answered with the unchanged value
             if msg.target_system in (0, sysid):
+                if kind == "PARAM_SET":
+                    self._set_param(i, msg.param_id, msg.param_value)
                 params = self._params(i)
                 names = [n for n, _ in params]
                 index = msg.param_index if kind == "PARAM_REQUEST_READ" else -1
@@ -538,19 +539,32 @@ class SimServer:
             c.rx_ignored += 1
 
     def _params(self, i: int) -> list[tuple[str, float]]:
+        """The PX4 parameters the simulator reports (all REAL32)."""
         cfg = self.config
-        lim = self.vehicles[i].limits
+        v = self.vehicles[i]
+        lim = v.limits
         return [
-            ("MAV_SYS_ID", float(i + 1)),
-            ("COM_OF_LOSS_T", cfg.offboard_loss_timeout_s),
-            ("MIS_TAKEOFF_ALT", cfg.takeoff_altitude_m),
+            ("COM_OF_LOSS_T", v.offboard_loss_timeout_s),
+            ("MIS_TAKEOFF_ALT", v.takeoff_altitude_m),
             ("MPC_XY_VEL_MAX", lim.v_max_m_s),
             ("MPC_Z_VEL_MAX_UP", lim.climb_max_m_s),
             ("MPC_Z_VEL_MAX_DN", lim.descent_max_m_s),
             ("MPC_LAND_SPEED", lim.land_speed_m_s),
+            ("MPC_TKO_SPEED", lim.takeoff_speed_m_s),
             ("COM_DISARM_LAND", -1.0 if cfg.disarm_after_land_s is None else cfg.disarm_after_land_s),
             ("COM_DISARM_PRFLT", -1.0 if cfg.disarm_preflight_s is None else cfg.disarm_preflight_s),
         ]
+
+    def _set_param(self, i: int, name: str, value: float) -> None:
+        """PARAM_SET: MIS_TAKEOFF_ALT and COM_OF_LOSS_T are writable; the rest are read-only
+        (the reply then carries the unchanged value, which tells the client so)."""
+        v = self.vehicles[i]
+        if not math.isfinite(value):
+            return
+        if name == "MIS_TAKEOFF_ALT" and 0.1 <= value <= 1000.0:
+            v.takeoff_altitude_m = float(value)
+        elif name == "COM_OF_LOSS_T" and 0.05 <= value <= 60.0:
+            v.offboard_loss_timeout_s = float(value)
 
     def _command(self, i: int, command: int, p: list[float], now: float) -> tuple[MavResult, bytes | None]:
         v = self.vehicles[i]

@@ -189,6 +189,9 @@ class Vehicle:
         self._recent = collections.deque(maxlen=max(64, 4 * config.offboard_entry_min_setpoints))
         # all arrival times, for the e2e statistics (bounded)
         self.setpoint_times: collections.deque[float] = collections.deque(maxlen=config.setpoint_log_capacity)
+        # PX4 parameters a client may change at run time (PARAM_SET)
+        self.takeoff_altitude_m = config.takeoff_altitude_m  # MIS_TAKEOFF_ALT
+        self.offboard_loss_timeout_s = config.offboard_loss_timeout_s  # COM_OF_LOSS_T
         self.takeoff_target_down_m = -config.takeoff_altitude_m
         self.rtl_target_ne: tuple[float, float] | None = None
         self._t = _Timers()
@@ -210,7 +213,7 @@ class Vehicle:
     def offboard_available(self, now: float) -> bool:
         """Setpoints stream faster than 2 Hz: enough of them within the entry window."""
         window = self.config.offboard_entry_window_s
-        if now - self.last_setpoint_t > min(self.config.offboard_loss_timeout_s, 0.5):
+        if now - self.last_setpoint_t > min(self.offboard_loss_timeout_s, 0.5):
             return False
         recent = sum(1 for t in self._recent if now - t <= window)
         return recent >= self.config.offboard_entry_min_setpoints
@@ -250,7 +253,7 @@ class Vehicle:
         """NAV_TAKEOFF: climb to ``altitude_m`` above the ground (None = configured)."""
         if not self.armed:
             return MavResult.DENIED
-        alt = self.config.takeoff_altitude_m if altitude_m is None else altitude_m
+        alt = self.takeoff_altitude_m if altitude_m is None else altitude_m
         if not (math.isfinite(alt) and 0.0 < alt < 10_000.0):
             return MavResult.DENIED
         self.takeoff_target_down_m = min(-alt, position[2])
@@ -329,7 +332,7 @@ class Vehicle:
             self.mode = FlightMode.HOLD
             self._hold_latched = True
             self._set_guidance(self._goto_guidance((position[0], position[1]), self.takeoff_target_down_m))
-        elif self.mode is FlightMode.OFFBOARD and now - self.last_setpoint_t > cfg.offboard_loss_timeout_s:
+        elif self.mode is FlightMode.OFFBOARD and now - self.last_setpoint_t > self.offboard_loss_timeout_s:
             # COM_OF_LOSS_T expired: brake and hold (COM_OBL_RC_ACT = Position hold)
             self.failsafe = True
             self._t.failsafe_since = now

@@ -43,8 +43,19 @@ def _fly_to_hover(sim, client, sysid=1, altitude=2.0):
     to = sim.local_address(sysid)
     assert client.command(to, sysid, 400, 1) == ACCEPTED
     assert client.command(to, sysid, 22, NAN, NAN, NAN, NAN, NAN, NAN, sim.config.origin[2] + altitude) == ACCEPTED
-    assert client.wait("HEARTBEAT", 10.0, sysid, lambda m: m.custom_mode == HOLD) is not None
+    _wait_hover(sim, sysid, altitude)
     return to
+
+
+def _wait_hover(sim, sysid, altitude, timeout_s=10.0):
+    """Until the takeoff is complete: holding, in the air, at the altitude."""
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        st = sim.vehicle_state(sysid)
+        if st.mode is FlightMode.HOLD and not st.landed and abs(st.position_ned[2] + altitude) < 0.12:
+            return st
+        time.sleep(0.02)
+    raise AssertionError(f"vehicle {sysid} never hovered at {altitude} m: {sim.vehicle_state(sysid)}")
 
 
 def test_heartbeat_content_and_rate(link):
@@ -157,7 +168,17 @@ def test_other_clients_commands_and_requests(link):
         if m.get_type() == "PARAM_VALUE":
             params[m.param_id] = m.param_value
     assert params["COM_OF_LOSS_T"] == pytest.approx(0.5)
-    assert params["MAV_SYS_ID"] == 1
+    assert params["MIS_TAKEOFF_ALT"] == pytest.approx(2.5)
+    # MIS_TAKEOFF_ALT is writable (MAVSDK's set_takeoff_altitude); others are read-only
+    client.send(mavlink.MAVLink_param_set_message(1, 1, b"MIS_TAKEOFF_ALT", 4.0, 9), to)
+    pv = client.wait("PARAM_VALUE", 2.0, 1, lambda m: m.param_id == "MIS_TAKEOFF_ALT")
+    assert pv is not None and pv.param_value == pytest.approx(4.0)
+    client.send(mavlink.MAVLink_param_set_message(1, 1, b"MPC_XY_VEL_MAX", 99.0, 9), to)
+    pv = client.wait("PARAM_VALUE", 2.0, 1, lambda m: m.param_id == "MPC_XY_VEL_MAX")
+    assert pv is not None and pv.param_value == pytest.approx(sim.config.limits.v_max_m_s)
+    assert client.command(to, 1, 400, 1) == ACCEPTED
+    assert client.command(to, 1, 22, NAN, NAN, NAN, NAN, NAN, NAN, NAN) == ACCEPTED
+    _wait_hover(sim, 1, 4.0)
     client.send(mavlink.MAVLink_mission_request_list_message(1, 1, 0), to)
     mc = client.wait("MISSION_COUNT", 2.0, 1)
     assert mc is not None and mc.count == 0

@@ -44,14 +44,16 @@ def test_mavsdk_flies_offboard_velocity(make_sim, free_ports):
         health = _poll(lambda: (h := telemetry.health()).is_armable and h.is_local_position_ok and h, 10.0)
         assert health, f"never armable: {telemetry.health()}"
 
+        action.set_takeoff_altitude(3.0)  # PARAM_SET MIS_TAKEOFF_ALT
+        assert action.get_takeoff_altitude() == pytest.approx(3.0)
         action.arm()
         assert _poll(telemetry.armed, 3.0)
         action.takeoff()
         assert _poll(telemetry.in_air, 10.0), "takeoff never left the ground"
-        # climbs to PX4's default 2.5 m and holds there
+        # climbs to the 3 m just set and holds there
         def settled():
             pv = telemetry.position_velocity_ned()
-            return pv.position.down_m < -2.4 and abs(pv.velocity.down_m_s) < 0.05
+            return pv.position.down_m < -2.9 and abs(pv.velocity.down_m_s) < 0.05
 
         assert _poll(settled, 10.0)
         start = telemetry.position_velocity_ned().position
