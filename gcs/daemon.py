@@ -738,7 +738,18 @@ class GcsDaemon:
             query.reply(self.keys.status, json.dumps(self.status()))
 
     def status(self) -> dict[str, Any]:
-        """The status reply (JSON-ready)."""
+        """The status reply (JSON-ready).
+
+        Keys: ``mission_id``, ``name``, ``version``, ``phase``, ``started_at`` [Unix s],
+        ``elapsed_s``, ``tube_length_m``, ``command`` (the latest SwarmCommand),
+        ``mavlink_port``; ``vehicles``: one entry per planned vehicle with ``sysid``, ``up``
+        (liveliness token present), ``lost``, ``state_age_s``, ``telemetry_age_s``,
+        ``armed`` / ``custom_mode`` (latest HEARTBEAT), from the monitor ``xy`` [m],
+        ``altitude_m``, ``along_m``, ``progress`` (0..1), ``boundary_distance_m``,
+        ``finished``, and ``agent`` (what the agent reports, or None); ``vehicles_up``,
+        ``vehicles_lost``; ``monitor`` (the metrics so far); ``events`` (the last 20
+        conflicts/exits); ``failures``; ``result`` (once the mission ended).
+        """
         now = self._clock()
         with self._lock:
             cmd = self._last_command
