@@ -74,7 +74,8 @@ def upload(ctx: click.Context, file: Path, start: bool, wait: bool, as_json: boo
     try:
         reply = client.upload(file, start=start)
         if not reply.ok:
-            _fail(reply.error or "upload refused", EXIT_INVALID)
+            internal = (reply.error or "").startswith("internal error")  # the daemon's fault, not the file's
+            _fail(reply.error or "upload refused", EXIT_FAILED if internal else EXIT_INVALID)
         assert reply.mission_id is not None
         if not as_json:
             _print_summary(reply.mission_id, reply.version, reply.summary)
