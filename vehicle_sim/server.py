@@ -77,6 +77,7 @@ class VehicleState:
     velocity_ned: tuple[float, float, float]
     yaw_rad: float
     offboard_available: bool
+    last_setpoint_rejection: str | None = None  # why the latest refused setpoint was refused
 
 
 class SimServer:
@@ -124,6 +125,7 @@ class SimServer:
         self._ess_col = STREAMS.index("EXTENDED_SYS_STATE")
         self._status_seen: list[tuple[object, ...] | None] = [None] * n
         self._pending_setpoint = [math.nan] * n
+        self._last_rejection: list[str | None] = [None] * n
         self.latencies_s: list[deque[float]] = [deque(maxlen=_LATENCY_LOG) for _ in range(n)]
         self.tx_by_message = np.zeros((n, m), dtype=np.int64)
         self.cpu_seconds = 0.0  # CPU time of the loop thread
@@ -237,6 +239,7 @@ class SimServer:
                 position_ned=(float(p[0]), float(p[1]), float(p[2])),
                 velocity_ned=(float(vel[0]), float(vel[1]), float(vel[2])),
                 yaw_rad=float(self.fleet.yaw_rad[i]), offboard_available=v.offboard_available(self.clock()),
+                last_setpoint_rejection=self._last_rejection[i],
             )
 
     def counters(self, sysid: int | None = None) -> dict[str, int]:
@@ -493,7 +496,10 @@ class SimServer:
                 )
             except SetpointRejected as err:
                 c.setpoints_rejected += 1
-                log.debug("vehicle %d: setpoint rejected: %s", sysid, err)
+                self._last_rejection[i] = str(err)
+                if c.setpoints_rejected in (1, 10, 100) or c.setpoints_rejected % 1000 == 0:
+                    log.info("vehicle %d: SET_POSITION_TARGET_LOCAL_NED from %s:%d rejected (%d so far): %s",
+                             sysid, address[0], address[1], c.setpoints_rejected, err)
                 return
             c.setpoints_accepted += 1
             self.vehicles[i].on_setpoint(sp, now)

@@ -232,6 +232,7 @@ def test_invalid_setpoints_rejected_and_do_not_keep_the_stream(link):
         time.sleep(0.05)
     c = sim.counters(1)
     assert c["setpoints_accepted"] == 0 and c["setpoints_rejected"] == 8 * len(bad)
+    assert "north and east" in sim.vehicle_state(1).last_setpoint_rejection  # the last one's reason
     assert client.command(to, 1, 176, 129, 6, 0) == TEMP_REJECTED
 
 
