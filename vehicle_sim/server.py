@@ -513,7 +513,10 @@ class SimServer:
             if kind == "COMMAND_LONG":
                 params = [msg.param1, msg.param2, msg.param3, msg.param4, msg.param5, msg.param6, msg.param7]
             else:
-                params = [msg.param1, msg.param2, msg.param3, msg.param4, msg.x / 1e7, msg.y / 1e7, msg.z]
+                z = msg.z
+                if msg.frame in (3, 6):  # MAV_FRAME_GLOBAL_RELATIVE_ALT(_INT): height above home
+                    z = z + self.config.origin[2]
+                params = [msg.param1, msg.param2, msg.param3, msg.param4, msg.x / 1e7, msg.y / 1e7, z]
             result, follow_up = self._command(i, msg.command, params, now)
             self._reply(ep, self.telemetry.command_ack(i, msg.command, int(result), raw.sysid, raw.compid), address)
             if follow_up is not None:

@@ -142,15 +142,41 @@ def test_every_command_is_acked(link, wait_until):
     # the requested 50 Hz LOCAL_POSITION_NED is honoured (>= 40 in a second, default is 30)
     count = sum(1 for m in client.messages(1.0) if m.get_type() == "LOCAL_POSITION_NED")
     assert count >= 40
-    # COMMAND_INT is acked too (DO_REPOSITION to 3 m north, 2 m up)
-    lat0, lon0, alt0 = sim.config.origin
-    north_deg = math.degrees(3.0 / EARTH_RADIUS_M)
+    # COMMAND_INT is acked too
     from pymavlink.dialects.v20 import common as mavlink
 
-    client.send(mavlink.MAVLink_command_int_message(1, 1, 0, 192, 0, 0, -1, 0, 0, NAN,
-                                                    int((lat0 + north_deg) * 1e7), int(lon0 * 1e7), alt0 + 2.0), to)
+    client.send(mavlink.MAVLink_command_int_message(1, 1, 0, 512, 0, 0, 148, 0, 0, 0, 0, 0, 0), to)
+    ack = client.wait("COMMAND_ACK", 2.0, 1, lambda m: m.command == 512)
+    assert ack is not None and ack.result == ACCEPTED
+
+
+def test_reposition_and_return_to_launch(link):
+    """DO_REPOSITION (COMMAND_INT, relative altitude) flies there and holds; RTL comes home and lands."""
+    from pymavlink.dialects.v20 import common as mavlink
+
+    sim, client = link()
+    to = _fly_to_hover(sim, client)
+    home = sim.vehicle_state(1).position_ned
+    lat0, lon0, _ = sim.config.origin
+    lat = lat0 + math.degrees((home[0] + 3.0) / EARTH_RADIUS_M)
+    lon = lon0 + math.degrees((home[1] - 2.0) / (EARTH_RADIUS_M * math.cos(math.radians(lat0))))
+    client.send(mavlink.MAVLink_command_int_message(1, 1, 6, 192, 0, 0, -1, 0, 0, NAN,
+                                                    int(round(lat * 1e7)), int(round(lon * 1e7)), 3.0), to)
     ack = client.wait("COMMAND_ACK", 2.0, 1, lambda m: m.command == 192)
-    assert ack is not None and ack.result in (ACCEPTED, DENIED)  # denied once landed
+    assert ack is not None and ack.result == ACCEPTED
+    end = time.monotonic() + 10.0
+    while time.monotonic() < end:
+        st = sim.vehicle_state(1)
+        if math.dist(st.position_ned, (home[0] + 3.0, home[1] - 2.0, -3.0)) < 0.1:
+            break
+        time.sleep(0.05)
+    assert math.dist(st.position_ned, (home[0] + 3.0, home[1] - 2.0, -3.0)) < 0.1, st.position_ned
+    assert st.mode is FlightMode.HOLD
+    assert client.command(to, 1, 20) == ACCEPTED
+    assert client.wait("HEARTBEAT", 15.0, 1, lambda m: m.custom_mode == LAND) is not None
+    assert client.wait("EXTENDED_SYS_STATE", 10.0, 1, lambda m: m.landed_state == 1) is not None
+    st = sim.vehicle_state(1)
+    assert math.dist(st.position_ned[:2], home[:2]) < 0.35 and st.position_ned[2] == 0.0
 
 
 def test_other_clients_commands_and_requests(link):
