@@ -170,3 +170,33 @@ def test_acceleration_limit_and_yaw():
     for _ in range(50):
         f.step(0.01)
     assert f.yaw_rad[0] == pytest.approx(1.0, abs=1e-6)
+
+
+@pytest.mark.parametrize("name, values", [
+    ("HEARTBEAT", (2, 12, 29, 0x03040000, 3, 3)),
+    ("LOCAL_POSITION_NED", (1234, 1.5, -2.0, -3.25, 0.5, 0.0, 0.0)),
+    ("HOME_POSITION", (473977420, 85455940, 488000, 1.0, 2.0, 0.0, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, 99)),
+    ("PARAM_VALUE", (b"COM_OF_LOSS_T", 1.0, 9, 9, 0)),
+    ("COMMAND_ACK", (400, 0, 0, 0, 255, 190)),
+])
+@pytest.mark.parametrize("signed", [False, True])
+def test_frame_encoder_is_byte_identical_to_pymavlink(name, values, signed):
+    from pymavlink.dialects.v20 import common as mavlink
+
+    from vehicle_sim.mavlink_io import FrameEncoder, MessageCodec
+    from vehicle_sim.signing import Signer, signing_timestamp
+
+    key = bytes(range(32))
+    now = 1.8e9
+    signer = Signer(key, link_id=2) if signed else None
+    enc = FrameEncoder(7, 1, signer)
+    enc.seq = 42
+    ours = enc.encode(MessageCodec().spec(name), values, now)
+    mav = mavlink.MAVLink(None, srcSystem=7, srcComponent=1)
+    mav.seq = 42
+    if signed:
+        mav.signing.secret_key, mav.signing.sign_outgoing, mav.signing.link_id = key, True, 2
+        mav.signing.timestamp = signing_timestamp(now)
+    theirs = getattr(mavlink, f"MAVLink_{name.lower()}_message")(*values).pack(mav)
+    assert ours == theirs
+    assert MessageCodec().decode(ours).get_type() == name
