@@ -116,7 +116,7 @@ class ControlParams:
     follow_cap: float | None = None  # |v_f| is limited to this [m/s]; None = unlimited
     wall_step: float | None = None  # v_t may move xi at most this fraction of |lateral| per dt
     filter_gamma: float | None = None  # discrete safety filter rate (0, 1]; None = off
-    filter_iterations: int = 10  # projection sweeps of the safety filter
+    filter_iterations: int = 4  # projection sweeps of the safety filter (then an exact shrink)
     latency_margin_s: float = 0.0  # assumed age of neighbour states for the filter [s]
 
     def __post_init__(self) -> None:
@@ -323,9 +323,13 @@ def _safety_filter(
     start terminal's cross-section.
     Neighbour gaps are reduced by ``v_max * latency_margin_s`` (the neighbour may have
     moved that far since its state was sent).  Each agent projects its command onto
-    these half-planes in turn (``filter_iterations`` cyclic sweeps), then the result is
-    scaled to ``v_max`` -- which keeps every constraint whose bound is non-negative,
-    since scaling towards zero never leaves such a half-plane.
+    these half-planes in turn (``filter_iterations`` cyclic sweeps, which find a good
+    direction), then shrinks what is still infeasible towards zero by exactly enough
+    (for a bound ``b >= 0`` violated by ``u``, any scale ``<= b / (n.u)`` satisfies it),
+    then scales to ``v_max`` -- which keeps every constraint whose bound is
+    non-negative, since scaling towards zero never leaves such a half-plane.  Pair
+    bounds are never negative (a pair already inside ``2 r_s`` is only forbidden to
+    approach), so the pair constraints always hold exactly.
     """
     gamma, dt, vmax = float(params.filter_gamma), params.dt, params.v_max  # type: ignore[arg-type]
     n = cmd.shape[0]
@@ -354,12 +358,21 @@ def _safety_filter(
     keep = bound < vmax  # the others can never bind on a command within v_max
     unit, bound, owner, kind = unit[keep], bound[keep], owner[keep], kind[keep]
     out = cmd.copy()
-    if len(owner):
+    # only agents whose command violates a constraint need projecting (most, in flight,
+    # violate none); they keep all their constraints
+    violated = np.einsum("ij,ij->i", cmd[owner], unit) > bound + 1e-12
+    if np.any(violated):
+        involved = np.zeros(n, dtype=bool)
+        involved[owner[violated]] = True
+        sel = involved[owner]
+        unit, bound, owner, kind = unit[sel], bound[sel], owner[sel], kind[sel]
         # Cyclic projections (Gauss-Seidel), vectorised over agents: slot k holds each
         # agent's k-th constraint in a canonical order (pairs by bound, then the walls
         # last, so every sweep ends on the walls) -- independent of neighbour order, so
         # the per-agent and vectorised forms agree.
-        order = np.lexsort((unit[:, 1], unit[:, 0], bound, kind, owner))
+        # one float key (cheaper than a lexsort): agent, then kind, then bound, then angle
+        key = (owner * 2 + kind) * 8.0 + 4.0 + 2.0 * bound / vmax + 1e-4 * np.arctan2(unit[:, 1], unit[:, 0])
+        order = np.argsort(key, kind="stable")
         unit, bound, owner = unit[order], bound[order], owner[order]
         starts = np.flatnonzero(np.r_[True, owner[1:] != owner[:-1]])
         slot = np.arange(len(owner)) - np.repeat(starts, np.diff(np.r_[starts, len(owner)]))
@@ -367,21 +380,33 @@ def _safety_filter(
         row_of = np.full(n, -1)
         row_of[agents] = np.arange(len(agents))
         k_max = int(slot.max()) + 1
-        units_t = np.zeros((len(agents), k_max, 2))
-        bounds_t = np.full((len(agents), k_max), np.inf)
-        units_t[row_of[owner], slot] = unit
-        bounds_t[row_of[owner], slot] = bound
-        u = out[agents]
+        m = len(agents)
+        ux = np.zeros((k_max, m))
+        uy = np.zeros((k_max, m))
+        bk = np.full((k_max, m), np.inf)
+        r = row_of[owner]
+        ux[slot, r], uy[slot, r], bk[slot, r] = unit[:, 0], unit[:, 1], bound
+        u0, u1 = out[agents, 0].copy(), out[agents, 1].copy()
+        excess = np.empty(m)
         for _ in range(params.filter_iterations):
             worst = 0.0
             for k in range(k_max):
-                excess = np.einsum("ij,ij->i", u, units_t[:, k]) - bounds_t[:, k]
-                excess = np.where(excess > 0.0, excess, 0.0)
-                u -= excess[:, None] * units_t[:, k]
-                worst = max(worst, float(excess.max(initial=0.0)))
+                np.multiply(ux[k], u0, out=excess)
+                excess += uy[k] * u1
+                excess -= bk[k]
+                np.maximum(excess, 0.0, out=excess)
+                u0 -= excess * ux[k]
+                u1 -= excess * uy[k]
+                worst = max(worst, float(excess.max()))
             if worst < 1e-9:
                 break
-        out[agents] = u
+        # What the sweeps left violated, a shrink towards zero fixes exactly: for a bound
+        # b >= 0 violated by u (n.u > b), any scale <= b / (n.u) satisfies it.
+        dots = ux * u0 + uy * u1
+        with np.errstate(divide="ignore", invalid="ignore"):
+            ratio = np.where((dots > bk + 1e-12) & (bk >= 0.0), bk / dots, 1.0)
+        scale = np.clip(ratio.min(axis=0), 0.0, 1.0)
+        out[agents, 0], out[agents, 1] = u0 * scale, u1 * scale
     norm = np.linalg.norm(out, axis=1, keepdims=True)
     return out * (vmax / np.maximum(norm, vmax))
 
@@ -401,13 +426,21 @@ def _cap_follow(follow: FloatArray, params: ControlParams) -> FloatArray:
 
 
 def _finished(
-    tube: Tube, xi: FloatArray, v: FloatArray, params: ControlParams, finished: ArrayLike | None
+    proj: Projection, tube: Tube, xi: FloatArray, v: FloatArray, params: ControlParams,
+    finished: ArrayLike | None,
 ) -> NDArray[np.bool_]:
     """Past the finishing line: the *vehicle* (``p = xi - v / l``), not its filtered
     position, which runs ``|v| / l`` ahead -- stopping on ``xi`` would leave ``p``
     creeping up to the line exponentially slowly."""
     if finished is None:
-        return np.asarray(tube.project(xi - v / params.gain_l).past_finish, dtype=bool)
+        # p = xi - v / l is within |v| / l of xi: only agents whose xi is that close to
+        # the line need p projected
+        reach = np.linalg.norm(v, axis=1) / params.gain_l
+        done = proj.along >= tube.length + reach + 1e-9
+        near = np.flatnonzero(~done & (proj.along >= tube.length - reach - 1e-9))
+        if len(near):
+            done[near] = tube.project(xi[near] - v[near] / params.gain_l).past_finish
+        return done
     return np.broadcast_to(np.asarray(finished, dtype=bool), (xi.shape[0],)).copy()
 
 
@@ -447,7 +480,7 @@ def pigeon_command(
     if lx.shape != lv.shape:
         raise ValueError("leaders_xi and leaders_v must have the same shape")
     proj = tube.project(xi)
-    done = _finished(tube, xi, v, params, finished)
+    done = _finished(proj, tube, xi, v, params, finished)
     migration = _migration(proj, done, tube, params)
     boundary = _boundary_terms(proj, params, ~done, tube)
     rel = xi - nb  # (K, 2)
@@ -524,7 +557,7 @@ def pigeon_commands(
     v = np.asarray(v, dtype=float).reshape(-1, 2)
     n = xi.shape[0]
     proj = tube.project(xi)
-    done = _finished(tube, xi, v, params, finished)
+    done = _finished(proj, tube, xi, v, params, finished)
     migration = _migration(proj, done, tube, params)
     boundary = _boundary_terms(proj, params, ~done, tube)
 
@@ -560,8 +593,10 @@ def pigeon_commands(
     pdist = np.linalg.norm(prel, axis=1)
     punit = prel / np.maximum(pdist, 1e-12)[:, None]  # away from the point
     mag = params.k3 * _barrier(pdist - params.pair_offset_m, params.r_c, params.gap_floor_m, _cap3(params))
-    mutual = np.zeros((n, 2))
-    np.add.at(mutual, pi, mag[:, None] * punit)
+    mutual = np.column_stack([
+        np.bincount(pi, weights=mag * punit[:, 0], minlength=n),
+        np.bincount(pi, weights=mag * punit[:, 1], minlength=n),
+    ])
 
     follow = np.zeros((n, 2))
     if edges is None and hierarchy is not None:
@@ -571,7 +606,8 @@ def pigeon_commands(
     if edges is not None and len(edges[0]):
         fol, lead = edges
         err = params.k4 * (xi[fol] - kx[lead]) + params.k5 * (v[fol] - kv[lead])
-        np.add.at(follow, fol, -err)
+        follow = -np.column_stack([np.bincount(fol, weights=err[:, 0], minlength=n),
+                                   np.bincount(fol, weights=err[:, 1], minlength=n)])
         follow[done] = 0.0
         follow = _cap_follow(follow, params)
     cmd = _saturate(boundary, mutual, migration + follow, params)

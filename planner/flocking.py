@@ -13,7 +13,8 @@ The paper compares its controller with this one.  Terms, per agent ``i`` at posi
   ``v_smax = D(r_is - r0_shill, a_shill, p_shill)``, if ``|v_s - v_i| > v_smax``:
   ``C_shill (|v_s - v_i| - v_smax) (v_s - v_i) / |v_s - v_i|``
 * self-propulsion / migration: ``v_flock`` along the tube tangent at ``p_i`` (0 past the
-  finishing line, where the walls end too).
+  finishing line, where the walls end too -- or, as for the pigeon controller, after a
+  run-out of ``exit_distance_m`` beyond it; the simulator gives both the same).
 
 The sum is cut to ``v_max`` keeping its direction (their eq. 9).  Parameters are
 scaled from the paper's optimised set (metre-scale drones ~10 m apart) down to
@@ -53,6 +54,7 @@ class FlockingParams:
     p_shill: float = 3.0  # shill braking gain [1/s]
     a_shill: float = 3.0  # shill braking acceleration [m/s^2]
     c_shill: float = 1.0  # shill coefficient [-]
+    exit_distance_m: float = 0.0  # migration continues this far past the finishing line [m]
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
@@ -84,7 +86,8 @@ def flocking_commands(
     n = p.shape[0]
     proj = tube.project(p)
     done = proj.past_finish if finished is None else np.asarray(finished, dtype=bool)
-    cmd = np.where(done[:, None], 0.0, params.v_flock * proj.tangent)
+    running = ~done | ((params.exit_distance_m > 0) & (proj.along < tube.length + params.exit_distance_m))
+    cmd = np.where(running[:, None], params.v_flock * proj.tangent, 0.0)
 
     tree = cKDTree(p)
     # the friction range: where the allowed velocity difference is below any that occurs

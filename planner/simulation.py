@@ -170,7 +170,8 @@ def simulate(
         p = np.asarray(start, dtype=float).reshape(n, 2).copy()
     v = np.zeros_like(p)
     if controller == "flocking" and flocking is None:
-        flocking = FlockingParams(v_flock=params.v_max, v_max=params.v_max)
+        # same speed and the same run-out past the finishing line as the pigeon agents
+        flocking = FlockingParams(v_flock=params.v_max, v_max=params.v_max, exit_distance_m=params.exit_distance_m)
 
     limit = params.time_limit_s if time_limit_s is None else float(time_limit_s)
     h_max = min(params.dt, 0.01) if physics_dt is None else min(float(physics_dt), params.dt)

@@ -68,20 +68,35 @@ def snapshots_figure(result: "SimResult", mission: Mission | None = None, *, fra
 
     times = result.times_s
     picks = np.unique(np.linspace(0, len(times) - 1, frames).round().astype(int))
-    fig, axes = plt.subplots(len(picks), 1, figsize=(9.0, 2.6 * len(picks)), dpi=110, squeeze=False)
+    # wide scenes (the sinusoidal tube) stack the frames; squarish ones (Table 2) tile 2 x 2
+    probe = plt.figure()
+    probe_ax = probe.add_subplot()
+    _frame(probe_ax, result, mission)
+    (x0, x1), (y0, y1) = probe_ax.get_xlim(), probe_ax.get_ylim()
+    plt.close(probe)
+    aspect = (x1 - x0) / max(y1 - y0, 1e-9)
+    cols = 1 if aspect >= 2.0 or len(picks) < 4 else 2
+    rows = int(np.ceil(len(picks) / cols))
+    panel_w = 9.0 / cols
+    fig, axes = plt.subplots(rows, cols, figsize=(9.0, rows * (panel_w / aspect + 0.9) + 0.5), dpi=110,
+                             squeeze=False)
     colours = _colours(result)
     r_p = result.params.r_p
-    for ax, k in zip(axes[:, 0], picks):
+    flat = axes.ravel()
+    for ax, k in zip(flat, picks):
         _frame(ax, result, mission)
         discs = [Circle(tuple(p), r_p) for p in result.positions[k]]
         ax.add_collection(PatchCollection(discs, facecolors=colours, edgecolors="k", linewidths=0.4, zorder=6))
         ax.set_title(f"t = {times[k]:.2f} s", fontsize=9)
+    for ax in flat[len(picks):]:
+        ax.set_visible(False)
     levels = sorted(set(result.hierarchy.level.get(i, 0) for i in result.ids))
     handles = [Line2D([], [], marker="o", linestyle="", markerfacecolor=level_colour(lv), markeredgecolor="k",
                       label=LEVEL_NAMES[lv] if lv < len(LEVEL_NAMES) else f"level {lv}") for lv in levels]
-    axes[0, 0].legend(handles=handles, loc="upper right", fontsize=7, ncol=len(handles))
     fig.suptitle(_title(result), fontsize=10)
-    fig.tight_layout()
+    fig.tight_layout(rect=(0, 0, 1, 0.95))
+    fig.legend(handles=handles, loc="upper center", bbox_to_anchor=(0.5, 0.965), fontsize=8, ncol=len(handles),
+               frameon=False)
     return fig
 
 
