@@ -322,8 +322,12 @@ def test_speed_is_clamped_and_position_setpoints_fly(link):
     assert math.hypot(*st.velocity_ned[:2]) > 0.9 * v_max
     # a position setpoint: fly back to a point and stop there
     target = (1.0, 2.0, -3.0)
-    client.stream_setpoints(to, 1, 8.0, pos=target)
-    st = sim.vehicle_state(1)
+    end = time.monotonic() + 10.0
+    while time.monotonic() < end:
+        client.stream_setpoints(to, 1, 0.25, pos=target)
+        st = sim.vehicle_state(1)
+        if math.dist(st.position_ned, target) < 0.1 and math.hypot(*st.velocity_ned) < 0.1:
+            break
     assert all(abs(a - b) < 0.25 for a, b in zip(st.position_ned, target)), st.position_ned
     client.drain()  # the echo of the active setpoint, not an old one
     client.send(client.setpoint_msg(1, pos=target), to)

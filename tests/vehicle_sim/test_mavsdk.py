@@ -43,6 +43,7 @@ def test_mavsdk_flies_offboard_velocity(make_sim, free_ports):
 
         health = _poll(lambda: (h := telemetry.health()).is_armable and h.is_local_position_ok and h, 10.0)
         assert health, f"never armable: {telemetry.health()}"
+        assert _poll(telemetry.health_all_ok, 5.0)  # global position and home too
 
         action.set_takeoff_altitude(3.0)  # PARAM_SET MIS_TAKEOFF_ALT
         assert action.get_takeoff_altitude() == pytest.approx(3.0)
