@@ -4,9 +4,12 @@ Each :class:`~gcs.agent.Agent` keeps its own state, its own MAVSDK link (own UDP
 own ``Mavsdk`` instance), its own state publisher and liveliness token.  What the
 process shares is plumbing whose cost would otherwise grow with the number of agents:
 
-* one Zenoh session (a *peer*: it connects to the daemon's router and also listens on
-  loopback, so agent processes gossip their way to direct links and keep hearing each
-  other while the daemon restarts);
+* one Zenoh session: a *client* of the daemon's router by default (opening is retried
+  until the router answers, so agents may start first).  With ``listen`` endpoints it
+  is a *peer* instead, which also accepts direct links from other agent processes (so
+  they keep hearing each other while the daemon restarts); that mode is opt-in because
+  a peer's first declarations were seen, once in a dozen runs, not to reach the router;
+  within one process agents hear each other through the session in either mode;
 * one subscription to every vehicle's state, decoded once into a :class:`Heard` table
   that every agent reads (the agents of one process hear exactly the same messages);
 * one liveliness subscription, one plan subscription, one swarm-command subscription;
@@ -68,7 +71,7 @@ class RunnerSettings:
     sysids: tuple[int, ...]
     base_port: int = DEFAULT_BASE_PORT
     connect: tuple[str, ...] = (DEFAULT_ENDPOINT,)
-    listen: tuple[str, ...] = ("tcp/127.0.0.1:0",)
+    listen: tuple[str, ...] = ()  # non-empty: peer mode listening here
     prefix: str = DEFAULT_PREFIX
     agent: AgentConfig = field(default_factory=AgentConfig)
     stats_path: Path | None = None  # write per-agent stats JSON here at exit (benchmarks)
@@ -95,11 +98,23 @@ class AgentRunner:
 
     # ------------------------------------------------------------------ zenoh
     def _open(self):
+        """Open the session; a client retries until a router answers (or stop)."""
         s = self.settings
         zs = ZenohSettings(
-            mode="peer", listen=list(s.listen), connect=list(s.connect), config_file=s.zenoh_config,
+            mode="peer" if s.listen else "client", listen=list(s.listen), connect=list(s.connect),
+            config_file=s.zenoh_config,
         )
-        return open_session(zs)
+        warned = False
+        while True:
+            try:
+                return open_session(zs)
+            except Exception as err:  # zenoh.ZError: no router reachable yet
+                if self._stop.is_set():
+                    raise RuntimeError(f"no Zenoh router at {', '.join(s.connect)}: {err}") from None
+                if not warned:
+                    log.warning("no Zenoh router at %s yet (%s); retrying", ", ".join(s.connect), err)
+                    warned = True
+                time.sleep(1.0)
 
     def _on_plan_sample(self, sample) -> None:
         try:
@@ -239,6 +254,10 @@ class AgentRunner:
 
 def main(settings: RunnerSettings) -> int:
     """Run until SIGINT/SIGTERM; exit status 0 (1 if no vehicle could be connected)."""
+
+    import faulthandler
+
+    faulthandler.register(signal.SIGUSR1, all_threads=True)  # `kill -USR1 <pid>`: dump every thread's stack
 
     async def amain() -> int:
         runner = AgentRunner(settings)

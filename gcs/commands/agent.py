@@ -22,8 +22,9 @@ def command() -> None:
               help="Vehicle i's offboard link is udpin://127.0.0.1:(base-port + i - 1).")
 @click.option("--zenoh", "connect", multiple=True, default=(DEFAULT_ENDPOINT,), show_default=True,
               help="Zenoh router endpoint(s) to connect to (the GCS daemon's).")
-@click.option("--listen", multiple=True, default=("tcp/127.0.0.1:0",), show_default=True,
-              help="Zenoh endpoint(s) this process listens on, for direct links between agent processes.")
+@click.option("--listen", multiple=True, default=(),
+              help="Be a Zenoh peer listening here (e.g. tcp/127.0.0.1:0) for direct links between agent "
+                   "processes; default: a client of the router.")
 @click.option("--zenoh-config", type=click.Path(exists=True, dir_okay=False, path_type=Path), default=None,
               help="A Zenoh JSON5 config file, applied before the options above.")
 @click.option("--prefix", default="columba", show_default=True, help="Key-expression prefix.")

@@ -1,0 +1,44 @@
+"""Missions flown end to end: daemon, simulated vehicles and agents as separate processes.
+
+Safety is measured by the daemon's independent monitor from the vehicles' own MAVLink
+telemetry (not from what the agents claim).
+"""
+
+from __future__ import annotations
+
+import pytest
+
+pytestmark = pytest.mark.timeout(240)
+
+
+def test_sine_tube_completes_safely_and_an_invalid_upload_mid_flight_changes_nothing(stack, e2e) -> None:
+    s = stack("sine_tube.toml", daemon_args=())
+    client, plan = e2e.fly(s)
+    e2e.wait_for(lambda: e2e.progress_of(client.status()) > 0.2, 90, what="a fifth of the tube flown")
+    before = client.plan()
+
+    # A mission with an obstacle over its start: refused with its error, nothing else changes.
+    bad = (e2e.configs / "paper_table2.toml").read_text().replace("start = [1.0, 3.0]", "start = [5.0, 3.0]")
+    reply = client.upload(bad, source="bad.toml")
+    assert not reply.ok
+    assert reply.field == "route.start" and "obstacle" in reply.error, reply
+    assert client.plan() == before  # the flying plan is untouched
+
+    status = client.wait(plan.mission_id, timeout_s=120)
+    result = status["result"]
+    assert status["phase"] == "completed", status
+    assert result["completed"] is True
+    assert result["conflicts"] == 0 and result["min_separation_m"] >= 2 * plan.controller["r_p"]
+    assert result["tube_exits"] == 0 and result["min_boundary_clearance_m"] > 0
+    assert result["finished"] == len(plan.vehicles)
+    assert s.dead() == []  # nobody crashed along the way
+
+
+def test_paper_fig6_parameters_keep_the_tube_and_separation_above_r_p(stack, e2e) -> None:
+    s = stack("paper_fig6.toml")
+    client, plan = e2e.fly(s)
+    status = client.wait(plan.mission_id, timeout_s=150)
+    result = status["result"]
+    assert result["finished"] == len(plan.vehicles), status
+    assert result["tube_exits"] == 0 and result["min_boundary_clearance_m"] > 0
+    assert result["min_separation_m"] > plan.controller["r_p"]
