@@ -19,6 +19,7 @@ from __future__ import annotations
 import json
 import logging
 import math
+import socket
 import threading
 import time
 from collections import deque
@@ -140,14 +141,16 @@ class SimServer:
         if self.network is not None:
             return self
         cfg = self.config
+        # numeric, so a peer's source address and a destination compare equal
+        host = socket.gethostbyname(cfg.target_host)
         net = Network()
         try:
             for i in range(cfg.count):
                 sysid = i + 1
                 port = cfg.local_base_port + i if cfg.local_base_port else 0
-                dests: list[Address] = [(cfg.target_host, cfg.offboard_port(sysid))]
+                dests: list[Address] = [(host, cfg.offboard_port(sysid))]
                 if cfg.gcs_port is not None:
-                    dests.append((cfg.target_host, cfg.gcs_port))
+                    dests.append((host, cfg.gcs_port))
                 net.add(UdpEndpoint(i, (cfg.bind_address, port), dests))
         except OSError:
             net.close()

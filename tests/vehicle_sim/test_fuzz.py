@@ -129,3 +129,39 @@ def test_fuzzed_datagrams_never_stop_the_simulator(make_sim, make_client):
     assert counters["rx_wrong_target"] > 0 and counters["setpoints_rejected"] > 0
     for i in range(COUNT):
         assert sim.counters(i + 1)["rx_datagrams"] > 500
+
+
+def _flood(target: tuple[str, int], seconds: float, seed: int) -> None:
+    rng = random.Random(seed)
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    junk = [rng.randbytes(rng.randint(1, 280)) for _ in range(64)]
+    end = time.monotonic() + seconds
+    try:
+        while time.monotonic() < end:
+            for j in junk:
+                sock.sendto(j, target)
+    finally:
+        sock.close()
+
+
+def test_a_flood_at_one_vehicle_does_not_silence_the_others(make_sim, make_client):
+    import multiprocessing
+
+    sim = make_sim(2)
+    other = make_client(port=sim.config.base_port + 1)
+    flood = multiprocessing.get_context("fork").Process(target=_flood, args=(sim.local_address(1), 2.5, 3))
+    flood.start()
+    try:
+        time.sleep(0.3)
+        other.drain()
+        stamps = [m.time_boot_ms / 1000.0 for m in other.messages(1.8) if m.get_type() == "LOCAL_POSITION_NED"]
+    finally:
+        flood.join(timeout=10)
+        if flood.is_alive():
+            flood.kill()
+    assert sim.counters(1)["rx_datagrams"] > 1000  # the flood did arrive
+    assert len(stamps) > 10
+    gaps = [b - a for a, b in zip(stamps, stamps[1:])]
+    assert max(gaps) < 0.5, "vehicle 2's telemetry stalled during the flood at vehicle 1"
+    assert other.command(sim.local_address(2), 2, 512, 148) == 0
+    assert sim.counters()["handler_errors"] == 0
