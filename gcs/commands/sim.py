@@ -184,7 +184,7 @@ def spawn(
     try:
         server.open()
     except OSError as err:
-        print(f"columba: error: cannot bind the vehicle sockets on {bind_address}: {err.strerror}", file=sys.stderr)
+        print(f"columba: error: cannot open the vehicle sockets (bind {bind_address}, target {target_host}): {err.strerror or err}", file=sys.stderr)
         sys.exit(EXIT_FAILED)
 
     def _stop(signum: int, frame: FrameType | None) -> None:
