@@ -200,3 +200,28 @@ def test_frame_encoder_is_byte_identical_to_pymavlink(name, values, signed):
     theirs = getattr(mavlink, f"MAVLink_{name.lower()}_message")(*values).pack(mav)
     assert ours == theirs
     assert MessageCodec().decode(ours).get_type() == name
+
+
+def test_initial_positions_are_the_missions_start_formation():
+    from planner.formation import start_positions
+    from planner.mission import loads_mission
+    from planner.plan import plan_mission
+    from vehicle_sim.config import initial_positions_from_mission
+
+    mission = loads_mission("""
+id = "start"
+[environment]
+bounds = [0, 30, -10, 10]
+[route]
+start = [0, 0]
+goal = [30, 0]
+[tube.given]
+centerline = [[0, 0], [10, 4], [30, 0]]
+radius = [3, 3, 3]
+[swarm]
+count = 6
+""")
+    ned = np.array(initial_positions_from_mission(mission, 6))
+    xy = start_positions(plan_mission(mission).tube, 6, mission.swarm.formation)
+    assert np.allclose(ned[:, 0], xy[:, 1]) and np.allclose(ned[:, 1], xy[:, 0])  # north = y, east = x
+    assert np.all(ned[:, 2] == 0.0)
