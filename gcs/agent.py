@@ -190,6 +190,8 @@ class Agent:
         self._due_mono = 0.0  # when the next setpoint is due
         self._telemetry_period = self._period  # smoothed telemetry inter-arrival [s]
         self._last_arrival_mono = 0.0
+        self._along = 0.0  # vehicle arc length along the tube [m]
+        self._steps = 0
         self._last_sample: Telemetry | None = None
         self._commands: asyncio.Queue[SwarmCommand] = asyncio.Queue()
         self._task: asyncio.Task | None = None
@@ -254,12 +256,8 @@ class Agent:
         v = np.asarray(sample.v_xy)
         gain_l = flight.params.gain_l if flight else 4.0
         xi = p + v / gain_l
-        along = 0.0
         if flight is not None:
-            proj = flight.tube.project(xi)
-            along = float(proj.along[0])
-            if bool(proj.past_finish[0]) and self.phase == "flying":
-                self.finished = True
+            self._track_progress(p, flight)
         if self.phase in ("ready", "flying") and flight is not None:
             if fresh and self.phase == "flying":
                 v_cmd = self._command(xi, v, flight)
@@ -268,7 +266,22 @@ class Agent:
             climb = self._climb(sample, flight) if fresh else 0.0
             self.link.send_velocity((float(v_cmd[0]), float(v_cmd[1])), climb)
             self.stats.add(now_mono - sample.received_mono)
-        self._publish_state(xi, v, p, along)
+        self._publish_state(xi, v, p, self._along)
+
+    def _track_progress(self, p: np.ndarray, flight: _Flight) -> None:
+        """Arc length of the *vehicle* along the tube, and the finished latch.
+
+        Past the finishing line is decided on the vehicle position (as the controller
+        and the daemon's monitor do).  Projecting costs as much as a third of the law,
+        so far from the line it is refreshed at a quarter of the control rate.
+        """
+        self._steps += 1
+        near_end = self._along > flight.tube.length - 3.0
+        if near_end or self._steps % 4 == 0 or self._steps < 2:
+            proj = flight.tube.project(p)
+            self._along = float(proj.along[0])
+            if bool(proj.past_finish[0]) and self.phase == "flying":
+                self.finished = True
 
     def _climb(self, sample: Telemetry, flight: _Flight) -> float:
         err = flight.plan.altitude_m - sample.altitude_m

@@ -194,13 +194,18 @@ class VehicleLink:
         await self._call(self._action.arm)
 
     async def take_off(self, altitude_m: float, timeout_s: float = 20.0) -> None:
-        """Take off (the vehicle picks its take-off height) and wait until in the air.
+        """Take off towards ``altitude_m`` and wait until in the air.
 
-        The mission altitude itself is reached in offboard by the agent's vertical loop:
-        setting MIS_TAKEOFF_ALT needs the parameter protocol, which a vehicle may lack.
+        The take-off height is set with MIS_TAKEOFF_ALT when the vehicle has the
+        parameter protocol; either way the agent's vertical loop holds the mission
+        altitude in offboard, so a vehicle without it still gets there.
         """
         if self.in_air():
             return
+        try:  # MIS_TAKEOFF_ALT through the parameter protocol, if the vehicle has it
+            await self._call(self._action.set_takeoff_altitude, float(altitude_m))
+        except Exception as err:
+            log.info("vehicle %d: take-off altitude not set (%s); climbing in offboard", self.sysid, err)
         await self._call(self._action.takeoff)
         deadline = time.monotonic() + timeout_s
         while not self.in_air():

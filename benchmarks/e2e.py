@@ -1,0 +1,219 @@
+"""Full stack on loopback for N vehicles: setpoint rate, gaps, latency, CPU, safety.
+
+    .venv/bin/python benchmarks/e2e.py                # N = 10, 50, 100, 250
+    .venv/bin/python benchmarks/e2e.py -n 100 --agent-procs 2 --window 20
+
+For each N: a straight given tube wide enough for an N-vehicle start grid, the daemon,
+``columba sim spawn`` and the agents (``--agent-procs`` processes) as separate processes
+on free loopback ports; upload, wait for every agent, start, measure over a window of
+flight, then abort and stop.  Measured, never asserted:
+
+* setpoint rate per vehicle and p50/p99/max gap between setpoints, at the simulator
+  (its own arrival log, ``--stats-file``), over the measurement window;
+* telemetry-to-setpoint latency p50/p99 inside the agents (LOCAL_POSITION_NED sample
+  handed over by MAVSDK -> the setpoint computed from it handed to MAVSDK);
+* CPU per vehicle: utime + stime of every process of the stack over the window
+  (agents, simulator, daemon), divided by N, in % of one core;
+* safety: the daemon monitor's minimum separation, conflicts (< 2 r_p) and tube exits
+  up to the end of the window.
+
+Targets (issue 5): 100 vehicles at 20 Hz with p99 gap < 100 ms on 2 cores, 250 as the
+goal; latency p99 < 20 ms.  The machine is shared: run it when it is quiet.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import signal
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from gcs.demo import LoopbackStack  # noqa: E402
+
+CLK_TCK = os.sysconf("SC_CLK_TCK")
+
+
+def mission_text(n: int) -> str:
+    per_row = max(2, math.ceil(math.sqrt(n)))
+    radius = max(2.0, 0.8 * per_row / 2 + 0.6)
+    return f"""
+id = "bench-{n}"
+name = "benchmark: {n} vehicles in a straight tube"
+[environment]
+bounds = [-60.0, 80.0, -30.0, 30.0]
+[route]
+start = [0.0, 0.0]
+goal = [40.0, 0.0]
+[tube.given]
+centerline = [[0.0, 0.0], [40.0, 0.0]]
+radius = [{radius:.2f}, {radius:.2f}]
+[swarm]
+count = {n}
+hierarchy = "auto"
+altitude_m = 5.0
+[swarm.formation]
+kind = "grid"
+spacing_m = 0.8
+"""
+
+
+def cpu_seconds(pid: int) -> float:
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+        return (int(fields[11]) + int(fields[12])) / CLK_TCK
+    except (OSError, IndexError, ValueError):
+        return float("nan")
+
+
+def pct(values: list[float] | np.ndarray, q: float) -> float:
+    return float(np.percentile(values, q)) if len(values) else float("nan")
+
+
+def run_one(n: int, *, window_s: float, agent_procs: int, rate_hz: float, work: Path) -> dict:
+    out = work / f"n{n}"
+    out.mkdir(parents=True, exist_ok=True)
+    mission = out / "mission.toml"
+    mission.write_text(mission_text(n))
+    ids = list(range(1, n + 1))
+    groups = [g.tolist() for g in np.array_split(ids, max(1, min(agent_procs, n)))]
+    stats_sim = out / "sim-stats.json"
+    stack = LoopbackStack(
+        mission, out, n, agent_groups=groups,
+        sim_args=("--stats-file", str(stats_sim)),
+        agent_args=("--rate", str(rate_hz)),
+    )
+    # each agent process writes its own stats
+    stack.agent_command_orig = stack.agent_command  # type: ignore[attr-defined]
+
+    def agent_command(group):
+        name = stack.group_name(group)
+        return stack.agent_command_orig(group) + ["--stats", str(out / f"{name}-stats.json")]  # type: ignore[attr-defined]
+
+    stack.agent_command = agent_command  # type: ignore[method-assign]
+    row: dict = {"n": n, "agent_procs": len(groups)}
+    t_setup = time.monotonic()
+    with stack:
+        client = stack.client(timeout_s=60)
+        reply = client.upload(mission)
+        assert reply.ok, reply.error
+        stack.wait_agents_up(client, n, timeout_s=120 + n)
+        ack = client.command("start", reply.mission_id)
+        assert ack.get("ok"), ack
+        # wait until every vehicle streams offboard setpoints and moves (the go)
+        deadline = time.monotonic() + 120 + 2 * n
+        while time.monotonic() < deadline:
+            st = client.status()
+            flags = [((v.get("agent") or {}).get("flags") or 0) for v in st["vehicles"]]
+            if all(f & 2 for f in flags) and (st["monitor"] or {}).get("min_separation_m") is not None:
+                break
+            time.sleep(0.5)
+        row["setup_s"] = round(time.monotonic() - t_setup, 1)
+        time.sleep(3.0)  # past the go transient
+        pids = {name: p.popen.pid for name, p in stack.procs.items() if p.running}
+        cpu0 = {name: cpu_seconds(pid) for name, pid in pids.items()}
+        t0 = time.monotonic()
+        time.sleep(window_s)
+        cpu1 = {name: cpu_seconds(pid) for name, pid in pids.items()}
+        elapsed = time.monotonic() - t0
+        st = client.status()
+        mon = st.get("monitor") or {}
+        row["min_separation_m"] = mon.get("min_separation_m")
+        row["conflicts"] = mon.get("conflicts")
+        row["tube_exits"] = mon.get("tube_exits")
+        row["lost"] = len(st.get("vehicles_lost", []))
+        try:
+            client.command("abort", reply.mission_id)
+        except Exception:
+            pass
+        client.close()
+        # the simulator's setpoint log up to now
+        os.kill(stack.procs["sim"].popen.pid, signal.SIGUSR1)
+        time.sleep(1.0 + n / 100)
+    cpu = {name: (cpu1[name] - cpu0[name]) / elapsed for name in pids}
+    row["cpu_total_pct"] = round(100 * sum(cpu.values()), 1)
+    row["cpu_per_vehicle_pct"] = round(100 * sum(cpu.values()) / n, 2)
+    row["cpu_agents_pct"] = round(100 * sum(v for k, v in cpu.items() if k.startswith("agents")), 1)
+    row["cpu_sim_pct"] = round(100 * cpu.get("sim", float("nan")), 1)
+    row["cpu_gcs_pct"] = round(100 * cpu.get("gcs", float("nan")), 1)
+    # setpoints at the simulator (its arrival log, time.monotonic like ours), in the window
+    data = json.loads(stats_sim.read_text())
+    rates, gaps = [], []
+    per = [np.array(v.get("setpoint_times_s", [])) for v in data["vehicles"].values()]
+    start, end = t0, t0 + elapsed
+    if per:
+        for t in per:
+            sel = t[(t >= start) & (t <= end)]
+            rates.append(len(sel) / (end - start))
+            if len(sel) > 1:
+                # the gap spanning the window edges counts too: a silent vehicle shows up
+                edges = np.concatenate([[start], sel, [end]])
+                gaps.extend(np.diff(edges)[1:-1].tolist())
+    row["rate_hz_mean"] = round(float(np.mean(rates)), 2) if rates else None
+    row["rate_hz_min"] = round(float(np.min(rates)), 2) if rates else None
+    row["gap_p50_ms"] = round(1000 * pct(gaps, 50), 1)
+    row["gap_p99_ms"] = round(1000 * pct(gaps, 99), 1)
+    row["gap_max_ms"] = round(1000 * max(gaps), 1) if gaps else None
+    lat: list[float] = []
+    for f in out.glob("agents-*-stats.json"):
+        for a in json.loads(f.read_text())["agents"].values():
+            lat.extend(a["latency_s"][-int(window_s * rate_hz * 2):])
+    row["latency_p50_ms"] = round(1000 * pct(lat, 50), 2)
+    row["latency_p99_ms"] = round(1000 * pct(lat, 99), 2)
+    return row
+
+
+COLUMNS = [
+    ("n", "N"), ("agent_procs", "agent procs"), ("rate_hz_mean", "rate/veh [Hz]"), ("rate_hz_min", "min rate [Hz]"),
+    ("gap_p50_ms", "gap p50 [ms]"), ("gap_p99_ms", "gap p99 [ms]"), ("gap_max_ms", "gap max [ms]"),
+    ("latency_p50_ms", "lat p50 [ms]"), ("latency_p99_ms", "lat p99 [ms]"),
+    ("cpu_per_vehicle_pct", "CPU/veh [%core]"), ("cpu_agents_pct", "agents [%]"), ("cpu_sim_pct", "sim [%]"),
+    ("cpu_gcs_pct", "gcs [%]"), ("min_separation_m", "min sep [m]"), ("conflicts", "conflicts"),
+    ("tube_exits", "exits"), ("lost", "lost"),
+]
+
+
+def table(rows: list[dict]) -> str:
+    head = [c[1] for c in COLUMNS]
+    body = [[("-" if r.get(k) is None else str(r.get(k))) for k, _ in COLUMNS] for r in rows]
+    widths = [max(len(x) for x in col) for col in zip(head, *body)]
+    line = lambda cells: "| " + " | ".join(c.rjust(w) for c, w in zip(cells, widths)) + " |"  # noqa: E731
+    sep = "|" + "|".join("-" * (w + 2) for w in widths) + "|"
+    return "\n".join([line(head), sep, *(line(b) for b in body)])
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("-n", type=int, action="append", help="vehicle count (repeatable; default 10 50 100 250)")
+    ap.add_argument("--window", type=float, default=15.0, help="measurement window [s]")
+    ap.add_argument("--agent-procs", type=int, default=1, help="agent processes (vehicles split evenly)")
+    ap.add_argument("--rate", type=float, default=20.0, help="agent setpoint rate [Hz]")
+    ap.add_argument("--json", type=Path, default=None, help="also write the rows here")
+    args = ap.parse_args()
+    counts = args.n or [10, 50, 100, 250]
+    rows = []
+    with tempfile.TemporaryDirectory(prefix="columba-bench-") as tmp:
+        for n in counts:
+            try:
+                row = run_one(n, window_s=args.window, agent_procs=args.agent_procs, rate_hz=args.rate, work=Path(tmp))
+            except Exception as err:  # one failed size must not hide the others
+                row = {"n": n, "agent_procs": args.agent_procs, "error": str(err)}
+                print(f"N={n}: {err}", file=sys.stderr)
+            rows.append(row)
+            print(json.dumps(row), flush=True)
+    print()
+    print(table(rows))
+    if args.json:
+        args.json.write_text(json.dumps(rows, indent=1))
+
+
+if __name__ == "__main__":
+    main()
