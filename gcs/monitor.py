@@ -18,10 +18,17 @@ Two pieces, one per concern:
   - ``conflicts``: the number of times a pair came closer than ``2 r_p`` (their discs
     touch); a pair that stays close counts once until it separates again;
   - ``min_boundary_clearance_m``: the smallest distance from a vehicle's centre to the
-    tube boundary while it is in the tube's span (``0 <= along < length``);
-  - ``tube_exits``: the number of times a vehicle in the span went outside the boundary;
-  - each vehicle's arc length along the tube and progress, and whether it is past the
-    finishing line (latched: vehicles stop beyond it).
+    tube boundary while it has not passed the finishing line (negative: outside);
+  - ``tube_exits``: how many vehicles ever had their centre outside the tube before
+    passing (each exit is also logged as an event);
+  - each vehicle's arc length along the tube and progress, and whether it has passed
+    the finishing line (latched: vehicles stop beyond it).
+
+  These are :mod:`planner.metrics`' definitions, so the monitor's numbers and an offline
+  replay of the tlogs agree.  The vehicles' latest samples are taken at slightly
+  different times (30 Hz streams, decoded at the monitor rate); :meth:`evaluate` brings
+  each to the evaluation time with its own reported velocity (at most
+  ``MAX_EXTRAPOLATION_S``) so that pairs are compared at one instant.
 
   Metrics accumulate only while the monitor is ``active`` (the daemon activates it at
   the start command), so vehicles parked in the start formation are not judged.
@@ -52,6 +59,7 @@ from planner.tube import Tube
 log = logging.getLogger(__name__)
 
 MAX_EVENTS = 200  # events kept for the status reply; counters keep counting past it
+MAX_EXTRAPOLATION_S = 0.1  # older samples are judged where they were last seen
 
 
 @dataclass
@@ -87,6 +95,7 @@ class SafetyMonitor:
         self.conflicts = 0
         self.min_boundary_clearance_m = math.inf
         self.tube_exits = 0
+        self.exited: set[int] = set()
         self.samples = 0
         self.events: list[dict[str, Any]] = []
         self._close_pairs: set[tuple[int, int]] = set()
@@ -146,10 +155,10 @@ class SafetyMonitor:
             tracks = [t for t in self.tracks.values() if t.known]
             if not tracks:
                 return
-            pts = np.array([t.xy for t in tracks], dtype=float)
+            age = np.clip(now_s - np.array([t.stamp_s for t in tracks]), 0.0, MAX_EXTRAPOLATION_S)
+            pts = np.array([t.xy for t in tracks]) + np.array([t.v_xy for t in tracks]) * age[:, None]
             proj = self.tube.project(pts)
             pts3 = np.column_stack([pts, [t.altitude_m for t in tracks]])
-            length = self.tube.length
             for k, track in enumerate(tracks):
                 along = float(proj.along[k])
                 track.along_m = along
@@ -159,15 +168,16 @@ class SafetyMonitor:
                 if bool(proj.past_finish[k]) and not track.finished:
                     track.finished = True
                     track.finished_at_s = now_s
-                in_span = 0.0 <= along < length and not track.finished
-                if not in_span:
-                    track.outside = False
+                if track.finished and track.finished_at_s != now_s:
+                    track.outside = False  # beyond the finishing line the tube has ended
                     continue
                 bd = track.boundary_distance_m
                 self.min_boundary_clearance_m = min(self.min_boundary_clearance_m, bd)
                 if bd < 0.0 and not track.outside:
                     track.outside = True
-                    self.tube_exits += 1
+                    if track.sysid not in self.exited:
+                        self.exited.add(track.sysid)
+                        self.tube_exits += 1
                     self._event("tube_exit", now_s, sysid=track.sysid, along_m=round(along, 3),
                                 boundary_distance_m=round(bd, 3))
                 elif bd > 0.0:
@@ -246,6 +256,7 @@ class SafetyMonitor:
                 "samples": self.samples,
                 "events": list(self.events),
                 "finished_sysids": sorted(t.sysid for t in self.tracks.values() if t.finished),
+                "exited_sysids": sorted(self.exited),
             }
 
     def restore(self, metrics: dict[str, Any]) -> None:
@@ -257,6 +268,7 @@ class SafetyMonitor:
                 self.min_boundary_clearance_m = float(metrics["min_boundary_clearance_m"])
             self.conflicts = int(metrics.get("conflicts", 0))
             self.tube_exits = int(metrics.get("tube_exits", 0))
+            self.exited = set(metrics.get("exited_sysids", []))
             self.samples = int(metrics.get("samples", 0))
             self.events = list(metrics.get("events", []))[:MAX_EVENTS]
             for sysid in metrics.get("finished_sysids", []):

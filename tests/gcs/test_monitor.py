@@ -57,25 +57,43 @@ def test_conflict_counts_once_per_close_approach() -> None:
     assert [e["sysids"] for e in metrics["events"] if e["kind"] == "conflict"] == [[1, 2], [1, 2]]
 
 
-def test_tube_exit_and_boundary_clearance() -> None:
-    m = SafetyMonitor(straight_tube(radius=1.5), r_p=R_P, sysids=[1])
+def test_tube_exits_count_vehicles_and_log_every_exit() -> None:
+    m = SafetyMonitor(straight_tube(radius=1.5), r_p=R_P, sysids=[1, 2])
     m.activate()
+    put(m, 2, 3.0, 0.0)
     for k, y in enumerate([0.0, 1.0, 1.6, 1.7, 1.0, 1.6]):  # out, stays out, back, out again
         put(m, 1, 5.0, y)
         m.evaluate(float(k))
     metrics = m.metrics()
-    assert metrics["tube_exits"] == 2
+    assert metrics["tube_exits"] == 1  # one vehicle left the tube (planner.metrics' definition)
+    assert [e["t"] for e in metrics["events"] if e["kind"] == "tube_exit"] == [2.0, 5.0]
     assert metrics["min_boundary_clearance_m"] == pytest.approx(1.5 - 1.7, abs=1e-6)
+    put(m, 2, 7.0, -1.8)
+    m.evaluate(6.0)
+    assert m.metrics()["tube_exits"] == 2 and m.metrics()["exited_sysids"] == [1, 2]
 
 
-def test_outside_the_span_is_not_an_exit() -> None:
+def test_beyond_the_finishing_line_is_not_an_exit() -> None:
     m = SafetyMonitor(straight_tube(radius=1.0), r_p=R_P, sysids=[1, 2])
     m.activate()
-    put(m, 1, -0.5, 1.5)  # before the start terminal
-    put(m, 2, 11.0, 3.0)  # past the finishing line
+    put(m, 1, 5.0, 0.0)
+    put(m, 2, 10.3, 0.2)  # crosses the finishing line inside the tube...
     m.evaluate(0.0)
+    put(m, 2, 11.5, 3.0)  # ...then drifts far off the centre line beyond it
+    m.evaluate(1.0)
     assert m.metrics()["tube_exits"] == 0
     assert m.finished([2]) and not m.finished([1])
+
+
+def test_samples_are_brought_to_one_instant_with_their_velocity() -> None:
+    m = SafetyMonitor(straight_tube(), r_p=R_P, sysids=[1, 2])
+    m.activate()
+    # vehicle 1 seen 40 ms earlier than vehicle 2, both flying +x at 3 m/s, 0.6 m apart
+    m.observe(1, 10.00, north_m=0.0, east_m=2.0 - 0.12, down_m=-5.0, v_east_m_s=3.0)
+    m.observe(2, 10.04, north_m=0.0, east_m=2.6, down_m=-5.0, v_east_m_s=3.0)
+    m.evaluate(10.05)
+    assert m.metrics()["min_separation_m"] == pytest.approx(0.6, abs=1e-4)  # not 0.72
+    assert m.progress(2)["xy"] == [2.6, 0.0]  # status shows what was measured
 
 
 def test_completion_needs_every_vehicle_past_the_finish_and_latches() -> None:
