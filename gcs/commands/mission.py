@@ -88,7 +88,7 @@ def upload(ctx: click.Context, file: Path, start: bool, wait: bool, as_json: boo
             progress = _Progress(sys.stderr if as_json else sys.stdout)
             try:
                 final = client.wait(reply.mission_id, timeout_s=timeout_s, on_status=progress.update)
-            except TimeoutError as err:
+            except (TimeoutError, RuntimeError) as err:  # gave up, or another mission replaced it
                 progress.close()
                 _fail(str(err))
             progress.close()
