@@ -194,7 +194,8 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("-n", type=int, action="append", help="vehicle count (repeatable; default 10 50 100 250)")
     ap.add_argument("--window", type=float, default=15.0, help="measurement window [s]")
-    ap.add_argument("--agent-procs", type=int, default=1, help="agent processes (vehicles split evenly)")
+    ap.add_argument("--agent-procs", type=int, default=0,
+                    help="agent processes, vehicles split evenly (default: 1 below 50 vehicles, else 2 = the cores)")
     ap.add_argument("--rate", type=float, default=20.0, help="agent setpoint rate [Hz]")
     ap.add_argument("--json", type=Path, default=None, help="also write the rows here")
     args = ap.parse_args()
@@ -203,7 +204,8 @@ def main() -> None:
     with tempfile.TemporaryDirectory(prefix="columba-bench-") as tmp:
         for n in counts:
             try:
-                row = run_one(n, window_s=args.window, agent_procs=args.agent_procs, rate_hz=args.rate, work=Path(tmp))
+                procs = args.agent_procs or (1 if n < 50 else 2)
+                row = run_one(n, window_s=args.window, agent_procs=procs, rate_hz=args.rate, work=Path(tmp))
             except Exception as err:  # one failed size must not hide the others
                 row = {"n": n, "agent_procs": args.agent_procs, "error": str(err)}
                 print(f"N={n}: {err}", file=sys.stderr)

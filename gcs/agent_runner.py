@@ -222,10 +222,10 @@ class AgentRunner:
             tasks.append(asyncio.create_task(self._fetch_initial()))
             await self._stop.wait()
         finally:
+            self._write_stats()  # first: the rest can take a while with many vehicles
             for t in tasks:
                 t.cancel()
             await asyncio.gather(*tasks, return_exceptions=True)
-            self._write_stats()
             for link in links.values():
                 link.close()
             log.info("links closed")

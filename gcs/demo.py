@@ -45,9 +45,10 @@ def shipped_configs_dir() -> Path | None:
     try:
         from importlib.resources import files
 
-        d = Path(str(files("gcs.configs")))
-        if d.is_dir() and any(d.glob("*.toml")):
-            return d
+        # a namespace package: files() is a MultiplexedPath, whose members are real paths
+        probe = files("gcs.configs") / DEFAULT_MISSION
+        if probe.is_file():
+            return Path(str(probe)).parent
     except (ModuleNotFoundError, TypeError):
         pass
     repo = Path(__file__).resolve().parents[1] / "configs"
@@ -244,7 +245,7 @@ class LoopbackStack:
         for name in order:
             proc = self.procs.get(name)
             if proc is not None:
-                proc.stop()
+                proc.stop(timeout_s=10.0 + self.count / 10)
 
     def __enter__(self) -> "LoopbackStack":
         try:
