@@ -208,8 +208,9 @@ PAPER = ControlParams(
 # Columba's defaults: what a user gets for real flights (20 Hz control, ~50 ms state
 # latency).  The paper's gains, vehicle size and speed; barriers measured from safety
 # discs r_s = r_p + 0.1 m (2 r_s = 0.7 m between filtered positions) with 0.8 m / 0.6 m
-# influence bands beyond them; xi kept 0.15 m from the walls (covers |v_lateral| / l up
-# to 0.6 m/s); priority saturation (wall > neighbours > task); the discrete safety filter
+# influence bands beyond them; xi kept 0.3 m from the walls (a vehicle's disc, r_p, plus
+# a little: in a planned tube the wall is where the obstacle clearance runs out);
+# priority saturation (wall > neighbours > task); the discrete safety filter
 # at gamma = 0.5 per 50 ms period, with neighbour gaps shortened by 50 ms at v_max for
 # stale states; leader pull capped at half of v_max; a 3 m run-out past the line.
 # Chosen so the randomised safety test (tests/planner/test_safety_montecarlo.py: random
@@ -219,7 +220,7 @@ DEFAULTS = ControlParams(
     k1=1.0, k2=1.0, k3=1.0, k4=0.5, k5=0.5,
     r_p=0.25, r_s=0.35, r_c=0.8, r_d=0.6, v_max=3.0,
     gain_l=4.0, dt=0.05, time_limit_s=120.0,
-    barrier="gap", saturation="priority", wall_offset_m=0.15, pair_cap=6.0,
+    barrier="gap", saturation="priority", wall_offset_m=0.3, pair_cap=6.0,
     exit_distance_m=3.0, follow_cap=1.5, wall_step=0.5, filter_gamma=0.5, latency_margin_s=0.05,
 )
 
@@ -329,7 +330,10 @@ def _safety_filter(
     then scales to ``v_max`` -- which keeps every constraint whose bound is
     non-negative, since scaling towards zero never leaves such a half-plane.  Pair
     bounds are never negative (a pair already inside ``2 r_s`` is only forbidden to
-    approach), so the pair constraints always hold exactly.
+    approach), nor are wall bounds (an agent already inside ``wall_offset_m`` is only
+    forbidden to move further out; the wall barrier moves it back): the zero command is
+    always feasible, so every constraint holds exactly after the shrink -- no crowd can
+    make the filter give up, and none can deadlock it into demanding the impossible.
     """
     gamma, dt, vmax = float(params.filter_gamma), params.dt, params.v_max  # type: ignore[arg-type]
     n = cmd.shape[0]
@@ -344,11 +348,11 @@ def _safety_filter(
     for side in (+1.0, -1.0):  # +1: left wall (outward = +normal), -1: right wall
         gap = proj.radius[rows] - side * proj.lateral[rows] - params.wall_offset_m
         units.append(side * proj.normal[rows])
-        bounds.append(np.maximum(gamma * gap / dt, -vmax))
+        bounds.append(gamma * np.maximum(gap, 0.0) / dt)
         owners.append(rows)
     # the start terminal (arc length ``along``), towards it = against the initial tangent
     units.append(np.broadcast_to(-tube.tangent[0], (len(rows), 2)))
-    bounds.append(np.maximum(gamma * (proj.along[rows] - params.wall_offset_m) / dt, -vmax))
+    bounds.append(gamma * np.maximum(proj.along[rows] - params.wall_offset_m, 0.0) / dt)
     owners.append(rows)
     kinds = [np.zeros(len(pair_i))] + [np.ones(len(rows))] * 3
     unit = np.concatenate(units)
