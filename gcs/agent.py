@@ -440,14 +440,16 @@ class Agent:
             return False
         if time.monotonic() - (self._ready_since or 0.0) > self.config.go_timeout_s:
             return True
+        # Wait for every vehicle whose agent is alive: it must be heard (fresh) in
+        # offboard or already beyond (finished: a resumed flight).  A vehicle without an
+        # agent does not hold the swarm back; it is an obstacle where last seen.
         ids = flight.others
         heard = self.heard
+        alive = heard.alive[ids]
         now = self._clock()
         fresh = np.isfinite(heard.stamp[ids]) & (now - heard.stamp[ids] <= self.config.stale_after_s)
-        if not fresh.all():
-            return False
-        # everyone heard is in offboard (or already beyond: finished, a resumed flight)
-        return bool(np.all(heard.flags[ids] & (FLAG_OFFBOARD | FLAG_FINISHED)))
+        ready = fresh & ((heard.flags[ids] & (FLAG_OFFBOARD | FLAG_FINISHED)) != 0)
+        return bool(np.all(ready[alive]))
 
     async def _hold(self) -> None:
         self.phase = "holding"
