@@ -95,6 +95,10 @@ class Fleet:
             self.yaw_rate_cmd[i] = g.yaw_rate_rad_s
         else:
             self.yaw_mode[i] = 0
+        if g.pinned and not self.pinned[i]:
+            # sitting down is immediate, so "landed" is never reported a few cm in the air
+            self.position_ned[i, 2] = 0.0
+            self.velocity_ned[i] = 0.0
         self.pinned[i] = g.pinned
 
     def step(self, dt: float) -> None:
