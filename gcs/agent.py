@@ -18,8 +18,11 @@ publishes its own state.
 Conservative rules:
 
 * a neighbour whose state is older than ``stale_after_s`` (or whose agent's liveliness
-  token is gone) is an obstacle standing still at its last known *position* (``xi = p``,
-  ``v = 0``), not ignored; a plan vehicle never heard at all stands at its plan start;
+  token is gone) is a stationary obstacle, not ignored: standing (``xi = p``, ``v = 0``)
+  where it comes to rest -- its last known state carried forward with the vehicle model
+  on its last command for as long as a vehicle that lost its agent flies on before the
+  offboard-loss failsafe stops it (``coast_s``), then braking; a plan vehicle never heard
+  at all stands at its plan start;
 * a leader that is lost that way is removed with :meth:`Hierarchy.without` (the rebuilt
   network re-attaches its followers), so nobody follows a ghost;
 * without fresh own telemetry (``own_timeout_s``) the agent commands zero velocity.
@@ -79,12 +82,19 @@ class Heard:
         self.along = np.zeros(n)
         self.stamp = np.full(n, -np.inf)
         self.flags = np.zeros(n, dtype=np.int64)
+        # the vehicle's command estimated from consecutive states: xi' = v_c exactly
+        self.v_cmd = np.zeros((n, 2))
         self.alive = np.zeros(n, dtype=bool)
 
     def record(self, state: AgentState) -> None:
         i = state.sysid
         if not 1 <= i <= MAX_SYSID or state.stamp < self.stamp[i]:
             return  # out of range, or older than what we have (reordered)
+        dt = state.stamp - self.stamp[i]
+        if 0.0 < dt <= 0.25:
+            self.v_cmd[i] = (np.asarray(state.xi) - self.xi[i]) / dt
+        else:
+            self.v_cmd[i] = state.v
         self.xi[i] = state.xi
         self.v[i] = state.v
         self.p[i] = state.p
@@ -108,7 +118,8 @@ class AgentConfig:
     """Agent behaviour knobs (rates in Hz, times in s, speeds in m/s)."""
 
     rate_hz: float = 20.0
-    stale_after_s: float = 0.5  # a neighbour state older than this is a stationary obstacle
+    stale_after_s: float = 0.5  # a neighbour state older than this is an obstacle where it may be
+    coast_s: float = 1.0  # how long a silent vehicle flies on: PX4's offboard-loss timeout COM_OF_LOSS_T
     own_timeout_s: float = 0.5  # own telemetry older than this: command zero velocity
     climb_gain: float = 1.0  # vertical loop: climb [m/s] per m of altitude error
     climb_max_m_s: float = 1.0
@@ -303,7 +314,11 @@ class Agent:
         # state 50 ms old is 15 cm behind, a large part of the safety margin.
         age = np.clip(now - stamp, 0.0, self.config.stale_after_s)
         xi_now = heard.xi[ids] + heard.v[ids] * np.where(fresh, age, 0.0)[:, None]
-        nb = np.where(fresh[:, None], xi_now, np.where(ever[:, None], heard.p[ids], flight.others_start))
+        # Stale or gone: the point where a vehicle flying on its last velocity until the
+        # offboard-loss failsafe stops it comes to rest (see _coast_point).  Never heard:
+        # standing at the plan's start position.
+        coasted = self._coast_point(heard.p[ids], heard.v[ids], heard.v_cmd[ids], now - stamp, flight.params.gain_l)
+        nb = np.where(fresh[:, None], xi_now, np.where(ever[:, None], coasted, flight.others_start))
         lost = frozenset(int(j) for j in ids[~fresh])
         if lost != self._lost:
             self._rebuild_hierarchy(flight, lost)
@@ -317,6 +332,29 @@ class Agent:
             xi, v, flight.tube, flight.params,
             neighbours_xi=nb, leaders_xi=lx, leaders_v=lv, finished=self.finished,
         )
+
+    def _coast_point(
+        self, p: np.ndarray, v: np.ndarray, v_cmd: np.ndarray, age: np.ndarray, gain_l: float
+    ) -> np.ndarray:
+        """Where a silent vehicle is, ``age`` seconds after its last state.  [m; (n, 2)]
+
+        A vehicle whose agent died keeps flying its last setpoint ``v_c`` until the
+        offboard-loss failsafe (PX4 COM_OF_LOSS_T, ``coast_s``), then brakes to a hold.
+        With the vehicle model ``v' = -l (v - v_c)`` that is, for ``t <= coast_s``,
+        ``p + v_c t + (v - v_c)(1 - e^{-l t}) / l``, then braking from ``v(coast_s)``
+        to rest ``v(coast_s) / l`` further on.  ``v_c`` is estimated from consecutive
+        states (``xi' = v_c``).  Treating the vehicle as standing at its last reported
+        position instead puts the obstacle up to 3 m behind the real vehicle, and the
+        vehicles behind fly around the phantom into the real one (seen in the killed-agent
+        test); a point along the current velocity was 0.7 m off when the vehicle was
+        turning.  Once it has come to rest the point stays put: a stationary obstacle.
+        """
+        t = np.clip(age, 0.0, self.config.coast_s)[:, None]
+        decay = np.exp(-gain_l * t)
+        p_t = p + v_cmd * t + (v - v_cmd) * (1.0 - decay) / gain_l
+        v_t = v_cmd + (v - v_cmd) * decay
+        brake = np.clip(age - self.config.coast_s, 0.0, None)[:, None]
+        return p_t + v_t * (1.0 - np.exp(-gain_l * brake)) / gain_l
 
     def _rebuild_hierarchy(self, flight: _Flight, lost: frozenset[int]) -> None:
         h = flight.hierarchy
