@@ -121,6 +121,8 @@ def simulate(
     seed: int | None = None,
     latency_s: float = 0.0,
     extrapolate: bool = True,
+    own_latency_s: float = 0.0,
+    a_max: float | None = None,
     physics_dt: float | None = None,
     time_limit_s: float | None = None,
     record: bool = True,
@@ -135,6 +137,10 @@ def simulate(
         extrapolate: agents move those states on by their velocity over their age
             (as the distributed agent does with timestamped states); False = use them
             as they are.
+        own_latency_s: age of each agent's own state when it computes its command [s]
+            (telemetry delay; used as it is, like the MAVLink agent does).
+        a_max: acceleration limit of the vehicles [m/s^2] (the MAVLink simulator has
+            one); None = the paper's model exactly.
         physics_dt: largest physics / metrics step [s] (default min(dt, 10 ms)).
         record: keep trajectories (False for benchmarks: only metrics and series).
     """
@@ -178,11 +184,12 @@ def simulate(
     substeps = max(1, math.ceil(params.dt / h_max - 1e-9))
     h = params.dt / substeps
     delay = int(round(latency_s / h)) if latency_s > 0 else 0
+    own_delay = int(round(own_latency_s / h)) if own_latency_s > 0 else 0
     edges = leader_edges(hierarchy, ids_t)
     l = params.gain_l
 
     recorder = PassageRecorder(tube, ids_t, params.r_p, params.v_max, p.copy())
-    history: deque[tuple[FloatArray, FloatArray]] = deque(maxlen=delay + 1)
+    history: deque[tuple[FloatArray, FloatArray]] = deque(maxlen=max(delay, own_delay) + 1)
     times: list[float] = []
     pos: list[FloatArray] = []
     vel: list[FloatArray] = []
@@ -206,22 +213,25 @@ def simulate(
             pos.append(p.copy())
             vel.append(v.copy())
         if controller == "pigeon":
-            xi = filtered_position(p, v, l)
+            xi, v_own = history[-1 - min(own_delay, len(history) - 1)]
             if delay:
-                known_xi, known_v = history[0]
+                known_xi, known_v = history[-1 - min(delay, len(history) - 1)]
                 if extrapolate:
                     # what an agent does with a timestamped state: move it on by its
                     # velocity over its age (xi' = v_c, which v tracks)
                     known_xi = known_xi + known_v * (delay * h)
-                cmd = pigeon_commands(xi, v, tube, params, hierarchy, ids=ids_t, edges=edges,
+                cmd = pigeon_commands(xi, v_own, tube, params, hierarchy, ids=ids_t, edges=edges,
                                       known_xi=known_xi, known_v=known_v)
+            elif own_delay:
+                cmd = pigeon_commands(xi, v_own, tube, params, hierarchy, ids=ids_t, edges=edges,
+                                      known_xi=xi, known_v=v_own)
             else:
-                cmd = pigeon_commands(xi, v, tube, params, hierarchy, ids=ids_t, edges=edges)
+                cmd = pigeon_commands(xi, v_own, tube, params, hierarchy, ids=ids_t, edges=edges)
         else:
             assert flocking is not None
             cmd = flocking_commands(p, v, tube, flocking)
         for _ in range(substeps):
-            p, v = step(p, v, cmd, l, params.v_max, h)
+            p, v = step(p, v, cmd, l, params.v_max, h, a_max)
             tick += 1
             t = tick * h
             sample(t)

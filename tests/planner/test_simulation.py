@@ -61,6 +61,16 @@ def test_defaults_with_50_ms_old_neighbour_states_at_20_hz() -> None:
     assert m["completed"] and m["conflicts"] == 0 and m["tube_exits"] == 0, m
 
 
+@pytest.mark.parametrize("name", ["sine_tube.toml", "paper_table2.toml"])
+def test_defaults_like_the_mavlink_stack_flies_them(name: str) -> None:
+    """The MAVLink simulator limits acceleration to 15 m/s^2; an agent sees its own state
+    ~30 ms late and the others' ~50 ms late (extrapolated by their velocity)."""
+    mission = load_mission(CONFIGS / name)
+    r = simulate(mission, latency_s=0.05, own_latency_s=0.03, a_max=15.0)
+    m = r.metrics
+    assert m["completed"] and m["conflicts"] == 0 and m["tube_exits"] == 0, m
+
+
 def test_same_inputs_same_run_and_the_seed_moves_the_jitter() -> None:
     tube = Tube.from_samples([[0.0, 0.0], [12.0, 0.0]], [1.5, 1.5])
     spec = FormationSpec(spacing_m=0.9, jitter_m=0.1)
