@@ -318,7 +318,11 @@ class Agent:
         # offboard-loss failsafe stops it comes to rest (see _coast_point).  Never heard:
         # standing at the plan's start position.
         coasted = self._coast_point(heard.p[ids], heard.v[ids], heard.v_cmd[ids], now - stamp, flight.params.gain_l)
-        nb = np.where(fresh[:, None], xi_now, np.where(ever[:, None], coasted, flight.others_start))
+        n_ids = len(ids)
+        nb = np.where(fresh[:, None], xi_now, np.where(ever[:, None], coasted[:n_ids], flight.others_start))
+        silent = ever & ~fresh
+        if np.any(silent):
+            nb = np.vstack([nb, coasted[n_ids:2 * n_ids][silent], coasted[2 * n_ids:][silent]])
         lost = frozenset(int(j) for j in ids[~fresh])
         if lost != self._lost:
             self._rebuild_hierarchy(flight, lost)
@@ -336,7 +340,7 @@ class Agent:
     def _coast_point(
         self, p: np.ndarray, v: np.ndarray, v_cmd: np.ndarray, age: np.ndarray, gain_l: float
     ) -> np.ndarray:
-        """Where a silent vehicle is, ``age`` seconds after its last state.  [m; (n, 2)]
+        """Where a silent vehicle is, ``age`` seconds after its last state.  [m; (3n, 2)]
 
         A vehicle whose agent died keeps flying its last setpoint ``v_c`` until the
         offboard-loss failsafe (PX4 COM_OF_LOSS_T, ``coast_s``), then brakes to a hold.
@@ -353,8 +357,12 @@ class Agent:
         decay = np.exp(-gain_l * t)
         p_t = p + v_cmd * t + (v - v_cmd) * (1.0 - decay) / gain_l
         v_t = v_cmd + (v - v_cmd) * decay
-        brake = np.clip(age - self.config.coast_s, 0.0, None)[:, None]
-        return p_t + v_t * (1.0 - np.exp(-gain_l * brake)) / gain_l
+        # How hard it brakes is the autopilot's business (PX4 hold: limited deceleration;
+        # the paper's model: v / l further on): once braking, the obstacle is the span
+        # from the point where braking began to the model's rest point, as 3 points.
+        braking = (age > self.config.coast_s)[:, None]
+        reach = np.where(braking, v_t / gain_l, 0.0)
+        return np.concatenate([p_t, p_t + 0.5 * reach, p_t + reach])
 
     def _rebuild_hierarchy(self, flight: _Flight, lost: frozenset[int]) -> None:
         h = flight.hierarchy

@@ -83,9 +83,21 @@ def free_udp_port() -> int:
         return s.getsockname()[1]
 
 
-def free_udp_block(count: int, *, low: int = 20000, high: int = 60000, attempts: int = 200) -> int:
-    """A base port such that ``base .. base + count - 1`` are all free UDP ports."""
+def free_udp_block(count: int, *, low: int = 0, high: int = 0, attempts: int = 200) -> int:
+    """A base port such that ``base .. base + count - 1`` are all free UDP ports.
+
+    Chosen below the kernel's ephemeral range: the simulator's vehicle sockets bind
+    ephemeral ports after this check, and one landing in the block would take a
+    vehicle's port from its agent (seen: MAVSDK BIND_ERROR).
+    """
     import random
+
+    if not (low and high):
+        try:
+            eph_low = int(Path("/proc/sys/net/ipv4/ip_local_port_range").read_text().split()[0])
+        except (OSError, ValueError, IndexError):
+            eph_low = 32768
+        low, high = 10000, max(10000 + count + 100, eph_low)
 
     rng = random.Random(os.getpid() ^ time.monotonic_ns())
     for _ in range(attempts):
