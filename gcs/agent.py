@@ -43,7 +43,6 @@ from __future__ import annotations
 
 import asyncio
 import logging
-import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -59,7 +58,7 @@ from gcs.protocol import (
     SwarmCommand,
     SwarmPlan,
 )
-from gcs.vehicle_link import LinkError, Telemetry, VehicleLink
+from gcs.vehicle_link import Telemetry, VehicleLink
 
 log = logging.getLogger(__name__)
 
@@ -91,10 +90,11 @@ class Heard:
         if not 1 <= i <= MAX_SYSID or state.stamp < self.stamp[i]:
             return  # out of range, or older than what we have (reordered)
         dt = state.stamp - self.stamp[i]
-        if 0.0 < dt <= 0.25:
+        if 0.02 <= dt <= 0.25:
             self.v_cmd[i] = (np.asarray(state.xi) - self.xi[i]) / dt
-        else:
+        elif dt > 0.25:  # first state, or after a silence: the velocity is the best guess
             self.v_cmd[i] = state.v
+        # (states closer than 20 ms would amplify noise: keep the last estimate)
         self.xi[i] = state.xi
         self.v[i] = state.v
         self.p[i] = state.p
@@ -276,7 +276,8 @@ class Agent:
                 v_cmd = np.zeros(2)
             climb = self._climb(sample, flight) if fresh else 0.0
             self.link.send_velocity((float(v_cmd[0]), float(v_cmd[1])), climb)
-            self.stats.add(now_mono - sample.received_mono)
+            # telemetry sample handed over by MAVSDK -> its setpoint handed back to MAVSDK
+            self.stats.add(time.monotonic() - sample.received_mono)
         self._publish_state(xi, v, p, self._along)
 
     def _track_progress(self, p: np.ndarray, flight: _Flight) -> None:
@@ -308,15 +309,12 @@ class Agent:
         stamp = heard.stamp[ids]
         ever = np.isfinite(stamp)
         fresh = ever & (now - stamp <= self.config.stale_after_s) & heard.alive[ids]
-        # Fresh: their filtered position.  Stale or gone: standing still where last seen
-        # (xi = p when v = 0).  Never heard: standing at the plan's start position.
-        # Fresh states are carried forward by their age (xi' = v_c ~ v): at 3 m/s a
-        # state 50 ms old is 15 cm behind, a large part of the safety margin.
+        # Fresh: their filtered position carried forward by the state's age (xi' = v_c):
+        # at 3 m/s a state 50 ms old is 15 cm behind, a large part of the safety margin.
+        # Stale or gone: a stationary obstacle where the vehicle comes to rest when its
+        # agent is gone (see _coast_point).  Never heard: at the plan's start position.
         age = np.clip(now - stamp, 0.0, self.config.stale_after_s)
-        xi_now = heard.xi[ids] + heard.v[ids] * np.where(fresh, age, 0.0)[:, None]
-        # Stale or gone: the point where a vehicle flying on its last velocity until the
-        # offboard-loss failsafe stops it comes to rest (see _coast_point).  Never heard:
-        # standing at the plan's start position.
+        xi_now = heard.xi[ids] + heard.v_cmd[ids] * np.where(fresh, age, 0.0)[:, None]
         coasted = self._coast_point(heard.p[ids], heard.v[ids], heard.v_cmd[ids], now - stamp, flight.params.gain_l)
         n_ids = len(ids)
         nb = np.where(fresh[:, None], xi_now, np.where(ever[:, None], coasted[:n_ids], flight.others_start))
