@@ -400,11 +400,15 @@ class Agent:
             log.debug("agent %d: state publication failed", self.sysid, exc_info=True)
 
     # ------------------------------------------------------------------ lifecycle
-    async def run(self) -> None:
-        """Connect, then obey commands and keep the setpoint stream steady until cancelled."""
+    async def run(self, *, watchdog: bool = True) -> None:
+        """Obey commands and keep the setpoint stream steady until cancelled.
+
+        ``watchdog=False`` when the caller calls :meth:`watchdog_tick` itself (the runner
+        does, for all its agents from one task: one wake-up instead of one per agent).
+        """
         self.link.on_telemetry(self.on_telemetry)
         await self.link.request_telemetry_rate(self.config.rate_hz)
-        watchdog = asyncio.create_task(self._watchdog())
+        watchdog_task = asyncio.create_task(self._watchdog()) if watchdog else None
         try:
             while True:
                 cmd = await self._commands.get()
@@ -424,7 +428,8 @@ class Agent:
                         pass
                 self._task = asyncio.create_task(self._do(cmd.command))
         finally:
-            watchdog.cancel()
+            if watchdog_task is not None:
+                watchdog_task.cancel()
             if self._task is not None:
                 self._task.cancel()
 
@@ -506,16 +511,16 @@ class Agent:
             self.phase = "landed"
 
     async def _watchdog(self) -> None:
-        """Keeps the stream steady when telemetry is late, and zero without telemetry."""
-        period = self._period
         while True:
-            await asyncio.sleep(period / 2)
-            if self.phase not in ("ready", "flying"):
-                # publish presence/position at a low rate before and after flight
-                if time.monotonic() - self._last_send_mono >= period:
-                    sample = self._last_sample
-                    if sample is not None:
-                        self.step(sample)
-                continue
-            if time.monotonic() - self._last_send_mono >= 1.5 * period:
+            await asyncio.sleep(self._period / 2)
+            self.watchdog_tick()
+
+    def watchdog_tick(self) -> None:
+        """Call every half period: keeps the stream steady when telemetry is late (and
+        zero without fresh telemetry); publishes presence when there is no flight."""
+        since = time.monotonic() - self._last_send_mono
+        if self.phase not in ("ready", "flying"):
+            if since >= self._period and self._last_sample is not None:
                 self.step(self._last_sample)
+        elif since >= 1.5 * self._period:
+            self.step(self._last_sample)

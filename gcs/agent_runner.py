@@ -217,7 +217,8 @@ class AgentRunner:
                 raise RuntimeError("no vehicle connected")
             for i, agent in self.agents.items():
                 self._declared.append(session.liveliness().declare_token(keys.agent_alive(i)))
-                tasks.append(asyncio.create_task(agent.run(), name=f"agent-{i}"))
+                tasks.append(asyncio.create_task(agent.run(watchdog=False), name=f"agent-{i}"))
+            tasks.append(asyncio.create_task(self._watchdogs(), name="watchdogs"))
             log.info("agents %s up", sorted(self.agents))
             tasks.append(asyncio.create_task(self._fetch_initial()))
             await self._stop.wait()
@@ -240,6 +241,17 @@ class AgentRunner:
                 pass
             self._executor.shutdown(wait=False, cancel_futures=True)
             log.info("agents stopped")
+
+    async def _watchdogs(self) -> None:
+        """Every agent's watchdog from one task (a wake-up per half period, not per agent)."""
+        period = 1.0 / self.settings.agent.rate_hz
+        while True:
+            await asyncio.sleep(period / 2)
+            for agent in list(self.agents.values()):
+                try:
+                    agent.watchdog_tick()
+                except Exception:
+                    log.exception("agent %d: watchdog step failed", agent.sysid)
 
     def _write_stats(self) -> None:
         path = self.settings.stats_path
