@@ -124,6 +124,7 @@ def run_one(n: int, *, window_s: float, agent_procs: int, rate_hz: float, work: 
         time.sleep(window_s)
         cpu1 = {name: cpu_seconds(pid) for name, pid in pids.items()}
         elapsed = time.monotonic() - t0
+        row["load_1min"] = round(os.getloadavg()[0], 1)  # the machine is shared: say how busy it was
         st = client.status()
         mon = st.get("monitor") or {}
         row["min_separation_m"] = mon.get("min_separation_m")
@@ -177,7 +178,7 @@ COLUMNS = [
     ("latency_p50_ms", "lat p50 [ms]"), ("latency_p99_ms", "lat p99 [ms]"),
     ("cpu_per_vehicle_pct", "CPU/veh [%core]"), ("cpu_agents_pct", "agents [%]"), ("cpu_sim_pct", "sim [%]"),
     ("cpu_gcs_pct", "gcs [%]"), ("min_separation_m", "min sep [m]"), ("conflicts", "conflicts"),
-    ("tube_exits", "exits"), ("lost", "lost"),
+    ("tube_exits", "exits"), ("lost", "lost"), ("load_1min", "load"),
 ]
 
 
