@@ -42,6 +42,7 @@ What makes it fast and close to optimal (honestly):
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -93,14 +94,25 @@ def landmark_step(
     return xs + rng.random(xs.shape) * (centre[None] - xs), fs
 
 
+Disturbance = Callable[[np.ndarray, np.ndarray, int], np.ndarray]
+"""An extra operator applied after each map-and-compass move: ``(x, f, t) -> x``."""
+
+
 def pio(
     cost: PathCost,
     waypoints: int,
     rng: np.random.Generator,
     params: PIOParams = PIOParams(),
     reference: ArrayLike | None = None,
+    *,
+    name: str = "pio",
+    disturb: Disturbance | None = None,
 ) -> SearchResult:
-    """Run PIO on ``cost`` with ``waypoints`` intermediate waypoints."""
+    """Run PIO on ``cost`` with ``waypoints`` intermediate waypoints.
+
+    ``disturb`` is the hook PPPIO uses (:func:`planner.rivals.pppio`): it acts on the
+    flock after every map-and-compass move, before clipping to the search box.
+    """
     space = SearchSpace.for_cost(cost, waypoints)
     limit = operator_budget(cost, params.polish)
     np_ = params.population
@@ -116,6 +128,8 @@ def pio(
         if cost.evaluations + np_ > limit:
             break
         x, v = map_compass_step(x, v, gbest, t, params.map_compass_factor, rng)
+        if disturb is not None:
+            x = disturb(x, f, t)
         x = space.clip(x)
         f = cost(x)
         g = int(np.argmin(f))
@@ -136,4 +150,4 @@ def pio(
             gbest, gcost = x[g].copy(), float(f[g])
         history.append(gcost)
 
-    return finish("pio", cost, space, gbest, gcost, history, polish=params.polish)
+    return finish(name, cost, space, gbest, gcost, history, polish=params.polish)

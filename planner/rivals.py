@@ -27,7 +27,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from planner.cost import PathCost
-from planner.pio import PIOParams, landmark_step, map_compass_step
+from planner.pio import PIOParams, pio
 from planner.search import SearchResult, SearchSpace, finish, initial_population, operator_budget
 
 def pso(
@@ -144,37 +144,10 @@ def pppio(
     predator_strength: float = 0.5,
 ) -> SearchResult:
     """Predator-prey PIO: PIO's two phases plus a predator-prey push in the first."""
-    space = SearchSpace.for_cost(cost, waypoints)
-    limit = operator_budget(cost, params.polish)
-    np_ = params.population
-    x = initial_population(cost, space, np_, rng, reference, seeded_fraction=params.seeded_fraction)
-    f = cost(x)
-    dist = float(np.linalg.norm(cost.goal - cost.start))
-    v = rng.normal(0.0, 0.02 * dist, size=x.shape)
-    g = int(np.argmin(f))
-    gbest, gcost = x[g].copy(), float(f[g])
-    history = [gcost]
-    for t in range(1, params.nc1 + 1):
-        if cost.evaluations + np_ > limit:
-            break
-        x, v = map_compass_step(x, v, gbest, t, params.map_compass_factor, rng)
+    scale_m = 0.05 * float(np.linalg.norm(cost.goal - cost.start))
+
+    def push(x: np.ndarray, f: np.ndarray, t: int) -> np.ndarray:
         strength = predator_strength * (1.0 - t / params.nc1)
-        x = space.clip(predator_push(x, f, strength, 0.05 * dist, rng))
-        f = cost(x)
-        g = int(np.argmin(f))
-        if f[g] < gcost:
-            gbest, gcost = x[g].copy(), float(f[g])
-        history.append(gcost)
-    for _ in range(params.nc2):
-        if x.shape[0] <= 1:
-            break
-        x, _ = landmark_step(x, f, rng)
-        x = space.clip(x)
-        if cost.evaluations + x.shape[0] > limit:
-            break
-        f = cost(x)
-        g = int(np.argmin(f))
-        if f[g] < gcost:
-            gbest, gcost = x[g].copy(), float(f[g])
-        history.append(gcost)
-    return finish("pppio", cost, space, gbest, gcost, history, polish=params.polish)
+        return predator_push(x, f, strength, scale_m, rng)
+
+    return pio(cost, waypoints, rng, params, reference, name="pppio", disturb=push)
