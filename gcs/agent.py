@@ -34,8 +34,9 @@ the mission altitude, wait until every heard vehicle is in offboard (or
 hold, then land.  Steps already done (armed, in the air, in offboard) are skipped, so
 ``start`` after an agent restart picks the flight up where the vehicle holds.
 
-Threads: the control step runs on MAVSDK's telemetry thread (see vehicle_link);
-``Heard`` is written by Zenoh's thread.  A step reads a consistent-enough snapshot:
+Threads: a telemetry sample arrives on MAVSDK's thread, which only stores it and asks
+for a step; the runner's control thread runs the step on the agent's latest sample (see
+:meth:`Agent.request_step`).  ``Heard`` is written by Zenoh's thread.  A step reads a consistent-enough snapshot:
 each row is written as one numpy assignment, and a torn row is at worst one period old.
 """
 
@@ -120,7 +121,9 @@ class AgentConfig:
     rate_hz: float = 20.0
     stale_after_s: float = 0.5  # a neighbour state older than this is an obstacle where it may be
     coast_s: float = 1.0  # how long a silent vehicle flies on: PX4's offboard-loss timeout COM_OF_LOSS_T
-    own_timeout_s: float = 0.5  # own telemetry older than this: command zero velocity
+    # own telemetry older than this: command zero velocity (a command computed from a
+    # position 0.5 s old is 1.5 m wrong at 3 m/s; braking is the safe guess)
+    own_timeout_s: float = 0.15
     climb_gain: float = 1.0  # vertical loop: climb [m/s] per m of altitude error
     climb_max_m_s: float = 1.0
     altitude_tolerance_m: float = 0.3  # "at altitude" before going
@@ -209,6 +212,8 @@ class Agent:
         self._ready_since: float | None = None
         self.stats = StepStats()
         self.error: str | None = None
+        # set by a runner that runs every step on its control thread (see request_step)
+        self.stepper: Callable[["Agent"], None] | None = None
 
     # ------------------------------------------------------------------ inputs
     def set_plan(self, plan: SwarmPlan) -> None:
@@ -251,7 +256,22 @@ class Agent:
         # every sample is used at once; with faster telemetry, the rate stays the control
         # rate and each setpoint is computed from a sample received just now.
         if t >= self._due_mono - 0.5 * self._telemetry_period:
-            self.step(sample)
+            self.request_step()
+
+    def request_step(self) -> None:
+        """Step now, or hand the step to the runner's control thread (``stepper``).
+
+        Not computing on MAVSDK's callback thread matters: when the law falls behind,
+        MAVSDK queues the samples, and a sample stamped on arrival at the end of a long
+        queue looks fresh while it is hundreds of ms old -- a delayed feedback loop
+        that oscillates (seen: altitude swinging to 9 m, vehicles thrown out of the
+        tube).  The control thread always takes each agent's *latest* sample.
+        """
+        stepper = self.stepper
+        if stepper is None:
+            self.step(self._last_sample)
+        else:
+            stepper(self)
 
     def step(self, sample: Telemetry | None) -> None:
         """One control step from ``sample`` (None or old: hold still)."""
@@ -309,12 +329,13 @@ class Agent:
         stamp = heard.stamp[ids]
         ever = np.isfinite(stamp)
         fresh = ever & (now - stamp <= self.config.stale_after_s) & heard.alive[ids]
-        # Fresh: their filtered position carried forward by the state's age (xi' = v_c):
+        # Fresh: their filtered position carried forward by the state's age (xi' = v_c ~ v;
+        # the command estimated from consecutive states is too noisy for this):
         # at 3 m/s a state 50 ms old is 15 cm behind, a large part of the safety margin.
         # Stale or gone: a stationary obstacle where the vehicle comes to rest when its
         # agent is gone (see _coast_point).  Never heard: at the plan's start position.
         age = np.clip(now - stamp, 0.0, self.config.stale_after_s)
-        xi_now = heard.xi[ids] + heard.v_cmd[ids] * np.where(fresh, age, 0.0)[:, None]
+        xi_now = heard.xi[ids] + heard.v[ids] * np.where(fresh, age, 0.0)[:, None]
         coasted = self._coast_point(heard.p[ids], heard.v[ids], heard.v_cmd[ids], now - stamp, flight.params.gain_l)
         n_ids = len(ids)
         nb = np.where(fresh[:, None], xi_now, np.where(ever[:, None], coasted[:n_ids], flight.others_start))
@@ -330,9 +351,13 @@ class Agent:
             lx, lv = xi_now[rows], heard.v[leaders]
         else:
             lx = lv = np.zeros((0, 2))
+        # Only neighbours within the law's range can affect the command (both the
+        # barrier and the safety filter ignore the rest); the law's cost grows with the
+        # list, so the far ones are dropped here -- the same command, at half the cost.
+        near = np.einsum("ij,ij->i", nb - xi, nb - xi) <= (flight.params.neighbour_range_m + 1e-6) ** 2
         return pigeon_command(
             xi, v, flight.tube, flight.params,
-            neighbours_xi=nb, leaders_xi=lx, leaders_v=lv, finished=self.finished,
+            neighbours_xi=nb[near], leaders_xi=lx, leaders_v=lv, finished=self.finished,
         )
 
     def _coast_point(
@@ -521,6 +546,6 @@ class Agent:
         since = time.monotonic() - self._last_send_mono
         if self.phase not in ("ready", "flying"):
             if since >= self._period and self._last_sample is not None:
-                self.step(self._last_sample)
+                self.request_step()
         elif since >= 1.5 * self._period:
-            self.step(self._last_sample)
+            self.request_step()

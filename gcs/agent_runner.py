@@ -13,7 +13,9 @@ process shares is plumbing whose cost would otherwise grow with the number of ag
 * one subscription to every vehicle's state, decoded once into a :class:`Heard` table
   that every agent reads (the agents of one process hear exactly the same messages);
 * one liveliness subscription, one plan subscription, one swarm-command subscription;
-* one thread pool for MAVSDK's blocking lifecycle calls.
+* one thread pool for MAVSDK's blocking lifecycle calls;
+* one control thread that runs every agent's step on its latest sample
+  (:class:`ControlThread`; see :meth:`gcs.agent.Agent.request_step`).
 
 Start-up: the plan is queried (``Keys.plan_current``) and re-queried until one arrives;
 the latest swarm command is queried (``Keys.swarm_command``) so a restarted agent
@@ -28,6 +30,7 @@ import asyncio
 import json
 import logging
 import signal
+import threading
 import time
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
@@ -76,6 +79,49 @@ class RunnerSettings:
     agent: AgentConfig = field(default_factory=AgentConfig)
     stats_path: Path | None = None  # write per-agent stats JSON here at exit (benchmarks)
     zenoh_config: Path | None = None
+
+
+class ControlThread:
+    """Runs the agents' control steps, always on each agent's latest sample.
+
+    MAVSDK's threads and the watchdog only mark an agent as due; this thread steps the
+    due agents in turn.  When it falls behind, samples that were overtaken are simply
+    never used (no queue of stale samples builds up anywhere).
+    """
+
+    def __init__(self) -> None:
+        self._due: dict[int, Agent] = {}
+        self._cond = threading.Condition()
+        self._stop = False
+        self._thread = threading.Thread(target=self._run, name="control", daemon=True)
+
+    def start(self) -> None:
+        self._thread.start()
+
+    def request(self, agent: Agent) -> None:
+        with self._cond:
+            self._due[agent.sysid] = agent
+            self._cond.notify()
+
+    def stop(self) -> None:
+        with self._cond:
+            self._stop = True
+            self._cond.notify()
+        self._thread.join(timeout=5.0)
+
+    def _run(self) -> None:
+        while True:
+            with self._cond:
+                while not self._due and not self._stop:
+                    self._cond.wait()
+                if self._stop:
+                    return
+                due, self._due = self._due, {}
+            for agent in due.values():
+                try:
+                    agent.step(agent._last_sample)
+                except Exception:
+                    log.exception("agent %d: control step failed", agent.sysid)
 
 
 class AgentRunner:
@@ -197,11 +243,14 @@ class AgentRunner:
         self._declared.append(session.declare_subscriber(keys.plan_any, self._on_plan_sample))
         self._declared.append(session.declare_subscriber(keys.swarm_command, self._on_command_sample))
 
+        control = ControlThread()
+        control.start()
         links = {i: VehicleLink(i, base_port=s.base_port, executor=self._executor) for i in s.sysids}
         for i, link in links.items():
             pub = session.declare_publisher(keys.state(i))
             self._declared.append(pub)
             self.agents[i] = Agent(i, link, heard, pub.put, s.agent)
+            self.agents[i].stepper = control.request
         tasks: list[asyncio.Task] = []
         try:
             # Connect every link concurrently (first_autopilot waits without a thread).
@@ -227,6 +276,7 @@ class AgentRunner:
             for t in tasks:
                 t.cancel()
             await asyncio.gather(*tasks, return_exceptions=True)
+            control.stop()
             for link in links.values():
                 link.close()
             log.info("links closed")

@@ -466,7 +466,9 @@ def run_demo(settings: DemoSettings, *, echo: Callable[[str], None] = print) -> 
             tracks = read_tlogs(stack.tlog_dir)
             started = status.get("started_at") or (result.get("started_at") if result else None)
             t0 = float(started) if started else 0.0
-            t1 = t0 + float(result["elapsed_s"]) if result.get("elapsed_s") else None
+            # a second past the verdict: the monitor's clock and the tlog stamps differ by
+            # a few ms, and the last crossing must be inside the replay
+            t1 = t0 + float(result["elapsed_s"]) + 1.0 if result.get("elapsed_s") else None
             paths, flown = write_figures(out, mission, plan, tracks, t0=t0, t1=t1)
             echo("figures: " + ", ".join(str(p) for p in paths))
         except Exception as err:  # figures are a report, not the verdict
