@@ -30,6 +30,7 @@ import asyncio
 import json
 import logging
 import signal
+import sys
 import threading
 import time
 from concurrent.futures import ThreadPoolExecutor
@@ -320,6 +321,9 @@ def main(settings: RunnerSettings) -> int:
     import faulthandler
 
     faulthandler.register(signal.SIGUSR1, all_threads=True)  # `kill -USR1 <pid>`: dump every thread's stack
+    # A thread waiting for the GIL gets it after at most this long (default 5 ms): the
+    # control thread wakes for every sample, so this bounds the sample-to-setpoint delay.
+    sys.setswitchinterval(0.001)
 
     async def amain() -> int:
         runner = AgentRunner(settings)
