@@ -426,8 +426,10 @@ def test_a_flown_mission_completes_with_the_monitors_numbers_then_lands(gcs: Gcs
     assert final["phase"] == "completed" and result["completed"] is True
     # from the start command to the last vehicle over the line (one monitor period late at most, + noise)
     assert result["pass_through_time_s"] == pytest.approx(crossed[0] - final["started_at"], abs=0.5)
-    # parallel motion: the separation stays the formation's
-    assert result["min_separation_m"] == pytest.approx(min_pair_distance(sent), abs=1e-4)
+    # parallel motion: the separation stays the formation's.  The monitor brings each
+    # vehicle's newest sample to one instant with the velocity it reports (5 m/s here),
+    # so samples sent a millisecond apart in one round differ by ~5 mm: 2 cm tolerance.
+    assert result["min_separation_m"] == pytest.approx(min_pair_distance(sent), abs=0.02)
     assert result["conflicts"] == 0 and result["tube_exits"] == 0
     worst_lateral = max(abs(y) for _, y in starts.values())
     # (a vehicle is judged once more as it crosses the line: a few cm past the end of the centre line)
