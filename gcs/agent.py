@@ -82,7 +82,7 @@ class Heard:
         self.along = np.zeros(n)
         self.stamp = np.full(n, -np.inf)
         self.flags = np.zeros(n, dtype=np.int64)
-        # the vehicle's command estimated from consecutive states: xi' = v_c exactly
+        # the velocity command each agent last sent (carried in its state)
         self.v_cmd = np.zeros((n, 2))
         self.alive = np.zeros(n, dtype=bool)
 
@@ -90,12 +90,7 @@ class Heard:
         i = state.sysid
         if not 1 <= i <= MAX_SYSID or state.stamp < self.stamp[i]:
             return  # out of range, or older than what we have (reordered)
-        dt = state.stamp - self.stamp[i]
-        if 0.02 <= dt <= 0.25:
-            self.v_cmd[i] = (np.asarray(state.xi) - self.xi[i]) / dt
-        elif dt > 0.25:  # first state, or after a silence: the velocity is the best guess
-            self.v_cmd[i] = state.v
-        # (states closer than 20 ms would amplify noise: keep the last estimate)
+        self.v_cmd[i] = state.v_cmd
         self.xi[i] = state.xi
         self.v[i] = state.v
         self.p[i] = state.p
@@ -289,6 +284,7 @@ class Agent:
         xi = p + v / gain_l
         if flight is not None:
             self._track_progress(p, flight)
+        sent = np.zeros(2)  # not in offboard: the autopilot holds or lands (no horizontal command)
         if self.phase in ("ready", "flying") and flight is not None:
             if fresh and self.phase == "flying":
                 v_cmd = self._command(xi, v, flight)
@@ -296,9 +292,10 @@ class Agent:
                 v_cmd = np.zeros(2)
             climb = self._climb(sample, flight) if fresh else 0.0
             self.link.send_velocity((float(v_cmd[0]), float(v_cmd[1])), climb)
+            sent = v_cmd
             # telemetry sample handed over by MAVSDK -> its setpoint handed back to MAVSDK
             self.stats.add(time.monotonic() - sample.received_mono)
-        self._publish_state(xi, v, p, self._along)
+        self._publish_state(xi, v, p, self._along, sent)
 
     def _track_progress(self, p: np.ndarray, flight: _Flight) -> None:
         """Arc length of the *vehicle* along the tube, and the finished latch.
@@ -369,8 +366,10 @@ class Agent:
         offboard-loss failsafe (PX4 COM_OF_LOSS_T, ``coast_s``), then brakes to a hold.
         With the vehicle model ``v' = -l (v - v_c)`` that is, for ``t <= coast_s``,
         ``p + v_c t + (v - v_c)(1 - e^{-l t}) / l``, then braking from ``v(coast_s)``
-        to rest ``v(coast_s) / l`` further on.  ``v_c`` is estimated from consecutive
-        states (``xi' = v_c``).  Treating the vehicle as standing at its last reported
+        to rest ``v(coast_s) / l`` further on.  ``v_c`` is the command the agent last
+        published with its state: exact (estimating it from consecutive states was off
+        by up to a third, states at 20 Hz being built on telemetry at 30 Hz, which over a
+        1 s coast put the obstacle a metre away from the vehicle).  Treating the vehicle as standing at its last reported
         position instead puts the obstacle up to 3 m behind the real vehicle, and the
         vehicles behind fly around the phantom into the real one (seen in the killed-agent
         test); a point along the current velocity was 0.7 m off when the vehicle was
@@ -413,11 +412,13 @@ class Agent:
             f |= FLAG_LANDED
         return f
 
-    def _publish_state(self, xi: np.ndarray, v: np.ndarray, p: np.ndarray, along: float) -> None:
+    def _publish_state(
+        self, xi: np.ndarray, v: np.ndarray, p: np.ndarray, along: float, v_cmd: np.ndarray
+    ) -> None:
         state = AgentState(
             self.sysid, self._clock(),
             (float(xi[0]), float(xi[1])), (float(v[0]), float(v[1])), (float(p[0]), float(p[1])),
-            along, self._flags(),
+            along, self._flags(), (float(v_cmd[0]), float(v_cmd[1])),
         )
         try:
             self._publish(state.encode())

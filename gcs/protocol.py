@@ -145,8 +145,11 @@ class UploadReply(_Msg):
 
 # --------------------------------------------------------------------- agent state
 # Binary, fixed size, little endian: sysid, flags, unix time [s], xi (x, y) [m],
-# v (x, y) [m/s], p (x, y) [m], along-tube arc length [m].
-_STATE = struct.Struct("<HHd7f")
+# v (x, y) [m/s], p (x, y) [m], along-tube arc length [m], and the velocity command
+# v_c (x, y) [m/s] the agent just sent.  v_c is what the vehicle keeps flying if the
+# agent dies (until the offboard-loss failsafe), so neighbours need it exactly:
+# differencing consecutive states is too noisy (telemetry at 30 Hz, states at 20 Hz).
+_STATE = struct.Struct("<HHd9f")
 STATE_SIZE = _STATE.size
 
 FLAG_FINISHED = 1
@@ -158,7 +161,7 @@ FLAG_LANDED = 8
 class AgentState:
     """One agent's published state (filtered position and velocity, time-stamped)."""
 
-    __slots__ = ("sysid", "flags", "stamp", "xi", "v", "p", "along")
+    __slots__ = ("sysid", "flags", "stamp", "xi", "v", "p", "along", "v_cmd")
 
     def __init__(
         self,
@@ -169,6 +172,7 @@ class AgentState:
         p: tuple[float, float],
         along: float = 0.0,
         flags: int = 0,
+        v_cmd: tuple[float, float] | None = None,
     ) -> None:
         self.sysid = sysid
         self.flags = flags
@@ -177,16 +181,19 @@ class AgentState:
         self.v = v
         self.p = p
         self.along = along
+        self.v_cmd = v if v_cmd is None else v_cmd  # no command known: its velocity
 
     def encode(self) -> bytes:
-        return _STATE.pack(self.sysid, self.flags, self.stamp, *self.xi, *self.v, *self.p, self.along)
+        return _STATE.pack(
+            self.sysid, self.flags, self.stamp, *self.xi, *self.v, *self.p, self.along, *self.v_cmd
+        )
 
     @classmethod
     def decode(cls, data: bytes) -> "AgentState":
         if len(data) != STATE_SIZE:
             raise ValueError(f"agent state must be {STATE_SIZE} bytes, got {len(data)}")
-        sysid, flags, stamp, x1, x2, v1, v2, p1, p2, along = _STATE.unpack(data)
-        return cls(sysid, stamp, (x1, x2), (v1, v2), (p1, p2), along, flags)
+        sysid, flags, stamp, x1, x2, v1, v2, p1, p2, along, c1, c2 = _STATE.unpack(data)
+        return cls(sysid, stamp, (x1, x2), (v1, v2), (p1, p2), along, flags, (c1, c2))
 
     @property
     def finished(self) -> bool:
