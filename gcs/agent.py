@@ -375,16 +375,30 @@ class Agent:
         test); a point along the current velocity was 0.7 m off when the vehicle was
         turning.  Once it has come to rest the point stays put: a stationary obstacle.
         """
-        t = np.clip(age, 0.0, self.config.coast_s)[:, None]
-        decay = np.exp(-gain_l * t)
-        p_t = p + v_cmd * t + (v - v_cmd) * (1.0 - decay) / gain_l
-        v_t = v_cmd + (v - v_cmd) * decay
-        # How hard it brakes is the autopilot's business (PX4 hold: limited deceleration;
-        # the paper's model: v / l further on): once braking, the obstacle is the span
-        # from the point where braking began to the model's rest point, as 3 points.
-        braking = (age > self.config.coast_s)[:, None]
-        reach = np.where(braking, v_t / gain_l, 0.0)
-        return np.concatenate([p_t, p_t + 0.5 * reach, p_t + reach])
+        coast = self.config.coast_s
+
+        def at(tau: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+            """The model's position ``tau`` s after the last state; braking point, speed."""
+            t = np.clip(tau, 0.0, coast)[:, None]
+            decay = np.exp(-gain_l * t)
+            p_t = p + v_cmd * t + (v - v_cmd) * (1.0 - decay) / gain_l
+            v_t = v_cmd + (v - v_cmd) * decay
+            brake = np.maximum(tau - coast, 0.0)[:, None]  # braking: v' = -l v
+            return p_t + v_t * (1.0 - np.exp(-gain_l * brake)) / gain_l, p_t, v_t
+
+        # A silent vehicle cooperates in nothing: the safety filter's pair bound lets
+        # each side close half a gap, so a coasting or braking vehicle closing on its
+        # neighbours would take the other half.  It is therefore passed as the path the
+        # model says it sweeps over the next half second (three points), and once it
+        # brakes, as the span to its rest point ``v / l`` beyond the braking point
+        # (PX4 brakes with limited deceleration; the model's rest point is the
+        # reference).  Once it has come to rest the points stay put.
+        now_pt, _, _ = at(age)
+        soon, _, _ = at(age + 0.25)
+        later, p_b, v_b = at(age + 0.5)
+        rest = p_b + v_b / gain_l
+        far = np.where((age > coast)[:, None], rest, later)
+        return np.concatenate([now_pt, soon, far])
 
     def _rebuild_hierarchy(self, flight: _Flight, lost: frozenset[int]) -> None:
         h = flight.hierarchy
