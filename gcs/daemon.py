@@ -370,11 +370,8 @@ class GcsDaemon:
             return reply
 
     def _check_geometry(self, mission: Mission, source: str) -> None:
-        try:
-            from planner.feasibility import check_mission
-        except ImportError:  # the planner issue's module; the schema check still ran
-            log.warning("planner.feasibility not available: geometric checks skipped")
-            return
+        from planner.feasibility import check_mission
+
         try:
             check_mission(mission, source=source)
         except MissionError:
@@ -427,7 +424,7 @@ class GcsDaemon:
         from planner.control import ControlParams
         from planner.formation import start_positions
         from planner.hierarchy import Hierarchy
-        from planner.plan import plan_mission
+        from planner.plan import PlanningError, plan_mission
 
         count = mission.swarm.count
         if count > MAX_SYSID - 1:
@@ -442,6 +439,8 @@ class GcsDaemon:
             params = ControlParams.from_spec(mission.controller)
         except MissionError:
             raise
+        except PlanningError as err:  # a valid mission no collision-free path was found for
+            raise MissionError(f"no collision-free path found: {err}", source=source, field="planner") from None
         except ValueError as err:
             raise _as_mission_error(err, source) from None
         controller = params.to_dict()

@@ -2,9 +2,10 @@
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import sys
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from typing import Any, TypeVar
 
 from planner.mission import MissionError
@@ -27,3 +28,16 @@ def invalid_input_exits_2(func: F) -> F:
             sys.exit(EXIT_INVALID)
 
     return wrapper  # type: ignore[return-value]
+
+
+@contextlib.contextmanager
+def planning_failure_exits_1(mission: str) -> Iterator[None]:
+    """A valid mission the planner could not serve: one stderr line, exit 1."""
+    from planner.plan import PlanningError
+    from planner.tube_fit import TubeFitError
+
+    try:
+        yield
+    except (PlanningError, TubeFitError) as err:
+        print(f"columba: error: {mission}: planning failed: {err}", file=sys.stderr)
+        sys.exit(EXIT_FAILED)

@@ -20,7 +20,7 @@ from typing import Any
 
 import click
 
-from gcs.errors import EXIT_FAILED, invalid_input_exits_2
+from gcs.errors import invalid_input_exits_2, planning_failure_exits_1
 from planner.mission import MissionError, load_mission
 
 PLANNERS = ("pio", "pso", "ga", "pppio", "exact")
@@ -124,14 +124,8 @@ class _OneLineUsageErrors(click.Command):
 @invalid_input_exits_2
 def command(mission: str, planner: str | None, seed: str | None, as_json: bool, plot: str | None) -> None:
     """Plan MISSION's virtual tube and compare it with the exact shortest path."""
-    from planner.plan import PlanningError
-    from planner.tube_fit import TubeFitError
-
-    try:
+    with planning_failure_exits_1(mission):
         result = main(mission, planner=planner, seed=_parse_seed(seed), plot=plot)
-    except (PlanningError, TubeFitError) as err:
-        print(f"columba: error: {mission}: planning failed: {err}", file=sys.stderr)
-        sys.exit(EXIT_FAILED)
     if as_json:
         click.echo(json.dumps(result))
     else:

@@ -16,13 +16,12 @@ Exit status: 0 simulated (whatever the metrics say); 1 the tube could not be pla
 from __future__ import annotations
 
 import json
-import sys
 from pathlib import Path
 from typing import Any
 
 import click
 
-from gcs.errors import EXIT_FAILED, invalid_input_exits_2
+from gcs.errors import invalid_input_exits_2, planning_failure_exits_1
 from planner.mission import MissionError, load_mission
 
 CONTROLLERS = ("pigeon", "flocking")
@@ -121,15 +120,9 @@ def summary(r: dict[str, Any]) -> str:
 def command(mission: str, controller: str | None, seed: str | None, latency_ms: str | None,
             as_json: bool, plot_dir: str | None) -> None:
     """Simulate MISSION's swarm passing through its virtual tube."""
-    from planner.plan import PlanningError
-    from planner.tube_fit import TubeFitError
-
-    try:
+    with planning_failure_exits_1(mission):
         result = main(mission, controller=controller, seed=_parse_int(seed, "--seed"),
                       plot_dir=plot_dir, latency_s=_parse_latency(latency_ms))
-    except (PlanningError, TubeFitError) as err:
-        print(f"columba: error: {mission}: planning failed: {err}", file=sys.stderr)
-        sys.exit(EXIT_FAILED)
     if as_json:
         click.echo(json.dumps(result))
     else:

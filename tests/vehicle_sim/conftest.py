@@ -7,7 +7,6 @@ pymavlink.  Every simulator and socket a test opens is closed in a ``finally``.
 from __future__ import annotations
 
 import math
-import random
 import socket
 import time
 from collections.abc import Callable, Iterator
@@ -16,27 +15,15 @@ from typing import Any
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
+from gcs.demo import free_udp_block
 from vehicle_sim.config import SimConfig
 from vehicle_sim.server import SimServer
 
 
 def free_port_range(count: int) -> int:
-    """A base port such that ``count`` consecutive UDP ports are free right now."""
-    for _ in range(200):
-        base = random.randint(20_000, 60_000 - count)
-        socks = []
-        try:
-            for p in range(base, base + count):
-                s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-                socks.append(s)
-                s.bind(("127.0.0.1", p))
-            return base
-        except OSError:
-            continue
-        finally:
-            for s in socks:
-                s.close()
-    raise RuntimeError("no free UDP port range")
+    """A base port such that ``count`` consecutive UDP ports are free right now (below
+    the ephemeral range, where the simulator's own sockets cannot take one)."""
+    return free_udp_block(count)
 
 
 class MavClient:
