@@ -30,6 +30,7 @@ from planner.cost import PathCost
 from planner.pio import PIOParams, pio
 from planner.search import SearchResult, SearchSpace, finish, initial_population, operator_budget
 
+
 def pso(
     cost: PathCost,
     waypoints: int,
