@@ -11,6 +11,7 @@ import itertools
 import math
 import socket
 import time
+from collections.abc import Callable
 
 import numpy as np
 import pytest
@@ -171,17 +172,8 @@ class Vehicle:
         self.sock.close()
 
 
-def wait_for(predicate, timeout_s: float = 5.0) -> bool:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if predicate():
-            return True
-        time.sleep(0.01)
-    return predicate()
-
-
 @pytest.mark.timeout(30)
-def test_monitor_measures_real_mavlink_frames() -> None:
+def test_monitor_measures_real_mavlink_frames(wait_for: Callable[..., bool]) -> None:
     tube = straight_tube()
     monitor = SafetyMonitor(tube, r_p=R_P, sysids=[1, 2, 3])
     monitor.activate()
@@ -231,7 +223,7 @@ def test_monitor_measures_real_mavlink_frames() -> None:
 
 
 @pytest.mark.timeout(30)
-def test_garbage_datagrams_do_not_stop_the_monitor() -> None:
+def test_garbage_datagrams_do_not_stop_the_monitor(wait_for: Callable[..., bool]) -> None:
     got: list[int] = []
     listener = MavlinkListener("127.0.0.1", 0, on_message=lambda s, t, m: got.append(s))
     listener.start()

@@ -7,6 +7,7 @@ import struct
 import subprocess
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import pytest
@@ -15,15 +16,6 @@ from pymavlink.dialects.v20 import common as mavlink2
 
 from gcs.monitor import MavlinkListener
 from gcs.tlog import TlogRecorder, tlog_name
-
-
-def wait_for(predicate, timeout_s: float = 5.0) -> bool:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if predicate():
-            return True
-        time.sleep(0.01)
-    return predicate()
 
 
 def read_tlog(path: Path) -> list:
@@ -38,7 +30,7 @@ def read_tlog(path: Path) -> list:
 
 
 @pytest.mark.timeout(30)
-def test_each_vehicle_stream_is_a_tlog_pymavlink_reads(tmp_path: Path) -> None:
+def test_each_vehicle_stream_is_a_tlog_pymavlink_reads(tmp_path: Path, wait_for: Callable[..., bool]) -> None:
     recorder = TlogRecorder(tmp_path)
     listener = MavlinkListener("127.0.0.1", 0, on_message=lambda *a: None, recorder=recorder)
     listener.start()
