@@ -60,6 +60,7 @@ from gcs.protocol import (
     SwarmPlan,
 )
 from gcs.vehicle_link import Telemetry, VehicleLink
+from planner.dynamics import step
 
 log = logging.getLogger(__name__)
 
@@ -378,13 +379,16 @@ class Agent:
         coast = self.config.coast_s
 
         def at(tau: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-            """The model's position ``tau`` s after the last state; braking point, speed."""
-            t = np.clip(tau, 0.0, coast)[:, None]
-            decay = np.exp(-gain_l * t)
-            p_t = p + v_cmd * t + (v - v_cmd) * (1.0 - decay) / gain_l
-            v_t = v_cmd + (v - v_cmd) * decay
-            brake = np.maximum(tau - coast, 0.0)[:, None]  # braking: v' = -l v
-            return p_t + v_t * (1.0 - np.exp(-gain_l * brake)) / gain_l, p_t, v_t
+            """The model's position ``tau`` s after the last state; braking point, speed.
+
+            The vehicle model's exact step (``planner.dynamics.step``, one ``dt`` per
+            vehicle): flying ``v_c`` up to ``coast``, then commanded to zero.
+            """
+            free = np.full(len(p), np.inf)  # v_c is already within the vehicle's limit
+            p_t, v_t = step(p, v, v_cmd, gain_l, free, np.clip(tau, 0.0, coast)[:, None])
+            brake = np.maximum(tau - coast, 0.0)[:, None]
+            p_rest, _ = step(p_t, v_t, np.zeros_like(v_t), gain_l, free, brake)
+            return p_rest, p_t, v_t
 
         # A silent vehicle cooperates in nothing: the safety filter's pair bound lets
         # each side close half a gap, so a coasting or braking vehicle closing on its

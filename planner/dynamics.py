@@ -37,10 +37,12 @@ def step(
     command: ArrayLike,
     gain_l: ArrayLike,
     v_max: ArrayLike,
-    dt: float,
+    dt: float | ArrayLike,
     a_max: ArrayLike | None = None,
 ) -> tuple[FloatArray, FloatArray]:
     """Advance ``(N, d)`` positions [m] and velocities [m/s] by ``dt`` [s].
+
+    ``dt`` is a scalar, or ``(N, 1)`` for a different step per vehicle.
 
     Args:
         command: velocity commands ``v_c`` [m/s; (N, d)].
