@@ -40,13 +40,32 @@ Two choices the paper leaves open, made explicit as parameters:
     vehicle into the wall, and an agent at a barrier spends its whole speed budget
     moving away from it.
 
-``filter_gamma`` -- a discrete-time safety filter applied last (Columba's addition;
-    see :func:`_safety_filter`).  A command is held for a whole control period ``dt``;
+``filter_gamma`` -- a discrete-time safety filter applied last (Columba's addition).
+    A command is held for a whole control period ``dt``;
     the barriers alone, however steep, cannot stop a vehicle that is one period away
     from contact at ``v_max``.  The filter bounds each agent's approach speed towards
     every neighbour, each tube wall and the start terminal so that no gap can shrink by
     more than the fraction ``gamma`` per period -- exact in ``xi``, because
-    ``xi_{k+1} = xi_k + dt v_c`` under a held command.
+    ``xi_{k+1} = xi_k + dt v_c`` under a held command: since
+    ``|x + d| >= |x| + x.d/|x|``, a pair's gap ``g = |xi_ij| - 2 r_s`` cannot shrink
+    below ``(1 - gamma) g`` in one period if each agent's approach speed towards the
+    other is at most ``gamma g / (2 dt)``; likewise the wall gap ``d - wall_offset_m``
+    with ``gamma d / dt`` towards the wall (first order in the wall's curvature), and the
+    start terminal's cross-section.
+    Neighbour gaps are reduced by ``v_max * latency_margin_s`` (the neighbour may have
+    moved that far since its state was sent).  Each agent projects its command onto
+    these half-planes in turn (``filter_iterations`` cyclic sweeps, which find a good
+    direction), then shrinks what is still infeasible towards zero by exactly enough
+    (for a bound ``b >= 0`` violated by ``u``, any scale ``<= b / (n.u)`` satisfies it),
+    then scales to ``v_max`` -- which keeps every constraint whose bound is
+    non-negative, since scaling towards zero never leaves such a half-plane.  Pair
+    bounds are never negative (a pair already inside ``2 r_s`` is only forbidden to
+    approach), nor are wall bounds (an agent already inside ``wall_offset_m`` is only
+    forbidden to move further out; the wall barrier moves it back): the zero command is
+    always feasible, so every constraint holds exactly after the shrink -- no crowd can
+    make the filter give up, and none can deadlock it into demanding the impossible.
+    The constraints are swept in a canonical order (pairs by bound, then the walls, ties
+    by direction), so the result does not depend on the order neighbours are listed in.
 
 Three more limits, also off in :data:`PAPER`: ``pair_cap`` bounds each inter-vehicle
 term (so one deep intrusion does not drown every other term); ``follow_cap`` bounds
@@ -62,10 +81,13 @@ Past the finishing line an agent keeps migrating along the tube's final tangent 
 behind are not met by a wall of stopped ones; the tube-boundary and leader-follower
 terms end at the line.
 
-Everything here is pure numpy; the per-agent :func:`pigeon_command` is what the
-distributed agent calls at its control rate, :func:`pigeon_commands` the vectorised
-form for simulation (KD-tree neighbour search).  They agree to rounding
-(``tests/planner/test_control.py``).
+The per-agent :func:`pigeon_command` is what a distributed agent calls at its control
+rate; :func:`local_commands` is the same for several agents at once, each from its own
+state and its own view of the others (what an agent process running many vehicles
+calls); :func:`pigeon_commands` is the vectorised form for simulation.  All three run
+one compiled kernel, agent by agent (:func:`planner.kernels.agent_commands`: cell-list
+neighbour search, terms, saturation, filter), and agree to rounding
+(``tests/planner/test_control.py``).  Around it everything is numpy and pure.
 """
 
 from __future__ import annotations
@@ -76,7 +98,6 @@ from typing import TYPE_CHECKING, Any, Literal
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from scipy.spatial import cKDTree
 
 from planner.tube import Projection, Tube
 
@@ -225,208 +246,32 @@ DEFAULTS = ControlParams(
 )
 
 
-# ---------------------------------------------------------------- barrier pieces
-def _barrier(gap: FloatArray, band: float, floor: float, cap: float = np.inf) -> FloatArray:
-    """``(1/gap - 1/band)^2`` for ``gap < band``, 0 beyond; gaps clamped to ``floor``,
-    the value to ``cap``."""
-    g = np.maximum(gap, floor)
-    return np.minimum(np.where(gap < band, (1.0 / g - 1.0 / band) ** 2, 0.0), cap)
+# ---------------------------------------------------------------- the kernel's inputs
+def _float_params(params: ControlParams) -> FloatArray:
+    """The parameters as :func:`planner.kernels.agent_commands` reads them (``fp``)."""
+    cap3 = np.inf if params.pair_cap is None or params.k3 == 0 else params.pair_cap / params.k3
+    return np.array([
+        params.k1, params.k2, params.k3, params.v_max, params.r_s, params.r_c, params.r_d,
+        params.pair_offset_m, params.wall_offset_eff_m, params.gap_floor_m, cap3,
+        params.wall_step if params.wall_step is not None else -1.0,
+        params.dt, params.filter_gamma if params.filter_gamma is not None else -1.0,
+        float(params.filter_iterations), params.latency_margin_s, params.wall_offset_m,
+        params.exit_distance_m, params.neighbour_range_m,
+    ])
 
 
-def _cap3(params: ControlParams) -> float:
-    if params.pair_cap is None or params.k3 == 0:
-        return np.inf
-    return params.pair_cap / params.k3
-
-
-def _boundary_terms(proj: Projection, params: ControlParams, active: NDArray[np.bool_], tube: Tube) -> FloatArray:
-    """v_t for every projected point: the nearest boundary point on each side.
-
-    In 2-D the boundary points within range are the left one, at distance
-    ``radius - lateral`` (repelling along ``-normal``), and the right one, at
-    ``radius + lateral`` (repelling along ``+normal``).  With the ``"gap"`` barrier the
-    start terminal is a wall too (at arc length ``along``, repelling along the initial
-    tangent): a packed formation must not be pushed out of the tube backwards.
-    """
-    off = params.wall_offset_eff_m
-    d_left = proj.radius - proj.lateral - off
-    d_right = proj.radius + proj.lateral - off
-    mag = _barrier(d_right, params.r_d, params.gap_floor_m) - _barrier(d_left, params.r_d, params.gap_floor_m)
-    mag = np.where(active, params.k2 * mag, 0.0)
-    if params.wall_step is not None:
-        # The two walls' terms cancel on the centre line and are very stiff near it in a
-        # narrow tube; held for a control period they would throw xi across the centre
-        # line and back (chattering, no progress).  Never command more than wall_step
-        # of the way to the centre line in one period.
-        limit = params.wall_step * np.abs(proj.lateral) / params.dt
-        mag = np.clip(mag, -limit, limit)
-    out = mag[:, None] * proj.normal
-    if params.barrier == "gap":
-        rear = np.where(active, params.k2 * _barrier(proj.along - off, params.r_d, params.gap_floor_m), 0.0)
-        out = out + rear[:, None] * tube.tangent[0]
-    return out
-
-
-def _add_within(base: FloatArray, extra: FloatArray, vmax: float) -> FloatArray:
-    """``base + alpha * extra`` with the largest ``alpha in [0, 1]`` keeping the norm
-    within ``vmax`` (``base`` already within it)."""
-    uu = np.einsum("ij,ij->i", extra, extra)
-    su = np.einsum("ij,ij->i", base, extra)
-    ss = np.einsum("ij,ij->i", base, base)
-    # root of |u|^2 a^2 + 2 s.u a + |s|^2 - vmax^2 = 0
-    disc = np.maximum(su * su - uu * (ss - vmax * vmax), 0.0)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        root = np.where(uu > 0, (-su + np.sqrt(disc)) / uu, 1.0)
-    # a saturated higher tier takes the whole budget (else the far root of the quadratic
-    # would let ``extra`` reverse it)
-    root = np.where(ss >= vmax * vmax * (1.0 - 1e-12), 0.0, root)
-    return base + np.clip(root, 0.0, 1.0)[:, None] * extra
-
-
-def _not_against(x: FloatArray, unit: FloatArray, active: NDArray[np.bool_]) -> FloatArray:
-    """Remove from ``x`` its component against ``unit`` where ``active``."""
-    along = np.einsum("ij,ij->i", x, unit)
-    return x - np.where(active & (along < 0), along, 0.0)[:, None] * unit
-
-
-def _saturate(wall: FloatArray, mutual: FloatArray, task: FloatArray, params: ControlParams) -> FloatArray:
-    """Combine the terms within v_max (see the module docstring)."""
-    vmax = params.v_max
-    if params.saturation == "clip":
-        total = wall + mutual + task
-        norm = np.linalg.norm(total, axis=1, keepdims=True)
-        return total * (vmax / np.maximum(norm, vmax))
-    w_norm = np.linalg.norm(wall, axis=1, keepdims=True)
-    w = wall * (vmax / np.maximum(w_norm, vmax))
-    active = w_norm[:, 0] > 0
-    unit = wall / np.maximum(w_norm, 1e-300)
-    out = _add_within(w, _not_against(mutual, unit, active), vmax)
-    return _add_within(out, _not_against(task, unit, active), vmax)
-
-
-def _safety_filter(
-    cmd: FloatArray,
-    proj: Projection,
-    walls_on: NDArray[np.bool_],
-    pair_i: NDArray[np.intp],
-    pair_unit: FloatArray,
-    pair_dist: FloatArray,
-    params: ControlParams,
-    tube: Tube,
+def _law(
+    xi: FloatArray, agent_id: NDArray[np.int64], proj: Projection, done: NDArray[np.bool_],
+    follow: FloatArray, src: FloatArray, src_id: NDArray[np.int64], tube: Tube, params: ControlParams,
 ) -> FloatArray:
-    """Discrete-time safety filter (Columba's addition; off in :data:`PAPER`).
+    from planner.kernels import agent_commands
 
-    Because ``xi_{k+1} = xi_k + dt v_c`` exactly under a command held for ``dt``, and
-    ``|x + d| >= |x| + x.d/|x|``, a pair's gap ``g = |xi_ij| - 2 r_s`` cannot shrink
-    below ``(1 - gamma) g`` in one period if each agent's approach speed towards the
-    other is at most ``gamma g / (2 dt)``; likewise the wall gap ``d - wall_offset_m``
-    with ``gamma d / dt`` towards the wall (first order in the wall's curvature), and the
-    start terminal's cross-section.
-    Neighbour gaps are reduced by ``v_max * latency_margin_s`` (the neighbour may have
-    moved that far since its state was sent).  Each agent projects its command onto
-    these half-planes in turn (``filter_iterations`` cyclic sweeps, which find a good
-    direction), then shrinks what is still infeasible towards zero by exactly enough
-    (for a bound ``b >= 0`` violated by ``u``, any scale ``<= b / (n.u)`` satisfies it),
-    then scales to ``v_max`` -- which keeps every constraint whose bound is
-    non-negative, since scaling towards zero never leaves such a half-plane.  Pair
-    bounds are never negative (a pair already inside ``2 r_s`` is only forbidden to
-    approach), nor are wall bounds (an agent already inside ``wall_offset_m`` is only
-    forbidden to move further out; the wall barrier moves it back): the zero command is
-    always feasible, so every constraint holds exactly after the shrink -- no crowd can
-    make the filter give up, and none can deadlock it into demanding the impossible.
-    """
-    gamma, dt, vmax = float(params.filter_gamma), params.dt, params.v_max  # type: ignore[arg-type]
-    n = cmd.shape[0]
-    units = [pair_unit]
-    # A pair already inside 2 r_s (a packed start) is only forbidden to approach -- the
-    # barrier separates it -- so the zero command stays feasible however crowded it
-    # is.  The latency margin tightens a positive gap.
-    gap = np.maximum(pair_dist - 2.0 * params.r_s - vmax * params.latency_margin_s, 0.0)
-    bounds = [gamma * gap / (2.0 * dt)]
-    owners = [pair_i]
-    rows = np.flatnonzero(walls_on)
-    for side in (+1.0, -1.0):  # +1: left wall (outward = +normal), -1: right wall
-        gap = proj.radius[rows] - side * proj.lateral[rows] - params.wall_offset_m
-        units.append(side * proj.normal[rows])
-        bounds.append(gamma * np.maximum(gap, 0.0) / dt)
-        owners.append(rows)
-    # the start terminal (arc length ``along``), towards it = against the initial tangent
-    units.append(np.broadcast_to(-tube.tangent[0], (len(rows), 2)))
-    bounds.append(gamma * np.maximum(proj.along[rows] - params.wall_offset_m, 0.0) / dt)
-    owners.append(rows)
-    kinds = [np.zeros(len(pair_i))] + [np.ones(len(rows))] * 3
-    unit = np.concatenate(units)
-    bound = np.concatenate(bounds)
-    owner = np.concatenate(owners)
-    kind = np.concatenate(kinds)
-    keep = bound < vmax  # the others can never bind on a command within v_max
-    unit, bound, owner, kind = unit[keep], bound[keep], owner[keep], kind[keep]
-    out = cmd.copy()
-    # only agents whose command violates a constraint need projecting (most, in flight,
-    # violate none); they keep all their constraints
-    violated = np.einsum("ij,ij->i", cmd[owner], unit) > bound + 1e-12
-    if np.any(violated):
-        involved = np.zeros(n, dtype=bool)
-        involved[owner[violated]] = True
-        sel = involved[owner]
-        unit, bound, owner, kind = unit[sel], bound[sel], owner[sel], kind[sel]
-        # Cyclic projections (Gauss-Seidel), vectorised over agents: slot k holds each
-        # agent's k-th constraint in a canonical order (pairs by bound, then the walls
-        # last, so every sweep ends on the walls) -- independent of neighbour order, so
-        # the per-agent and vectorised forms agree.
-        # one float key (cheaper than a lexsort): agent, then kind, then bound, then angle
-        key = (owner * 2 + kind) * 8.0 + 4.0 + 2.0 * bound / vmax + 1e-4 * np.arctan2(unit[:, 1], unit[:, 0])
-        order = np.argsort(key, kind="stable")
-        unit, bound, owner = unit[order], bound[order], owner[order]
-        starts = np.flatnonzero(np.r_[True, owner[1:] != owner[:-1]])
-        slot = np.arange(len(owner)) - np.repeat(starts, np.diff(np.r_[starts, len(owner)]))
-        agents = owner[starts]
-        row_of = np.full(n, -1)
-        row_of[agents] = np.arange(len(agents))
-        k_max = int(slot.max()) + 1
-        m = len(agents)
-        ux = np.zeros((k_max, m))
-        uy = np.zeros((k_max, m))
-        bk = np.full((k_max, m), np.inf)
-        r = row_of[owner]
-        ux[slot, r], uy[slot, r], bk[slot, r] = unit[:, 0], unit[:, 1], bound
-        u0, u1 = out[agents, 0].copy(), out[agents, 1].copy()
-        excess = np.empty(m)
-        for _ in range(params.filter_iterations):
-            worst = 0.0
-            for k in range(k_max):
-                np.multiply(ux[k], u0, out=excess)
-                excess += uy[k] * u1
-                excess -= bk[k]
-                np.maximum(excess, 0.0, out=excess)
-                u0 -= excess * ux[k]
-                u1 -= excess * uy[k]
-                worst = max(worst, float(excess.max()))
-            if worst < 1e-9:
-                break
-        # What the sweeps left violated, a shrink towards zero fixes exactly: for a bound
-        # b >= 0 violated by u (n.u > b), any scale <= b / (n.u) satisfies it.
-        dots = ux * u0 + uy * u1
-        with np.errstate(divide="ignore", invalid="ignore"):
-            ratio = np.where((dots > bk + 1e-12) & (bk >= 0.0), bk / dots, 1.0)
-        scale = np.clip(ratio.min(axis=0), 0.0, 1.0)
-        out[agents, 0], out[agents, 1] = u0 * scale, u1 * scale
-    norm = np.linalg.norm(out, axis=1, keepdims=True)
-    return out * (vmax / np.maximum(norm, vmax))
-
-
-def _migration(proj: Projection, done: NDArray[np.bool_], tube: Tube, params: ControlParams) -> FloatArray:
-    """v_l: ``k1 v_max t_c(xi)`` inside the tube; past the finishing line it continues
-    along the tube's final tangent until ``exit_distance_m`` beyond the line, then 0."""
-    running = ~done | ((params.exit_distance_m > 0) & (proj.along < tube.length + params.exit_distance_m))
-    return np.where(running[:, None], params.k1 * params.v_max * proj.tangent, 0.0)
-
-
-def _cap_follow(follow: FloatArray, params: ControlParams) -> FloatArray:
-    if params.follow_cap is None:
-        return follow
-    norm = np.linalg.norm(follow, axis=1, keepdims=True)
-    return follow * (params.follow_cap / np.maximum(norm, params.follow_cap))  # no-op when within
+    return agent_commands(
+        np.ascontiguousarray(xi), agent_id, proj.along, proj.tangent, proj.normal, proj.lateral, proj.radius,
+        np.ascontiguousarray(done), np.ascontiguousarray(follow), np.ascontiguousarray(src, dtype=float),
+        np.ascontiguousarray(src_id, dtype=np.int64), np.ascontiguousarray(tube.tangent[0]), tube.length,
+        _float_params(params), params.barrier == "gap", params.saturation == "priority",
+    )
 
 
 def _finished(
@@ -483,30 +328,64 @@ def pigeon_command(
     lv = np.asarray(leaders_v, dtype=float).reshape(-1, 2)
     if lx.shape != lv.shape:
         raise ValueError("leaders_xi and leaders_v must have the same shape")
+    owner = np.zeros(len(lx), dtype=np.intp)
+    return local_commands(
+        xi, v, tube, params, agent_ids=np.zeros(1, dtype=np.int64), sources_xi=nb,
+        sources_id=np.full(len(nb), -1, dtype=np.int64), leader_owner=owner, leaders_xi=lx, leaders_v=lv,
+        finished=None if finished is None else [bool(finished)],
+    )[0]
+
+
+def local_commands(
+    xi: ArrayLike,
+    v: ArrayLike,
+    tube: Tube,
+    params: ControlParams,
+    *,
+    agent_ids: ArrayLike,
+    sources_xi: ArrayLike,
+    sources_id: ArrayLike,
+    leader_owner: ArrayLike,
+    leaders_xi: ArrayLike,
+    leaders_v: ArrayLike,
+    finished: ArrayLike | None = None,
+) -> FloatArray:
+    """Several agents' commands, each exactly :func:`pigeon_command` of its own inputs.
+    [m/s; (N, 2)]
+
+    Agent ``k`` (own state ``xi[k]``, ``v[k]``) avoids every point of ``sources_xi``
+    except those whose ``sources_id`` equals ``agent_ids[k]`` (its own reports; use -1
+    for points that belong to no agent), and follows the leader rows ``r`` with
+    ``leader_owner[r] == k``.  This is the distributed law for a process that runs
+    many agents: their views of the others are one shared table, and one call does
+    what one call per agent would, without the per-call overhead.
+    """
+    xi = np.asarray(xi, dtype=float).reshape(-1, 2)
+    v = np.asarray(v, dtype=float).reshape(-1, 2)
+    n = xi.shape[0]
     proj = tube.project(xi)
     done = _finished(proj, tube, xi, v, params, finished)
-    migration = _migration(proj, done, tube, params)
-    boundary = _boundary_terms(proj, params, ~done, tube)
-    rel = xi - nb  # (K, 2)
-    dist = np.linalg.norm(rel, axis=1)
-    near = dist <= params.neighbour_range_m
-    mutual = np.zeros((1, 2))
-    if np.any(near):
-        rel, dist = rel[near], dist[near]
-        mag = params.k3 * _barrier(dist - params.pair_offset_m, params.r_c, params.gap_floor_m, _cap3(params))
-        unit = rel / np.maximum(dist, 1e-12)[:, None]
-        mutual = (mag[:, None] * unit).sum(axis=0, keepdims=True)
-    follow = -(params.k4 * (xi - lx) + params.k5 * (v - lv)).sum(axis=0, keepdims=True)
-    follow = np.where(done[:, None], 0.0, follow)
-    follow = _cap_follow(follow, params)
-    cmd = _saturate(boundary, mutual, migration + follow, params)
-    if params.filter_gamma is not None:
-        rel_all = xi - nb
-        d_all = np.linalg.norm(rel_all, axis=1)
-        close = d_all <= params.neighbour_range_m
-        unit = -rel_all[close] / np.maximum(d_all[close], 1e-12)[:, None]  # towards the neighbour
-        cmd = _safety_filter(cmd, proj, ~done, np.zeros(int(close.sum()), dtype=np.intp), unit, d_all[close], params, tube)
-    return cmd[0]
+    lo = np.asarray(leader_owner, dtype=np.intp).ravel()
+    lx = np.asarray(leaders_xi, dtype=float).reshape(-1, 2)
+    lv = np.asarray(leaders_v, dtype=float).reshape(-1, 2)
+    follow = _follow(xi, v, lo, np.arange(len(lo)), lx, lv, done, params)
+    return _law(xi, np.asarray(agent_ids, dtype=np.int64).ravel(), proj, done, follow,
+                np.asarray(sources_xi, dtype=float).reshape(-1, 2),
+                np.asarray(sources_id, dtype=np.int64).ravel(), tube, params)
+
+
+def _follow(
+    xi: FloatArray, v: FloatArray, owner: ArrayLike, lead: ArrayLike, lx: FloatArray, lv: FloatArray,
+    done: NDArray[np.bool_], params: ControlParams,
+) -> FloatArray:
+    """v_f of every agent: ``-sum`` over its edges ``r`` (``owner[r]`` follows the leader
+    state ``lx[lead[r]]``, ``lv[lead[r]]``) of ``k4 (xi - xi_le) + k5 (v - v_le)``, capped."""
+    from planner.kernels import follow_terms
+
+    cap = np.inf if params.follow_cap is None else params.follow_cap
+    return follow_terms(np.ascontiguousarray(xi), np.ascontiguousarray(v), np.asarray(owner, dtype=np.int64),
+                        np.asarray(lead, dtype=np.int64), np.ascontiguousarray(lx), np.ascontiguousarray(lv),
+                        np.ascontiguousarray(done), params.k4, params.k5, cap)
 
 
 # ---------------------------------------------------------------- all agents
@@ -562,59 +441,22 @@ def pigeon_commands(
     n = xi.shape[0]
     proj = tube.project(xi)
     done = _finished(proj, tube, xi, v, params, finished)
-    migration = _migration(proj, done, tube, params)
-    boundary = _boundary_terms(proj, params, ~done, tube)
-
-    # directed interactions (agent i, the point it avoids): rel = xi_i - point
-    rng = params.neighbour_range_m
-    owner: list[NDArray[np.intp]] = []
-    rels: list[FloatArray] = []
-    if known_xi is not None:
-        kx = np.asarray(known_xi, dtype=float).reshape(-1, 2)
-        kv = v if known_v is None else np.asarray(known_v, dtype=float).reshape(-1, 2)
-        hits = cKDTree(xi).sparse_distance_matrix(cKDTree(kx), rng, output_type="ndarray")
-        i, j = hits["i"].astype(np.intp), hits["j"].astype(np.intp)
-        keep = i != j
-        owner.append(i[keep])
-        rels.append(xi[i[keep]] - kx[j[keep]])
-    else:
-        kx, kv = xi, v
-        pairs = cKDTree(xi).query_pairs(rng, output_type="ndarray")
-        if len(pairs):
-            a, b = pairs[:, 0].astype(np.intp), pairs[:, 1].astype(np.intp)
-            rel = xi[a] - xi[b]
-            owner += [a, b]
-            rels += [rel, -rel]
+    kx = xi if known_xi is None else np.asarray(known_xi, dtype=float).reshape(-1, 2)
+    kv = v if known_v is None else np.asarray(known_v, dtype=float).reshape(-1, 2)
+    rows = np.arange(n, dtype=np.int64)
+    src, src_id = kx, rows
     if obstacles_xi is not None:
         obs = np.asarray(obstacles_xi, dtype=float).reshape(-1, 2)
         if len(obs):
-            hits = cKDTree(xi).sparse_distance_matrix(cKDTree(obs), rng, output_type="ndarray")
-            i, j = hits["i"].astype(np.intp), hits["j"].astype(np.intp)
-            owner.append(i)
-            rels.append(xi[i] - obs[j])
-    pi = np.concatenate(owner) if owner else np.empty(0, dtype=np.intp)
-    prel = np.concatenate(rels) if rels else np.empty((0, 2))
-    pdist = np.linalg.norm(prel, axis=1)
-    punit = prel / np.maximum(pdist, 1e-12)[:, None]  # away from the point
-    mag = params.k3 * _barrier(pdist - params.pair_offset_m, params.r_c, params.gap_floor_m, _cap3(params))
-    mutual = np.column_stack([
-        np.bincount(pi, weights=mag * punit[:, 0], minlength=n),
-        np.bincount(pi, weights=mag * punit[:, 1], minlength=n),
-    ])
-
-    follow = np.zeros((n, 2))
+            src = np.vstack([kx, obs])
+            src_id = np.concatenate([rows, np.full(len(obs), -1, dtype=np.int64)])
     if edges is None and hierarchy is not None:
         if ids is None:
             ids = sorted(hierarchy.leaders) if len(hierarchy.leaders) == n else np.arange(1, n + 1)
         edges = leader_edges(hierarchy, ids)
     if edges is not None and len(edges[0]):
         fol, lead = edges
-        err = params.k4 * (xi[fol] - kx[lead]) + params.k5 * (v[fol] - kv[lead])
-        follow = -np.column_stack([np.bincount(fol, weights=err[:, 0], minlength=n),
-                                   np.bincount(fol, weights=err[:, 1], minlength=n)])
-        follow[done] = 0.0
-        follow = _cap_follow(follow, params)
-    cmd = _saturate(boundary, mutual, migration + follow, params)
-    if params.filter_gamma is not None:
-        cmd = _safety_filter(cmd, proj, ~done, pi, -punit, pdist, params, tube)
-    return cmd
+        follow = _follow(xi, v, fol, lead, kx, kv, done, params)
+    else:
+        follow = np.zeros((n, 2))
+    return _law(xi, rows, proj, done, follow, src, src_id, tube, params)

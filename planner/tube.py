@@ -29,6 +29,9 @@ from planner.mission import GivenTube, SineTube
 
 FloatArray = NDArray[np.float64]
 
+GRID_MARGIN_M = 4.0  # the projection grid reaches this far beyond the widest tube [m]
+GRID_CELLS = 60_000  # at most this many cells (4 bytes each)
+
 
 @dataclass(frozen=True)
 class Projection:
@@ -173,42 +176,19 @@ class Tube:
 
     # ------------------------------------------------------------------ queries
     def project(self, points: ArrayLike) -> Projection:
-        """Project ``(N, 2)`` points (or one ``(2,)`` point as N = 1) onto the tube."""
-        p = np.atleast_2d(np.asarray(points, dtype=float))
-        c, s_tab = self.centerline, self.s
-        m = c.shape[0]
-        _, k = self._tree.query(p)
-        k = np.asarray(k, dtype=np.intp)
-        # Refine on the two segments adjacent to the nearest sample.
-        best_s = np.empty(p.shape[0])
-        best_d2 = np.full(p.shape[0], np.inf)
-        best_seg = np.empty(p.shape[0], dtype=np.intp)
-        for a in (k - 1, k):
-            a = np.clip(a, 0, m - 2)
-            b = a + 1
-            ab = c[b] - c[a]
-            len2 = np.einsum("ij,ij->i", ab, ab)
-            u = np.clip(np.einsum("ij,ij->i", p - c[a], ab) / len2, 0.0, 1.0)
-            foot = c[a] + u[:, None] * ab
-            d2 = np.einsum("ij,ij->i", p - foot, p - foot)
-            better = d2 < best_d2
-            best_d2 = np.where(better, d2, best_d2)
-            best_s = np.where(better, s_tab[a] + u * (s_tab[b] - s_tab[a]), best_s)
-            best_seg = np.where(better, a, best_seg)
-        s = best_s
-        foot = self.point_at(s)
-        seg_dir = c[best_seg + 1] - c[best_seg]
-        tangent = seg_dir / np.linalg.norm(seg_dir, axis=1, keepdims=True)
-        normal = np.column_stack([-tangent[:, 1], tangent[:, 0]])
-        rel = p - foot
-        lateral = np.einsum("ij,ij->i", rel, normal)
-        offset = np.sqrt(np.einsum("ij,ij->i", rel, rel))
-        radius = self.radius_at(s)
-        along = s.copy()
-        at_end = s >= self.length - 1e-9
-        along[at_end] += np.maximum(0.0, (p[at_end] - c[-1]) @ self.tangent[-1])
-        at_start = s <= 1e-9
-        along[at_start] += np.minimum(0.0, (p[at_start] - c[0]) @ self.tangent[0])
+        """Project ``(N, 2)`` points (or one ``(2,)`` point as N = 1) onto the tube.
+
+        The nearest centre-line sample, refined on the two segments next to it
+        (:func:`planner.kernels.project_points`).
+        """
+        from planner.kernels import project_points
+
+        p = np.ascontiguousarray(np.atleast_2d(np.asarray(points, dtype=float)))
+        if p.ndim != 2 or p.shape[1] != 2:
+            raise ValueError(f"points must be (N, 2), got shape {p.shape}")
+        seed, x0, y0, h = self._seed_grid()
+        s, along, foot, tangent, normal, lateral, offset, radius = project_points(
+            p, self.centerline, self.s, self.radius, seed, x0, y0, h)
         return Projection(
             s=s,
             along=along,
@@ -221,6 +201,31 @@ class Tube:
             boundary_distance=radius - offset,
             past_finish=along >= self.length - 1e-9,
         )
+
+    def _seed_grid(self) -> tuple[NDArray[np.int32], float, float, float]:
+        """For each cell of a grid over the tube and its surroundings, the centre-line
+        sample nearest to the cell's centre (built on first use, then kept).
+
+        The grid reaches ``max radius + GRID_MARGIN_M`` beyond the centre line's
+        bounding box, with cells of at least the sample spacing and at most
+        ``GRID_CELLS`` of them; points beyond it are searched exhaustively.
+        """
+        grid = self.__dict__.get("_grid")
+        if grid is None:
+            c = self.centerline
+            reach = float(self.radius.max()) + GRID_MARGIN_M
+            x0, y0 = c.min(axis=0) - reach
+            x1, y1 = c.max(axis=0) + reach
+            spacing = float(np.median(np.diff(self.s)))
+            h = max(spacing, float(np.sqrt((x1 - x0) * (y1 - y0) / GRID_CELLS)))
+            gx, gy = int(np.ceil((x1 - x0) / h)), int(np.ceil((y1 - y0) / h))
+            cx = x0 + (np.arange(gx) + 0.5) * h
+            cy = y0 + (np.arange(gy) + 0.5) * h
+            centres = np.stack(np.meshgrid(cx, cy, indexing="ij"), axis=-1).reshape(-1, 2)
+            _, k = self._tree.query(centres)
+            grid = (np.ascontiguousarray(np.asarray(k, dtype=np.int32).reshape(gx, gy)), float(x0), float(y0), h)
+            object.__setattr__(self, "_grid", grid)
+        return grid
 
     def contains(self, points: ArrayLike) -> NDArray[np.bool_]:
         """Whether each point lies strictly inside the tube."""

@@ -1,0 +1,487 @@
+"""Compiled inner loops of the tube query and the velocity law (numba).
+
+Two kernels, each the single implementation of what it computes:
+
+* :func:`project_points` -- the nearest centre-line sample of every point, refined on
+  the two segments next to it (what :meth:`planner.tube.Tube.project` returns).  The
+  nearest sample is found from a grid over the tube's surroundings that stores, for
+  every cell, the sample nearest to the cell's centre; from there a descent along the
+  centre line reaches the nearest sample (the distance to the samples is unimodal
+  along the curve near its foot).  Points off the grid are searched exhaustively.
+  Only a point about equidistant from two far-apart stretches of the centre line (a
+  point well outside the tube, near the medial axis of a doubling-back curve) can end
+  on the farther one, and then by at most the cell's diagonal.
+* :func:`agent_commands` -- every agent's command ``v_c`` from its own state and the
+  points it knows of, one agent at a time: a cell list finds each agent's sources
+  within range, and the terms, the priority saturation and the safety filter follow
+  :mod:`planner.control` (whose docstrings are the specification).  The one-agent
+  form and the vectorised form of the law both call it, so they cannot drift apart.
+
+Why compiled: the numpy form cost 4.4 ms for 1,000 agents and 57 ms for 10,000 (tens
+of array passes over ragged neighbour lists, and a Gauss-Seidel sweep vectorised
+over agents that runs as many sweeps as the worst agent needs); the targets are 1 ms
+and 10 ms.  ``cache=True`` keeps the machine code next to this file (or in numba's
+user cache), so a process pays the compilation once per installation, not per start.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+# --------------------------------------------------------------------------- tube
+
+
+@njit(cache=True, nogil=True)
+def _dist2(px: float, py: float, c: np.ndarray, k: int) -> float:
+    dx = px - c[k, 0]
+    dy = py - c[k, 1]
+    return dx * dx + dy * dy
+
+
+@njit(cache=True, nogil=True)
+def project_points(
+    p: np.ndarray,  # (N, 2) points [m]
+    c: np.ndarray,  # (M, 2) centre-line samples [m]
+    s_tab: np.ndarray,  # (M,) arc length of each sample [m]
+    r_tab: np.ndarray,  # (M,) radius at each sample [m]
+    seed: np.ndarray,  # (GX, GY) int32: nearest sample to each cell centre
+    x0: float,
+    y0: float,
+    h: float,  # grid origin [m] and cell size [m]
+):
+    n = p.shape[0]
+    m = c.shape[0]
+    gx, gy = seed.shape
+    s = np.empty(n)
+    along = np.empty(n)
+    foot = np.empty((n, 2))
+    tangent = np.empty((n, 2))
+    normal = np.empty((n, 2))
+    lateral = np.empty(n)
+    offset = np.empty(n)
+    radius = np.empty(n)
+    length = s_tab[m - 1]
+    t0x, t0y = _unit_tangent(c, s_tab, 0)
+    tex, tey = _unit_tangent(c, s_tab, m - 1)
+    for i in range(n):
+        px = p[i, 0]
+        py = p[i, 1]
+        ix = int(math.floor((px - x0) / h))
+        iy = int(math.floor((py - y0) / h))
+        if 0 <= ix < gx and 0 <= iy < gy:
+            k = seed[ix, iy]
+            d = _dist2(px, py, c, k)
+            while k + 1 < m:
+                dn = _dist2(px, py, c, k + 1)
+                if dn < d:
+                    k += 1
+                    d = dn
+                else:
+                    break
+            while k > 0:
+                dn = _dist2(px, py, c, k - 1)
+                if dn < d:
+                    k -= 1
+                    d = dn
+                else:
+                    break
+        else:
+            k = 0
+            d = _dist2(px, py, c, 0)
+            for j in range(1, m):
+                dj = _dist2(px, py, c, j)
+                if dj < d:
+                    d = dj
+                    k = j
+        # refine on the two segments adjacent to the nearest sample
+        best_d2 = np.inf
+        best_a = 0
+        best_u = 0.0
+        for a in (k - 1, k):
+            a = min(max(a, 0), m - 2)
+            abx = c[a + 1, 0] - c[a, 0]
+            aby = c[a + 1, 1] - c[a, 1]
+            len2 = abx * abx + aby * aby
+            u = ((px - c[a, 0]) * abx + (py - c[a, 1]) * aby) / len2
+            u = min(max(u, 0.0), 1.0)
+            fx = c[a, 0] + u * abx
+            fy = c[a, 1] + u * aby
+            d2 = (px - fx) ** 2 + (py - fy) ** 2
+            if d2 < best_d2:
+                best_d2 = d2
+                best_a = a
+                best_u = u
+        a = best_a
+        u = best_u
+        si = s_tab[a] + u * (s_tab[a + 1] - s_tab[a])
+        abx = c[a + 1, 0] - c[a, 0]
+        aby = c[a + 1, 1] - c[a, 1]
+        fx = c[a, 0] + u * abx
+        fy = c[a, 1] + u * aby
+        norm = math.sqrt(abx * abx + aby * aby)
+        tx = abx / norm
+        ty = aby / norm
+        relx = px - fx
+        rely = py - fy
+        s[i] = si
+        foot[i, 0] = fx
+        foot[i, 1] = fy
+        tangent[i, 0] = tx
+        tangent[i, 1] = ty
+        normal[i, 0] = -ty
+        normal[i, 1] = tx
+        lateral[i] = -relx * ty + rely * tx
+        offset[i] = math.sqrt(relx * relx + rely * rely)
+        radius[i] = r_tab[a] + u * (r_tab[a + 1] - r_tab[a])
+        al = si
+        if si >= length - 1e-9:
+            al += max(0.0, (px - c[m - 1, 0]) * tex + (py - c[m - 1, 1]) * tey)
+        if si <= 1e-9:
+            al += min(0.0, (px - c[0, 0]) * t0x + (py - c[0, 1]) * t0y)
+        along[i] = al
+    return s, along, foot, tangent, normal, lateral, offset, radius
+
+
+@njit(cache=True, nogil=True)
+def _unit_tangent(c: np.ndarray, s_tab: np.ndarray, k: int):
+    """The centre line's tangent at sample ``k``, as ``np.gradient`` gives it (second
+    order inside, one-sided at the ends), normalised."""
+    m = c.shape[0]
+    if k == 0:
+        tx = (c[1, 0] - c[0, 0]) / (s_tab[1] - s_tab[0])
+        ty = (c[1, 1] - c[0, 1]) / (s_tab[1] - s_tab[0])
+    elif k == m - 1:
+        tx = (c[m - 1, 0] - c[m - 2, 0]) / (s_tab[m - 1] - s_tab[m - 2])
+        ty = (c[m - 1, 1] - c[m - 2, 1]) / (s_tab[m - 1] - s_tab[m - 2])
+    else:
+        tx = (c[k + 1, 0] - c[k - 1, 0]) / (s_tab[k + 1] - s_tab[k - 1])
+        ty = (c[k + 1, 1] - c[k - 1, 1]) / (s_tab[k + 1] - s_tab[k - 1])
+    norm = math.sqrt(tx * tx + ty * ty)
+    return tx / norm, ty / norm
+
+
+# --------------------------------------------------------------------------- law
+
+
+@njit(cache=True, nogil=True)
+def _barrier(gap: float, band: float, floor: float) -> float:
+    """``(1/gap - 1/band)^2`` for ``gap < band``, else 0; the gap clamped to ``floor``."""
+    if gap >= band:
+        return 0.0
+    g = max(gap, floor)
+    x = 1.0 / g - 1.0 / band
+    return x * x
+
+
+@njit(cache=True, nogil=True)
+def _add_within(bx: float, by: float, ex: float, ey: float, vmax: float):
+    """``base + alpha * extra`` with the largest ``alpha in [0, 1]`` keeping the norm
+    within ``vmax`` (``base`` already within it; a saturated base takes it all)."""
+    uu = ex * ex + ey * ey
+    su = bx * ex + by * ey
+    ss = bx * bx + by * by
+    if ss >= vmax * vmax * (1.0 - 1e-12):
+        return bx, by
+    if uu > 0.0:
+        disc = max(su * su - uu * (ss - vmax * vmax), 0.0)
+        root = (-su + math.sqrt(disc)) / uu
+    else:
+        root = 1.0
+    root = min(max(root, 0.0), 1.0)
+    return bx + root * ex, by + root * ey
+
+
+@njit(cache=True, nogil=True)
+def _not_against(x: float, y: float, ux: float, uy: float, active: bool):
+    along = x * ux + y * uy
+    if active and along < 0.0:
+        return x - along * ux, y - along * uy
+    return x, y
+
+
+@njit(cache=True, nogil=True)
+def _pseudo_angle(x: float, y: float) -> float:
+    """A number in (-2, 2] that grows with the angle of the unit vector (x, y) over
+    (-pi, pi], as atan2 does, at a fraction of its cost."""
+    r = abs(x) + abs(y)
+    if r == 0.0:  # coincident points: no direction
+        return 0.0
+    p = 1.0 - x / r
+    return p if y >= 0.0 else -p
+
+
+@njit(cache=True, nogil=True)
+def _cell_list(src: np.ndarray, cell: float):
+    """Sources sorted by grid cell (counting sort): origin, shape, starts, order."""
+    m = src.shape[0]
+    x0 = np.inf
+    y0 = np.inf
+    x1 = -np.inf
+    y1 = -np.inf
+    for j in range(m):
+        x0 = min(x0, src[j, 0])
+        y0 = min(y0, src[j, 1])
+        x1 = max(x1, src[j, 0])
+        y1 = max(y1, src[j, 1])
+    if m == 0:
+        x0 = y0 = x1 = y1 = 0.0
+    # never more cells than about 4 per source (sources spread far apart: bigger
+    # cells; the 3 x 3 search stays exact because a cell is never below the range)
+    area = (x1 - x0 + cell) * (y1 - y0 + cell)
+    cell = max(cell, math.sqrt(area / (4.0 * m + 16.0)))
+    nx = int((x1 - x0) / cell) + 1
+    ny = int((y1 - y0) / cell) + 1
+    key = np.empty(m, dtype=np.int64)
+    count = np.zeros(nx * ny + 1, dtype=np.int64)
+    for j in range(m):
+        kx = min(int((src[j, 0] - x0) / cell), nx - 1)
+        ky = min(int((src[j, 1] - y0) / cell), ny - 1)
+        key[j] = kx * ny + ky
+        count[key[j] + 1] += 1
+    for q in range(nx * ny):
+        count[q + 1] += count[q]
+    fill = count[:-1].copy()
+    order = np.empty(m, dtype=np.int64)
+    for j in range(m):
+        order[fill[key[j]]] = j
+        fill[key[j]] += 1
+    return x0, y0, cell, nx, ny, count, order
+
+
+@njit(cache=True, nogil=True)
+def _cell_order(xi: np.ndarray, x0: float, y0: float, cell: float, nx: int, ny: int) -> np.ndarray:
+    """Agent rows ordered by grid cell (clamped to the grid; counting sort)."""
+    n = xi.shape[0]
+    key = np.empty(n, dtype=np.int64)
+    count = np.zeros(nx * ny + 1, dtype=np.int64)
+    for i in range(n):
+        kx = min(max(int(math.floor((xi[i, 0] - x0) / cell)), 0), nx - 1)
+        ky = min(max(int(math.floor((xi[i, 1] - y0) / cell)), 0), ny - 1)
+        key[i] = kx * ny + ky
+        count[key[i] + 1] += 1
+    for q in range(nx * ny):
+        count[q + 1] += count[q]
+    out = np.empty(n, dtype=np.int64)
+    for i in range(n):
+        out[count[key[i]]] = i
+        count[key[i]] += 1
+    return out
+
+
+@njit(cache=True, nogil=True)
+def agent_commands(
+    xi: np.ndarray,  # (N, 2) own filtered positions [m]
+    agent_id: np.ndarray,  # (N,) int64: a source with this id is the agent itself
+    along: np.ndarray,  # (N,) projection of xi: extended arc length [m]
+    tangent: np.ndarray,  # (N, 2)
+    normal: np.ndarray,  # (N, 2)
+    lateral: np.ndarray,  # (N,) [m]
+    radius: np.ndarray,  # (N,) [m]
+    done: np.ndarray,  # (N,) bool: past the finishing line
+    follow: np.ndarray,  # (N, 2) leader-follower term, already capped (0 when done) [m/s]
+    src: np.ndarray,  # (M, 2) points the agents avoid [m]
+    src_id: np.ndarray,  # (M,) int64 owner of each point (-1: nobody's)
+    t0: np.ndarray,  # (2,) the tube's tangent at the start terminal
+    length: float,  # tube length [m]
+    fp: np.ndarray,  # float parameters, see planner.control._float_params
+    gap_barrier: bool,
+    priority: bool,
+) -> np.ndarray:
+    k1, k2, k3, v_max, r_s, r_c, r_d = fp[0], fp[1], fp[2], fp[3], fp[4], fp[5], fp[6]
+    pair_offset, wall_off_eff, gap_floor, cap3, wall_step = fp[7], fp[8], fp[9], fp[10], fp[11]
+    dt, gamma, iterations, latency, wall_offset, exit_distance, rng = (
+        fp[12], fp[13], int(fp[14]), fp[15], fp[16], fp[17], fp[18])
+    n = xi.shape[0]
+    out = np.empty((n, 2))
+    gx0, gy0, cell, nx, ny, starts, order = _cell_list(src, rng)
+    # sources copied in cell order (contiguous per cell), agents visited in cell order:
+    # neighbouring agents then read neighbouring memory
+    m = src.shape[0]
+    sx = np.empty(m)
+    sy = np.empty(m)
+    sid = np.empty(m, dtype=np.int64)
+    for t in range(m):
+        sx[t] = src[order[t], 0]
+        sy[t] = src[order[t], 1]
+        sid[t] = src_id[order[t]]
+    visit = _cell_order(xi, gx0, gy0, cell, nx, ny)
+    # per-agent scratch: constraints of the safety filter (pairs, then 3 walls)
+    cap_k = m + 3
+    cu = np.empty((cap_k, 2))
+    cb = np.empty(cap_k)
+    ckey = np.empty(cap_k)
+    idx = np.empty(cap_k, dtype=np.int64)
+    rng2 = rng * rng
+    for i in visit:
+        xx = xi[i, 0]
+        xy = xi[i, 1]
+        me = agent_id[i]
+        active = not done[i]
+        # -- migration (continues along the final tangent for exit_distance past the line)
+        running = active or (exit_distance > 0.0 and along[i] < length + exit_distance)
+        mig_x = k1 * v_max * tangent[i, 0] if running else 0.0
+        mig_y = k1 * v_max * tangent[i, 1] if running else 0.0
+        # -- tube boundary
+        d_left = radius[i] - lateral[i] - wall_off_eff
+        d_right = radius[i] + lateral[i] - wall_off_eff
+        mag = 0.0
+        if active:
+            mag = k2 * (_barrier(d_right, r_d, gap_floor) - _barrier(d_left, r_d, gap_floor))
+        if wall_step > 0.0:
+            limit = wall_step * abs(lateral[i]) / dt
+            mag = min(max(mag, -limit), limit)
+        wall_x = mag * normal[i, 0]
+        wall_y = mag * normal[i, 1]
+        if gap_barrier and active:
+            rear = k2 * _barrier(along[i] - wall_off_eff, r_d, gap_floor)
+            wall_x += rear * t0[0]
+            wall_y += rear * t0[1]
+        # -- neighbours within range (cell list), repulsion and filter constraints
+        mut_x = 0.0
+        mut_y = 0.0
+        nk = 0
+        cx = int(math.floor((xx - gx0) / cell))
+        cy = int(math.floor((xy - gy0) / cell))
+        for ax in range(max(cx - 1, 0), min(cx + 2, nx)):
+            for ay in range(max(cy - 1, 0), min(cy + 2, ny)):
+                q = ax * ny + ay
+                for t in range(starts[q], starts[q + 1]):
+                    if sid[t] == me and me >= 0:
+                        continue
+                    rx = xx - sx[t]
+                    ry = xy - sy[t]
+                    d2 = rx * rx + ry * ry
+                    if d2 > rng2:
+                        continue
+                    dist = math.sqrt(d2)
+                    inv = 1.0 / max(dist, 1e-12)
+                    pm = k3 * min(_barrier(dist - pair_offset, r_c, gap_floor), cap3)
+                    mut_x += pm * rx * inv
+                    mut_y += pm * ry * inv
+                    if gamma > 0.0:
+                        bound = gamma * max(dist - 2.0 * r_s - v_max * latency, 0.0) / (2.0 * dt)
+                        if bound < v_max:  # the others can never bind within v_max
+                            cu[nk, 0] = -rx * inv  # towards the neighbour
+                            cu[nk, 1] = -ry * inv
+                            cb[nk] = bound
+                            ckey[nk] = 2.0 * bound / v_max
+                            nk += 1
+        # -- task and saturation
+        task_x = mig_x + follow[i, 0]
+        task_y = mig_y + follow[i, 1]
+        if priority:
+            wn = math.sqrt(wall_x * wall_x + wall_y * wall_y)
+            sc = v_max / max(wn, v_max)
+            wx = wall_x * sc
+            wy = wall_y * sc
+            on = wn > 0.0
+            ux = wall_x / max(wn, 1e-300)
+            uy = wall_y / max(wn, 1e-300)
+            mx, my = _not_against(mut_x, mut_y, ux, uy, on)
+            ox, oy = _add_within(wx, wy, mx, my, v_max)
+            tx, ty = _not_against(task_x, task_y, ux, uy, on)
+            ox, oy = _add_within(ox, oy, tx, ty, v_max)
+        else:
+            ox = wall_x + mut_x + task_x
+            oy = wall_y + mut_y + task_y
+            sc = v_max / max(math.sqrt(ox * ox + oy * oy), v_max)
+            ox *= sc
+            oy *= sc
+        # -- discrete safety filter
+        if gamma > 0.0:
+            if active:
+                for side in (1.0, -1.0):  # +1: left wall (outward = +normal), -1: right wall
+                    gap = radius[i] - side * lateral[i] - wall_offset
+                    bound = gamma * max(gap, 0.0) / dt
+                    if bound < v_max:
+                        cu[nk, 0] = side * normal[i, 0]
+                        cu[nk, 1] = side * normal[i, 1]
+                        cb[nk] = bound
+                        ckey[nk] = 8.0 + 2.0 * bound / v_max
+                        nk += 1
+                bound = gamma * max(along[i] - wall_offset, 0.0) / dt
+                if bound < v_max:  # the start terminal: towards it = against t0
+                    cu[nk, 0] = -t0[0]
+                    cu[nk, 1] = -t0[1]
+                    cb[nk] = bound
+                    ckey[nk] = 8.0 + 2.0 * bound / v_max
+                    nk += 1
+            violated = False
+            for k in range(nk):
+                if ox * cu[k, 0] + oy * cu[k, 1] > cb[k] + 1e-12:
+                    violated = True
+                    break
+            if violated:
+                # canonical order (pairs by bound, then the walls; ties by direction), so
+                # the result does not depend on the order the neighbours were found in
+                for k in range(nk):  # stable insertion sort: a few dozen at most
+                    ckey[k] += 1.5e-4 * _pseudo_angle(cu[k, 0], cu[k, 1])
+                    q = k
+                    while q > 0 and ckey[idx[q - 1]] > ckey[k]:
+                        idx[q] = idx[q - 1]
+                        q -= 1
+                    idx[q] = k
+                u0 = ox
+                u1 = oy
+                for _ in range(iterations):
+                    worst = 0.0
+                    for q in range(nk):
+                        k = idx[q]
+                        ex = u0 * cu[k, 0] + u1 * cu[k, 1] - cb[k]
+                        if ex > 0.0:
+                            u0 -= ex * cu[k, 0]
+                            u1 -= ex * cu[k, 1]
+                            worst = max(worst, ex)
+                    if worst < 1e-9:
+                        break
+                # what the sweeps left violated, a shrink towards zero fixes exactly
+                scale = 1.0
+                for k in range(nk):
+                    dot = u0 * cu[k, 0] + u1 * cu[k, 1]
+                    if dot > cb[k] + 1e-12 and cb[k] >= 0.0:
+                        scale = min(scale, cb[k] / dot)
+                scale = min(max(scale, 0.0), 1.0)
+                ox = u0 * scale
+                oy = u1 * scale
+            sc = v_max / max(math.sqrt(ox * ox + oy * oy), v_max)
+            ox *= sc
+            oy *= sc
+        out[i, 0] = ox
+        out[i, 1] = oy
+    return out
+
+
+@njit(cache=True, nogil=True)
+def follow_terms(
+    xi: np.ndarray,  # (N, 2) followers' filtered positions [m]
+    v: np.ndarray,  # (N, 2) followers' velocities [m/s]
+    owner: np.ndarray,  # (E,) int64: follower row of each edge
+    lead: np.ndarray,  # (E,) int64: row of the leader in lx, lv
+    lx: np.ndarray,  # (L, 2) leader filtered positions [m]
+    lv: np.ndarray,  # (L, 2) leader velocities [m/s]
+    done: np.ndarray,  # (N,) bool: finished followers follow nobody
+    k4: float,
+    k5: float,
+    cap: float,  # |v_f| limit [m/s] (inf: none)
+) -> np.ndarray:
+    """``v_f,i = -sum_le k4 (xi_i - xi_le) + k5 (v_i - v_le)``, capped to ``cap``."""
+    n = xi.shape[0]
+    out = np.zeros((n, 2))
+    for r in range(owner.shape[0]):
+        i = owner[r]
+        j = lead[r]
+        out[i, 0] -= k4 * (xi[i, 0] - lx[j, 0]) + k5 * (v[i, 0] - lv[j, 0])
+        out[i, 1] -= k4 * (xi[i, 1] - lx[j, 1]) + k5 * (v[i, 1] - lv[j, 1])
+    for i in range(n):
+        if done[i]:
+            out[i, 0] = 0.0
+            out[i, 1] = 0.0
+            continue
+        norm = math.sqrt(out[i, 0] ** 2 + out[i, 1] ** 2)
+        if norm > cap:
+            out[i, 0] *= cap / norm
+            out[i, 1] *= cap / norm
+    return out
