@@ -11,9 +11,12 @@ An :class:`Agent` flies one vehicle.  It knows
   in a :class:`Heard` table, plus their liveliness.
 
 Each control step (on every telemetry sample, at most at ``rate_hz``; a watchdog covers
-gaps) it computes ``planner.control.pigeon_command`` from those alone, sends one
-velocity setpoint (horizontal from the law, vertical from a separate altitude loop) and
-publishes its own state.
+gaps) it computes the law from those alone, sends one velocity setpoint (horizontal from
+the law, vertical from a separate altitude loop) and publishes its own state.  The law
+of all the agents of one process whose steps are due together runs in one call
+(:func:`step_commands`, :func:`planner.control.local_commands`), each agent from its
+own state and its own view: the same command it would compute alone, without paying
+the per-call overhead once per agent.
 
 Conservative rules:
 
@@ -44,6 +47,7 @@ from __future__ import annotations
 
 import asyncio
 import logging
+import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -136,24 +140,59 @@ class _Flight:
     params: object  # planner.control.ControlParams
     hierarchy: object  # planner.hierarchy.Hierarchy (as planned)
     others: np.ndarray  # sysids of the other plan vehicles
-    others_start: np.ndarray  # their plan start positions [m; (K, 2)]
+    ids: np.ndarray  # sysids of every plan vehicle, this one included
+    starts: np.ndarray  # their plan start positions [m; (K, 2)]
 
     @classmethod
-    def from_plan(cls, plan: SwarmPlan, sysid: int) -> "_Flight":
+    def from_plan(cls, plan: SwarmPlan, sysid: int, parsed: "ParsedPlans | None" = None) -> "_Flight":
+        tube, params, hierarchy = (parsed or ParsedPlans()).get(plan)
+        ids = np.array([vp.sysid for vp in plan.vehicles], dtype=np.intp)
+        return cls(
+            plan=plan,
+            tube=tube,
+            params=params,
+            hierarchy=hierarchy,
+            others=ids[ids != sysid],
+            ids=ids,
+            starts=np.array([vp.start_xy for vp in plan.vehicles], dtype=float).reshape(-1, 2),
+        )
+
+    @property
+    def key(self) -> tuple[str, int]:
+        return self.plan.mission_id, self.plan.version
+
+
+class ParsedPlans:
+    """A plan's tube, parameters and hierarchy, parsed once per process.
+
+    They are immutable, so the agents of one process can share them like they share
+    the code; what each agent derives from them (its lost set, rebuilt hierarchy,
+    progress) stays its own.  Keeps the latest few plan versions.
+    """
+
+    def __init__(self, keep: int = 4) -> None:
+        self._keep = keep
+        self._lock = threading.Lock()
+        self._parsed: dict[tuple[str, int, float], tuple] = {}
+
+    def get(self, plan: SwarmPlan) -> tuple:
         from planner.control import ControlParams
         from planner.hierarchy import Hierarchy
         from planner.tube import Tube
 
-        leaders = {vp.sysid: tuple(vp.leaders) for vp in plan.vehicles}
-        others = [vp for vp in plan.vehicles if vp.sysid != sysid]
-        return cls(
-            plan=plan,
-            tube=Tube.from_dict(plan.tube),
-            params=ControlParams.from_dict(plan.controller),
-            hierarchy=Hierarchy.from_leaders(leaders),
-            others=np.array([vp.sysid for vp in others], dtype=np.intp),
-            others_start=np.array([vp.start_xy for vp in others], dtype=float).reshape(-1, 2),
-        )
+        key = (plan.mission_id, plan.version, plan.issued_at)
+        with self._lock:
+            hit = self._parsed.get(key)
+            if hit is None:
+                hit = (
+                    Tube.from_dict(plan.tube),
+                    ControlParams.from_dict(plan.controller),
+                    Hierarchy.from_leaders({vp.sysid: tuple(vp.leaders) for vp in plan.vehicles}),
+                )
+                self._parsed[key] = hit
+                while len(self._parsed) > self._keep:
+                    self._parsed.pop(next(iter(self._parsed)))
+            return hit
 
 
 @dataclass
@@ -182,8 +221,10 @@ class Agent:
         config: AgentConfig = AgentConfig(),
         *,
         clock: Callable[[], float] = time.time,
+        plans: ParsedPlans | None = None,
     ) -> None:
         self.sysid = sysid
+        self._plans = plans or ParsedPlans()
         self.link = link
         self.heard = heard
         self._publish = publish
@@ -225,7 +266,7 @@ class Agent:
             self.finished = False
             if self.phase in ("landed", "failed"):
                 self.phase = "idle"
-        self._flight = _Flight.from_plan(plan, self.sysid)
+        self._flight = _Flight.from_plan(plan, self.sysid, self._plans)
         self._lost = frozenset()
         self._hierarchy = self._flight.hierarchy
         log.info("agent %d: plan %s v%d", self.sysid, plan.mission_id, plan.version)
@@ -271,13 +312,24 @@ class Agent:
 
     def step(self, sample: Telemetry | None) -> None:
         """One control step from ``sample`` (None or old: hold still)."""
+        pending = self.begin_step(sample)
+        if pending is not None:
+            cmd = step_commands([pending])[0] if pending.wants_law else None
+            self.finish_step(pending, cmd)
+
+    def begin_step(self, sample: Telemetry | None) -> "PendingStep | None":
+        """First half of a step: the own state from ``sample``; whether the law is due.
+
+        The law itself runs in :func:`step_commands`, for every agent of a process whose
+        step is due at once; :meth:`finish_step` then sends and publishes.
+        """
         now_mono = time.monotonic()
         self._last_send_mono = now_mono
         due = self._due_mono + self._period
         self._due_mono = due if due > now_mono - self._period else now_mono + self._period
         flight = self._flight
         if sample is None:
-            return
+            return None
         fresh = now_mono - sample.received_mono <= self.config.own_timeout_s
         p = np.asarray(sample.p_xy)
         v = np.asarray(sample.v_xy)
@@ -285,18 +337,22 @@ class Agent:
         xi = p + v / gain_l
         if flight is not None:
             self._track_progress(p, flight)
+        wants_law = fresh and self.phase == "flying" and flight is not None
+        return PendingStep(self, sample, flight, xi, v, p, fresh, wants_law)
+
+    def finish_step(self, pending: "PendingStep", v_cmd: np.ndarray | None) -> None:
+        """Second half: send the setpoint (in offboard) and publish the own state."""
+        sample, flight = pending.sample, pending.flight
         sent = np.zeros(2)  # not in offboard: the autopilot holds or lands (no horizontal command)
         if self.phase in ("ready", "flying") and flight is not None:
-            if fresh and self.phase == "flying":
-                v_cmd = self._command(xi, v, flight)
-            else:
+            if v_cmd is None or self.phase != "flying":
                 v_cmd = np.zeros(2)
-            climb = self._climb(sample, flight) if fresh else 0.0
+            climb = self._climb(sample, flight) if pending.fresh else 0.0
             self.link.send_velocity((float(v_cmd[0]), float(v_cmd[1])), climb)
             sent = v_cmd
             # telemetry sample handed over by MAVSDK -> its setpoint handed back to MAVSDK
             self.stats.add(time.monotonic() - sample.received_mono)
-        self._publish_state(xi, v, p, self._along, sent)
+        self._publish_state(pending.xi, pending.v, pending.p, self._along, sent)
 
     def _track_progress(self, p: np.ndarray, flight: _Flight) -> None:
         """Arc length of the *vehicle* along the tube, and the finished latch.
@@ -318,91 +374,12 @@ class Agent:
         c = self.config
         return max(-c.climb_max_m_s, min(c.climb_max_m_s, c.climb_gain * err))
 
-    def _command(self, xi: np.ndarray, v: np.ndarray, flight: _Flight) -> np.ndarray:
-        from planner.control import pigeon_command
-
-        heard = self.heard
-        ids = flight.others
-        now = self._clock()
-        stamp = heard.stamp[ids]
-        ever = np.isfinite(stamp)
-        fresh = ever & (now - stamp <= self.config.stale_after_s) & heard.alive[ids]
-        # Fresh: their filtered position carried forward by the state's age (xi' = v_c ~ v;
-        # the command estimated from consecutive states is too noisy for this):
-        # at 3 m/s a state 50 ms old is 15 cm behind, a large part of the safety margin.
-        # Stale or gone: a stationary obstacle where the vehicle comes to rest when its
-        # agent is gone (see _coast_point).  Never heard: at the plan's start position.
-        age = np.clip(now - stamp, 0.0, self.config.stale_after_s)
-        xi_now = heard.xi[ids] + heard.v[ids] * np.where(fresh, age, 0.0)[:, None]
-        coasted = self._coast_point(heard.p[ids], heard.v[ids], heard.v_cmd[ids], now - stamp, flight.params.gain_l)
-        n_ids = len(ids)
-        nb = np.where(fresh[:, None], xi_now, np.where(ever[:, None], coasted[:n_ids], flight.others_start))
-        silent = ever & ~fresh
-        if np.any(silent):
-            nb = np.vstack([nb, coasted[n_ids:2 * n_ids][silent], coasted[2 * n_ids:][silent]])
-        lost = frozenset(int(j) for j in ids[~fresh])
-        if lost != self._lost:
+    def _leaders_now(self, flight: _Flight, lost: frozenset[int]) -> list[int]:
+        """This agent's leaders that are not lost (the hierarchy rebuilt without them)."""
+        lost = lost - {self.sysid}
+        if lost != self._lost or self._hierarchy is None:
             self._rebuild_hierarchy(flight, lost)
-        leaders = [le for le in self._hierarchy.leaders.get(self.sysid, ()) if le not in lost]
-        if leaders:
-            rows = [int(np.flatnonzero(ids == le)[0]) for le in leaders]
-            lx, lv = xi_now[rows], heard.v[leaders]
-        else:
-            lx = lv = np.zeros((0, 2))
-        # Only neighbours within the law's range can affect the command (both the
-        # barrier and the safety filter ignore the rest); the law's cost grows with the
-        # list, so the far ones are dropped here -- the same command, at half the cost.
-        near = np.einsum("ij,ij->i", nb - xi, nb - xi) <= (flight.params.neighbour_range_m + 1e-6) ** 2
-        return pigeon_command(
-            xi, v, flight.tube, flight.params,
-            neighbours_xi=nb[near], leaders_xi=lx, leaders_v=lv, finished=self.finished,
-        )
-
-    def _coast_point(
-        self, p: np.ndarray, v: np.ndarray, v_cmd: np.ndarray, age: np.ndarray, gain_l: float
-    ) -> np.ndarray:
-        """Where a silent vehicle is, ``age`` seconds after its last state.  [m; (3n, 2)]
-
-        A vehicle whose agent died keeps flying its last setpoint ``v_c`` until the
-        offboard-loss failsafe (PX4 COM_OF_LOSS_T, ``coast_s``), then brakes to a hold.
-        With the vehicle model ``v' = -l (v - v_c)`` that is, for ``t <= coast_s``,
-        ``p + v_c t + (v - v_c)(1 - e^{-l t}) / l``, then braking from ``v(coast_s)``
-        to rest ``v(coast_s) / l`` further on.  ``v_c`` is the command the agent last
-        published with its state: exact (estimating it from consecutive states was off
-        by up to a third, states at 20 Hz being built on telemetry at 30 Hz, which over a
-        1 s coast put the obstacle a metre away from the vehicle).  Treating the vehicle as standing at its last reported
-        position instead puts the obstacle up to 3 m behind the real vehicle, and the
-        vehicles behind fly around the phantom into the real one (seen in the killed-agent
-        test); a point along the current velocity was 0.7 m off when the vehicle was
-        turning.  Once it has come to rest the point stays put: a stationary obstacle.
-        """
-        coast = self.config.coast_s
-
-        def at(tau: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-            """The model's position ``tau`` s after the last state; braking point, speed.
-
-            The vehicle model's exact step (``planner.dynamics.step``, one ``dt`` per
-            vehicle): flying ``v_c`` up to ``coast``, then commanded to zero.
-            """
-            free = np.full(len(p), np.inf)  # v_c is already within the vehicle's limit
-            p_t, v_t = step(p, v, v_cmd, gain_l, free, np.clip(tau, 0.0, coast)[:, None])
-            brake = np.maximum(tau - coast, 0.0)[:, None]
-            p_rest, _ = step(p_t, v_t, np.zeros_like(v_t), gain_l, free, brake)
-            return p_rest, p_t, v_t
-
-        # A silent vehicle cooperates in nothing: the safety filter's pair bound lets
-        # each side close half a gap, so a coasting or braking vehicle closing on its
-        # neighbours would take the other half.  It is therefore passed as the path the
-        # model says it sweeps over the next half second (three points), and once it
-        # brakes, as the span to its rest point ``v / l`` beyond the braking point
-        # (PX4 brakes with limited deceleration; the model's rest point is the
-        # reference).  Once it has come to rest the points stay put.
-        now_pt, _, _ = at(age)
-        soon, _, _ = at(age + 0.25)
-        later, p_b, v_b = at(age + 0.5)
-        rest = p_b + v_b / gain_l
-        far = np.where((age > coast)[:, None], rest, later)
-        return np.concatenate([now_pt, soon, far])
+        return [le for le in self._hierarchy.leaders.get(self.sysid, ()) if le not in lost]
 
     def _rebuild_hierarchy(self, flight: _Flight, lost: frozenset[int]) -> None:
         h = flight.hierarchy
@@ -568,3 +545,152 @@ class Agent:
                 self.request_step()
         elif since >= 1.5 * self._period:
             self.request_step()
+
+
+# ---------------------------------------------------------------------- the law, batched
+@dataclass(frozen=True, slots=True)
+class PendingStep:
+    """One agent's step between :meth:`Agent.begin_step` and :meth:`Agent.finish_step`."""
+
+    agent: Agent
+    sample: Telemetry
+    flight: _Flight | None
+    xi: np.ndarray  # own filtered position [m; plane]
+    v: np.ndarray  # own velocity [m/s; plane]
+    p: np.ndarray  # own position [m; plane]
+    fresh: bool  # own telemetry recent enough to fly on
+    wants_law: bool  # flying on fresh telemetry: the law is due
+
+
+def step_commands(steps: list[PendingStep]) -> list[np.ndarray]:
+    """Every step's velocity command [m/s; plane], each agent from its own view alone.
+
+    What an agent knows of the others is the :class:`Heard` table of its process, the
+    same for all of them, so the table is turned into obstacle points once per batch
+    (:func:`heard_view`) and every agent's law runs in one call
+    (:func:`planner.control.local_commands`): agent ``i`` skips the points that are its
+    own reports and follows only its own leaders, so its command is exactly what it
+    would compute alone (``tests/gcs/test_agent_law.py``).  Agents on different plan
+    versions (a plan update arriving mid-batch) are computed in separate calls.
+    """
+    from planner.control import local_commands
+
+    out: list[np.ndarray] = [np.zeros(2)] * len(steps)
+    groups: dict[tuple, list[int]] = {}
+    for k, st in enumerate(steps):
+        a = st.agent
+        groups.setdefault((id(a.heard), a.config, st.flight.key), []).append(k)
+    for rows in groups.values():
+        first = steps[rows[0]]
+        agent, flight = first.agent, first.flight
+        view = heard_view(agent.heard, flight, agent._clock(), agent.config)
+        owner: list[int] = []
+        lead_rows: list[int] = []
+        for r, k in enumerate(rows):
+            a = steps[k].agent
+            for le in a._leaders_now(flight, view.lost):
+                owner.append(r)
+                lead_rows.append(view.row[le])
+        lead_ids = flight.ids[lead_rows] if lead_rows else np.zeros(0, dtype=np.intp)
+        cmds = local_commands(
+            np.array([steps[k].xi for k in rows]), np.array([steps[k].v for k in rows]),
+            flight.tube, flight.params,
+            agent_ids=np.array([steps[k].agent.sysid for k in rows]),
+            sources_xi=view.points, sources_id=view.point_ids,
+            leader_owner=np.array(owner, dtype=np.intp), leaders_xi=view.xi_now[lead_rows],
+            leaders_v=agent.heard.v[lead_ids],
+            finished=np.array([steps[k].agent.finished for k in rows]),
+        )
+        for r, k in enumerate(rows):
+            out[k] = cmds[r]
+    return out
+
+
+@dataclass(frozen=True)
+class HeardView:
+    """The plan vehicles as one process's agents must treat them now (see the module
+    docstring's conservative rules)."""
+
+    row: dict[int, int]  # sysid -> row of ``xi_now``
+    xi_now: np.ndarray  # fresh: filtered position carried forward by the state's age [m]
+    points: np.ndarray  # obstacle points [m; (P, 2)]: one per vehicle, two more if silent
+    point_ids: np.ndarray  # (P,) the sysid each point stands for
+    lost: frozenset[int]  # vehicles not fresh (stale, gone or never heard)
+
+
+def heard_view(heard: Heard, flight: _Flight, now: float, config: AgentConfig) -> HeardView:
+    """Turn the heard table into points to avoid, for every vehicle of the plan."""
+    ids = flight.ids
+    stamp = heard.stamp[ids]
+    ever = np.isfinite(stamp)
+    fresh = ever & (now - stamp <= config.stale_after_s) & heard.alive[ids]
+    # Fresh: their filtered position carried forward by the state's age (xi' = v_c ~ v;
+    # the command estimated from consecutive states is too noisy for this):
+    # at 3 m/s a state 50 ms old is 15 cm behind, a large part of the safety margin.
+    # Stale or gone: where the vehicle goes when its agent is gone (coast_points).
+    # Never heard: at the plan's start position.
+    age = np.clip(now - stamp, 0.0, config.stale_after_s)
+    xi_now = heard.xi[ids] + heard.v[ids] * np.where(fresh, age, 0.0)[:, None]
+    points = np.where(fresh[:, None], xi_now, flight.starts)
+    point_ids = ids
+    silent = ever & ~fresh
+    if np.any(silent):
+        s_ids = ids[silent]
+        now_pt, soon, far = coast_points(heard.p[s_ids], heard.v[s_ids], heard.v_cmd[s_ids], now - stamp[silent],
+                                         flight.params.gain_l, config.coast_s)
+        points = points.copy()
+        points[silent] = now_pt
+        points = np.vstack([points, soon, far])
+        point_ids = np.concatenate([ids, s_ids, s_ids])
+    return HeardView(
+        row={int(j): r for r, j in enumerate(ids)},
+        xi_now=xi_now, points=points, point_ids=point_ids,
+        lost=frozenset(int(j) for j in ids[~fresh]),
+    )
+
+
+def coast_points(
+    p: np.ndarray, v: np.ndarray, v_cmd: np.ndarray, age: np.ndarray, gain_l: float, coast: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Where a silent vehicle is, ``age`` seconds after its last state, and the path
+    it sweeps next: three (n, 2) arrays [m] (now, in 0.25 s, in 0.5 s or at rest).
+
+    A vehicle whose agent died keeps flying its last setpoint ``v_c`` until the
+    offboard-loss failsafe (PX4 COM_OF_LOSS_T, ``coast_s``), then brakes to a hold.
+    With the vehicle model ``v' = -l (v - v_c)`` that is, for ``t <= coast_s``,
+    ``p + v_c t + (v - v_c)(1 - e^{-l t}) / l``, then braking from ``v(coast_s)``
+    to rest ``v(coast_s) / l`` further on.  ``v_c`` is the command the agent last
+    published with its state: exact (estimating it from consecutive states was off
+    by up to a third, states at 20 Hz being built on telemetry at 30 Hz, which over a
+    1 s coast put the obstacle a metre away from the vehicle).  Treating the vehicle as standing at its last reported
+    position instead puts the obstacle up to 3 m behind the real vehicle, and the
+    vehicles behind fly around the phantom into the real one (seen in the killed-agent
+    test); a point along the current velocity was 0.7 m off when the vehicle was
+    turning.  Once it has come to rest the point stays put: a stationary obstacle.
+    """
+
+    def at(tau: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The model's position ``tau`` s after the last state; braking point, speed.
+
+        The vehicle model's exact step (``planner.dynamics.step``, one ``dt`` per
+        vehicle): flying ``v_c`` up to ``coast``, then commanded to zero.
+        """
+        free = np.full(len(p), np.inf)  # v_c is already within the vehicle's limit
+        p_t, v_t = step(p, v, v_cmd, gain_l, free, np.clip(tau, 0.0, coast)[:, None])
+        brake = np.maximum(tau - coast, 0.0)[:, None]
+        p_rest, _ = step(p_t, v_t, np.zeros_like(v_t), gain_l, free, brake)
+        return p_rest, p_t, v_t
+
+    # A silent vehicle cooperates in nothing: the safety filter's pair bound lets
+    # each side close half a gap, so a coasting or braking vehicle closing on its
+    # neighbours would take the other half.  It is therefore passed as the path the
+    # model says it sweeps over the next half second (three points), and once it
+    # brakes, as the span to its rest point ``v / l`` beyond the braking point
+    # (PX4 brakes with limited deceleration; the model's rest point is the
+    # reference).  Once it has come to rest the points stay put.
+    now_pt, _, _ = at(age)
+    soon, _, _ = at(age + 0.25)
+    later, p_b, v_b = at(age + 0.5)
+    rest = p_b + v_b / gain_l
+    far = np.where((age > coast)[:, None], rest, later)
+    return now_pt, soon, far

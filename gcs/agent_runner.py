@@ -14,8 +14,10 @@ process shares is plumbing whose cost would otherwise grow with the number of ag
   that every agent reads (the agents of one process hear exactly the same messages);
 * one liveliness subscription, one plan subscription, one swarm-command subscription;
 * one thread pool for MAVSDK's blocking lifecycle calls;
-* one control thread that runs every agent's step on its latest sample
-  (:class:`ControlThread`; see :meth:`gcs.agent.Agent.request_step`).
+* one control thread that runs every agent's step on its latest sample, the law of all
+  the agents due at once in one call (:class:`ControlThread`; see
+  :meth:`gcs.agent.Agent.request_step`);
+* the parsed plan (tube, parameters, hierarchy: immutable) of each plan version.
 
 Start-up: the plan is queried (``Keys.plan_current``) and re-queried until one arrives;
 the latest swarm command is queried (``Keys.swarm_command``) so a restarted agent
@@ -37,7 +39,7 @@ from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from gcs.agent import Agent, AgentConfig, Heard
+from gcs.agent import Agent, AgentConfig, Heard, ParsedPlans, PendingStep, step_commands
 from gcs.protocol import DEFAULT_PREFIX, Keys, SwarmCommand, SwarmPlan
 from gcs.vehicle_link import DEFAULT_BASE_PORT, VehicleLink, quiet_mavsdk_logs
 from gcs.zenoh_session import DEFAULT_ENDPOINT, ZenohSettings, open_session
@@ -85,9 +87,11 @@ class RunnerSettings:
 class ControlThread:
     """Runs the agents' control steps, always on each agent's latest sample.
 
-    MAVSDK's threads and the watchdog only mark an agent as due; this thread steps the
-    due agents in turn.  When it falls behind, samples that were overtaken are simply
-    never used (no queue of stale samples builds up anywhere).
+    MAVSDK's threads and the watchdog only mark an agent as due; this thread takes all
+    the agents due at once, runs their law in one batch (:func:`gcs.agent.step_commands`)
+    and sends each one's setpoint.  When it falls behind, batches grow (and cost less per
+    agent) and samples that were overtaken are simply never used (no queue of stale
+    samples builds up anywhere).
     """
 
     def __init__(self) -> None:
@@ -118,11 +122,32 @@ class ControlThread:
                 if self._stop:
                     return
                 due, self._due = self._due, {}
+            pending: list[PendingStep] = []
             for agent in due.values():
                 try:
-                    agent.step(agent._last_sample)
+                    step = agent.begin_step(agent._last_sample)
                 except Exception:
                     log.exception("agent %d: control step failed", agent.sysid)
+                    continue
+                if step is not None:
+                    pending.append(step)
+            lawful = [p for p in pending if p.wants_law]
+            try:
+                cmds = dict(zip(map(id, lawful), step_commands(lawful)))
+            except Exception:
+                # one agent's bad input must not stop the others: one at a time
+                log.exception("control: batched law failed; stepping agents one by one")
+                cmds = {}
+                for p in lawful:
+                    try:
+                        cmds[id(p)] = step_commands([p])[0]
+                    except Exception:
+                        log.exception("agent %d: control law failed", p.agent.sysid)
+            for p in pending:
+                try:
+                    p.agent.finish_step(p, cmds.get(id(p)))
+                except Exception:
+                    log.exception("agent %d: control step failed", p.agent.sysid)
 
 
 class AgentRunner:
@@ -235,7 +260,12 @@ class AgentRunner:
         loop.set_default_executor(self._executor)
         quiet_mavsdk_logs()
         s = self.settings
+        from planner.control import warm_up
+
+        # compile or load the law now, not in the first control step of the flight
+        warmed = loop.run_in_executor(self._executor, warm_up)
         self._session = await loop.run_in_executor(self._executor, self._open)
+        await warmed
         session = self._session
         keys = self.keys
         heard = self.heard
@@ -246,11 +276,12 @@ class AgentRunner:
 
         control = ControlThread()
         control.start()
+        plans = ParsedPlans()
         links = {i: VehicleLink(i, base_port=s.base_port, executor=self._executor) for i in s.sysids}
         for i, link in links.items():
             pub = session.declare_publisher(keys.state(i))
             self._declared.append(pub)
-            self.agents[i] = Agent(i, link, heard, pub.put, s.agent)
+            self.agents[i] = Agent(i, link, heard, pub.put, s.agent, plans=plans)
             self.agents[i].stepper = control.request
         tasks: list[asyncio.Task] = []
         try:

@@ -460,3 +460,15 @@ def pigeon_commands(
     else:
         follow = np.zeros((n, 2))
     return _law(xi, rows, proj, done, follow, src, src_id, tube, params)
+
+
+def warm_up() -> None:
+    """Compile the kernels now (or load them from numba's cache: about 0.4 s), so that
+    the first control step of a flight does not stall for it (about 5 s cold)."""
+    from planner.tube import Tube
+
+    tube = Tube.from_samples([[0.0, 0.0], [4.0, 0.0]], [1.0, 1.0])
+    xi = np.array([[1.0, 0.0], [1.5, 0.1]])
+    pigeon_commands(xi, np.zeros((2, 2)), tube, DEFAULTS, edges=(np.array([1]), np.array([0])))
+    pigeon_command(xi[0], np.zeros(2), tube, DEFAULTS, neighbours_xi=xi[1:], leaders_xi=xi[1:],
+                   leaders_v=np.zeros((1, 2)))

@@ -65,6 +65,9 @@ def serve(
         "mavlink": {"port": mavlink_port, "bind": mavlink_bind},
     }
     config = load_config(config_file, overrides)
+    from planner.control import warm_up
+
+    warm_up()  # the monitor projects every telemetry sample onto the tube
     try:
         status = main(config)
     except OSError as err:  # e.g. the MAVLink port is taken by another ground station
