@@ -93,6 +93,7 @@ neighbour search, terms, saturation, filter), and agree to rounding
 from __future__ import annotations
 
 import dataclasses
+import functools
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any, Literal
 
@@ -102,6 +103,7 @@ from numpy.typing import ArrayLike, NDArray
 from planner.tube import Projection, Tube
 
 if TYPE_CHECKING:  # pragma: no cover
+    from planner.kernels import LawParams
     from planner.hierarchy import Hierarchy
     from planner.mission import ControllerSpec
 
@@ -186,6 +188,22 @@ class ControlParams:
                         + 2.0 * self.dt * self.v_max / self.filter_gamma)
         return reach
 
+    @functools.cached_property
+    def kernel_params(self) -> "LawParams":
+        """These parameters as the compiled law reads them (:class:`planner.kernels.LawParams`)."""
+        from planner.kernels import LawParams
+
+        cap3 = np.inf if self.pair_cap is None or self.k3 == 0 else self.pair_cap / self.k3
+        return LawParams(
+            k1=self.k1, k2=self.k2, k3=self.k3, v_max=self.v_max, r_s=self.r_s, r_c=self.r_c, r_d=self.r_d,
+            pair_offset=self.pair_offset_m, wall_offset_eff=self.wall_offset_eff_m, gap_floor=self.gap_floor_m,
+            cap3=cap3, wall_step=self.wall_step if self.wall_step is not None else -1.0, dt=self.dt,
+            gamma=self.filter_gamma if self.filter_gamma is not None else -1.0,
+            iterations=int(self.filter_iterations), latency=self.latency_margin_s, wall_offset=self.wall_offset_m,
+            exit_distance=self.exit_distance_m, range=self.neighbour_range_m,
+            gap_barrier=self.barrier == "gap", priority=self.saturation == "priority",
+        )
+
     # ------------------------------------------------------------ exchange
     @classmethod
     def from_spec(cls, spec: "ControllerSpec | None", base: "ControlParams | None" = None) -> "ControlParams":
@@ -247,19 +265,6 @@ DEFAULTS = ControlParams(
 
 
 # ---------------------------------------------------------------- the kernel's inputs
-def _float_params(params: ControlParams) -> FloatArray:
-    """The parameters as :func:`planner.kernels.agent_commands` reads them (``fp``)."""
-    cap3 = np.inf if params.pair_cap is None or params.k3 == 0 else params.pair_cap / params.k3
-    return np.array([
-        params.k1, params.k2, params.k3, params.v_max, params.r_s, params.r_c, params.r_d,
-        params.pair_offset_m, params.wall_offset_eff_m, params.gap_floor_m, cap3,
-        params.wall_step if params.wall_step is not None else -1.0,
-        params.dt, params.filter_gamma if params.filter_gamma is not None else -1.0,
-        float(params.filter_iterations), params.latency_margin_s, params.wall_offset_m,
-        params.exit_distance_m, params.neighbour_range_m,
-    ])
-
-
 def _law(
     xi: FloatArray, agent_id: NDArray[np.int64], proj: Projection, done: NDArray[np.bool_],
     follow: FloatArray, src: FloatArray, src_id: NDArray[np.int64], tube: Tube, params: ControlParams,
@@ -270,7 +275,7 @@ def _law(
         np.ascontiguousarray(xi), agent_id, proj.along, proj.tangent, proj.normal, proj.lateral, proj.radius,
         np.ascontiguousarray(done), np.ascontiguousarray(follow), np.ascontiguousarray(src, dtype=float),
         np.ascontiguousarray(src_id, dtype=np.int64), np.ascontiguousarray(tube.tangent[0]), tube.length,
-        _float_params(params), params.barrier == "gap", params.saturation == "priority",
+        params.kernel_params,
     )
 
 
@@ -362,7 +367,6 @@ def local_commands(
     """
     xi = np.asarray(xi, dtype=float).reshape(-1, 2)
     v = np.asarray(v, dtype=float).reshape(-1, 2)
-    n = xi.shape[0]
     proj = tube.project(xi)
     done = _finished(proj, tube, xi, v, params, finished)
     lo = np.asarray(leader_owner, dtype=np.intp).ravel()

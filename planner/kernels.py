@@ -27,9 +27,37 @@ user cache), so a process pays the compilation once per installation, not per st
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
 import numpy as np
 from numba import njit
+
+
+class LawParams(NamedTuple):
+    """:class:`planner.control.ControlParams` as the kernel reads them (derived values
+    resolved; an option that is off is -1 or inf, see ``ControlParams.kernel_params``)."""
+
+    k1: float
+    k2: float
+    k3: float
+    v_max: float
+    r_s: float
+    r_c: float
+    r_d: float
+    pair_offset: float  # distance between filtered positions where the pair barrier blows up [m]
+    wall_offset_eff: float  # the wall barrier's offset [m]
+    gap_floor: float
+    cap3: float  # pair term cap / k3 (inf: none)
+    wall_step: float  # -1: off
+    dt: float
+    gamma: float  # safety filter rate; -1: off
+    iterations: int
+    latency: float  # latency margin [s]
+    wall_offset: float  # the filter's wall offset [m]
+    exit_distance: float
+    range: float  # neighbour range [m]
+    gap_barrier: bool
+    priority: bool
 
 # --------------------------------------------------------------------------- tube
 
@@ -286,14 +314,13 @@ def agent_commands(
     src_id: np.ndarray,  # (M,) int64 owner of each point (-1: nobody's)
     t0: np.ndarray,  # (2,) the tube's tangent at the start terminal
     length: float,  # tube length [m]
-    fp: np.ndarray,  # float parameters, see planner.control._float_params
-    gap_barrier: bool,
-    priority: bool,
+    lp: "LawParams",
 ) -> np.ndarray:
-    k1, k2, k3, v_max, r_s, r_c, r_d = fp[0], fp[1], fp[2], fp[3], fp[4], fp[5], fp[6]
-    pair_offset, wall_off_eff, gap_floor, cap3, wall_step = fp[7], fp[8], fp[9], fp[10], fp[11]
-    dt, gamma, iterations, latency, wall_offset, exit_distance, rng = (
-        fp[12], fp[13], int(fp[14]), fp[15], fp[16], fp[17], fp[18])
+    k1, k2, k3, v_max, r_s, r_c, r_d = lp.k1, lp.k2, lp.k3, lp.v_max, lp.r_s, lp.r_c, lp.r_d
+    pair_offset, wall_off_eff, gap_floor, cap3 = lp.pair_offset, lp.wall_offset_eff, lp.gap_floor, lp.cap3
+    wall_step, dt, gamma, iterations = lp.wall_step, lp.dt, lp.gamma, lp.iterations
+    latency, wall_offset, exit_distance, rng = lp.latency, lp.wall_offset, lp.exit_distance, lp.range
+    gap_barrier, priority = lp.gap_barrier, lp.priority
     n = xi.shape[0]
     out = np.empty((n, 2))
     gx0, gy0, cell, nx, ny, starts, order = _cell_list(src, rng)
