@@ -92,3 +92,31 @@ def test_boundaries_are_radius_away_from_the_centre_line() -> None:
     pr_l, pr_r = tube.project(left[5:-5]), tube.project(right[5:-5])
     np.testing.assert_allclose(np.abs(pr_l.boundary_distance), 0, atol=0.01)
     assert np.all(pr_l.lateral > 0) and np.all(pr_r.lateral < 0)
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.integers(0, 10_000), st.floats(1.0, 4.0), st.floats(0.3, 1.0))
+def test_projection_finds_the_nearest_sample_of_a_winding_tube(seed: int, bend_m: float, radius: float) -> None:
+    """The grid-seeded descent lands on the same nearest sample as an exhaustive search,
+    for points in and around a tube that doubles back on itself (a U-turn whose legs are
+    ``2 * bend_m`` apart), and for points far off the grid."""
+    from scipy.spatial import cKDTree
+
+    rng = np.random.default_rng(seed)
+    a = np.linspace(-np.pi / 2, np.pi / 2, 60)
+    centre = np.vstack([
+        np.column_stack([np.linspace(0.0, 10.0, 50), np.full(50, -bend_m)]),
+        np.column_stack([10.0 + bend_m * np.cos(a), bend_m * np.sin(a)])[1:],
+        np.column_stack([np.linspace(10.0, 0.0, 50), np.full(50, bend_m)])[1:],
+    ])
+    r = min(radius, 0.9 * bend_m)
+    tube = Tube.from_samples(centre, np.full(len(centre), r))
+    s = rng.uniform(0.0, tube.length, 300)
+    pts = tube.point_at(s) + rng.uniform(-1.0, 1.0, (300, 1)) * r * tube.tangent_at(s) @ [[0, 1], [-1, 0]]
+    pts = np.vstack([pts, rng.uniform(-200.0, 200.0, (20, 2))])  # far away: off the grid
+    _, k = cKDTree(tube.centerline).query(pts)
+    d_best = np.linalg.norm(pts - tube.centerline[k], axis=1)
+    pr = tube.project(pts)
+    # the foot is at least as close as the nearest sample, and next to it
+    assert np.all(pr.offset <= d_best + 1e-9)
+    assert np.all(np.abs(pr.s - tube.s[k]) <= 2 * np.diff(tube.s).max() + 1e-9)
