@@ -17,6 +17,14 @@ flight, then abort and stop.  Measured, never asserted:
 * safety: the daemon monitor's minimum separation, conflicts (< 2 r_p) and tube exits
   up to the end of the window.
 
+With ``--profile DIR``: the CPU of every thread of every process over the window
+(``/proc/<pid>/task``, exact), each thread classed by its stack in a ``py-spy dump
+--native`` taken at the end of the window (MAVSDK native and callback threads, the
+agents' control thread, Zenoh, the simulator loop, the daemon's listener ...), printed
+as a table per process and thread class; with ``--profile-rate HZ`` also a Python sample
+of the GIL holder over the window (``py-spy record --gil``; ``<name>.gil.raw``).  Native
+sampling of every thread (``--native`` record) starves this machine; the dump does not.
+
 Targets (issue 5): 100 vehicles at 20 Hz with p99 gap < 100 ms on 2 cores, 250 as the
 goal; latency p99 < 20 ms.  The machine is shared: run it when it is quiet.
 """
@@ -27,7 +35,10 @@ import argparse
 import json
 import math
 import os
+import re
+import shutil
 import signal
+import subprocess
 import sys
 import tempfile
 import time
@@ -74,11 +85,106 @@ def cpu_seconds(pid: int) -> float:
         return float("nan")
 
 
+def thread_cpu(pid: int) -> dict[int, float]:
+    """CPU seconds (utime + stime) of every thread of ``pid``, by thread id."""
+    out: dict[int, float] = {}
+    for task in Path(f"/proc/{pid}/task").glob("*"):
+        try:
+            fields = (task / "stat").read_text().rsplit(")", 1)[1].split()
+            out[int(task.name)] = (int(fields[11]) + int(fields[12])) / CLK_TCK
+        except (OSError, IndexError, ValueError):
+            continue
+    return out
+
+
+# A thread is classed by the first pattern found in its stack (a native dump at the end
+# of the window: an idle thread's stack still names the loop it runs).
+THREAD_CLASSES: tuple[tuple[str, str], ...] = (
+    ("ControlThread._run", "control thread (agent steps: law, publish, send)"),
+    ("process_user_callbacks_thread", "MAVSDK user-callback threads (telemetry into Python)"),
+    ("mavsdk::", "MAVSDK native threads (receive, decode, timers)"),
+    ("asio::", "MAVSDK native threads (receive, decode, timers)"),
+    ("SimServer._loop", "simulator loop"),
+    ("MavlinkListener._run", "MAVLink listener (split, CRC, tlog)"),
+    ("_tick_loop", "monitor tick (decode, evaluate, status)"),
+    ("zenoh", "Zenoh (Rust runtime, Python callbacks)"),
+    ("flume", "Zenoh (Rust runtime, Python callbacks)"),
+    ("run_forever", "asyncio loop"),
+    ("_worker", "thread pool workers"),
+)
+
+
+def classify_threads(dump: str) -> dict[int, str]:
+    """Thread id -> class, from ``py-spy dump --native`` output."""
+    out: dict[int, str] = {}
+    for block in re.split(r"\n(?=Thread )", dump):
+        m = re.match(r"Thread (0x[0-9a-fA-F]+|\d+)", block)
+        if m:
+            tid = int(m.group(1), 0)
+            out[tid] = next((c for pat, c in THREAD_CLASSES if pat in block), "other")
+    return out
+
+
+def py_spy() -> str | None:
+    spy = shutil.which("py-spy") or str(Path(sys.executable).with_name("py-spy"))
+    return spy if Path(spy).exists() else None
+
+
+def start_profilers(pids: dict[str, int], window_s: float, out: Path, rate_hz: int) -> list[subprocess.Popen]:
+    """Python samples of the GIL holder only (cheap: no native unwinding, no pausing)."""
+    spy = py_spy()
+    if spy is None or rate_hz <= 0:
+        return []
+    return [
+        subprocess.Popen(
+            [spy, "record", "--gil", "--nonblocking", "--rate", str(rate_hz), "--format", "raw",
+             "--duration", str(int(window_s)), "-o", str(out / f"{name}.gil.raw"), "--pid", str(pid)],
+            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+        )
+        for name, pid in pids.items()
+    ]
+
+
+def dump_threads(pids: dict[str, int], out: Path) -> dict[str, str]:
+    spy = py_spy()
+    dumps = {}
+    for name, pid in pids.items():
+        text = ""
+        if spy is not None:
+            text = subprocess.run([spy, "dump", "--native", "--pid", str(pid)], capture_output=True, text=True,
+                                  timeout=60).stdout
+        (out / f"{name}.dump.txt").write_text(text)
+        dumps[name] = text
+    return dumps
+
+
+def profile_table(pids: dict[str, int], t0: dict[str, dict[int, float]], t1: dict[str, dict[int, float]],
+                  elapsed: float, dumps: dict[str, str]) -> str:
+    """CPU [% of one core] per process and thread class over the window."""
+    rows: dict[tuple[str, str], list[float]] = {}
+    for name in pids:
+        classes = classify_threads(dumps.get(name, ""))
+        for tid, c1 in t1[name].items():
+            cpu = (c1 - t0[name].get(tid, 0.0)) / elapsed
+            cls = classes.get(tid, "unclassed")
+            r = rows.setdefault((name, cls), [0.0, 0])
+            r[0] += cpu
+            r[1] += 1
+    lines = ["| process | thread class | threads | CPU [% core] |", "|---|---|---|---|"]
+    for (name, cls), (cpu, count) in sorted(rows.items(), key=lambda kv: (kv[0][0], -kv[1][0])):
+        if cpu >= 0.0005:
+            lines.append(f"| {name} | {cls} | {count} | {100 * cpu:.1f} |")
+    return "\n".join(lines)
+
+
 def pct(values: list[float] | np.ndarray, q: float) -> float:
     return float(np.percentile(values, q)) if len(values) else float("nan")
 
 
-def run_one(n: int, *, window_s: float, agent_procs: int, rate_hz: float, work: Path) -> dict:
+def run_one(
+    n: int, *, window_s: float, agent_procs: int, rate_hz: float, work: Path,
+    profile: Path | None = None, profile_rate_hz: int = 0, sim_args: tuple[str, ...] = (),
+) -> dict:
     out = work / f"n{n}"
     out.mkdir(parents=True, exist_ok=True)
     mission = out / "mission.toml"
@@ -88,7 +194,7 @@ def run_one(n: int, *, window_s: float, agent_procs: int, rate_hz: float, work: 
     stats_sim = out / "sim-stats.json"
     stack = LoopbackStack(
         mission, out, n, agent_groups=groups,
-        sim_args=("--stats-file", str(stats_sim)),
+        sim_args=("--stats-file", str(stats_sim), *sim_args),
         agent_args=("--rate", str(rate_hz)),
     )
     # each agent process writes its own stats
@@ -119,11 +225,19 @@ def run_one(n: int, *, window_s: float, agent_procs: int, rate_hz: float, work: 
         row["setup_s"] = round(time.monotonic() - t_setup, 1)
         time.sleep(3.0)  # past the go transient
         pids = {name: p.popen.pid for name, p in stack.procs.items() if p.running}
+        if profile is not None:
+            prof_dir = profile / f"n{n}"
+            prof_dir.mkdir(parents=True, exist_ok=True)
+            spies = start_profilers(pids, window_s, prof_dir, profile_rate_hz)
+            threads0 = {name: thread_cpu(pid) for name, pid in pids.items()}
         cpu0 = {name: cpu_seconds(pid) for name, pid in pids.items()}
         t0 = time.monotonic()
         time.sleep(window_s)
         cpu1 = {name: cpu_seconds(pid) for name, pid in pids.items()}
         elapsed = time.monotonic() - t0
+        if profile is not None:
+            threads1 = {name: thread_cpu(pid) for name, pid in pids.items()}
+            dumps = dump_threads(pids, prof_dir)
         row["load_1min"] = round(os.getloadavg()[0], 1)  # the machine is shared: say how busy it was
         st = client.status()
         mon = st.get("monitor") or {}
@@ -139,6 +253,14 @@ def run_one(n: int, *, window_s: float, agent_procs: int, rate_hz: float, work: 
         # the simulator's setpoint log up to now
         os.kill(stack.procs["sim"].popen.pid, signal.SIGUSR1)
         time.sleep(1.0 + n / 100)
+    if profile is not None:
+        for spy in spies:
+            try:
+                spy.wait(30)
+            except subprocess.TimeoutExpired:
+                spy.kill()
+        row["profile"] = profile_table(pids, threads0, threads1, elapsed, dumps)
+        (prof_dir / "threads.md").write_text(row["profile"] + "\n")
     cpu = {name: (cpu1[name] - cpu0[name]) / elapsed for name in pids}
     row["cpu_total_pct"] = round(100 * sum(cpu.values()), 1)
     row["cpu_per_vehicle_pct"] = round(100 * sum(cpu.values()) / n, 2)
@@ -198,6 +320,12 @@ def main() -> None:
     ap.add_argument("--agent-procs", type=int, default=0,
                     help="agent processes, vehicles split evenly (default: 1 below 50 vehicles, else 2 = the cores)")
     ap.add_argument("--rate", type=float, default=20.0, help="agent setpoint rate [Hz]")
+    ap.add_argument("--profile", type=Path, default=None,
+                    help="also profile every process over the window (thread CPU; py-spy samples) into this folder")
+    ap.add_argument("--profile-rate", type=int, default=0,
+                    help="with --profile: also sample the GIL holder's Python stack this often [Hz] (0: off)")
+    ap.add_argument("--sim-arg", action="append", default=[], metavar="ARG",
+                    help="extra argument for `columba sim spawn` (repeatable), e.g. --sim-arg=--rate=ATTITUDE=0")
     ap.add_argument("--json", type=Path, default=None, help="also write the rows here")
     args = ap.parse_args()
     counts = args.n or [10, 50, 100, 250]
@@ -206,12 +334,17 @@ def main() -> None:
         for n in counts:
             try:
                 procs = args.agent_procs or (1 if n < 50 else 2)
-                row = run_one(n, window_s=args.window, agent_procs=procs, rate_hz=args.rate, work=Path(tmp))
+                row = run_one(n, window_s=args.window, agent_procs=procs, rate_hz=args.rate, work=Path(tmp),
+                              profile=args.profile, profile_rate_hz=args.profile_rate,
+                              sim_args=tuple(args.sim_arg))
             except Exception as err:  # one failed size must not hide the others
                 row = {"n": n, "agent_procs": args.agent_procs, "error": str(err)}
                 print(f"N={n}: {err}", file=sys.stderr)
             rows.append(row)
+            profile_md = row.pop("profile", None)
             print(json.dumps(row), flush=True)
+            if profile_md:
+                print(profile_md, flush=True)
     print()
     print(table(rows))
     if args.json:
