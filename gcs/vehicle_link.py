@@ -12,6 +12,14 @@ Threads: MAVSDK delivers telemetry on its own callback thread.  The hot path (on
 the asyncio loop (measured: the hop costs about a third of the per-vehicle CPU);
 the lifecycle calls block for a COMMAND_ACK, so they run in an executor and are awaited.
 
+Sharing: a ``Mavsdk`` instance costs CPU by itself (its I/O thread, timers and
+user-callback thread wake up whether or not anything arrives): measured here with 50
+vehicles streaming telemetry and taking setpoints at 20 Hz, 50 instances took 46 % of a
+core, one :class:`MavsdkHub` serving all 50 links took 16 %.  A hub is a packaging
+choice like the agents' shared Zenoh session: each link still has its own UDP port
+(its own MAVSDK connection), its own ``System`` and its own plugin instances, and
+MAVSDK sends what targets a system only on the connection that system was heard on.
+
 Frames are said once, here: MAVSDK speaks NED; :class:`Telemetry` hands the agent the
 plane (x = east, y = north, via :mod:`planner.frames`) and the altitude up [m].
 """
@@ -20,6 +28,7 @@ from __future__ import annotations
 
 import asyncio
 import logging
+import math
 import time
 from collections.abc import Callable
 from concurrent.futures import Executor
@@ -72,8 +81,83 @@ def quiet_mavsdk_logs() -> None:
     log_subscribe(handler)
 
 
+class MavsdkHub:
+    """One ``Mavsdk`` instance for the links of many vehicles (see the module docstring).
+
+    Create it in the process that runs the links, pass it to every :class:`VehicleLink`
+    (``hub=``), and :meth:`close` it after the links are closed.  Vehicles are told apart
+    by system id: :meth:`attach` adds the vehicle's connection and waits for a system
+    with that id.
+    """
+
+    DISCOVERY_PERIOD_S = 0.1
+
+    def __init__(self) -> None:
+        self._mavsdk = None
+        self._systems: dict[int, object] = {}  # sysid -> mavsdk.asyncio System
+        self._listed_mono = -math.inf
+        self._closed = False
+
+    def _instance(self):
+        if self._closed:
+            raise LinkError("MAVSDK hub already closed")
+        if self._mavsdk is None:
+            from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
+
+            self._mavsdk = Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
+        return self._mavsdk
+
+    async def attach(self, url: str, sysid: int, timeout_s: float):
+        """Listen on ``url``; the system ``sysid`` once its HEARTBEAT arrived, and the
+        connection handle.  Raises :class:`LinkError` on timeout."""
+        mavsdk = self._instance()
+        handle = await mavsdk.add_any_connection(url)
+        deadline = time.monotonic() + timeout_s
+        while True:
+            system = self._systems.get(sysid)
+            if system is None and time.monotonic() - self._listed_mono >= self.DISCOVERY_PERIOD_S:
+                # At most one listing per period, whatever the number of links waiting
+                # (each listing wraps every system MAVSDK knows).
+                self._listed_mono = time.monotonic()
+                for found in await mavsdk.get_systems():
+                    self._systems.setdefault(found._system.get_system_id(), found)
+                system = self._systems.get(sysid)
+            if system is not None and system._system.is_connected():
+                return system, handle
+            if time.monotonic() > deadline:
+                mavsdk._mavsdk.remove_connection(handle)
+                raise LinkError(f"vehicle {sysid}: no autopilot heartbeat with sysid {sysid} on {url} "
+                                f"within {timeout_s:.0f} s")
+            await asyncio.sleep(self.DISCOVERY_PERIOD_S)
+
+    def detach(self, handle) -> None:
+        """Stop listening on one link's connection (idempotent)."""
+        if self._mavsdk is not None and handle is not None:
+            try:
+                self._mavsdk._mavsdk.remove_connection(handle)
+            except Exception:  # pragma: no cover - best effort at shutdown
+                log.debug("MAVSDK remove_connection failed", exc_info=True)
+
+    def close(self) -> None:
+        """Release the instance (its threads and every port); after the links' close()."""
+        if self._closed:
+            return
+        self._closed = True
+        self._systems.clear()
+        if self._mavsdk is not None:
+            try:
+                self._mavsdk.destroy()
+            except Exception:  # pragma: no cover - best effort at shutdown
+                log.debug("MAVSDK destroy failed", exc_info=True)
+            self._mavsdk = None
+
+
 class VehicleLink:
-    """MAVSDK client for one vehicle.  Create, ``await connect()``, then fly."""
+    """MAVSDK client for one vehicle.  Create, ``await connect()``, then fly.
+
+    ``hub``: share one ``Mavsdk`` instance with other links (see :class:`MavsdkHub`);
+    without it the link owns its own instance.
+    """
 
     def __init__(
         self,
@@ -82,10 +166,13 @@ class VehicleLink:
         base_port: int = DEFAULT_BASE_PORT,
         host: str = "127.0.0.1",
         executor: Executor | None = None,
+        hub: MavsdkHub | None = None,
     ) -> None:
         self.sysid = sysid
         self.url = f"udpin://{host}:{vehicle_port(base_port, sysid)}"
         self._executor = executor
+        self._hub = hub
+        self._connection = None  # the hub's connection handle
         self._mavsdk = None
         self._system = None
         self._action = None
@@ -104,19 +191,23 @@ class VehicleLink:
 
     async def connect(self, timeout_s: float = 30.0) -> None:
         """Listen on the vehicle's port and wait for its autopilot HEARTBEAT."""
-        from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
         from mavsdk.plugins.action import Action
         from mavsdk.plugins.offboard import Offboard, VelocityNedYaw
         from mavsdk.plugins.telemetry import Telemetry as MavTelemetry
 
-        self._mavsdk = Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
-        await self._mavsdk.add_any_connection(self.url)
-        system = await self._mavsdk.first_autopilot(timeout_s)
-        if system is None:
-            raise LinkError(f"vehicle {self.sysid}: no autopilot heartbeat on {self.url} within {timeout_s:.0f} s")
-        found = await system.get_system_id()
-        if found != self.sysid:
-            raise LinkError(f"vehicle {self.sysid}: the autopilot on {self.url} has sysid {found}")
+        if self._hub is not None:
+            system, self._connection = await self._hub.attach(self.url, self.sysid, timeout_s)
+        else:
+            from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
+
+            self._mavsdk = Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
+            await self._mavsdk.add_any_connection(self.url)
+            system = await self._mavsdk.first_autopilot(timeout_s)
+            if system is None:
+                raise LinkError(f"vehicle {self.sysid}: no autopilot heartbeat on {self.url} within {timeout_s:.0f} s")
+            found = await system.get_system_id()
+            if found != self.sysid:
+                raise LinkError(f"vehicle {self.sysid}: the autopilot on {self.url} has sysid {found}")
         self._system = system
         # One plugin instance each, on the underlying native system: offboard start is
         # only accepted by the instance that holds a setpoint, and the hot path must not
@@ -268,6 +359,9 @@ class VehicleLink:
                 except Exception:  # pragma: no cover - best effort at shutdown
                     log.debug("vehicle %d: plugin destroy failed", self.sysid, exc_info=True)
         self._telemetry = self._offboard = self._action = None
+        if self._hub is not None:
+            self._hub.detach(self._connection)
+            self._connection = None
         if self._mavsdk is not None:
             try:
                 self._mavsdk.destroy()

@@ -94,3 +94,47 @@ def test_mavsdk_flies_offboard_velocity(make_sim, free_ports):
         assert sim.counters()["handler_errors"] == 0
     finally:
         drone.destroy()
+
+
+@pytest.mark.timeout(60)
+def test_links_sharing_one_mavsdk_instance_stay_separate(make_sim):
+    """Three links on one MavsdkHub: each hears only its own vehicle, and a setpoint
+    sent through one reaches that vehicle alone; closing one link leaves the others."""
+    import asyncio
+
+    from gcs.vehicle_link import MavsdkHub, VehicleLink
+
+    sim = make_sim(3, initial_positions_ned=((0.0, 0.0, 0.0), (4.0, -2.0, 0.0), (-3.0, 5.0, 0.0)))
+    base = sim.config.base_port
+
+    async def scenario() -> None:
+        hub = MavsdkHub()
+        links = [VehicleLink(i, base_port=base, hub=hub) for i in (1, 2, 3)]
+        heard: dict[int, list] = {1: [], 2: [], 3: []}
+        try:
+            await asyncio.gather(*(link.connect(15.0) for link in links))
+            for link in links:
+                link.on_telemetry(heard[link.sysid].append)
+            await asyncio.sleep(1.0)
+            for link in links:
+                state = sim.vehicle_state(link.sysid)
+                assert heard[link.sysid], f"vehicle {link.sysid}: no telemetry"
+                north, east, _ = state.position_ned
+                # plane = (east, north): each link reports its own vehicle's position
+                assert heard[link.sysid][-1].p_xy == pytest.approx((east, north), abs=1e-3)
+            for _ in range(10):
+                links[1].send_velocity((0.5, -0.25), 0.0)
+                await asyncio.sleep(0.05)
+            await asyncio.sleep(0.2)
+            assert len(sim.setpoint_times(2)) >= 10
+            assert sim.setpoint_times(1) == [] and sim.setpoint_times(3) == []
+            links[0].close()
+            before = len(heard[3])
+            await asyncio.sleep(0.5)
+            assert len(heard[3]) > before, "closing one link stopped another"
+        finally:
+            for link in links:
+                link.close()
+            hub.close()
+
+    asyncio.run(scenario())
