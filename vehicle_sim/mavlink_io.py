@@ -9,7 +9,10 @@ itself uses.  The frame is packed once and sent to every destination.
 
 Decoding: :func:`split_frames` cuts a datagram into frames, skipping garbage and
 counting everything odd; :class:`MessageCodec.decode` lets pymavlink check the CRC and
-unpack the payload.  Signatures are verified separately (:mod:`vehicle_sim.signing`),
+unpack the payload -- except for the one message that arrives per vehicle at the
+control rate (SET_POSITION_TARGET_LOCAL_NED, unsigned MAVLink 2), which it checks and
+unpacks itself with the same wire layout and CRC into the same pymavlink message class
+(pymavlink's generic decode was a third of the simulator's per-setpoint cost).  Signatures are verified separately (:mod:`vehicle_sim.signing`),
 never by pymavlink.
 """
 
@@ -113,6 +116,23 @@ class MessageSpec:
         return self._struct.pack(*flat)
 
 
+# Decoded without pymavlink's generic path: flat messages (no arrays, no strings) only.
+FAST_DECODED: tuple[str, ...] = ("SET_POSITION_TARGET_LOCAL_NED",)
+
+
+class _FastLayout:
+    """What decoding one flat message type needs, taken from pymavlink's class."""
+
+    def __init__(self, cls: type) -> None:
+        if any(length != 1 for length in cls.lengths) or "char" in cls.fieldtypes:
+            raise ValueError(f"{cls.msgname}: not a flat message")
+        self.cls = cls
+        self.unpacker = cls.unpacker
+        self.size: int = cls.unpacker.size
+        self.orders: tuple[int, ...] = tuple(cls.orders)
+        self.crc_extra = bytes((cls.crc_extra,))
+
+
 class MessageCodec:
     """Message specs by name (cached per codec) and pymavlink decoding."""
 
@@ -120,6 +140,10 @@ class MessageCodec:
         self._specs: dict[str, MessageSpec] = {}
         self._decoder = mavlink.MAVLink(None)
         self._decoder.robust_parsing = True
+        self._fast: dict[int, _FastLayout] = {}
+        for name in FAST_DECODED:
+            cls = getattr(mavlink, f"MAVLink_{name.lower()}_message")
+            self._fast[cls.id] = _FastLayout(cls)
 
     def spec(self, name: str) -> MessageSpec:
         spec = self._specs.get(name)
@@ -134,7 +158,30 @@ class MessageCodec:
 
     def decode(self, frame: bytes) -> Message:
         """Decode one complete frame; raises MAVError on a bad CRC or payload."""
+        if len(frame) >= 12 and frame[0] == MAGIC_V2 and frame[2] == 0:
+            fast = self._fast.get(frame[7] | frame[8] << 8 | frame[9] << 16)
+            if fast is not None and frame[1] == len(frame) - 12 and frame[1] <= fast.size:
+                return self._decode_flat(frame, fast)
         return self._decoder.decode(bytearray(frame))
+
+    @staticmethod
+    def _decode_flat(frame: bytes, fast: _FastLayout) -> Message:
+        """pymavlink's decode for an unsigned MAVLink 2 frame of a flat message (the
+        caller checked the marker, flags and length): CRC over header and payload plus
+        the type's CRC_EXTRA, the truncated payload zero-extended, fields reordered
+        from wire order to constructor order."""
+        crc = frame[-2] | frame[-1] << 8
+        expected = _mcrf4xx(bytes(frame[1:-2]) + fast.crc_extra, 0xFFFF)
+        if crc != expected:
+            raise MAVError(f"invalid MAVLink CRC in msgID {fast.cls.id} 0x{crc:04x} should be 0x{expected:04x}")
+        values = fast.unpacker.unpack(bytes(frame[10:-2]).ljust(fast.size, b"\x00"))
+        msg = fast.cls(*[values[i] for i in fast.orders])
+        msg._signed = False
+        msg._msgbuf = bytearray(frame)
+        msg._payload = msg._msgbuf[6:-2]
+        msg._crc = crc
+        msg._header = mavlink.MAVLink_header(fast.cls.id, 0, frame[3], frame[1], frame[4], frame[5], frame[6])
+        return msg
 
 
 class FrameEncoder:

@@ -389,9 +389,12 @@ class Vehicle:
         lim = self.limits
         climb = lim.takeoff_speed_m_s if self.mode is FlightMode.TAKEOFF else lim.climb_max_m_s
         descent = lim.land_speed_m_s if self.mode is FlightMode.LAND else lim.descent_max_m_s
-        g = replace(g, climb_limit_m_s=climb, descent_limit_m_s=descent, speed_limit_m_s=self.speed_cap_m_s)
-        pinned = not self.armed or (self.landed and not _climbs(g))
-        self.guidance = replace(g, pinned=pinned)
+        pinned = not self.armed or (self.landed and not _climbs(g))  # limits do not change _climbs
+        # built directly, not with dataclasses.replace: this runs for every setpoint
+        self.guidance = Guidance(
+            g.ne_position_m, g.ne_velocity_m_s, g.down_position_m, g.down_velocity_m_s,
+            climb, descent, self.speed_cap_m_s, g.yaw_rad, g.yaw_rate_rad_s, pinned,
+        )
         self.guidance_version += 1
 
     def _enter_hold(self, mode: FlightMode) -> None:

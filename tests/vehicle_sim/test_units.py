@@ -225,3 +225,49 @@ count = 6
     xy = start_positions(plan_mission(mission).tube, 6, mission.swarm.formation)
     assert np.allclose(ned[:, 0], xy[:, 1]) and np.allclose(ned[:, 1], xy[:, 0])  # north = y, east = x
     assert np.all(ned[:, 2] == 0.0)
+
+
+_FLOATS = st.one_of(st.floats(allow_nan=True, allow_infinity=True, width=32), st.just(0.0))
+
+
+@settings(max_examples=150, deadline=None)
+@given(
+    values=st.tuples(
+        st.integers(0, 2**32 - 1), st.integers(0, 255), st.integers(0, 255), st.integers(0, 255),
+        st.integers(0, 2**16 - 1), *[_FLOATS] * 11,
+    ),
+    seq=st.integers(0, 255), src=st.integers(1, 255), flip=st.one_of(st.none(), st.integers(1, 200)),
+)
+def test_setpoint_fast_decode_is_pymavlinks_decode(values, seq, src, flip):
+    """The codec's own decode of SET_POSITION_TARGET_LOCAL_NED gives pymavlink's message
+    (fields, header), truncated payloads included; a corrupted frame is refused as
+    pymavlink refuses it."""
+    from pymavlink.dialects.v20 import common as mavlink
+
+    from vehicle_sim.mavlink_io import MessageCodec
+
+    mav = mavlink.MAVLink(None, srcSystem=src, srcComponent=190)
+    mav.seq = seq
+    frame = bytes(mavlink.MAVLink_set_position_target_local_ned_message(*values).pack(mav))
+    codec = MessageCodec()
+    if flip is not None:
+        bad = bytearray(frame)
+        k = 1 + flip % (len(frame) - 1)  # never the marker
+        bad[k] ^= 0x5A
+        bad = bytes(bad)
+        try:
+            want = mavlink.MAVLink(None).decode(bytearray(bad))
+        except Exception:
+            want = None
+        if want is None:
+            with pytest.raises(Exception):
+                codec.decode(bad)
+            return
+        frame = bad  # e.g. a changed length byte: both go the general way
+    ref = mavlink.MAVLink(None).decode(bytearray(frame))
+    got = codec.decode(frame)
+    assert type(got) is type(ref)
+    assert got.get_srcSystem() == ref.get_srcSystem() and got.get_seq() == ref.get_seq()
+    for name in ref.get_fieldnames():
+        a, b = getattr(got, name), getattr(ref, name)
+        assert (a == b) or (isinstance(a, float) and math.isnan(a) and math.isnan(b)), name
