@@ -46,7 +46,10 @@ each row is written as one numpy assignment, and a torn row is at worst one peri
 from __future__ import annotations
 
 import asyncio
+import dataclasses
+import functools
 import logging
+import math
 import threading
 import time
 from collections.abc import Callable
@@ -238,6 +241,8 @@ class Agent:
         self.finished = False
         self.last_seq = -1
         self._last_send_mono = 0.0
+        self._hold_s = self._period  # how long a command is held: smoothed step interval [s]
+        self._sent = np.zeros(2)  # the horizontal command last sent [m/s; plane]
         self._due_mono = 0.0  # when the next setpoint is due
         self._telemetry_period = self._period  # smoothed telemetry inter-arrival [s]
         self._last_arrival_mono = 0.0
@@ -324,6 +329,9 @@ class Agent:
         step is due at once; :meth:`finish_step` then sends and publishes.
         """
         now_mono = time.monotonic()
+        gap = now_mono - self._last_send_mono
+        if gap < 1.0:  # the hold time of each command: rises at once, decays slowly
+            self._hold_s = gap if gap > self._hold_s else self._hold_s + 0.1 * (gap - self._hold_s)
         self._last_send_mono = now_mono
         due = self._due_mono + self._period
         self._due_mono = due if due > now_mono - self._period else now_mono + self._period
@@ -338,7 +346,11 @@ class Agent:
         if flight is not None:
             self._track_progress(p, flight)
         wants_law = fresh and self.phase == "flying" and flight is not None
-        return PendingStep(self, sample, flight, xi, v, p, fresh, wants_law)
+        # Under the vehicle model xi' = v_c exactly, so the own filtered position now is
+        # the sample's carried forward on the command sent since (the sample's age is
+        # the telemetry-to-setpoint latency, which grows when the process is loaded).
+        xi_now = xi + self._sent * (now_mono - sample.received_mono)
+        return PendingStep(self, sample, flight, xi_now, v, p, fresh, wants_law, max(self._hold_s, self._period))
 
     def finish_step(self, pending: "PendingStep", v_cmd: np.ndarray | None) -> None:
         """Second half: send the setpoint (in offboard) and publish the own state."""
@@ -349,9 +361,10 @@ class Agent:
                 v_cmd = np.zeros(2)
             climb = self._climb(sample, flight) if pending.fresh else 0.0
             self.link.send_velocity((float(v_cmd[0]), float(v_cmd[1])), climb)
-            sent = v_cmd
+            sent = np.asarray(v_cmd, dtype=float)
             # telemetry sample handed over by MAVSDK -> its setpoint handed back to MAVSDK
             self.stats.add(time.monotonic() - sample.received_mono)
+        self._sent = sent
         self._publish_state(pending.xi, pending.v, pending.p, self._along, sent)
 
     def _track_progress(self, p: np.ndarray, flight: _Flight) -> None:
@@ -560,6 +573,7 @@ class PendingStep:
     p: np.ndarray  # own position [m; plane]
     fresh: bool  # own telemetry recent enough to fly on
     wants_law: bool  # flying on fresh telemetry: the law is due
+    hold_s: float = 0.05  # how long this command will be held (the measured step interval) [s]
 
 
 def step_commands(steps: list[PendingStep]) -> list[np.ndarray]:
@@ -584,6 +598,7 @@ def step_commands(steps: list[PendingStep]) -> list[np.ndarray]:
         first = steps[rows[0]]
         agent, flight = first.agent, first.flight
         view = heard_view(agent.heard, flight, agent._clock(), agent.config)
+        params = degraded(flight.params, max(steps[k].hold_s for k in rows), view.max_fresh_age_s)
         owner: list[int] = []
         lead_rows: list[int] = []
         for r, k in enumerate(rows):
@@ -594,7 +609,7 @@ def step_commands(steps: list[PendingStep]) -> list[np.ndarray]:
         lead_ids = flight.ids[lead_rows] if lead_rows else np.zeros(0, dtype=np.intp)
         cmds = local_commands(
             np.array([steps[k].xi for k in rows]), np.array([steps[k].v for k in rows]),
-            flight.tube, flight.params,
+            flight.tube, params,
             agent_ids=np.array([steps[k].agent.sysid for k in rows]),
             sources_xi=view.points, sources_id=view.point_ids,
             leader_owner=np.array(owner, dtype=np.intp), leaders_xi=view.xi_now[lead_rows],
@@ -616,6 +631,7 @@ class HeardView:
     points: np.ndarray  # obstacle points [m; (P, 2)]: one per vehicle, two more if silent
     point_ids: np.ndarray  # (P,) the sysid each point stands for
     lost: frozenset[int]  # vehicles not fresh (stale, gone or never heard)
+    max_fresh_age_s: float = 0.0  # age of the oldest fresh state [s]
 
 
 def heard_view(heard: Heard, flight: _Flight, now: float, config: AgentConfig) -> HeardView:
@@ -624,13 +640,15 @@ def heard_view(heard: Heard, flight: _Flight, now: float, config: AgentConfig) -
     stamp = heard.stamp[ids]
     ever = np.isfinite(stamp)
     fresh = ever & (now - stamp <= config.stale_after_s) & heard.alive[ids]
-    # Fresh: their filtered position carried forward by the state's age (xi' = v_c ~ v;
-    # the command estimated from consecutive states is too noisy for this):
+    # Fresh: their filtered position carried forward by the state's age on the command
+    # sent with it (xi' = v_c exactly under the vehicle model; in offboard that is the
+    # agent's command, otherwise the autopilot's, unknown: the velocity stands in):
     # at 3 m/s a state 50 ms old is 15 cm behind, a large part of the safety margin.
     # Stale or gone: where the vehicle goes when its agent is gone (coast_points).
     # Never heard: at the plan's start position.
     age = np.clip(now - stamp, 0.0, config.stale_after_s)
-    xi_now = heard.xi[ids] + heard.v[ids] * np.where(fresh, age, 0.0)[:, None]
+    rate = np.where(((heard.flags[ids] & FLAG_OFFBOARD) != 0)[:, None], heard.v_cmd[ids], heard.v[ids])
+    xi_now = heard.xi[ids] + rate * np.where(fresh, age, 0.0)[:, None]
     points = np.where(fresh[:, None], xi_now, flight.starts)
     point_ids = ids
     silent = ever & ~fresh
@@ -646,7 +664,30 @@ def heard_view(heard: Heard, flight: _Flight, now: float, config: AgentConfig) -
         row={int(j): r for r, j in enumerate(ids)},
         xi_now=xi_now, points=points, point_ids=point_ids,
         lost=frozenset(int(j) for j in ids[~fresh]),
+        max_fresh_age_s=float(age[fresh].max()) if np.any(fresh) else 0.0,
     )
+
+
+def degraded(params, hold_s: float, state_age_s: float):
+    """The law's parameters for the loop as it runs, never less cautious than planned.
+
+    The safety filter's bounds assume each command is held for ``dt`` and that the
+    neighbours' states are at most ``latency_margin_s`` old.  A loaded process steps
+    late and hears late; then the measured hold time and the oldest fresh state take
+    their place (rounded up to 5 ms), so the filter keeps its guarantee -- no gap
+    shrinks by more than ``gamma`` per step -- at the price of speed, instead of
+    keeping its speed and losing the guarantee.
+    """
+    dt = max(params.dt, math.ceil(hold_s / 0.005) * 0.005)
+    lat = max(params.latency_margin_s, math.ceil(state_age_s / 0.005) * 0.005)
+    if dt == params.dt and lat == params.latency_margin_s:
+        return params
+    return _replaced(params, round(dt, 3), round(lat, 3))
+
+
+@functools.lru_cache(maxsize=64)
+def _replaced(params, dt: float, latency_margin_s: float):
+    return dataclasses.replace(params, dt=dt, latency_margin_s=latency_margin_s)
 
 
 def coast_points(

@@ -15,7 +15,7 @@ import time
 import numpy as np
 import pytest
 
-from gcs.agent import Agent, AgentConfig, Heard, ParsedPlans, coast_points, heard_view, step_commands
+from gcs.agent import Agent, AgentConfig, Heard, ParsedPlans, coast_points, degraded, heard_view, step_commands
 from gcs.protocol import FLAG_OFFBOARD, AgentState, SwarmPlan, VehiclePlan
 from gcs.vehicle_link import Telemetry
 from planner.control import DEFAULTS, pigeon_command
@@ -82,13 +82,17 @@ def test_a_batch_gives_each_agent_the_command_it_computes_alone(seed: int) -> No
     config = AgentConfig()
     for st, cmd in zip(steps, batch):
         me = st.agent.sysid
-        nb, lost = [], set()
+        nb, lost, ages = [], set(), [0.0]
+        for k, j in enumerate(ids):
+            age = NOW - heard.stamp[j]
+            if np.isfinite(age) and age <= config.stale_after_s and heard.alive[j]:
+                ages.append(age)  # the oldest fresh state sets the latency margin, own included
         for k, j in enumerate(ids):
             if j == me:
                 continue
             age = NOW - heard.stamp[j]
             if np.isfinite(age) and age <= config.stale_after_s and heard.alive[j]:
-                nb.append(heard.xi[j] + heard.v[j] * age)
+                nb.append(heard.xi[j] + heard.v_cmd[j] * age)  # in offboard: on the command it sent
                 continue
             lost.add(j)
             if not np.isfinite(age):
@@ -101,11 +105,13 @@ def test_a_batch_gives_each_agent_the_command_it_computes_alone(seed: int) -> No
         for j in sorted(lost):
             h = h.without(j)
         leaders = [le for le in h.leaders.get(me, ()) if le not in lost]
-        lx = np.array([heard.xi[le] + heard.v[le] * (NOW - heard.stamp[le]) for le in leaders]).reshape(-1, 2)
+        lx = np.array([heard.xi[le] + heard.v_cmd[le] * (NOW - heard.stamp[le]) for le in leaders]).reshape(-1, 2)
         lv = heard.v[leaders].reshape(-1, 2)
         # the tube as the agent holds it (parsed from the plan message: rounded to 1 um)
-        want = pigeon_command(st.xi, st.v, st.flight.tube, DEFAULTS, neighbours_xi=np.array(nb), leaders_xi=lx, leaders_v=lv,
-                              finished=False)
+        params = degraded(DEFAULTS, max(s.hold_s for s in steps), max(ages))
+        assert params.latency_margin_s >= max(ages) and params.dt == DEFAULTS.dt
+        want = pigeon_command(st.xi, st.v, st.flight.tube, params, neighbours_xi=np.array(nb), leaders_xi=lx,
+                              leaders_v=lv, finished=False)
         np.testing.assert_allclose(cmd, want, rtol=0, atol=1e-9)
         assert view.lost - {me} == lost
 
@@ -127,3 +133,20 @@ def test_an_agent_never_avoids_its_own_reports() -> None:
     want = pigeon_command(st.xi, st.v, st.flight.tube, DEFAULTS, neighbours_xi=other, leaders_xi=lx, leaders_v=lv,
                           finished=False)
     np.testing.assert_allclose(got, want, atol=1e-12)
+
+
+def test_a_late_loop_makes_the_law_more_cautious_never_less() -> None:
+    """Held longer than dt, or hearing older states than planned for, the safety filter
+    is given the measured hold time and age (rounded up), so its per-step bound still
+    holds; on time, the plan's parameters are used unchanged."""
+    assert degraded(DEFAULTS, 0.05, 0.03) is DEFAULTS
+    late = degraded(DEFAULTS, 0.083, 0.21)
+    assert late.dt == pytest.approx(0.085) and late.latency_margin_s == pytest.approx(0.21)
+    assert degraded(DEFAULTS, 0.083, 0.21) is late  # cached: one kernel parameter set per level
+    # the filter then allows less approach speed towards a neighbour per step
+    tube = Tube.from_samples([[0.0, 0.0], [20.0, 0.0]], [3.0, 3.0])
+    xi, nb = np.array([5.0, 0.0]), np.array([[6.2, 0.0]])
+    none = np.zeros((0, 2))
+    on_time = pigeon_command(xi, np.zeros(2), tube, DEFAULTS, neighbours_xi=nb, leaders_xi=none, leaders_v=none)
+    slow = pigeon_command(xi, np.zeros(2), tube, late, neighbours_xi=nb, leaders_xi=none, leaders_v=none)
+    assert 0 <= slow[0] < on_time[0]
