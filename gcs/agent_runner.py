@@ -1,7 +1,8 @@
 """Several agents in one process: a packaging choice to save memory, nothing shared but I/O.
 
 Each :class:`~gcs.agent.Agent` keeps its own state, its own MAVSDK link (own UDP port,
-own ``Mavsdk`` instance), its own state publisher and liveliness token.  What the
+own MAVSDK connection, ``System`` and plugins), its own state publisher and liveliness
+token.  What the
 process shares is plumbing whose cost would otherwise grow with the number of agents:
 
 * one Zenoh session: a *client* of the daemon's router by default (opening is retried
@@ -13,6 +14,8 @@ process shares is plumbing whose cost would otherwise grow with the number of ag
 * one subscription to every vehicle's state, decoded once into a :class:`Heard` table
   that every agent reads (the agents of one process hear exactly the same messages);
 * one liveliness subscription, one plan subscription, one swarm-command subscription;
+* one ``Mavsdk`` instance (:class:`~gcs.vehicle_link.MavsdkHub`): an instance costs CPU
+  by itself, whatever it serves;
 * one thread pool for MAVSDK's blocking lifecycle calls;
 * one control thread that runs every agent's step on its latest sample, the law of all
   the agents due at once in one call (:class:`ControlThread`; see
@@ -41,7 +44,7 @@ from pathlib import Path
 
 from gcs.agent import Agent, AgentConfig, Heard, ParsedPlans, PendingStep, step_commands
 from gcs.protocol import DEFAULT_PREFIX, Keys, SwarmCommand, SwarmPlan
-from gcs.vehicle_link import DEFAULT_BASE_PORT, VehicleLink, quiet_mavsdk_logs
+from gcs.vehicle_link import DEFAULT_BASE_PORT, MavsdkHub, VehicleLink, quiet_mavsdk_logs
 from gcs.zenoh_session import DEFAULT_ENDPOINT, ZenohSettings, open_session
 
 log = logging.getLogger(__name__)
@@ -277,7 +280,8 @@ class AgentRunner:
         control = ControlThread()
         control.start()
         plans = ParsedPlans()
-        links = {i: VehicleLink(i, base_port=s.base_port, executor=self._executor) for i in s.sysids}
+        hub = MavsdkHub()  # one MAVSDK instance; each link keeps its own connection and plugins
+        links = {i: VehicleLink(i, base_port=s.base_port, executor=self._executor, hub=hub) for i in s.sysids}
         for i, link in links.items():
             pub = session.declare_publisher(keys.state(i))
             self._declared.append(pub)
@@ -311,6 +315,7 @@ class AgentRunner:
             control.stop()
             for link in links.values():
                 link.close()
+            hub.close()
             log.info("links closed")
             for d in reversed(self._declared):
                 try:
