@@ -21,7 +21,7 @@ from __future__ import annotations
 import struct
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, fields
-from typing import Any
+from typing import Any, NamedTuple
 
 from pymavlink.dialects.v20 import common as mavlink
 
@@ -211,9 +211,12 @@ class FrameEncoder:
         return frame
 
 
-@dataclass(frozen=True)
-class RawFrame:
-    """One frame cut from a datagram, header fields parsed, content not yet checked."""
+class RawFrame(NamedTuple):
+    """One frame cut from a datagram, header fields parsed, content not yet checked.
+
+    A named tuple, not a frozen dataclass: one is made for every frame received, and a
+    frozen dataclass costs several times as much to build.
+    """
 
     data: bytes
     version: int

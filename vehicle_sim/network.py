@@ -66,7 +66,12 @@ class UdpEndpoint:
             return False
 
     def receive(self, limit: int = 64) -> Iterator[tuple[bytes, Address]]:
-        """Datagrams waiting on the socket (at most ``limit``, so one vehicle cannot starve the rest)."""
+        """Datagrams waiting on the socket (at most ``limit``, so one vehicle cannot starve the rest).
+
+        Reading stops at ``limit`` or when the socket is empty -- which takes one more
+        ``recvfrom`` that fails.  The server's loop reads one datagram per readiness
+        (``limit=1``): the selector is level-triggered, so what is left is read on the
+        next poll, and the failing call per datagram is saved."""
         for _ in range(limit):
             try:
                 data, address = self.sock.recvfrom(_MAX_DATAGRAM)

@@ -337,7 +337,7 @@ class SimServer:
                     if ready:
                         now = self.clock()
                         for ep in ready:
-                            for data, address in ep.receive():
+                            for data, address in ep.receive(1):  # see UdpEndpoint.receive
                                 self._on_datagram(ep, data, address, now)
                     now = self.clock()
                     if now < physics_t + dt:
