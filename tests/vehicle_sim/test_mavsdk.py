@@ -128,6 +128,8 @@ def test_links_sharing_one_mavsdk_instance_stay_separate(make_sim):
             await asyncio.sleep(0.2)
             assert len(sim.setpoint_times(2)) >= 10
             assert sim.setpoint_times(1) == [] and sim.setpoint_times(3) == []
+            # nothing meant for one vehicle was sent over another vehicle's connection
+            assert all(sim.counters(i)["rx_wrong_target"] == 0 for i in (1, 2, 3))
             links[0].close()
             before = len(heard[3])
             await asyncio.sleep(0.5)
