@@ -177,6 +177,22 @@ class ParsedPlans:
         self._keep = keep
         self._lock = threading.Lock()
         self._parsed: dict[tuple[str, int, float], tuple] = {}
+        self._rebuilt: dict[tuple, object] = {}
+
+    def without(self, flight: "_Flight", lost: frozenset[int]) -> object:
+        """The plan's hierarchy rebuilt without ``lost`` (``Hierarchy.without_all``),
+        built once per process for each lost set: when a whole agent process falls
+        silent, every agent here loses the same vehicles in the same step."""
+        key = (flight.key, flight.plan.issued_at, lost)
+        with self._lock:
+            hit = self._rebuilt.get(key)
+        if hit is None:
+            hit = flight.hierarchy.without_all(lost)
+            with self._lock:
+                self._rebuilt[key] = hit
+                while len(self._rebuilt) > 8 * self._keep:
+                    self._rebuilt.pop(next(iter(self._rebuilt)))
+        return hit
 
     def get(self, plan: SwarmPlan) -> tuple:
         from planner.control import ControlParams
@@ -395,10 +411,7 @@ class Agent:
         return [le for le in self._hierarchy.leaders.get(self.sysid, ()) if le not in lost]
 
     def _rebuild_hierarchy(self, flight: _Flight, lost: frozenset[int]) -> None:
-        h = flight.hierarchy
-        for j in sorted(lost):
-            if j in h.leaders and j != self.sysid:
-                h = h.without(j)
+        h = self._plans.without(flight, lost - {self.sysid})
         newly = sorted(lost - self._lost)
         if newly and self.phase == "flying":
             mine = flight.hierarchy.leaders.get(self.sysid, ())

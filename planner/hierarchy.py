@@ -166,5 +166,29 @@ class Hierarchy:
                         sets[v].add(new_top)
         return Hierarchy.from_leaders(sets)
 
+    def without_all(self, lost: Iterable[int]) -> "Hierarchy":
+        """The network after losing every vehicle of ``lost`` (those in it), one after
+        the other in ascending sysid order: the same network as chaining
+        :meth:`without`, built once (a swarm that loses many vehicles at once -- a
+        whole agent process gone silent -- must not rebuild it once per vehicle)."""
+        gone = sorted(set(int(j) for j in lost) & set(self.leaders))
+        if not gone:
+            return self
+        sets = {v: set(ls) for v, ls in self.leaders.items()}
+        for j in gone:
+            # orphans had j as their only leader: level 1 under a top leader j
+            orphans = sorted(v for v, ls in sets.items() if v != j and ls == {j})
+            was_top = not sets[j]
+            del sets[j]
+            for ls in sets.values():
+                ls.discard(j)
+            if was_top and orphans:
+                new_top = orphans[0]
+                for o in orphans[1:]:
+                    for v, ls in sets.items():
+                        if v == o or o in ls:
+                            ls.add(new_top)
+        return Hierarchy.from_leaders(sets)
+
     def to_dict(self) -> dict[str, list[int]]:
         return {str(v): list(ls) for v, ls in self.leaders.items()}

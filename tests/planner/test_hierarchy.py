@@ -80,3 +80,16 @@ def test_a_cycle_is_rejected() -> None:
     edges = [HierarchyEdge(vehicle=1, leaders=[2]), HierarchyEdge(vehicle=2, leaders=[1])]
     with pytest.raises(ValueError, match="cycle"):
         Hierarchy.from_spec(SwarmSpec(count=2, hierarchy=edges))
+
+
+@settings(max_examples=80, deadline=None)
+@given(st.integers(2, 60), st.integers(1, 4), st.data())
+def test_losing_many_at_once_is_losing_them_one_by_one(n: int, branching: int, data) -> None:
+    ids = list(range(1, n + 1))
+    h = Hierarchy.table1() if n == 10 and branching == 3 else Hierarchy.auto(ids, branching=branching)
+    lost = data.draw(st.sets(st.sampled_from(ids), max_size=n - 1))
+    chained = h
+    for j in sorted(lost):
+        chained = chained.without(j)
+    once = h.without_all(lost | {n + 100})  # a vehicle not in the network is ignored
+    assert once.leaders == chained.leaders and once.level == chained.level
