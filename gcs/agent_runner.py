@@ -14,8 +14,8 @@ process shares is plumbing whose cost would otherwise grow with the number of ag
 * one subscription to every vehicle's state, decoded once into a :class:`Heard` table
   that every agent reads (the agents of one process hear exactly the same messages);
 * one liveliness subscription, one plan subscription, one swarm-command subscription;
-* one ``Mavsdk`` instance (:class:`~gcs.vehicle_link.MavsdkHub`): an instance costs CPU
-  by itself, whatever it serves;
+* one ``Mavsdk`` instance per ``links_per_hub`` links (:class:`~gcs.vehicle_link.MavsdkHub`):
+  an instance costs CPU by itself, whatever it serves;
 * one thread pool for MAVSDK's blocking lifecycle calls;
 * one control thread that runs every agent's step on its latest sample, the law of all
   the agents due at once in one call (:class:`ControlThread`; see
@@ -85,6 +85,11 @@ class RunnerSettings:
     agent: AgentConfig = field(default_factory=AgentConfig)
     stats_path: Path | None = None  # write per-agent stats JSON here at exit (benchmarks)
     zenoh_config: Path | None = None
+    # Links per MAVSDK instance.  An instance costs CPU by itself, but it delivers every
+    # telemetry callback of its links on one thread, which must take the GIL for each:
+    # at 125 links per instance (2,500 callbacks/s) it fell behind and MAVSDK dropped
+    # samples; 25 keeps up.
+    links_per_hub: int = 25
 
 
 class ControlThread:
@@ -280,8 +285,12 @@ class AgentRunner:
         control = ControlThread()
         control.start()
         plans = ParsedPlans()
-        hub = MavsdkHub()  # one MAVSDK instance; each link keeps its own connection and plugins
-        links = {i: VehicleLink(i, base_port=s.base_port, executor=self._executor, hub=hub) for i in s.sysids}
+        # MAVSDK instances shared by up to links_per_hub links each; every link keeps its
+        # own connection, System and plugins
+        per = max(1, s.links_per_hub)
+        hubs = [MavsdkHub() for _ in range(0, len(s.sysids), per)]
+        links = {i: VehicleLink(i, base_port=s.base_port, executor=self._executor, hub=hubs[k // per])
+                 for k, i in enumerate(s.sysids)}
         for i, link in links.items():
             pub = session.declare_publisher(keys.state(i))
             self._declared.append(pub)
@@ -315,7 +324,8 @@ class AgentRunner:
             control.stop()
             for link in links.values():
                 link.close()
-            hub.close()
+            for hub in hubs:
+                hub.close()
             log.info("links closed")
             for d in reversed(self._declared):
                 try:
