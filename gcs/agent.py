@@ -370,6 +370,11 @@ class Agent:
 
     def finish_step(self, pending: "PendingStep", v_cmd: np.ndarray | None) -> None:
         """Second half: send the setpoint (in offboard) and publish the own state."""
+        self.send_setpoint(pending, v_cmd)
+        self.publish_state(pending)
+
+    def send_setpoint(self, pending: "PendingStep", v_cmd: np.ndarray | None) -> None:
+        """Hand the step's setpoint to the link (in offboard; zero unless flying)."""
         sample, flight = pending.sample, pending.flight
         sent = np.zeros(2)  # not in offboard: the autopilot holds or lands (no horizontal command)
         if self.phase in ("ready", "flying") and flight is not None:
@@ -381,7 +386,10 @@ class Agent:
             # telemetry sample handed over by MAVSDK -> its setpoint handed back to MAVSDK
             self.stats.add(time.monotonic() - sample.received_mono)
         self._sent = sent
-        self._publish_state(pending.xi, pending.v, pending.p, self._along, sent)
+
+    def publish_state(self, pending: "PendingStep") -> None:
+        """Publish the step's own state, with the command just sent."""
+        self._publish_state(pending.xi, pending.v, pending.p, self._along, self._sent)
 
     def _track_progress(self, p: np.ndarray, flight: _Flight) -> None:
         """Arc length of the *vehicle* along the tube, and the finished latch.

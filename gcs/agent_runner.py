@@ -151,11 +151,17 @@ class ControlThread:
                         cmds[id(p)] = step_commands([p])[0]
                     except Exception:
                         log.exception("agent %d: control law failed", p.agent.sysid)
+            # every setpoint first, then the states: publishing is off the latency path
             for p in pending:
                 try:
-                    p.agent.finish_step(p, cmds.get(id(p)))
+                    p.agent.send_setpoint(p, cmds.get(id(p)))
                 except Exception:
-                    log.exception("agent %d: control step failed", p.agent.sysid)
+                    log.exception("agent %d: sending the setpoint failed", p.agent.sysid)
+            for p in pending:
+                try:
+                    p.agent.publish_state(p)
+                except Exception:
+                    log.exception("agent %d: publishing the state failed", p.agent.sysid)
 
 
 class AgentRunner:
