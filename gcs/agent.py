@@ -697,7 +697,10 @@ def degraded(params, hold_s: float, state_age_s: float):
     late and hears late; then the measured hold time and the oldest fresh state take
     their place (rounded up to 5 ms), so the filter keeps its guarantee -- no gap
     shrinks by more than ``gamma`` per step -- at the price of speed, instead of
-    keeping its speed and losing the guarantee.
+    keeping its speed and losing the guarantee.  The speed limit shrinks by
+    ``dt / hold`` too, so that a command held that long still moves a vehicle no
+    further than one planned period at full speed: a loop that is late once is likely
+    late again, and the wall and neighbour terms can only correct once per step.
     """
     dt = max(params.dt, math.ceil(hold_s / 0.005) * 0.005)
     lat = max(params.latency_margin_s, math.ceil(state_age_s / 0.005) * 0.005)
@@ -708,7 +711,8 @@ def degraded(params, hold_s: float, state_age_s: float):
 
 @functools.lru_cache(maxsize=64)
 def _replaced(params, dt: float, latency_margin_s: float):
-    return dataclasses.replace(params, dt=dt, latency_margin_s=latency_margin_s)
+    return dataclasses.replace(params, dt=dt, latency_margin_s=latency_margin_s,
+                               v_max=params.v_max * min(1.0, params.dt / dt))
 
 
 def coast_points(

@@ -142,6 +142,7 @@ def test_a_late_loop_makes_the_law_more_cautious_never_less() -> None:
     assert degraded(DEFAULTS, 0.05, 0.03) is DEFAULTS
     late = degraded(DEFAULTS, 0.083, 0.21)
     assert late.dt == pytest.approx(0.085) and late.latency_margin_s == pytest.approx(0.21)
+    assert late.v_max * late.dt == pytest.approx(DEFAULTS.v_max * DEFAULTS.dt)  # no further per step
     assert degraded(DEFAULTS, 0.083, 0.21) is late  # cached: one kernel parameter set per level
     # the filter then allows less approach speed towards a neighbour per step
     tube = Tube.from_samples([[0.0, 0.0], [20.0, 0.0]], [3.0, 3.0])
