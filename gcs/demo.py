@@ -175,6 +175,11 @@ class LoopbackStack:
     daemon_args: Sequence[str] = ()
     agent_args: Sequence[str] = ()
     python: str = sys.executable
+    # The simulator stands in for autopilots that run on their own hardware, in real
+    # time; on loopback it shares the cores with the stack, and starved it integrates
+    # stale setpoints (at 250 vehicles on 2 cores: conflicts and exits).  So the
+    # daemon and the agents run this much nicer than it (0: as they are).
+    yield_to_sim: int = 5
     base_port: int = 0
     gcs_port: int = 0
     zenoh_port: int = 0
@@ -205,8 +210,9 @@ class LoopbackStack:
         env.setdefault("PYTHONUNBUFFERED", "1")
         return env
 
-    def _cli(self, *args: str) -> list[str]:
-        return [self.python, "-m", "gcs.cli", "-v", *args]
+    def _cli(self, *args: str, nice: int = 0) -> list[str]:
+        prefix = ["nice", "-n", str(nice)] if nice and shutil.which("nice") else []
+        return [*prefix, self.python, "-m", "gcs.cli", "-v", *args]
 
     def _launch(self, name: str, argv: list[str]) -> _Proc:
         proc = _Proc(name, argv, self.out_dir / "logs" / f"{name}.log")
@@ -219,6 +225,7 @@ class LoopbackStack:
         return self._launch("gcs", self._cli(
             "gcs", "serve", "--data-dir", str(self.data_dir), "--tlog-dir", str(self.tlog_dir),
             "--zenoh-listen", self.endpoint, "--mavlink-port", str(self.gcs_port), *self.daemon_args,
+            nice=self.yield_to_sim,
         ))
 
     def start_sim(self) -> _Proc:
@@ -236,7 +243,7 @@ class LoopbackStack:
         ids = ",".join(str(i) for i in sorted(group))
         return self._cli(
             "agent", "run", "--sysids", ids, "--base-port", str(self.base_port), "--zenoh", self.endpoint,
-            *self.agent_args,
+            *self.agent_args, nice=self.yield_to_sim,
         )
 
     def start_agents(self) -> list[_Proc]:
