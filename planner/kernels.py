@@ -75,6 +75,8 @@ def project_points(
     c: np.ndarray,  # (M, 2) centre-line samples [m]
     s_tab: np.ndarray,  # (M,) arc length of each sample [m]
     r_tab: np.ndarray,  # (M,) radius at each sample [m]
+    t_start: np.ndarray,  # (2,) unit tangent at the start terminal
+    t_end: np.ndarray,  # (2,) unit tangent at the finishing line
     seed: np.ndarray,  # (GX, GY) int32: nearest sample to each cell centre
     x0: float,
     y0: float,
@@ -92,8 +94,8 @@ def project_points(
     offset = np.empty(n)
     radius = np.empty(n)
     length = s_tab[m - 1]
-    t0x, t0y = _unit_tangent(c, s_tab, 0)
-    tex, tey = _unit_tangent(c, s_tab, m - 1)
+    t0x, t0y = t_start[0], t_start[1]
+    tex, tey = t_end[0], t_end[1]
     for i in range(n):
         px = p[i, 0]
         py = p[i, 1]
@@ -171,24 +173,6 @@ def project_points(
             al += min(0.0, (px - c[0, 0]) * t0x + (py - c[0, 1]) * t0y)
         along[i] = al
     return s, along, foot, tangent, normal, lateral, offset, radius
-
-
-@njit(cache=True, nogil=True)
-def _unit_tangent(c: np.ndarray, s_tab: np.ndarray, k: int):
-    """The centre line's tangent at sample ``k``, as ``np.gradient`` gives it (second
-    order inside, one-sided at the ends), normalised."""
-    m = c.shape[0]
-    if k == 0:
-        tx = (c[1, 0] - c[0, 0]) / (s_tab[1] - s_tab[0])
-        ty = (c[1, 1] - c[0, 1]) / (s_tab[1] - s_tab[0])
-    elif k == m - 1:
-        tx = (c[m - 1, 0] - c[m - 2, 0]) / (s_tab[m - 1] - s_tab[m - 2])
-        ty = (c[m - 1, 1] - c[m - 2, 1]) / (s_tab[m - 1] - s_tab[m - 2])
-    else:
-        tx = (c[k + 1, 0] - c[k - 1, 0]) / (s_tab[k + 1] - s_tab[k - 1])
-        ty = (c[k + 1, 1] - c[k - 1, 1]) / (s_tab[k + 1] - s_tab[k - 1])
-    norm = math.sqrt(tx * tx + ty * ty)
-    return tx / norm, ty / norm
 
 
 # --------------------------------------------------------------------------- law

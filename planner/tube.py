@@ -188,7 +188,7 @@ class Tube:
             raise ValueError(f"points must be (N, 2), got shape {p.shape}")
         seed, x0, y0, h = self._seed_grid()
         s, along, foot, tangent, normal, lateral, offset, radius = project_points(
-            p, self.centerline, self.s, self.radius, seed, x0, y0, h)
+            p, self.centerline, self.s, self.radius, self.tangent[0], self.tangent[-1], seed, x0, y0, h)
         return Projection(
             s=s,
             along=along,
