@@ -690,29 +690,29 @@ def heard_view(heard: Heard, flight: _Flight, now: float, config: AgentConfig) -
 
 
 def degraded(params, hold_s: float, state_age_s: float):
-    """The law's parameters for a loop that runs clearly late, never less cautious.
+    """The law's parameters for the loop as it runs, never less cautious than planned.
 
     The safety filter's bounds assume each command is held for ``dt`` and that the
-    neighbours' states are at most ``latency_margin_s`` old.  A process that steps at
-    more than twice the period, or hears states more than three margins old, is
-    overloaded: then the measured hold time and the oldest fresh state take their
-    place (rounded up to 5 ms), so the filter keeps its per-step bound -- no gap
-    shrinks by more than ``gamma`` per step -- at the price of speed.  Below those
-    thresholds (ordinary jitter) the planned parameters stand: they are the ones the
-    randomised safety test validated.
+    neighbours' states are at most ``latency_margin_s`` old.  A loaded process steps
+    late and hears late; then the measured hold time and the oldest fresh state take
+    their place (rounded up to 5 ms), so the filter keeps its guarantee -- no gap
+    shrinks by more than ``gamma`` per step -- at the price of speed, instead of
+    keeping its speed and losing the guarantee.  The speed limit shrinks by
+    ``dt / hold`` too, so that a command held that long still moves a vehicle no
+    further than one planned period at full speed: a loop that is late once is likely
+    late again, and the wall and neighbour terms can only correct once per step.
     """
-    late = hold_s > 2.0 * params.dt
-    stale = state_age_s > 3.0 * params.latency_margin_s
-    if not (late or stale):
+    dt = max(params.dt, math.ceil(hold_s / 0.005) * 0.005)
+    lat = max(params.latency_margin_s, math.ceil(state_age_s / 0.005) * 0.005)
+    if dt == params.dt and lat == params.latency_margin_s:
         return params
-    dt = max(params.dt, math.ceil(hold_s / 0.005) * 0.005) if late else params.dt
-    lat = max(params.latency_margin_s, math.ceil(state_age_s / 0.005) * 0.005) if stale else params.latency_margin_s
     return _replaced(params, round(dt, 3), round(lat, 3))
 
 
 @functools.lru_cache(maxsize=64)
 def _replaced(params, dt: float, latency_margin_s: float):
-    return dataclasses.replace(params, dt=dt, latency_margin_s=latency_margin_s)
+    return dataclasses.replace(params, dt=dt, latency_margin_s=latency_margin_s,
+                               v_max=params.v_max * min(1.0, params.dt / dt))
 
 
 def coast_points(

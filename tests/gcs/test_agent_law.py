@@ -109,6 +109,7 @@ def test_a_batch_gives_each_agent_the_command_it_computes_alone(seed: int) -> No
         lv = heard.v[leaders].reshape(-1, 2)
         # the tube as the agent holds it (parsed from the plan message: rounded to 1 um)
         params = degraded(DEFAULTS, max(s.hold_s for s in steps), max(ages))
+        assert params.latency_margin_s >= max(ages) and params.dt == DEFAULTS.dt
         want = pigeon_command(st.xi, st.v, st.flight.tube, params, neighbours_xi=np.array(nb), leaders_xi=lx,
                               leaders_v=lv, finished=False)
         np.testing.assert_allclose(cmd, want, rtol=0, atol=1e-9)
@@ -135,15 +136,14 @@ def test_an_agent_never_avoids_its_own_reports() -> None:
 
 
 def test_a_late_loop_makes_the_law_more_cautious_never_less() -> None:
-    """Held for more than two periods, or hearing states more than three margins old,
-    the safety filter is given the measured hold time and age (rounded up), so its
-    per-step bound still holds; ordinary jitter leaves the plan's parameters as they are."""
+    """Held longer than dt, or hearing older states than planned for, the safety filter
+    is given the measured hold time and age (rounded up), so its per-step bound still
+    holds; on time, the plan's parameters are used unchanged."""
     assert degraded(DEFAULTS, 0.05, 0.03) is DEFAULTS
-    assert degraded(DEFAULTS, 0.09, 0.12) is DEFAULTS  # jitter
-    late = degraded(DEFAULTS, 0.123, 0.21)
-    assert late.dt == pytest.approx(0.125) and late.latency_margin_s == pytest.approx(0.21)
-    assert late.v_max == DEFAULTS.v_max
-    assert degraded(DEFAULTS, 0.123, 0.21) is late  # cached: one kernel parameter set per level
+    late = degraded(DEFAULTS, 0.083, 0.21)
+    assert late.dt == pytest.approx(0.085) and late.latency_margin_s == pytest.approx(0.21)
+    assert late.v_max * late.dt == pytest.approx(DEFAULTS.v_max * DEFAULTS.dt)  # no further per step
+    assert degraded(DEFAULTS, 0.083, 0.21) is late  # cached: one kernel parameter set per level
     # the filter then allows less approach speed towards a neighbour per step
     tube = Tube.from_samples([[0.0, 0.0], [20.0, 0.0]], [3.0, 3.0])
     xi, nb = np.array([5.0, 0.0]), np.array([[6.2, 0.0]])
