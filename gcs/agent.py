@@ -145,6 +145,7 @@ class _Flight:
     others: np.ndarray  # sysids of the other plan vehicles
     ids: np.ndarray  # sysids of every plan vehicle, this one included
     starts: np.ndarray  # their plan start positions [m; (K, 2)]
+    row: dict[int, int]  # sysid -> its row in ``ids``
 
     @classmethod
     def from_plan(cls, plan: SwarmPlan, sysid: int, parsed: "ParsedPlans | None" = None) -> "_Flight":
@@ -158,6 +159,7 @@ class _Flight:
             others=ids[ids != sysid],
             ids=ids,
             starts=np.array([vp.start_xy for vp in plan.vehicles], dtype=float).reshape(-1, 2),
+            row={int(j): r for r, j in enumerate(ids)},
         )
 
     @property
@@ -419,7 +421,7 @@ class Agent:
         return [le for le in self._hierarchy.leaders.get(self.sysid, ()) if le not in lost]
 
     def _rebuild_hierarchy(self, flight: _Flight, lost: frozenset[int]) -> None:
-        h = self._plans.without(flight, lost - {self.sysid})
+        h = self._plans.without(flight, lost)
         newly = sorted(lost - self._lost)
         if newly and self.phase == "flying":
             mine = flight.hierarchy.leaders.get(self.sysid, ())
@@ -626,7 +628,7 @@ def step_commands(steps: list[PendingStep]) -> list[np.ndarray]:
             a = steps[k].agent
             for le in a._leaders_now(flight, view.lost):
                 owner.append(r)
-                lead_rows.append(view.row[le])
+                lead_rows.append(flight.row[le])
         lead_ids = flight.ids[lead_rows] if lead_rows else np.zeros(0, dtype=np.intp)
         cmds = local_commands(
             np.array([steps[k].xi for k in rows]), np.array([steps[k].v for k in rows]),
@@ -647,8 +649,7 @@ class HeardView:
     """The plan vehicles as one process's agents must treat them now (see the module
     docstring's conservative rules)."""
 
-    row: dict[int, int]  # sysid -> row of ``xi_now``
-    xi_now: np.ndarray  # fresh: filtered position carried forward by the state's age [m]
+    xi_now: np.ndarray  # row by row as the plan's ids: fresh, filtered position carried forward by the state's age [m]
     points: np.ndarray  # obstacle points [m; (P, 2)]: one per vehicle, two more if silent
     point_ids: np.ndarray  # (P,) the sysid each point stands for
     lost: frozenset[int]  # vehicles not fresh (stale, gone or never heard)
@@ -682,7 +683,6 @@ def heard_view(heard: Heard, flight: _Flight, now: float, config: AgentConfig) -
         points = np.vstack([points, soon, far])
         point_ids = np.concatenate([ids, s_ids, s_ids])
     return HeardView(
-        row={int(j): r for r, j in enumerate(ids)},
         xi_now=xi_now, points=points, point_ids=point_ids,
         lost=frozenset(int(j) for j in ids[~fresh]),
         max_fresh_age_s=float(age[fresh].max()) if np.any(fresh) else 0.0,

@@ -246,41 +246,36 @@ def _cell_list(src: np.ndarray, cell: float):
     cell = max(cell, math.sqrt(area / (4.0 * m + 16.0)))
     nx = int((x1 - x0) / cell) + 1
     ny = int((y1 - y0) / cell) + 1
-    key = np.empty(m, dtype=np.int64)
-    count = np.zeros(nx * ny + 1, dtype=np.int64)
-    for j in range(m):
-        kx = min(int((src[j, 0] - x0) / cell), nx - 1)
-        ky = min(int((src[j, 1] - y0) / cell), ny - 1)
-        key[j] = kx * ny + ky
-        count[key[j] + 1] += 1
-    for q in range(nx * ny):
-        count[q + 1] += count[q]
-    fill = count[:-1].copy()
-    order = np.empty(m, dtype=np.int64)
-    for j in range(m):
-        order[fill[key[j]]] = j
-        fill[key[j]] += 1
-    return x0, y0, cell, nx, ny, count, order
+    starts, order = _bucket(_cell_keys(src, x0, y0, cell, nx, ny), nx * ny)
+    return x0, y0, cell, nx, ny, starts, order
 
 
 @njit(cache=True, nogil=True)
-def _cell_order(xi: np.ndarray, x0: float, y0: float, cell: float, nx: int, ny: int) -> np.ndarray:
-    """Agent rows ordered by grid cell (clamped to the grid; counting sort)."""
-    n = xi.shape[0]
-    key = np.empty(n, dtype=np.int64)
-    count = np.zeros(nx * ny + 1, dtype=np.int64)
-    for i in range(n):
-        kx = min(max(int(math.floor((xi[i, 0] - x0) / cell)), 0), nx - 1)
-        ky = min(max(int(math.floor((xi[i, 1] - y0) / cell)), 0), ny - 1)
+def _cell_keys(pts: np.ndarray, x0: float, y0: float, cell: float, nx: int, ny: int) -> np.ndarray:
+    """The grid cell of every point (clamped to the grid), as ``ix * ny + iy``."""
+    key = np.empty(pts.shape[0], dtype=np.int64)
+    for i in range(pts.shape[0]):
+        kx = min(max(int(math.floor((pts[i, 0] - x0) / cell)), 0), nx - 1)
+        ky = min(max(int(math.floor((pts[i, 1] - y0) / cell)), 0), ny - 1)
         key[i] = kx * ny + ky
+    return key
+
+
+@njit(cache=True, nogil=True)
+def _bucket(key: np.ndarray, cells: int):
+    """Stable counting sort by cell: where each cell starts in ``order`` (``cells + 1``
+    entries), and the rows in cell order."""
+    count = np.zeros(cells + 1, dtype=np.int64)
+    for i in range(key.shape[0]):
         count[key[i] + 1] += 1
-    for q in range(nx * ny):
+    for q in range(cells):
         count[q + 1] += count[q]
-    out = np.empty(n, dtype=np.int64)
-    for i in range(n):
-        out[count[key[i]]] = i
-        count[key[i]] += 1
-    return out
+    fill = count[:-1].copy()
+    order = np.empty(key.shape[0], dtype=np.int64)
+    for i in range(key.shape[0]):
+        order[fill[key[i]]] = i
+        fill[key[i]] += 1
+    return count, order
 
 
 @njit(cache=True, nogil=True)
@@ -318,7 +313,7 @@ def agent_commands(
         sx[t] = src[order[t], 0]
         sy[t] = src[order[t], 1]
         sid[t] = src_id[order[t]]
-    visit = _cell_order(xi, gx0, gy0, cell, nx, ny)
+    _, visit = _bucket(_cell_keys(xi, gx0, gy0, cell, nx, ny), nx * ny)
     # per-agent scratch: constraints of the safety filter (pairs, then 3 walls)
     cap_k = m + 3
     cu = np.empty((cap_k, 2))
