@@ -32,14 +32,15 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from planner.control import DEFAULTS, PAPER, ControlParams, leader_edges, pigeon_commands  # noqa: E402
-from planner.dynamics import filtered_position  # noqa: E402
-from planner.flocking import FlockingParams, flocking_commands  # noqa: E402
-from planner.formation import start_positions  # noqa: E402
-from planner.hierarchy import Hierarchy  # noqa: E402
-from planner.mission import FormationSpec, SineTube, load_mission  # noqa: E402
-from planner.simulation import mission_tube, simulate  # noqa: E402
-from planner.tube import Tube  # noqa: E402
+from columba.planner.swarm.control import DEFAULTS, PAPER, ControlParams, leader_edges, pigeon_commands  # noqa: E402
+from columba.planner.swarm.dynamics import filtered_position  # noqa: E402
+from columba.planner.swarm.flocking import FlockingParams, flocking_commands  # noqa: E402
+from columba.planner.swarm.formation import start_positions  # noqa: E402
+from columba.planner.swarm.hierarchy import Hierarchy  # noqa: E402
+from columba.planner.mission.schema import FormationSpec, SineTube
+from columba.planner.mission.loading import load_mission  # noqa: E402
+from columba.planner.swarm.simulation import mission_tube, simulate  # noqa: E402
+from columba.planner.tube import Tube  # noqa: E402
 
 
 def median_ms(fn: Callable[[], Any], repeats: int) -> float:

@@ -48,7 +48,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from gcs.demo import LoopbackStack  # noqa: E402
+from columba.gcs.harness import LoopbackStack  # noqa: E402
 
 CLK_TCK = os.sysconf("SC_CLK_TCK")
 

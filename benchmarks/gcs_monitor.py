@@ -6,7 +6,7 @@ Measures, on this machine, side by side:
    CRC-check and record every frame, decode only HEARTBEAT and LOCAL_POSITION_NED with
    pymavlink, update the monitor) against decoding every frame with pymavlink's
    ``parse_buffer``; the frame mix is the simulator's default GCS stream
-   (vehicle_sim.config.DEFAULT_RATES_HZ, about 48 frames/s per vehicle).
+   (columba.vehicle_sim.config.DEFAULT_RATES_HZ, about 48 frames/s per vehicle).
 2. ``SafetyMonitor.evaluate`` (projection on the tube, KD-tree separation and conflicts)
    for N vehicles: median and p99 milliseconds per call.
 3. The implied share of one core at the default monitor rate (20 Hz) for N vehicles.
@@ -32,10 +32,10 @@ from pathlib import Path
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink2
 
-from gcs.monitor import MavlinkListener, SafetyMonitor
-from gcs.tlog import TlogRecorder
-from planner.mission import GivenTube
-from planner.tube import Tube
+from columba.gcs.daemon.monitor import MavlinkListener, SafetyMonitor
+from columba.gcs.daemon.tlog import TlogRecorder
+from columba.planner.mission.schema import GivenTube
+from columba.planner.tube import Tube
 
 # frames per second per vehicle on the GCS link (vehicle_sim defaults)
 MIX_HZ = {"HEARTBEAT": 1, "SYS_STATUS": 1, "EXTENDED_SYS_STATE": 2, "LOCAL_POSITION_NED": 30,
@@ -118,8 +118,8 @@ _LOAD = r"""
 import sys, time, json
 sys.path.insert(0, sys.argv[4])
 from gcs_monitor import frames_for
-from gcs.protocol import AgentState, Keys
-from gcs.zenoh_session import ZenohSettings, open_session
+from columba.gcs.protocol import AgentState, Keys
+from columba.gcs.zenoh_session import ZenohSettings, open_session
 import socket
 n, port, endpoint, duration = int(sys.argv[1]), int(sys.argv[2]), sys.argv[3], float(sys.argv[5])
 parts = sys.argv[6]  # m: MAVLink frames, s: agent states, q: status queries
@@ -155,8 +155,8 @@ if session:
 
 
 def daemon_under_load(n: int, duration_s: float = 10.0, parts: str = "msq") -> dict[str, float]:
-    from gcs.config import load_config
-    from gcs.daemon import GcsDaemon
+    from columba.gcs.daemon.config import load_config
+    from columba.gcs.daemon.service import GcsDaemon
 
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))

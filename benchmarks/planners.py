@@ -13,7 +13,7 @@ Rows:
 
 * ``pio``, ``pso``, ``pppio``, ``ga`` -- Columba's planners as shipped: the same cost,
   the same budget (``population * iterations`` evaluations), the same initial flock
-  (half seeded from the exact path, see :mod:`planner.search`) and the same SLSQP +
+  (half seeded from the exact path, see :mod:`columba.planner.path.search`) and the same SLSQP +
   compass polish.  Their plan time includes computing the exact reference they seed
   from.
 * ``... operators only`` -- the same without the polish: what the operators alone do.
@@ -44,14 +44,15 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.optimize import differential_evolution
 
-from planner.cost import PathCost
-from planner.exact import shortest_path
-from planner.geometry import Obstacles, path_length
-from planner.mission import Mission, load_mission
-from planner.pio import PIOParams, pio
-from planner.plan import evaluation_budget, pio_params
-from planner.rivals import ga, pppio, pso
-from planner.search import SearchResult
+from columba.planner.path.cost import PathCost
+from columba.planner.path.exact import shortest_path
+from columba.planner.mission.geometry import Obstacles, path_length
+from columba.planner.mission.schema import Mission
+from columba.planner.mission.loading import load_mission
+from columba.planner.path.pio import PIOParams, pio
+from columba.planner.path.planning import evaluation_budget, pio_params
+from columba.planner.path.rivals import ga, pppio, pso
+from columba.planner.path.search import SearchResult
 
 
 @dataclass
@@ -140,8 +141,8 @@ def de_run(mission: Mission, seed: int, *, lateral: bool, evaluations: int = 10_
 
 def random_field(seed: int) -> Mission:
     """A seeded random disc field with one disc on the start-goal line (a detour is forced)."""
-    from planner.exact import NoRouteError
-    from planner.mission import parse_mission
+    from columba.planner.path.exact import NoRouteError
+    from columba.planner.mission.schema import parse_mission
 
     rng = np.random.default_rng(seed)
     while True:
@@ -169,7 +170,7 @@ def random_field(seed: int) -> Mission:
 
 def plan_mission_run(mission: Mission, seed: int) -> tuple[Run, float]:
     """End to end as ``columba plan`` times it: plan + exact reference + tube fit."""
-    from planner.plan import plan_mission
+    from columba.planner.path.planning import plan_mission
 
     t0 = time.perf_counter()
     plan = plan_mission(mission, seed=seed)

@@ -22,8 +22,8 @@ import time
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
-from vehicle_sim.config import SimConfig
-from vehicle_sim.server import STREAMS, SimServer
+from columba.vehicle_sim.config import SimConfig
+from columba.vehicle_sim.server import STREAMS, SimServer
 
 
 def _sinks(base: int, count: int) -> list[socket.socket]:
@@ -145,7 +145,7 @@ def run(n: int, seconds: float, setpoints: bool) -> dict[str, float]:
 
 def encode_rates(repeats: int = 5, count: int = 20_000) -> tuple[float, float]:
     """Median LOCAL_POSITION_NED encodes/s: pymavlink's pack vs the simulator's FrameEncoder."""
-    from vehicle_sim.mavlink_io import FrameEncoder, MessageCodec
+    from columba.gcs.mavlink.codec import FrameEncoder, MessageCodec
 
     mav = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
     spec = MessageCodec().spec("LOCAL_POSITION_NED")

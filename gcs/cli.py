@@ -11,7 +11,7 @@ import sys
 
 import click
 
-# subcommand name -> module under gcs.commands exposing ``command``
+# subcommand name -> module under columba.gcs.commands exposing ``command``
 SUBCOMMANDS = {
     "plan": "plan",
     "simulate": "simulate",
@@ -33,14 +33,14 @@ class _LazyGroup(click.Group):
         module = SUBCOMMANDS.get(name)
         if module is None:
             return None
-        return importlib.import_module(f"gcs.commands.{module}").command
+        return importlib.import_module(f"columba.gcs.commands.{module}").command
 
 
 @click.group(cls=_LazyGroup, context_settings={"help_option_names": ["-h", "--help"]})
 @click.option("-v", "--verbose", count=True, help="More logging (repeat for debug).")
 def cli(verbose: int) -> None:
     """Columba: pigeon-inspired virtual-tube swarm ground control over MAVLink and Zenoh."""
-    from gcs.logs import setup_logging
+    from columba.gcs.logs import setup_logging
 
     setup_logging(verbose)
 

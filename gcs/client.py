@@ -16,9 +16,9 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from gcs.protocol import DEFAULT_PREFIX, CommandRequest, Keys, SwarmPlan, UploadReply
-from gcs.zenoh_session import DEFAULT_ENDPOINT, ZenohSettings, open_session
-from planner.mission import MissionError
+from columba.gcs.protocol import DEFAULT_PREFIX, CommandRequest, Keys, SwarmPlan, UploadReply
+from columba.gcs.zenoh_session import DEFAULT_ENDPOINT, ZenohSettings, open_session
+from columba.planner.mission.schema import MissionError
 
 TERMINAL_PHASES = frozenset({"completed", "failed", "aborted", "landing"})
 

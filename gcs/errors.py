@@ -8,7 +8,7 @@ import sys
 from collections.abc import Callable, Iterator
 from typing import Any, TypeVar
 
-from planner.mission import MissionError
+from columba.planner.mission.schema import MissionError
 
 F = TypeVar("F", bound=Callable[..., Any])
 
@@ -33,8 +33,8 @@ def invalid_input_exits_2(func: F) -> F:
 @contextlib.contextmanager
 def planning_failure_exits_1(mission: str) -> Iterator[None]:
     """A valid mission the planner could not serve: one stderr line, exit 1."""
-    from planner.plan import PlanningError
-    from planner.tube_fit import TubeFitError
+    from columba.planner.path.planning import PlanningError
+    from columba.planner.path.tube_fit import TubeFitError
 
     try:
         yield

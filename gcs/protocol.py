@@ -115,8 +115,8 @@ class SwarmPlan(_Msg):
     version: int = Field(ge=1)
     issued_at: float  # Unix time [s]
     altitude_m: float
-    tube: dict[str, Any]  # planner.tube.Tube.to_dict()
-    controller: dict[str, Any]  # planner.control.ControlParams as a dict
+    tube: dict[str, Any]  # columba.planner.tube.Tube.to_dict()
+    controller: dict[str, Any]  # columba.planner.swarm.control.ControlParams as a dict
     vehicles: list[VehiclePlan]
 
 

@@ -25,7 +25,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.spatial import cKDTree
 
-from planner.mission import GivenTube, SineTube
+from columba.planner.mission.schema import GivenTube, SineTube
 
 FloatArray = NDArray[np.float64]
 
@@ -122,7 +122,7 @@ class Tube:
 
     @classmethod
     def from_sine(cls, sine: SineTube, *, spacing: float = 0.05) -> "Tube":
-        """The sinusoidal tube of a :class:`~planner.mission.SineTube` spec."""
+        """The sinusoidal tube of a :class:`~columba.planner.mission.schema.SineTube` spec."""
         x0, y0 = sine.origin
         u = np.linspace(0.0, sine.length_m, max(sine.samples, int(sine.length_m / 0.01)))
         c = np.column_stack(
@@ -179,9 +179,9 @@ class Tube:
         """Project ``(N, 2)`` points (or one ``(2,)`` point as N = 1) onto the tube.
 
         The nearest centre-line sample, refined on the two segments next to it
-        (:func:`planner.kernels.project_points`).
+        (:func:`columba.planner.tube_query.project_points`).
         """
-        from planner.kernels import project_points
+        from columba.planner.tube_query import project_points
 
         p = np.ascontiguousarray(np.atleast_2d(np.asarray(points, dtype=float)))
         if p.ndim != 2 or p.shape[1] != 2:

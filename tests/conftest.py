@@ -8,8 +8,8 @@ import pytest
 @pytest.fixture(scope="session", autouse=True)
 def compiled_kernels() -> None:
     """Compile the controller's numba kernels (or load numba's cache) once, up front:
-    processes the tests start (``python -m gcs.cli`` from this directory) load the same
+    processes the tests start (``python -m columba.gcs.cli`` from this directory) load the same
     cache instead of each compiling on its own while a test waits."""
-    from planner.control import warm_up
+    from columba.planner.swarm.control import warm_up
 
     warm_up()

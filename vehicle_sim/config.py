@@ -1,7 +1,7 @@
 """Simulator configuration: one frozen, validated description of a simulated fleet.
 
 Units are in the names.  Positions are local NED [m] about the shared origin (the
-mission plane's origin, see :mod:`planner.frames`); the geodetic ``origin`` only feeds
+mission plane's origin, see :mod:`columba.planner.mission.frames`); the geodetic ``origin`` only feeds
 GLOBAL_POSITION_INT and HOME_POSITION.  Defaults mirror PX4 parameters where one exists
 (COM_OF_LOSS_T, MIS_TAKEOFF_ALT, MPC_* speeds, COM_DISARM_LAND, COM_DISARM_PRFLT).
 """
@@ -224,7 +224,7 @@ def parse_origin(text: str) -> tuple[float, float, float]:
 
 def positions_from_plane(xy: Sequence[Sequence[float]]) -> tuple[tuple[float, float, float], ...]:
     """Plane (x, y) [m] start positions to ground NED (x -> east, y -> north)."""
-    from planner.frames import plane_to_ned
+    from columba.planner.mission.frames import plane_to_ned
 
     ned = plane_to_ned(xy, 0.0)
     return tuple((float(n), float(e), 0.0) for n, e, _ in ned)
@@ -233,12 +233,12 @@ def positions_from_plane(xy: Sequence[Sequence[float]]) -> tuple[tuple[float, fl
 def initial_positions_from_mission(mission: object, count: int) -> tuple[tuple[float, float, float], ...]:
     """Ground NED start positions: the mission's start-terminal formation.
 
-    The tube is the one ``planner.plan.plan_mission`` returns (seeded, so the GCS
-    daemon plans the same tube), packed by ``planner.formation.start_positions``.
+    The tube is the one ``columba.planner.path.planning.plan_mission`` returns (seeded, so the GCS
+    daemon plans the same tube), packed by ``columba.planner.swarm.formation.start_positions``.
     Raises MissionError / ValueError from the planner if the swarm does not fit.
     """
-    from planner.formation import start_positions
-    from planner.plan import plan_mission
+    from columba.planner.swarm.formation import start_positions
+    from columba.planner.path.planning import plan_mission
 
     plan = plan_mission(mission)  # type: ignore[arg-type]
     xy = start_positions(plan.tube, count, mission.swarm.formation)  # type: ignore[attr-defined]

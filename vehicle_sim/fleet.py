@@ -1,8 +1,8 @@
 """Vectorised physics of every simulated vehicle: one numpy step for the whole fleet.
 
 Horizontal motion (north, east) is the paper's kinematic model,
-:func:`planner.dynamics.step` -- the single vehicle model of the project -- driven by the
-velocity command each vehicle's :class:`~vehicle_sim.vehicle.Guidance` asks for (a
+:func:`columba.planner.swarm.dynamics.step` -- the single vehicle model of the project -- driven by the
+velocity command each vehicle's :class:`~columba.vehicle_sim.vehicle.Guidance` asks for (a
 position target becomes a proportional velocity command plus feed-forward).  Altitude is
 a separate loop: an altitude (or climb-rate) command, clipped to the climb and descent
 limits, tracked through the same first-order model in one dimension.  The ground is at
@@ -21,9 +21,9 @@ from collections.abc import Sequence
 import numpy as np
 from numpy.typing import NDArray
 
-from planner.dynamics import step
-from vehicle_sim.config import VehicleLimits
-from vehicle_sim.vehicle import Guidance
+from columba.planner.swarm.dynamics import step
+from columba.vehicle_sim.config import VehicleLimits
+from columba.vehicle_sim.vehicle import Guidance
 
 GRAVITY_M_S2 = 9.80665
 

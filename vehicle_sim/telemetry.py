@@ -12,10 +12,10 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Sequence
 
-from vehicle_sim.fleet import Fleet
-from vehicle_sim.mavlink_io import FrameEncoder, MessageCodec
-from vehicle_sim.modes import FlightMode
-from vehicle_sim.vehicle import Vehicle
+from columba.vehicle_sim.fleet import Fleet
+from columba.gcs.mavlink.codec import FrameEncoder, MessageCodec
+from columba.gcs.mavlink.modes import FlightMode
+from columba.vehicle_sim.vehicle import Vehicle
 
 EARTH_RADIUS_M = 6_378_137.0
 

@@ -1,7 +1,7 @@
 """One simulated autopilot's rules, as PX4 applies them: a pure state machine.
 
 No sockets and no clock: every call gets ``now`` [s, monotonic] and the vehicle's current
-physical state (local NED [m], [m/s]) from :mod:`vehicle_sim.fleet`.  The output is a
+physical state (local NED [m], [m/s]) from :mod:`columba.vehicle_sim.fleet`.  The output is a
 :class:`Guidance` -- what the physics should track -- plus the HEARTBEAT /
 EXTENDED_SYS_STATE facts (armed, mode, landed state).
 
@@ -19,8 +19,8 @@ import enum
 import math
 from dataclasses import dataclass, replace
 
-from vehicle_sim.config import SimConfig, VehicleLimits
-from vehicle_sim.modes import FlightMode
+from columba.vehicle_sim.config import SimConfig, VehicleLimits
+from columba.gcs.mavlink.modes import FlightMode
 
 
 class MavResult(enum.IntEnum):

@@ -6,8 +6,8 @@ from pathlib import Path
 
 import click
 
-from gcs.vehicle_link import DEFAULT_BASE_PORT
-from gcs.zenoh_session import DEFAULT_ENDPOINT
+from columba.gcs.agent.link import DEFAULT_BASE_PORT
+from columba.gcs.zenoh_session import DEFAULT_ENDPOINT
 
 
 @click.group(name="agent")
@@ -35,8 +35,8 @@ def command() -> None:
               help="Write per-agent setpoint statistics (JSON) here on exit.")
 def run(sysid, sysids, base_port, connect, listen, zenoh_config, prefix, rate, stale_after, stats) -> None:
     """Run agents until interrupted (SIGINT/SIGTERM)."""
-    from gcs.agent import AgentConfig
-    from gcs.agent_runner import RunnerSettings, exit_hard, main, parse_sysids
+    from columba.gcs.agent.agent import AgentConfig
+    from columba.gcs.agent.runner import RunnerSettings, exit_hard, main, parse_sysids
 
     if (sysid is None) == (sysids is None):
         raise click.UsageError("give exactly one of --sysid N or --sysids A-B")

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import click
 
-from gcs.errors import invalid_input_exits_2
+from columba.gcs.errors import invalid_input_exits_2
 
 
 @click.command(name="demo")
@@ -26,7 +26,7 @@ def command(mission: str | None, out_dir: Path, timeout: float, no_figures: bool
     """
     import sys
 
-    from gcs.demo import DemoSettings, resolve_mission, run_demo
+    from columba.gcs.demo import DemoSettings, resolve_mission, run_demo
 
     path = resolve_mission(mission)
     status = run_demo(DemoSettings(mission=path, out_dir=out_dir, timeout_s=timeout, figures=not no_figures),

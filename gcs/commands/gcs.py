@@ -13,7 +13,7 @@ from typing import Any
 
 import click
 
-from gcs.errors import invalid_input_exits_2
+from columba.gcs.errors import invalid_input_exits_2
 
 
 @click.group(name="gcs")
@@ -48,8 +48,8 @@ def serve(
     lost_timeout_s: float | None,
 ) -> None:
     """Serve missions over Zenoh and monitor the swarm's MAVLink telemetry."""
-    from gcs.config import load_config
-    from gcs.daemon import main
+    from columba.gcs.daemon.config import load_config
+    from columba.gcs.daemon.service import main
 
     overrides: dict[str, Any] = {
         "data_dir": str(data_dir) if data_dir else None,
@@ -65,7 +65,7 @@ def serve(
         "mavlink": {"port": mavlink_port, "bind": mavlink_bind},
     }
     config = load_config(config_file, overrides)
-    from planner.control import warm_up
+    from columba.planner.swarm.control import warm_up
 
     warm_up()  # the monitor projects every telemetry sample onto the tube
     try:

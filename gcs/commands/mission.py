@@ -14,8 +14,8 @@ from typing import Any
 
 import click
 
-from gcs.errors import EXIT_FAILED, EXIT_INVALID, invalid_input_exits_2
-from gcs.zenoh_session import DEFAULT_ENDPOINT
+from columba.gcs.errors import EXIT_FAILED, EXIT_INVALID, invalid_input_exits_2
+from columba.gcs.zenoh_session import DEFAULT_ENDPOINT
 
 RESULT_KEYS = (
     "completed",
@@ -33,7 +33,7 @@ def _fail(message: str, status: int = EXIT_FAILED) -> None:
 
 
 def _client(ctx: click.Context) -> Any:
-    from gcs.client import GcsClient, GcsUnreachable
+    from columba.gcs.client import GcsClient, GcsUnreachable
 
     opts = ctx.obj
     try:
@@ -65,8 +65,8 @@ def command(ctx: click.Context, connect: tuple[str, ...], zenoh_config: Path | N
 @invalid_input_exits_2
 def upload(ctx: click.Context, file: Path, start: bool, wait: bool, as_json: bool, timeout_s: float | None) -> None:
     """Upload (validate, plan, store, distribute) a mission FILE."""
-    from gcs.client import GcsUnreachable
-    from planner.mission import MissionError
+    from columba.gcs.client import GcsUnreachable
+    from columba.planner.mission.schema import MissionError
 
     if not file.is_file():
         raise MissionError("cannot read: no such file", source=str(file))
@@ -196,7 +196,7 @@ class _Progress:
 @click.pass_context
 def status(ctx: click.Context, as_json: bool) -> None:
     """Show the current mission, its vehicles and the monitor's numbers."""
-    from gcs.client import GcsUnreachable
+    from columba.gcs.client import GcsUnreachable
 
     client = _client(ctx)
     try:
@@ -227,7 +227,7 @@ def status(ctx: click.Context, as_json: bool) -> None:
 
 # ---------------------------------------------------------------------------- commands
 def _command(ctx: click.Context, name: str, mission_id: str | None) -> None:
-    from gcs.client import GcsUnreachable
+    from columba.gcs.client import GcsUnreachable
 
     client = _client(ctx)
     try:

@@ -20,8 +20,9 @@ from typing import Any
 
 import click
 
-from gcs.errors import invalid_input_exits_2, planning_failure_exits_1
-from planner.mission import MissionError, load_mission
+from columba.gcs.errors import invalid_input_exits_2, planning_failure_exits_1
+from columba.planner.mission.schema import MissionError
+from columba.planner.mission.loading import load_mission
 
 PLANNERS = ("pio", "pso", "ga", "pppio", "exact")
 
@@ -47,10 +48,10 @@ def main(
 ) -> dict[str, Any]:
     """Load, validate and plan a mission; returns the ``--json`` object.
 
-    Raises :class:`MissionError` for invalid input and :class:`planner.plan.PlanningError`
+    Raises :class:`MissionError` for invalid input and :class:`columba.planner.path.planning.PlanningError`
     when the planner fails.
     """
-    from planner.plan import plan_mission
+    from columba.planner.path.planning import plan_mission
 
     if planner is not None and planner not in PLANNERS:
         raise MissionError(
@@ -64,7 +65,7 @@ def main(
     plan_time_s = time.perf_counter() - t0
     out = {"mission": mission.id, **plan.to_dict(), "plan_time_s": plan_time_s}
     if plot is not None:
-        from gcs.figures.tube import write_plan_figure
+        from columba.gcs.figures.tube import write_plan_figure
 
         try:
             write_plan_figure(plot, mission, plan)

@@ -15,11 +15,11 @@ from types import FrameType
 
 import click
 
-from gcs.errors import EXIT_FAILED, EXIT_INVALID, invalid_input_exits_2
+from columba.gcs.errors import EXIT_FAILED, EXIT_INVALID, invalid_input_exits_2
 
 
 def _parse_rates(values: tuple[str, ...]) -> dict[str, float]:
-    from vehicle_sim.config import DEFAULT_RATES_HZ, ConfigError
+    from columba.vehicle_sim.config import DEFAULT_RATES_HZ, ConfigError
 
     rates = dict(DEFAULT_RATES_HZ)
     for item in values:
@@ -38,7 +38,7 @@ def _parse_vehicle_limits(values: tuple[str, ...], base: object) -> dict[int, ob
     """``SYSID:v_max=3,a_max=5`` items to per-vehicle VehicleLimits (over ``base``)."""
     import dataclasses
 
-    from vehicle_sim.config import ConfigError, VehicleLimits
+    from columba.vehicle_sim.config import ConfigError, VehicleLimits
 
     names = {"v_max": "v_max_m_s", "a_max": "a_max_m_s2", "gain_l": "gain_l", "climb_max": "climb_max_m_s",
              "descent_max": "descent_max_m_s"}
@@ -65,7 +65,7 @@ def _parse_vehicle_limits(values: tuple[str, ...], base: object) -> dict[int, ob
 
 
 def _parse_vehicle_keys(values: tuple[str, ...]) -> dict[int, bytes]:
-    from vehicle_sim.config import ConfigError, load_signing_key
+    from columba.vehicle_sim.config import ConfigError, load_signing_key
 
     out: dict[int, bytes] = {}
     for item in values:
@@ -127,7 +127,7 @@ def spawn(
     stats_file: Path | None,
 ) -> None:
     """Spawn N simulated multicopters (MAVLink 2, PX4 conventions) and run until signalled."""
-    from vehicle_sim.config import (
+    from columba.vehicle_sim.config import (
         DEFAULT_ORIGIN,
         ConfigError,
         SimConfig,
@@ -136,19 +136,19 @@ def spawn(
         load_signing_key,
         parse_origin,
     )
-    from vehicle_sim.server import SimServer
+    from columba.vehicle_sim.server import SimServer
 
     try:
         initial = None
         if mission_path is not None:
-            from planner.mission import load_mission
+            from columba.planner.mission.loading import load_mission
 
             mission = load_mission(mission_path)
             count = mission.swarm.count if count is None else count
             try:
                 initial = initial_positions_from_mission(mission, count)
             except ValueError as err:
-                from planner.mission import MissionError
+                from columba.planner.mission.schema import MissionError
 
                 if isinstance(err, MissionError):
                     raise

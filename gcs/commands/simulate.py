@@ -21,8 +21,9 @@ from typing import Any
 
 import click
 
-from gcs.errors import invalid_input_exits_2, planning_failure_exits_1
-from planner.mission import MissionError, load_mission
+from columba.gcs.errors import invalid_input_exits_2, planning_failure_exits_1
+from columba.planner.mission.schema import MissionError
+from columba.planner.mission.loading import load_mission
 
 CONTROLLERS = ("pigeon", "flocking")
 
@@ -62,7 +63,7 @@ def main(
     Raises :class:`MissionError` for invalid input (including a swarm that does not fit
     in the tube's start terminal).
     """
-    from planner.simulation import simulate
+    from columba.planner.swarm.simulation import simulate
 
     if controller is not None and controller not in CONTROLLERS:
         raise MissionError(f"unknown controller {controller!r}; choose pigeon or flocking",
@@ -78,7 +79,7 @@ def main(
                            field="swarm.formation" if "fit" in str(err) else "controller") from None
     out = {"mission": mission.id, **result.to_dict()}
     if plot_dir is not None:
-        from gcs.figures.swarm import write_swarm_figures
+        from columba.gcs.figures.swarm import write_swarm_figures
 
         out["plots"] = [str(p) for p in write_swarm_figures(result, plot_dir, mission)]
     return out

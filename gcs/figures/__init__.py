@@ -5,7 +5,7 @@ results (a mission, a plan, a tube, recorded states) and draws them.  Importing 
 module of this package selects the non-interactive Agg backend, so figures can be
 written on a headless machine.
 
-* :mod:`gcs.figures.tube` -- the tube and its obstacles (the paper's Figure 14).
+* :mod:`columba.gcs.figures.tube` -- the tube and its obstacles (the paper's Figure 14).
 """
 
 from __future__ import annotations

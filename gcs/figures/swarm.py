@@ -10,7 +10,7 @@
 * :func:`trajectories_figure` -- every vehicle's path (Figure 9).
 
 :func:`write_swarm_figures` writes all four PNGs into a directory.  Observers only: they
-take a finished :class:`planner.simulation.SimResult`.
+take a finished :class:`columba.planner.swarm.simulation.SimResult`.
 """
 
 from __future__ import annotations
@@ -20,14 +20,14 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-import gcs.figures  # noqa: F401  (selects the Agg backend before pyplot loads)
-from gcs.figures.tube import draw_tube
-from planner.mission import Mission
+import columba.gcs.figures  # noqa: F401  (selects the Agg backend before pyplot loads)
+from columba.gcs.figures.tube import draw_tube
+from columba.planner.mission.schema import Mission
 
 if TYPE_CHECKING:
     from matplotlib.axes import Axes
 
-    from planner.simulation import SimResult
+    from columba.planner.swarm.simulation import SimResult
 
 LEVEL_COLOURS = ("gold", "tab:blue", "tab:green", "tab:red")
 DEEPER_COLOUR = "tab:purple"

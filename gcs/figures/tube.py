@@ -11,14 +11,14 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-import gcs.figures  # noqa: F401  (selects the Agg backend before pyplot loads)
-from planner.mission import Mission
-from planner.tube import Tube
+import columba.gcs.figures  # noqa: F401  (selects the Agg backend before pyplot loads)
+from columba.planner.mission.schema import Mission
+from columba.planner.tube import Tube
 
 if TYPE_CHECKING:
     from matplotlib.axes import Axes
 
-    from planner.plan import PlanResult
+    from columba.planner.path.planning import PlanResult
 
 OBSTACLE_COLOUR = "0.55"
 TUBE_COLOUR = "tab:blue"

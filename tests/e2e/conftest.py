@@ -1,7 +1,7 @@
 """Fixtures for the loopback end-to-end tests: real processes on free ports, always stopped.
 
-Every test gets a ``stack`` factory building a :class:`gcs.demo.LoopbackStack` (the GCS
-daemon, the simulator and the agents as separate ``python -m gcs.cli`` processes on
+Every test gets a ``stack`` factory building a :class:`columba.gcs.harness.LoopbackStack` (the GCS
+daemon, the simulator and the agents as separate ``python -m columba.gcs.cli`` processes on
 127.0.0.1, with free UDP/TCP ports) under ``tmp_path``; whatever happens in the test, each
 process started is stopped at teardown (SIGTERM, then SIGKILL).  Logs are in
 ``tmp_path/<name>/logs`` and are printed when a test fails.
@@ -16,7 +16,7 @@ from typing import Any
 
 import pytest
 
-from gcs.demo import LoopbackStack
+from columba.gcs.harness import LoopbackStack
 
 REPO = Path(__file__).resolve().parents[2]
 CONFIGS = REPO / "configs"
@@ -34,7 +34,7 @@ def stack(tmp_path: Path, request: pytest.FixtureRequest) -> Iterator[Any]:
     made: list[LoopbackStack] = []
 
     def make(mission: str, **kwargs: Any) -> LoopbackStack:
-        from planner.mission import load_mission
+        from columba.planner.mission.loading import load_mission
 
         path = CONFIGS / mission
         count = load_mission(path, check_geometry=False).swarm.count

@@ -16,7 +16,7 @@ pytestmark = pytest.mark.timeout(300)
 def test_demo_flies_table2_safely_and_writes_figures_and_tlogs(tmp_path: Path) -> None:
     out = tmp_path / "demo"
     proc = subprocess.run(
-        [sys.executable, "-m", "gcs.cli", "demo", "--out", str(out)],
+        [sys.executable, "-m", "columba.gcs.cli", "demo", "--out", str(out)],
         capture_output=True, text=True, timeout=280, cwd=tmp_path,  # not the repo: the default mission is found
     )
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]

@@ -8,7 +8,7 @@ import time
 import numpy as np
 import pytest
 
-from gcs.flight_log import read_tlogs
+from columba.gcs.daemon.flight_log import read_tlogs
 
 pytestmark = pytest.mark.timeout(240)
 

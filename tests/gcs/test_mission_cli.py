@@ -20,9 +20,9 @@ from pathlib import Path
 import pytest
 from pymavlink.dialects.v20 import common as mavlink2
 
-from gcs.config import load_config
-from gcs.daemon import GcsDaemon
-from gcs.protocol import SwarmPlan
+from columba.gcs.daemon.config import load_config
+from columba.gcs.daemon.service import GcsDaemon
+from columba.gcs.protocol import SwarmPlan
 
 pytestmark = pytest.mark.timeout(120)
 
@@ -55,7 +55,7 @@ def free_port(kind: int = socket.SOCK_STREAM) -> int:
 
 def columba(*args: str) -> list[str]:
     exe = Path(sys.executable).with_name("columba")
-    return [str(exe), *args] if exe.exists() else [sys.executable, "-m", "gcs.cli", *args]
+    return [str(exe), *args] if exe.exists() else [sys.executable, "-m", "columba.gcs.cli", *args]
 
 
 class Gcs:
@@ -146,11 +146,11 @@ def test_an_invalid_mission_exits_2_with_one_line_naming_the_field(gcs: Gcs, tmp
     assert len(lines) == 1 and str(bad) in lines[0] and "swarm.count" in lines[0]
     missing = gcs.run("upload", str(tmp_path / "nope.toml"))
     assert missing.returncode == 2 and "nope.toml" in missing.stderr
-    assert gcs.daemon.status()["phase"] == "idle"  # nothing stored
+    assert columba.gcs.daemon.service.status()["phase"] == "idle"  # nothing stored
 
 
 def test_upload_start_wait_exits_0_with_the_result(gcs: Gcs, mission_file: Path) -> None:
-    flight = fly_when_started(gcs.daemon)
+    flight = fly_when_started(columba.gcs.daemon.service)
     proc = gcs.run("upload", str(mission_file), "--start", "--wait", "--timeout", "60")
     flight.join(timeout=30)
     assert proc.returncode == 0, proc.stdout + proc.stderr
@@ -164,7 +164,7 @@ def test_upload_start_wait_exits_0_with_the_result(gcs: Gcs, mission_file: Path)
 
 
 def test_upload_wait_json_reports_a_failed_flight_and_exits_1(gcs: Gcs, mission_file: Path) -> None:
-    flight = fly_when_started(gcs.daemon, swerve=True)
+    flight = fly_when_started(columba.gcs.daemon.service, swerve=True)
     proc = gcs.run("upload", str(mission_file), "--start", "--wait", "--json")
     flight.join(timeout=30)
     assert proc.returncode == 1, proc.stdout + proc.stderr
@@ -190,7 +190,7 @@ def test_status_and_commands(gcs: Gcs, mission_file: Path) -> None:
     assert human.returncode == 0 and "mission cli-line v1: holding" in human.stdout
     abort = gcs.run("abort")
     assert abort.returncode == 0 and "aborted" in abort.stdout
-    assert gcs.daemon.status()["command"]["command"] == "abort"
+    assert columba.gcs.daemon.service.status()["command"]["command"] == "abort"
     again = gcs.run("start")  # an aborted mission is not restarted by accident
     assert again.returncode == 1 and "cannot start" in again.stderr
 
@@ -260,7 +260,7 @@ def test_wait_on_a_terminal_redraws_one_progress_line(gcs: Gcs, mission_file: Pa
     import pty
 
     master, slave = pty.openpty()
-    flight = fly_when_started(gcs.daemon)
+    flight = fly_when_started(columba.gcs.daemon.service)
     try:
         proc = subprocess.Popen(columba("mission", "--connect", gcs.endpoint, "upload", str(mission_file),
                                         "--start", "--wait"), stdout=slave, stderr=subprocess.PIPE)
@@ -291,4 +291,4 @@ def test_the_cli_reaches_the_daemon_through_a_zenoh_json5_file(gcs: Gcs, tmp_pat
     proc = subprocess.run(columba("mission", "--zenoh-config", str(conf), "status", "--json"),
                           capture_output=True, text=True, timeout=60)
     assert proc.returncode == 0, proc.stderr
-    assert json.loads(proc.stdout)["mavlink_port"] == gcs.daemon.mavlink_port
+    assert json.loads(proc.stdout)["mavlink_port"] == columba.gcs.daemon.service.mavlink_port

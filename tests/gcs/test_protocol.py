@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from gcs.protocol import STATE_SIZE, AgentState, Keys, SwarmCommand
+from columba.gcs.protocol import STATE_SIZE, AgentState, Keys, SwarmCommand
 
 
 def test_agent_state_round_trip() -> None:

@@ -7,8 +7,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from planner.mission import SineTube
-from planner.tube import Tube
+from columba.planner.mission.schema import SineTube
+from columba.planner.tube import Tube
 
 
 def straight(length: float = 10.0, radius: float = 1.0) -> Tube:

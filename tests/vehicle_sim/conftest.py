@@ -15,9 +15,9 @@ from typing import Any
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
-from gcs.demo import free_udp_block
-from vehicle_sim.config import SimConfig
-from vehicle_sim.server import SimServer
+from columba.gcs.harness import free_udp_block
+from columba.vehicle_sim.config import SimConfig
+from columba.vehicle_sim.server import SimServer
 
 
 def free_port_range(count: int) -> int:

@@ -32,7 +32,7 @@ spacing_m = 1.0
 
 
 def _columba() -> list[str]:
-    return [sys.executable, "-c", "from gcs.cli import main; main()"]
+    return [sys.executable, "-c", "from columba.gcs.cli import main; main()"]
 
 
 def _spawn(args: list[str]) -> subprocess.Popen:

@@ -12,8 +12,8 @@ import time
 
 import pytest
 
-from vehicle_sim.modes import FlightMode, encode_custom_mode
-from vehicle_sim.telemetry import EARTH_RADIUS_M
+from columba.gcs.mavlink.modes import FlightMode, encode_custom_mode
+from columba.vehicle_sim.telemetry import EARTH_RADIUS_M
 
 pytestmark = pytest.mark.timeout(60)
 

@@ -18,7 +18,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from pymavlink.dialects.v20 import common as mavlink
 
-from vehicle_sim.mavlink_io import FrameEncoder, MessageCodec, MessageSpec
+from columba.gcs.mavlink.codec import FrameEncoder, MessageCodec, MessageSpec
 
 pytestmark = pytest.mark.timeout(120)
 
@@ -30,7 +30,7 @@ floats = st.floats(allow_nan=True, allow_infinity=True, width=32)
 
 def _frame(msgid: int, payload: bytes, sysid: int, compid: int, seq: int, signed: bool) -> bytes:
     """A MAVLink 2 frame with a correct CRC around arbitrary payload bytes."""
-    from vehicle_sim import mavlink_io
+    from columba.vehicle_sim import mavlink_io
 
     spec = MessageSpec(mavlink.mavlink_map[msgid])
     payload = payload[:255] or b"\x00"

@@ -16,7 +16,7 @@ from mavsdk.plugins.action import Action
 from mavsdk.plugins.offboard import Offboard, VelocityNedYaw
 from mavsdk.plugins.telemetry import Telemetry
 
-from vehicle_sim.modes import FlightMode
+from columba.gcs.mavlink.modes import FlightMode
 
 
 def _poll(pred, timeout_s: float, period_s: float = 0.1):
@@ -102,7 +102,7 @@ def test_links_sharing_one_mavsdk_instance_stay_separate(make_sim):
     sent through one reaches that vehicle alone; closing one link leaves the others."""
     import asyncio
 
-    from gcs.vehicle_link import MavsdkHub, VehicleLink
+    from columba.gcs.agent.link import MavsdkHub, VehicleLink
 
     sim = make_sim(3, initial_positions_ned=((0.0, 0.0, 0.0), (4.0, -2.0, 0.0), (-3.0, 5.0, 0.0)))
     base = sim.config.base_port

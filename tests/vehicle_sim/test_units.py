@@ -10,11 +10,11 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from planner.dynamics import step
-from vehicle_sim.config import ConfigError, SimConfig, VehicleLimits, default_grid_ned, parse_origin
-from vehicle_sim.fleet import Fleet
-from vehicle_sim.modes import FlightMode, decode_custom_mode, encode_custom_mode, mode_from_px4
-from vehicle_sim.vehicle import Guidance, MavResult, SetpointRejected, Vehicle, parse_setpoint
+from columba.planner.swarm.dynamics import step
+from columba.vehicle_sim.config import ConfigError, SimConfig, VehicleLimits, default_grid_ned, parse_origin
+from columba.vehicle_sim.fleet import Fleet
+from columba.gcs.mavlink.modes import FlightMode, decode_custom_mode, encode_custom_mode, mode_from_px4
+from columba.vehicle_sim.vehicle import Guidance, MavResult, SetpointRejected, Vehicle, parse_setpoint
 
 NAN = math.nan
 
@@ -111,7 +111,7 @@ def test_auto_disarm_timers():
 
 
 def test_fleet_is_the_papers_model():
-    """Horizontal motion equals planner.dynamics.step; altitude follows its own loop."""
+    """Horizontal motion equals columba.planner.swarm.dynamics.step; altitude follows its own loop."""
     lim = VehicleLimits(a_max_m_s2=None)
     f = Fleet([[0, 0, 0], [5, 5, 0]], [lim, lim])
     f.set_guidance(0, Guidance(ne_velocity_m_s=(1.5, -0.5), down_velocity_m_s=0.0, pinned=False))
@@ -183,8 +183,8 @@ def test_acceleration_limit_and_yaw():
 def test_frame_encoder_is_byte_identical_to_pymavlink(name, values, signed):
     from pymavlink.dialects.v20 import common as mavlink
 
-    from vehicle_sim.mavlink_io import FrameEncoder, MessageCodec
-    from vehicle_sim.signing import Signer, signing_timestamp
+    from columba.gcs.mavlink.codec import FrameEncoder, MessageCodec
+    from columba.gcs.mavlink.signing import Signer, signing_timestamp
 
     key = bytes(range(32))
     now = 1.8e9
@@ -203,10 +203,10 @@ def test_frame_encoder_is_byte_identical_to_pymavlink(name, values, signed):
 
 
 def test_initial_positions_are_the_missions_start_formation():
-    from planner.formation import start_positions
-    from planner.mission import loads_mission
-    from planner.plan import plan_mission
-    from vehicle_sim.config import initial_positions_from_mission
+    from columba.planner.swarm.formation import start_positions
+    from columba.planner.mission.schema import loads_mission
+    from columba.planner.path.planning import plan_mission
+    from columba.vehicle_sim.config import initial_positions_from_mission
 
     mission = loads_mission("""
 id = "start"
@@ -244,7 +244,7 @@ def test_setpoint_fast_decode_is_pymavlinks_decode(values, seq, src, flip):
     pymavlink refuses it."""
     from pymavlink.dialects.v20 import common as mavlink
 
-    from vehicle_sim.mavlink_io import MessageCodec
+    from columba.gcs.mavlink.codec import MessageCodec
 
     mav = mavlink.MAVLink(None, srcSystem=src, srcComponent=190)
     mav.seq = seq

@@ -1,0 +1,409 @@
+"""Several agents in one process: a packaging choice to save memory, nothing shared but I/O.
+
+Each :class:`~columba.gcs.agent.agent.Agent` keeps its own state, its own MAVSDK link (own UDP port,
+own MAVSDK connection, ``System`` and plugins), its own state publisher and liveliness
+token.  What the
+process shares is plumbing whose cost would otherwise grow with the number of agents:
+
+* one Zenoh session: a *client* of the daemon's router by default (opening is retried
+  until the router answers, so agents may start first).  With ``listen`` endpoints it
+  is a *peer* instead, which also accepts direct links from other agent processes (so
+  they keep hearing each other while the daemon restarts); that mode is opt-in because
+  a peer's first declarations were seen, once in a dozen runs, not to reach the router;
+  within one process agents hear each other through the session in either mode;
+* one subscription to every vehicle's state, decoded once into a :class:`Heard` table
+  that every agent reads (the agents of one process hear exactly the same messages);
+* one liveliness subscription, one plan subscription, one swarm-command subscription;
+* one ``Mavsdk`` instance per ``links_per_hub`` links (:class:`~columba.gcs.agent.link.MavsdkHub`):
+  an instance costs CPU by itself, whatever it serves;
+* one thread pool for MAVSDK's blocking lifecycle calls;
+* one control thread that runs every agent's step on its latest sample, the law of all
+  the agents due at once in one call (:class:`ControlThread`; see
+  :meth:`columba.gcs.agent.agent.Agent.request_step`);
+* the parsed plan (tube, parameters, hierarchy: immutable) of each plan version.
+
+Start-up: the plan is queried (``Keys.plan_current``) and re-queried until one arrives;
+the latest swarm command is queried (``Keys.swarm_command``) so a restarted agent
+resumes a flight; both are then followed by subscription.
+
+``main(settings)`` is the typed entry point used by ``columba agent run`` and the tests.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import logging
+import signal
+import sys
+import threading
+import time
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from columba.gcs.agent.agent import Agent, AgentConfig, Heard, ParsedPlans, PendingStep, step_commands
+from columba.gcs.protocol import DEFAULT_PREFIX, Keys, SwarmCommand, SwarmPlan
+from columba.gcs.agent.link import DEFAULT_BASE_PORT, MavsdkHub, VehicleLink, quiet_mavsdk_logs
+from columba.gcs.zenoh_session import DEFAULT_ENDPOINT, ZenohSettings, open_session
+
+log = logging.getLogger(__name__)
+
+
+def parse_sysids(text: str) -> tuple[int, ...]:
+    """``"3"``, ``"1-20"`` or ``"1-4,7,9-10"`` -> sorted unique sysids (1..255)."""
+    out: set[int] = set()
+    for part in str(text).split(","):
+        part = part.strip()
+        if not part:
+            continue
+        try:
+            if "-" in part:
+                a, b = (int(x) for x in part.split("-", 1))
+                if a > b:
+                    raise ValueError
+                out.update(range(a, b + 1))
+            else:
+                out.add(int(part))
+        except ValueError:
+            raise ValueError(f"sysids: {part!r} is not a number or a range A-B") from None
+    if not out:
+        raise ValueError("sysids: no vehicle given")
+    bad = [i for i in out if not 1 <= i <= 255]
+    if bad:
+        raise ValueError(f"sysids: {bad[0]} is outside 1..255")
+    return tuple(sorted(out))
+
+
+@dataclass(frozen=True)
+class RunnerSettings:
+    sysids: tuple[int, ...]
+    base_port: int = DEFAULT_BASE_PORT
+    connect: tuple[str, ...] = (DEFAULT_ENDPOINT,)
+    listen: tuple[str, ...] = ()  # non-empty: peer mode listening here
+    prefix: str = DEFAULT_PREFIX
+    agent: AgentConfig = field(default_factory=AgentConfig)
+    stats_path: Path | None = None  # write per-agent stats JSON here at exit (benchmarks)
+    zenoh_config: Path | None = None
+    # Links per MAVSDK instance.  An instance costs CPU by itself, but it delivers every
+    # telemetry callback of its links on one thread, which must take the GIL for each:
+    # at 125 links per instance (2,500 callbacks/s) it fell behind and MAVSDK dropped
+    # samples; 25 keeps up.
+    links_per_hub: int = 25
+
+
+class ControlThread:
+    """Runs the agents' control steps, always on each agent's latest sample.
+
+    MAVSDK's threads and the watchdog only mark an agent as due; this thread takes all
+    the agents due at once, runs their law in one batch (:func:`columba.gcs.agent.agent.step_commands`)
+    and sends each one's setpoint.  When it falls behind, batches grow (and cost less per
+    agent) and samples that were overtaken are simply never used (no queue of stale
+    samples builds up anywhere).
+    """
+
+    def __init__(self) -> None:
+        self._due: dict[int, Agent] = {}
+        self._cond = threading.Condition()
+        self._stop = False
+        self._thread = threading.Thread(target=self._run, name="control", daemon=True)
+
+    def start(self) -> None:
+        self._thread.start()
+
+    def request(self, agent: Agent) -> None:
+        with self._cond:
+            self._due[agent.sysid] = agent
+            self._cond.notify()
+
+    def stop(self) -> None:
+        with self._cond:
+            self._stop = True
+            self._cond.notify()
+        self._thread.join(timeout=5.0)
+
+    def _run(self) -> None:
+        while True:
+            with self._cond:
+                while not self._due and not self._stop:
+                    self._cond.wait()
+                if self._stop:
+                    return
+                due, self._due = self._due, {}
+            pending: list[PendingStep] = []
+            for agent in due.values():
+                try:
+                    step = agent.begin_step(agent._last_sample)
+                except Exception:
+                    log.exception("agent %d: control step failed", agent.sysid)
+                    continue
+                if step is not None:
+                    pending.append(step)
+            lawful = [p for p in pending if p.wants_law]
+            try:
+                cmds = dict(zip(map(id, lawful), step_commands(lawful)))
+            except Exception:
+                # one agent's bad input must not stop the others: one at a time
+                log.exception("control: batched law failed; stepping agents one by one")
+                cmds = {}
+                for p in lawful:
+                    try:
+                        cmds[id(p)] = step_commands([p])[0]
+                    except Exception:
+                        log.exception("agent %d: control law failed", p.agent.sysid)
+            # every setpoint first, then the states: publishing is off the latency path
+            for p in pending:
+                try:
+                    p.agent.send_setpoint(p, cmds.get(id(p)))
+                except Exception:
+                    log.exception("agent %d: sending the setpoint failed", p.agent.sysid)
+            for p in pending:
+                try:
+                    p.agent.publish_state(p)
+                except Exception:
+                    log.exception("agent %d: publishing the state failed", p.agent.sysid)
+
+
+class AgentRunner:
+    """Runs the agents of ``settings.sysids`` until :meth:`stop` (or a signal)."""
+
+    def __init__(self, settings: RunnerSettings) -> None:
+        self.settings = settings
+        self.keys = Keys(settings.prefix)
+        self.heard = Heard()
+        self.agents: dict[int, Agent] = {}
+        self._stop = asyncio.Event()
+        self._session = None
+        self._declared: list = []
+        self._loop: asyncio.AbstractEventLoop | None = None
+        self._executor = ThreadPoolExecutor(max_workers=min(64, 4 + 2 * len(settings.sysids)), thread_name_prefix="mavsdk")
+        self.started_mono = time.monotonic()
+
+    def stop(self) -> None:
+        self._stop.set()
+
+    # ------------------------------------------------------------------ zenoh
+    def _open(self):
+        """Open the session; a client retries until a router answers (or stop)."""
+        s = self.settings
+        zs = ZenohSettings(
+            mode="peer" if s.listen else "client", listen=list(s.listen), connect=list(s.connect),
+            config_file=s.zenoh_config,
+        )
+        warned = False
+        while True:
+            try:
+                return open_session(zs)
+            except Exception as err:  # zenoh.ZError: no router reachable yet
+                if self._stop.is_set():
+                    raise RuntimeError(f"no Zenoh router at {', '.join(s.connect)}: {err}") from None
+                if not warned:
+                    log.warning("no Zenoh router at %s yet (%s); retrying", ", ".join(s.connect), err)
+                    warned = True
+                time.sleep(1.0)
+
+    def _on_plan_sample(self, sample) -> None:
+        try:
+            plan = SwarmPlan.model_validate_json(sample.payload.to_bytes())
+        except Exception as err:
+            log.warning("ignoring an invalid plan on %s: %s", sample.key_expr, err)
+            return
+        self._loop.call_soon_threadsafe(self._apply_plan, plan)
+
+    def _on_command_sample(self, sample) -> None:
+        try:
+            cmd = SwarmCommand.model_validate_json(sample.payload.to_bytes())
+        except Exception as err:
+            log.warning("ignoring an invalid swarm command: %s", err)
+            return
+        self._loop.call_soon_threadsafe(self._apply_command, cmd)
+
+    def _on_liveliness(self, sample) -> None:
+        import zenoh
+
+        try:
+            sysid = Keys.sysid_of(str(sample.key_expr))
+        except ValueError:
+            return
+        self.heard.set_alive(sysid, sample.kind == zenoh.SampleKind.PUT)
+
+    def _apply_plan(self, plan: SwarmPlan) -> None:
+        for agent in self.agents.values():
+            agent.set_plan(plan)
+
+    def _apply_command(self, cmd: SwarmCommand) -> None:
+        for agent in self.agents.values():
+            agent.submit(cmd)
+
+    def _query(self, key: str, timeout_s: float = 2.0) -> list[bytes]:
+        out = []
+        for reply in self._session.get(key, timeout=timeout_s):
+            if reply.ok is not None:
+                out.append(reply.ok.payload.to_bytes())
+        return out
+
+    async def _fetch_initial(self) -> None:
+        """Query the current plan (retrying until one exists), then the latest command."""
+        loop = asyncio.get_running_loop()
+        while not self._stop.is_set():
+            payloads = await loop.run_in_executor(self._executor, self._query, self.keys.plan_current)
+            plans = []
+            for data in payloads:
+                try:
+                    plans.append(SwarmPlan.model_validate_json(data))
+                except Exception as err:
+                    log.warning("ignoring an invalid plan reply: %s", err)
+            if plans:
+                for plan in plans:
+                    self._apply_plan(plan)
+                break
+            if any(a.plan is not None for a in self.agents.values()):
+                break  # a publication arrived meanwhile
+            await asyncio.sleep(1.0)
+        payloads = await loop.run_in_executor(self._executor, self._query, self.keys.swarm_command)
+        for data in payloads:
+            try:
+                self._apply_command(SwarmCommand.model_validate_json(data))
+            except Exception as err:
+                log.warning("ignoring an invalid command reply: %s", err)
+
+    # ------------------------------------------------------------------ run
+    async def run(self) -> None:
+        self._loop = asyncio.get_running_loop()
+        loop = self._loop
+        loop.set_default_executor(self._executor)
+        quiet_mavsdk_logs()
+        s = self.settings
+        from columba.planner.swarm.control import warm_up
+
+        # compile or load the law now, not in the first control step of the flight
+        warmed = loop.run_in_executor(self._executor, warm_up)
+        self._session = await loop.run_in_executor(self._executor, self._open)
+        await warmed
+        session = self._session
+        keys = self.keys
+        heard = self.heard
+        self._declared.append(session.declare_subscriber(keys.state_any, lambda smp: heard.record_bytes(smp.payload.to_bytes())))
+        self._declared.append(session.liveliness().declare_subscriber(keys.agent_alive_any, self._on_liveliness, history=True))
+        self._declared.append(session.declare_subscriber(keys.plan_any, self._on_plan_sample))
+        self._declared.append(session.declare_subscriber(keys.swarm_command, self._on_command_sample))
+
+        control = ControlThread()
+        control.start()
+        plans = ParsedPlans()
+        # MAVSDK instances shared by up to links_per_hub links each; every link keeps its
+        # own connection, System and plugins
+        per = max(1, s.links_per_hub)
+        hubs = [MavsdkHub() for _ in range(0, len(s.sysids), per)]
+        links = {i: VehicleLink(i, base_port=s.base_port, executor=self._executor, hub=hubs[k // per])
+                 for k, i in enumerate(s.sysids)}
+        for i, link in links.items():
+            pub = session.declare_publisher(keys.state(i))
+            self._declared.append(pub)
+            self.agents[i] = Agent(i, link, heard, pub.put, s.agent, plans=plans)
+            self.agents[i].stepper = control.request
+        tasks: list[asyncio.Task] = []
+        try:
+            # Connect every link concurrently (first_autopilot waits without a thread).
+            results = await asyncio.gather(
+                *(link.connect(s.agent.connect_timeout_s) for link in links.values()), return_exceptions=True
+            )
+            for (i, link), res in zip(links.items(), results):
+                if isinstance(res, BaseException):
+                    log.error("agent %d: %s", i, res)
+                    self.agents.pop(i)
+                    link.close()
+            if not self.agents:
+                raise RuntimeError("no vehicle connected")
+            for i, agent in self.agents.items():
+                self._declared.append(session.liveliness().declare_token(keys.agent_alive(i)))
+                tasks.append(asyncio.create_task(agent.run(watchdog=False), name=f"agent-{i}"))
+            tasks.append(asyncio.create_task(self._watchdogs(), name="watchdogs"))
+            log.info("agents %s up", sorted(self.agents))
+            tasks.append(asyncio.create_task(self._fetch_initial()))
+            await self._stop.wait()
+        finally:
+            self._write_stats()  # first: the rest can take a while with many vehicles
+            for t in tasks:
+                t.cancel()
+            await asyncio.gather(*tasks, return_exceptions=True)
+            control.stop()
+            for link in links.values():
+                link.close()
+            for hub in hubs:
+                hub.close()
+            log.info("links closed")
+            for d in reversed(self._declared):
+                try:
+                    d.undeclare()
+                except Exception:
+                    pass
+            try:
+                session.close()
+            except Exception:
+                pass
+            self._executor.shutdown(wait=False, cancel_futures=True)
+            log.info("agents stopped")
+
+    async def _watchdogs(self) -> None:
+        """Every agent's watchdog from one task (a wake-up per half period, not per agent)."""
+        period = 1.0 / self.settings.agent.rate_hz
+        while True:
+            await asyncio.sleep(period / 2)
+            for agent in list(self.agents.values()):
+                try:
+                    agent.watchdog_tick()
+                except Exception:
+                    log.exception("agent %d: watchdog step failed", agent.sysid)
+
+    def _write_stats(self) -> None:
+        path = self.settings.stats_path
+        if path is None:
+            return
+        data = {
+            str(i): {"setpoints": a.stats.setpoints, "latency_s": a.stats.latency_s, "phase": a.phase}
+            for i, a in self.agents.items()
+        }
+        Path(path).write_text(json.dumps({"elapsed_s": time.monotonic() - self.started_mono, "agents": data}))
+
+
+def main(settings: RunnerSettings) -> int:
+    """Run until SIGINT/SIGTERM; exit status 0 (1 if no vehicle could be connected)."""
+
+    import faulthandler
+
+    faulthandler.register(signal.SIGUSR1, all_threads=True)  # `kill -USR1 <pid>`: dump every thread's stack
+    # A thread waiting for the GIL gets it after at most this long (default 5 ms): the
+    # control thread wakes for every sample, so this bounds the sample-to-setpoint delay.
+    sys.setswitchinterval(0.001)
+
+    async def amain() -> int:
+        runner = AgentRunner(settings)
+        loop = asyncio.get_running_loop()
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            loop.add_signal_handler(sig, runner.stop)
+        try:
+            await runner.run()
+        except RuntimeError as err:
+            log.error("%s", err)
+            return 1
+        return 0
+
+    return asyncio.run(amain())
+
+
+def exit_hard(status: int) -> None:
+    """Leave the process without interpreter finalisation.
+
+    After a flight, the MAVSDK 4.1 native library aborts in its own teardown at
+    interpreter exit ("free(): invalid pointer") even though every instance and plugin
+    was destroyed explicitly.  Everything of ours is closed by then, so flush and go.
+    """
+    import logging as _logging
+    import os
+    import sys
+
+    _logging.shutdown()
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(status)

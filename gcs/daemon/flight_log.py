@@ -1,0 +1,97 @@
+"""A flown passage read back from the daemon's ``.tlog`` files (the vehicles' own telemetry).
+
+:func:`read_tlogs` collects every vehicle's ``LOCAL_POSITION_NED`` (time-stamped by the
+tlog record, Unix seconds) and :func:`flown_passage` resamples them on a common clock
+and replays them through :class:`columba.planner.swarm.metrics.PassageRecorder`, giving a
+:class:`columba.planner.swarm.simulation.SimResult` of what was actually flown, so the offline
+figures (:mod:`columba.gcs.figures.swarm`) draw real flights too.  An observer of the run, not
+part of it: nothing here runs while vehicles fly.
+"""
+
+from __future__ import annotations
+
+import glob
+from pathlib import Path
+
+import numpy as np
+from numpy.typing import NDArray
+
+from columba.planner.mission.frames import ned_to_plane
+
+FloatArray = NDArray[np.float64]
+
+
+def read_tlogs(directory: str | Path) -> dict[int, FloatArray]:
+    """sysid -> rows ``(unix_time_s, x, y, altitude_m, vx, vy)`` in the plane, by time."""
+    from pymavlink import mavutil
+
+    out: dict[int, list[tuple[float, ...]]] = {}
+    for path in sorted(glob.glob(str(Path(directory) / "*.tlog"))):
+        conn = mavutil.mavlink_connection(path)
+        try:
+            while True:
+                msg = conn.recv_match(type="LOCAL_POSITION_NED")
+                if msg is None:
+                    break
+                x, y = ned_to_plane((msg.x, msg.y))
+                vx, vy = ned_to_plane((msg.vx, msg.vy))
+                out.setdefault(msg.get_srcSystem(), []).append(
+                    (float(msg._timestamp), float(x), float(y), -float(msg.z), float(vx), float(vy))
+                )
+        finally:
+            conn.close()
+    return {sysid: np.array(sorted(rows)) for sysid, rows in out.items() if rows}
+
+
+def flown_passage(plan, tracks: dict[int, FloatArray], *, t0: float, t1: float | None = None, dt: float = 0.05):
+    """The flown passage between Unix times ``t0`` and ``t1`` as a ``SimResult``.
+
+    ``plan`` is the :class:`~columba.gcs.protocol.SwarmPlan` that was flown.  Vehicles are
+    sampled by linear interpolation every ``dt`` [s] (the telemetry rate is 20-30 Hz);
+    the metrics come from :class:`~columba.planner.swarm.metrics.PassageRecorder` on those samples.
+    """
+    from columba.planner.swarm.control import ControlParams
+    from columba.planner.swarm.hierarchy import Hierarchy
+    from columba.planner.swarm.metrics import PassageRecorder
+    from columba.planner.swarm.simulation import SimResult
+    from columba.planner.tube import Tube
+
+    ids = tuple(sorted(vp.sysid for vp in plan.vehicles if vp.sysid in tracks))
+    if not ids:
+        raise ValueError("no telemetry of any plan vehicle")
+    end = min(float(tracks[i][-1, 0]) for i in ids)
+    t1 = end if t1 is None else min(t1, end)
+    start = max(t0, max(float(tracks[i][0, 0]) for i in ids))
+    if t1 <= start:
+        raise ValueError("the telemetry does not cover the flight")
+    times = np.arange(start, t1, dt)
+    pos = np.empty((len(times), len(ids), 2))
+    vel = np.empty_like(pos)
+    for k, i in enumerate(ids):
+        tr = tracks[i]
+        for c in range(2):
+            pos[:, k, c] = np.interp(times, tr[:, 0], tr[:, 1 + c])
+            vel[:, k, c] = np.interp(times, tr[:, 0], tr[:, 4 + c])
+    tube = Tube.from_dict(plan.tube)
+    params = ControlParams.from_dict(plan.controller)
+    hierarchy = Hierarchy.from_leaders({vp.sysid: tuple(vp.leaders) for vp in plan.vehicles if vp.sysid in ids})
+    rec = PassageRecorder(tube=tube, ids=ids, r_p=params.r_p, v_max=params.v_max, start=pos[0])
+    rel = times - start
+    series = np.array([rec.observe(float(t), pos[k]) for k, t in enumerate(rel)])
+    return SimResult(
+        controller="flown",
+        ids=ids,
+        tube=tube,
+        hierarchy=hierarchy,
+        params=params,
+        flocking=None,
+        seed=None,
+        latency_s=0.0,
+        times_s=rel,
+        positions=pos,
+        velocities=vel,
+        series_time_s=rel,
+        min_separation_series_m=series[:, 0],
+        min_boundary_series_m=series[:, 1],
+        metrics=rec.summary(),
+    )

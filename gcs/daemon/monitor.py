@@ -1,0 +1,457 @@
+"""The independent safety monitor: separation and tube keeping from the vehicles' telemetry.
+
+The daemon never trusts what agents claim about safety.  It listens to the vehicles'
+own MAVLink stream on the GCS port (PX4 sends its GCS link to 14550), decodes frames
+with pymavlink, and from each ``LOCAL_POSITION_NED`` (north/east/down [m] in the
+mission's shared local frame) takes the vehicle's position in the paper's plane
+(:func:`columba.planner.mission.frames.ned_to_plane`).
+
+Two pieces, one per concern:
+
+* :class:`SafetyMonitor` (no sockets, no clock): the latest position of every mission
+  vehicle; :meth:`SafetyMonitor.evaluate` (called at the monitor rate) measures
+
+  - ``min_separation_m``: the smallest distance between any two vehicles, in 3-D (in
+    flight every vehicle is at the mission altitude, so this is the paper's planar
+    distance; a vehicle that landed, e.g. after an offboard-loss failsafe, is not a
+    conflict for the ones flying over it);
+  - ``conflicts``: the number of times a pair came closer than ``2 r_p`` (their discs
+    touch); a pair that stays close counts once until it separates again;
+  - ``min_boundary_clearance_m``: the smallest distance from a vehicle's centre to the
+    tube boundary while it has not passed the finishing line (negative: outside);
+  - ``tube_exits``: how many vehicles ever had their centre outside the tube before
+    passing (each exit is also logged as an event);
+  - each vehicle's arc length along the tube and progress, and whether it has passed
+    the finishing line (latched: vehicles stop beyond it).
+
+  These are :mod:`columba.planner.swarm.metrics`' definitions, so the monitor's numbers and an offline
+  replay of the tlogs agree.  The vehicles' latest samples are taken at slightly
+  different times (30 Hz streams, decoded at the monitor rate); :meth:`evaluate` brings
+  each to the evaluation time with its own reported velocity (at most
+  ``MAX_EXTRAPOLATION_S``) so that pairs are compared at one instant.
+
+  Metrics accumulate only while the monitor is ``active`` (the daemon activates it at
+  the start command), so vehicles parked in the start formation are not judged.
+
+* :class:`MavlinkListener`: a UDP socket and a thread; decodes each datagram, hands
+  every frame's raw bytes to a :class:`~columba.gcs.daemon.tlog.TlogRecorder` and positions and
+  heartbeats to a callback.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import socket
+import threading
+import time
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from columba.gcs.daemon.tlog import TlogRecorder
+from columba.planner.mission.frames import ned_to_plane
+from columba.planner.tube import Tube
+
+log = logging.getLogger(__name__)
+
+MAX_EVENTS = 200  # events kept for the status reply; counters keep counting past it
+MAX_EXTRAPOLATION_S = 0.1  # older samples are judged where they were last seen
+
+
+@dataclass
+class VehicleTrack:
+    """The latest telemetry of one vehicle and its tube-keeping state."""
+
+    sysid: int
+    xy: tuple[float, float] = (math.nan, math.nan)  # plane [m]
+    altitude_m: float = math.nan  # up [m]
+    v_xy: tuple[float, float] = (0.0, 0.0)  # plane [m/s]
+    stamp_s: float = -math.inf  # receive time [Unix s]
+    along_m: float = math.nan
+    boundary_distance_m: float = math.nan
+    outside: bool = False  # currently outside the boundary within the span
+    finished: bool = False
+    finished_at_s: float | None = None
+
+    @property
+    def known(self) -> bool:
+        return math.isfinite(self.xy[0])
+
+
+class SafetyMonitor:
+    """Separation, conflicts, tube keeping and progress of one mission's vehicles."""
+
+    def __init__(self, tube: Tube, *, r_p: float, sysids: Iterable[int]) -> None:
+        self.tube = tube
+        self.r_p = float(r_p)
+        self.conflict_distance_m = 2.0 * self.r_p
+        self.tracks: dict[int, VehicleTrack] = {int(i): VehicleTrack(int(i)) for i in sysids}
+        self.active = False
+        self.min_separation_m = math.inf
+        self.conflicts = 0
+        self.min_boundary_clearance_m = math.inf
+        self.tube_exits = 0
+        self.exited: set[int] = set()
+        self.samples = 0
+        self.events: list[dict[str, Any]] = []
+        self._close_pairs: set[tuple[int, int]] = set()
+        # latest raw NED sample per vehicle since the last evaluate
+        self._ned: dict[int, tuple[float, float, float, float, float, float]] = {}
+        self._lock = threading.Lock()
+
+    # ------------------------------------------------------------------ input
+    def observe(
+        self,
+        sysid: int,
+        stamp_s: float,
+        north_m: float,
+        east_m: float,
+        down_m: float,
+        v_north_m_s: float = 0.0,
+        v_east_m_s: float = 0.0,
+    ) -> None:
+        """One LOCAL_POSITION_NED of ``sysid`` (ignored if not a mission vehicle).
+
+        Kept in NED as received (this runs per frame); :meth:`evaluate` maps all vehicles
+        to the plane at once with :func:`columba.planner.mission.frames.ned_to_plane`.
+        """
+        if sysid in self.tracks:
+            with self._lock:
+                self._ned[sysid] = (stamp_s, north_m, east_m, down_m, v_north_m_s, v_east_m_s)
+
+    def _absorb(self) -> None:
+        """Move the positions received since the last call into the tracks (under the lock)."""
+        if not self._ned:
+            return
+        pending, self._ned = self._ned, {}
+        ids = list(pending)
+        rows = np.array([pending[i] for i in ids], dtype=float)
+        xy = ned_to_plane(rows[:, 1:3])
+        v_xy = ned_to_plane(rows[:, 4:6])
+        for k, sysid in enumerate(ids):
+            track = self.tracks[sysid]
+            track.stamp_s = float(rows[k, 0])
+            track.xy = (float(xy[k, 0]), float(xy[k, 1]))
+            track.altitude_m = -float(rows[k, 3])
+            track.v_xy = (float(v_xy[k, 0]), float(v_xy[k, 1]))
+
+    def activate(self) -> None:
+        with self._lock:
+            self.active = True
+
+    def deactivate(self) -> None:
+        with self._lock:
+            self.active = False
+
+    # ------------------------------------------------------------------ evaluation
+    def evaluate(self, now_s: float) -> None:
+        """Measure the current positions; accumulate the metrics if active."""
+        with self._lock:
+            self._absorb()
+            tracks = [t for t in self.tracks.values() if t.known]
+            if not tracks:
+                return
+            age = np.clip(now_s - np.array([t.stamp_s for t in tracks]), 0.0, MAX_EXTRAPOLATION_S)
+            pts = np.array([t.xy for t in tracks]) + np.array([t.v_xy for t in tracks]) * age[:, None]
+            proj = self.tube.project(pts)
+            pts3 = np.column_stack([pts, [t.altitude_m for t in tracks]])
+            for k, track in enumerate(tracks):
+                along = float(proj.along[k])
+                track.along_m = along
+                track.boundary_distance_m = float(proj.boundary_distance[k])
+                if not self.active:
+                    continue
+                if bool(proj.past_finish[k]) and not track.finished:
+                    track.finished = True
+                    track.finished_at_s = now_s
+                if track.finished and track.finished_at_s != now_s:
+                    track.outside = False  # beyond the finishing line the tube has ended
+                    continue
+                bd = track.boundary_distance_m
+                self.min_boundary_clearance_m = min(self.min_boundary_clearance_m, bd)
+                if bd < 0.0 and not track.outside:
+                    track.outside = True
+                    if track.sysid not in self.exited:
+                        self.exited.add(track.sysid)
+                        self.tube_exits += 1
+                    self._event("tube_exit", now_s, sysid=track.sysid, along_m=round(along, 3),
+                                boundary_distance_m=round(bd, 3))
+                elif bd > 0.0:
+                    track.outside = False
+            if not self.active:
+                return
+            self.samples += 1
+            if len(tracks) >= 2:
+                tree = cKDTree(pts3)
+                dist, _ = tree.query(pts3, k=2)
+                self.min_separation_m = min(self.min_separation_m, float(dist[:, 1].min()))
+                ids = [t.sysid for t in tracks]
+                close = {
+                    (min(ids[a], ids[b]), max(ids[a], ids[b]))
+                    for a, b in tree.query_pairs(self.conflict_distance_m)
+                }
+                for pair in sorted(close - self._close_pairs):
+                    self.conflicts += 1
+                    a, b = self.tracks[pair[0]], self.tracks[pair[1]]
+                    d = math.dist((*a.xy, a.altitude_m), (*b.xy, b.altitude_m))
+                    self._event("conflict", now_s, sysids=list(pair), distance_m=round(d, 3))
+                self._close_pairs = close
+
+    def _event(self, kind: str, now_s: float, **data: Any) -> None:
+        if len(self.events) < MAX_EVENTS:
+            self.events.append({"kind": kind, "t": round(now_s, 3), **data})
+
+    # ------------------------------------------------------------------ queries
+    def finished(self, sysids: Iterable[int] | None = None) -> bool:
+        """Whether every listed (default: every) vehicle is past the finishing line."""
+        with self._lock:
+            ids = list(self.tracks) if sysids is None else list(sysids)
+            return bool(ids) and all(self.tracks[i].finished for i in ids if i in self.tracks)
+
+    def finish_time(self, sysids: Iterable[int]) -> float | None:
+        """When the last of ``sysids`` crossed the finishing line (None if unknown)."""
+        with self._lock:
+            times = [self.tracks[i].finished_at_s for i in sysids if i in self.tracks]
+            return None if not times or any(t is None for t in times) else max(t for t in times if t is not None)
+
+    def telemetry_stamp(self, sysid: int) -> float:
+        pending = self._ned.get(sysid)
+        if pending is not None:
+            return pending[0]
+        track = self.tracks.get(sysid)
+        return track.stamp_s if track is not None else -math.inf
+
+    def progress(self, sysid: int) -> dict[str, Any]:
+        with self._lock:
+            self._absorb()
+            t = self.tracks[sysid]
+            length = self.tube.length
+            along = t.along_m if math.isfinite(t.along_m) else None
+            return {
+                "xy": [round(t.xy[0], 3), round(t.xy[1], 3)] if t.known else None,
+                "altitude_m": round(t.altitude_m, 3) if t.known else None,
+                "along_m": round(along, 3) if along is not None else None,
+                "progress": round(min(max(along / length, 0.0), 1.0), 4) if along is not None else None,
+                "boundary_distance_m": (
+                    round(t.boundary_distance_m, 3) if math.isfinite(t.boundary_distance_m) else None
+                ),
+                "finished": t.finished,
+            }
+
+    def metrics(self) -> dict[str, Any]:
+        """The metrics so far (JSON-ready; ``None`` where nothing was measured yet)."""
+        with self._lock:
+            return {
+                "min_separation_m": _finite_or_none(self.min_separation_m),
+                "conflicts": self.conflicts,
+                "conflict_distance_m": self.conflict_distance_m,
+                "min_boundary_clearance_m": _finite_or_none(self.min_boundary_clearance_m),
+                "tube_exits": self.tube_exits,
+                "finished": sum(t.finished for t in self.tracks.values()),
+                "count": len(self.tracks),
+                "samples": self.samples,
+                "events": list(self.events),
+                "finished_sysids": sorted(t.sysid for t in self.tracks.values() if t.finished),
+                "exited_sysids": sorted(self.exited),
+            }
+
+    def restore(self, metrics: dict[str, Any]) -> None:
+        """Continue from a snapshot (a daemon restarted mid-mission)."""
+        with self._lock:
+            if metrics.get("min_separation_m") is not None:
+                self.min_separation_m = float(metrics["min_separation_m"])
+            if metrics.get("min_boundary_clearance_m") is not None:
+                self.min_boundary_clearance_m = float(metrics["min_boundary_clearance_m"])
+            self.conflicts = int(metrics.get("conflicts", 0))
+            self.tube_exits = int(metrics.get("tube_exits", 0))
+            self.exited = set(metrics.get("exited_sysids", []))
+            self.samples = int(metrics.get("samples", 0))
+            self.events = list(metrics.get("events", []))[:MAX_EVENTS]
+            for sysid in metrics.get("finished_sysids", []):
+                if sysid in self.tracks:
+                    self.tracks[sysid].finished = True
+
+
+def _finite_or_none(value: float) -> float | None:
+    return round(value, 4) if math.isfinite(value) else None
+
+
+# ---------------------------------------------------------------------- MAVLink edge
+PositionCallback = Callable[[int, float, Any], None]
+
+_MARKER_V1 = 0xFE
+_MARKER_V2 = 0xFD
+_SIGNED = 0x01  # MAVLink 2 incompat flag: a 13-byte signature follows the CRC
+MSGID_HEARTBEAT = 0
+MSGID_LOCAL_POSITION_NED = 32
+
+
+def split_frames(data: bytes) -> tuple[list[tuple[int, int, int, int]], int]:
+    """The MAVLink frames in one UDP datagram: ``([(start, end, sysid, msgid)], bad_bytes)``.
+
+    Only the framing is read here (marker, length, ids); bytes that are not a frame
+    (a bad prefix or a truncated tail) are skipped and counted.  CRCs are checked by
+    :func:`crc_ok` or pymavlink's decoder.
+    """
+    frames: list[tuple[int, int, int, int]] = []
+    bad = 0
+    i, n = 0, len(data)
+    while i < n:
+        marker = data[i]
+        if marker == _MARKER_V2 and i + 10 <= n:
+            end = i + 12 + data[i + 1] + (13 if data[i + 2] & _SIGNED else 0)
+            sysid, msgid = data[i + 5], data[i + 7] | data[i + 8] << 8 | data[i + 9] << 16
+        elif marker == _MARKER_V1 and i + 6 <= n:
+            end = i + 8 + data[i + 1]
+            sysid, msgid = data[i + 3], data[i + 5]
+        else:
+            end = n + 1
+        if end > n:  # not a frame start, or truncated: resynchronise on the next marker
+            j = i + 1
+            while j < n and data[j] != _MARKER_V2 and data[j] != _MARKER_V1:
+                j += 1
+            bad += j - i
+            i = j
+            continue
+        frames.append((i, end, sysid, msgid))
+        i = end
+    return frames, bad
+
+
+class MavlinkListener:
+    """Receives the vehicles' MAVLink on a UDP port; records everything, keeps the latest.
+
+    On the listener thread, every frame whose CRC checks is appended to ``recorder`` (raw
+    bytes, one ``.tlog`` per sysid) and counted in ``last_seen``; of ``HEARTBEAT`` and
+    ``LOCAL_POSITION_NED`` only the newest raw frame per vehicle is kept.  :meth:`drain`
+    (the daemon calls it at the monitor rate, just before evaluating) decodes those with
+    pymavlink and passes them to ``on_message(sysid, stamp_s, msg)``.  Decoding at the
+    monitor rate instead of the telemetry rate is what lets one thread take 250 vehicles'
+    streams (see ``benchmarks/gcs_monitor.py``); the monitor only ever used the latest
+    position of each vehicle anyway.
+    """
+
+    FORWARDED = frozenset({MSGID_HEARTBEAT, MSGID_LOCAL_POSITION_NED})
+
+    def __init__(
+        self,
+        bind: str,
+        port: int,
+        *,
+        on_message: PositionCallback,
+        recorder: TlogRecorder | None = None,
+        clock: Callable[[], float] = time.time,
+    ) -> None:
+        from pymavlink.dialects.v20 import common as mavlink2
+        from pymavlink.generator.mavcrc import x25crc
+
+        self._bind = bind
+        self._requested_port = port
+        self._on_message = on_message
+        self._recorder = recorder
+        self._clock = clock
+        self._sock: socket.socket | None = None
+        self._thread: threading.Thread | None = None
+        self._stop = threading.Event()
+        self._decoder = mavlink2.MAVLink(None, srcSystem=255, srcComponent=190)
+        self._x25crc = x25crc
+        self._crc_extra = {msgid: cls.crc_extra for msgid, cls in mavlink2.mavlink_map.items()}
+        self._latest: dict[tuple[int, int], tuple[float, bytes]] = {}
+        self._latest_lock = threading.Lock()
+        self.frames = 0
+        self.bad_frames = 0
+        self.unknown_frames = 0
+        self.last_seen: dict[int, float] = {}
+
+    @property
+    def port(self) -> int:
+        if self._sock is None:
+            raise RuntimeError("listener not started")
+        return int(self._sock.getsockname()[1])
+
+    def start(self) -> None:
+        sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 8 * 1024 * 1024)
+        sock.bind((self._bind, self._requested_port))
+        self._sock = sock  # blocking: one syscall per datagram; stop() wakes it up
+        self._stop.clear()
+        self._thread = threading.Thread(target=self._run, name="gcs-mavlink", daemon=True)
+        self._thread.start()
+        log.info("monitoring MAVLink on udp://%s:%d", self._bind, self.port)
+
+    def stop(self) -> None:
+        self._stop.set()
+        if self._sock is not None and self._thread is not None:
+            host = "127.0.0.1" if self._bind in ("0.0.0.0", "") else self._bind
+            with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as wake:
+                wake.sendto(b"", (host, self.port))
+            self._thread.join(timeout=2.0)
+        if self._sock is not None:
+            self._sock.close()
+            self._sock = None
+
+    def _run(self) -> None:
+        assert self._sock is not None
+        recv = self._sock.recv
+        while True:
+            try:
+                data = recv(65535)
+            except OSError:
+                if self._stop.is_set():
+                    return
+                raise
+            if self._stop.is_set():
+                return
+            if data:
+                self.handle_datagram(data, self._clock())
+
+    def crc_ok(self, frame: bytes, msgid: int) -> bool:
+        extra = self._crc_extra.get(msgid)
+        if extra is None:
+            return False
+        tail = 2 + (13 if frame[0] == _MARKER_V2 and frame[2] & _SIGNED else 0)
+        crc = self._x25crc(frame[1:-tail])
+        crc.accumulate(bytes((extra,)))
+        return crc.crc == (frame[-tail] | frame[-tail + 1] << 8)
+
+    def handle_datagram(self, data: bytes, stamp: float) -> None:
+        """Split, check, record and keep one datagram's frames (public for benchmarks)."""
+        frames, bad = split_frames(data)
+        if bad:
+            self.bad_frames += 1
+        for start, end, sysid, msgid in frames:
+            frame = data[start:end]
+            if msgid not in self._crc_extra:
+                self.unknown_frames += 1
+                continue
+            if not self.crc_ok(frame, msgid):
+                self.bad_frames += 1
+                continue
+            self.frames += 1
+            self.last_seen[sysid] = stamp
+            if self._recorder is not None:
+                self._recorder.record(sysid, frame, stamp)
+            if msgid in self.FORWARDED:
+                with self._latest_lock:
+                    self._latest[(sysid, msgid)] = (stamp, frame)
+
+    def drain(self) -> int:
+        """Decode the newest HEARTBEAT/LOCAL_POSITION_NED per vehicle since the last call
+        and hand them to ``on_message``; returns how many."""
+        with self._latest_lock:
+            pending, self._latest = self._latest, {}
+        for (sysid, _msgid), (stamp, frame) in pending.items():
+            try:
+                msg = self._decoder.decode(bytearray(frame))
+            except Exception:  # a frame pymavlink rejects must not stop the monitor
+                self.bad_frames += 1
+                continue
+            try:
+                self._on_message(sysid, stamp, msg)
+            except Exception:  # nor the callback's bug
+                log.exception("monitor callback failed for %s from %d", msg.get_type(), sysid)
+        return len(pending)

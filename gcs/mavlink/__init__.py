@@ -1,0 +1,6 @@
+"""MAVLink as it goes over the wire, for everything of Columba that speaks it raw.
+
+``codec`` (framing, CRC, fast encoding and decoding over pymavlink), ``signing`` (MAVLink 2
+message signing) and ``modes`` (PX4 flight modes in ``custom_mode``).  Used by the
+simulator and by the daemon's monitor; it imports nothing else of Columba.
+"""

@@ -1,0 +1,311 @@
+"""Mission files: the validated description of one swarm passage.
+
+A mission (TOML) names the environment (bounds, circular and polygonal obstacles),
+the route (start, goal), the tube requirements (or a given tube), the planner and its
+budget, the swarm (count, hierarchy, start formation) and the controller parameters.
+
+Coordinates are the paper's plane: ``x`` [m] and ``y`` [m].  The MAVLink edge maps
+them to NED once (x -> east, y -> north); nothing in ``planner`` knows about NED.
+
+Validation happens once, on load (:func:`load_mission`).  Every error is a
+:class:`MissionError` whose message names the file and the field, e.g.
+``configs/x.toml: route.start: inside obstacle 2 (centre (5, 3), radius 0.8)``.
+Geometric feasibility (start/goal clearance, a route at the required clearance) is
+checked by :func:`columba.planner.mission.feasibility.check_mission` after the schema is valid.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from typing import Annotated, Any, Literal
+
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    ValidationError,
+    field_validator,
+    model_validator,
+)
+
+
+class MissionError(ValueError):
+    """An invalid mission; ``str(err)`` is one line naming the source and the field."""
+
+    def __init__(self, message: str, *, source: str = "<mission>", field: str = "") -> None:
+        self.source = source
+        self.field = field
+        self.reason = message
+        where = f"{source}: {field}: " if field else f"{source}: "
+        super().__init__(where + message)
+
+
+def _finite(value: float, name: str = "value") -> float:
+    if not math.isfinite(value):
+        raise ValueError(f"{name} must be a finite number, got {value!r}")
+    return value
+
+
+Finite = Annotated[float, Field(allow_inf_nan=False)]
+Point2 = tuple[Finite, Finite]
+Positive = Annotated[float, Field(gt=0, allow_inf_nan=False)]
+NonNegative = Annotated[float, Field(ge=0, allow_inf_nan=False)]
+
+
+class _Model(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class CircleObstacle(_Model):
+    """A disc obstacle: centre [m] and radius [m]."""
+
+    center: Point2
+    radius: Positive
+
+
+class PolygonObstacle(_Model):
+    """A simple polygon obstacle, vertices [m] in order (either winding)."""
+
+    vertices: list[Point2] = Field(min_length=3)
+
+
+class Environment(_Model):
+    """Rectangular workspace bounds [xmin, xmax, ymin, ymax] and obstacles."""
+
+    bounds: tuple[Finite, Finite, Finite, Finite]
+    obstacles: list[CircleObstacle] = Field(default_factory=list)
+    polygons: list[PolygonObstacle] = Field(default_factory=list)
+
+    @field_validator("bounds")
+    @classmethod
+    def _bounds_ordered(cls, b: tuple[float, float, float, float]) -> tuple[float, float, float, float]:
+        if not (b[0] < b[1] and b[2] < b[3]):
+            raise ValueError("must be [xmin, xmax, ymin, ymax] with xmin < xmax and ymin < ymax")
+        return b
+
+    def contains(self, p: tuple[float, float], margin: float = 0.0) -> bool:
+        x, y = p
+        b = self.bounds
+        return b[0] + margin <= x <= b[1] - margin and b[2] + margin <= y <= b[3] - margin
+
+
+class Route(_Model):
+    start: Point2
+    goal: Point2
+
+    @model_validator(mode="after")
+    def _distinct(self) -> "Route":
+        if math.dist(self.start, self.goal) < 1e-6:
+            raise ValueError("start and goal coincide")
+        return self
+
+
+class GivenTube(_Model):
+    """A tube given explicitly: centre-line points [m] and a radius [m] per point."""
+
+    centerline: list[Point2] = Field(min_length=2)
+    radius: list[Positive] = Field(min_length=2)
+
+    @model_validator(mode="after")
+    def _same_length(self) -> "GivenTube":
+        if len(self.centerline) != len(self.radius):
+            raise ValueError(
+                f"centerline has {len(self.centerline)} points but radius has {len(self.radius)}"
+            )
+        return self
+
+
+class SineTube(_Model):
+    """A sinusoidal generating curve with a continuously varying radius.
+
+    Centre line: ``x in [x0, x0 + length]``, ``y = y0 + amplitude * sin(2 pi (x - x0) / wavelength)``.
+    Radius: ``radius_mean + radius_amplitude * cos(2 pi s / radius_wavelength)`` along x.
+    """
+
+    origin: Point2 = (0.0, 0.0)
+    length_m: Positive = 30.0
+    amplitude_m: NonNegative = 2.0
+    wavelength_m: Positive = 20.0
+    radius_mean_m: Positive = 2.0
+    radius_amplitude_m: NonNegative = 0.4
+    radius_wavelength_m: Positive = 15.0
+    samples: int = Field(default=400, ge=10)
+
+    @model_validator(mode="after")
+    def _radius_positive(self) -> "SineTube":
+        if self.radius_amplitude_m >= self.radius_mean_m:
+            raise ValueError("radius_amplitude_m must be smaller than radius_mean_m")
+        return self
+
+
+class TubeSpec(_Model):
+    """Tube requirements for planning, or a tube given outright."""
+
+    min_radius_m: Positive = 0.5
+    max_radius_m: Positive = 1.0
+    given: GivenTube | None = None
+    sine: SineTube | None = None
+    smoothing: NonNegative = 0.0
+
+    @model_validator(mode="after")
+    def _consistent(self) -> "TubeSpec":
+        if self.min_radius_m > self.max_radius_m:
+            raise ValueError(
+                f"min_radius_m ({self.min_radius_m}) exceeds max_radius_m ({self.max_radius_m})"
+            )
+        if self.given is not None and self.sine is not None:
+            raise ValueError("give at most one of tube.given and tube.sine")
+        return self
+
+
+class PlannerSpec(_Model):
+    """Which planner, its seed and its budget."""
+
+    algorithm: Literal["pio", "pso", "ga", "pppio", "exact"] = "pio"
+    seed: int = 0
+    waypoints: int = Field(default=8, ge=1, le=64)
+    population: int = Field(default=30, ge=4, le=10_000)
+    iterations: int = Field(default=200, ge=2, le=100_000)
+    evaluations: int | None = Field(default=None, ge=10)
+    # PIO (columba.planner.path.pio): map-and-compass factor R and the two phases' iterations.
+    # None: R = 0.2, Nc1 = 3/4 of ``iterations``, Nc2 = the rest.
+    map_compass_factor: NonNegative | None = None
+    nc1: int | None = Field(default=None, ge=1, le=100_000)
+    nc2: int | None = Field(default=None, ge=0, le=100_000)
+    # Spend what the operators leave of the budget on a compass-search polish.
+    polish: bool = True
+
+
+class HierarchyEdge(_Model):
+    vehicle: int = Field(ge=1)
+    leaders: list[int] = Field(default_factory=list)
+
+
+class FormationSpec(_Model):
+    """How vehicles are packed in the tube's start terminal (:mod:`columba.planner.swarm.formation`).
+
+    ``grid``: rows across the tube, filled from the start terminal forward along the
+    tube, the top leader in front; ``jitter_m`` adds a seeded random offset of at most
+    that much to each vehicle.  Slots are ``spacing_m + 2 jitter_m`` apart, so vehicles
+    start at least ``spacing_m`` apart and at least ``wall_margin_m`` (default half the
+    spacing) inside the tube.
+    """
+
+    kind: Literal["grid", "hex"] = "grid"
+    spacing_m: Positive = 0.8
+    jitter_m: NonNegative = 0.0
+    seed: int = 0
+    wall_margin_m: NonNegative | None = None
+
+
+class SwarmSpec(_Model):
+    count: int = Field(default=10, ge=1, le=10_000)
+    hierarchy: Literal["auto", "table1", "none"] | list[HierarchyEdge] = "auto"
+    altitude_m: Positive = 5.0
+    formation: FormationSpec = Field(default_factory=FormationSpec)
+
+    @model_validator(mode="after")
+    def _table1_size(self) -> "SwarmSpec":
+        if self.hierarchy == "table1" and self.count != 10:
+            raise ValueError(f"hierarchy 'table1' is the paper's 10-vehicle network; count is {self.count}")
+        if isinstance(self.hierarchy, list):
+            for edge in self.hierarchy:
+                bad = [v for v in [edge.vehicle, *edge.leaders] if v > self.count]
+                if bad:
+                    raise ValueError(f"hierarchy names vehicle {bad[0]} but count is {self.count}")
+        return self
+
+
+class ControllerSpec(_Model):
+    """Controller parameters (METHOD.md section 4).  ``None`` means Columba's default.
+
+    Defaults are in :mod:`columba.planner.swarm.control` (``DEFAULTS``) and are what a user gets
+    for real flights.
+    """
+
+    kind: Literal["pigeon", "flocking"] = "pigeon"
+    # which parameter set fills the fields left out: Columba's defaults or the paper's
+    # section 5.1 values (columba.planner.swarm.control.PAPER)
+    preset: Literal["columba", "paper"] = "columba"
+    k1: NonNegative | None = None
+    k2: NonNegative | None = None
+    k3: NonNegative | None = None
+    k4: NonNegative | None = None
+    k5: NonNegative | None = None
+    r_p: Positive | None = None
+    r_s: Positive | None = None
+    r_c: Positive | None = None
+    r_d: Positive | None = None
+    v_max: Positive | None = None
+    gain_l: Positive | None = None
+    dt: Positive | None = None
+    time_limit_s: Positive | None = None
+    barrier: Literal["paper", "gap"] | None = None
+    saturation: Literal["clip", "priority"] | None = None
+    wall_offset_m: NonNegative | None = None
+    pair_cap: Positive | None = None
+    exit_distance_m: NonNegative | None = None
+    follow_cap: NonNegative | None = None
+    wall_step: Annotated[float, Field(gt=0, le=2)] | None = None
+    filter_gamma: Annotated[float, Field(gt=0, le=1)] | None = None
+    latency_margin_s: NonNegative | None = None
+
+
+class Mission(_Model):
+    id: str = Field(min_length=1, max_length=128, pattern=r"^[A-Za-z0-9_.\-]+$")
+    name: str = ""
+    environment: Environment
+    route: Route
+    tube: TubeSpec = Field(default_factory=TubeSpec)
+    planner: PlannerSpec = Field(default_factory=PlannerSpec)
+    swarm: SwarmSpec = Field(default_factory=SwarmSpec)
+    controller: ControllerSpec = Field(default_factory=ControllerSpec)
+
+    @model_validator(mode="after")
+    def _route_in_bounds(self) -> "Mission":
+        for label, point in (("route.start", self.route.start), ("route.goal", self.route.goal)):
+            if self.tube.given is None and self.tube.sine is None and not self.environment.contains(point):
+                raise ValueError(f"{label}: {point} is outside environment.bounds {self.environment.bounds}")
+        return self
+
+
+def _field_path(loc: tuple[Any, ...]) -> str:
+    parts: list[str] = []
+    for item in loc:
+        if isinstance(item, int):
+            parts.append(f"[{item}]")
+        else:
+            parts.append(("." if parts else "") + str(item))
+    return "".join(parts)
+
+
+def _from_validation_error(err: ValidationError, source: str) -> MissionError:
+    first = err.errors()[0]
+    field = _field_path(tuple(first.get("loc", ())))
+    msg = first.get("msg", "invalid")
+    if first.get("type") == "extra_forbidden":
+        msg = "unknown key"
+    msg = msg.removeprefix("Value error, ")
+    # Model-level validators report their own field path as "label: reason".
+    if not field and ": " in msg and msg.split(": ", 1)[0].replace(".", "").replace("_", "").isalnum():
+        field, msg = msg.split(": ", 1)
+    return MissionError(msg, source=source, field=field)
+
+
+def parse_mission(data: dict[str, Any], source: str = "<mission>") -> Mission:
+    """Validate a mission mapping; raise :class:`MissionError` naming the field."""
+    try:
+        mission = Mission.model_validate(data)
+    except ValidationError as err:
+        raise _from_validation_error(err, source) from None
+    return mission
+
+
+def loads_mission(text: str, source: str = "<mission>") -> Mission:
+    """Parse mission TOML text (schema only; see :func:`load_mission` for geometry)."""
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as err:
+        raise MissionError(f"not valid TOML: {err}", source=source) from None
+    return parse_mission(data, source)

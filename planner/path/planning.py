@@ -1,0 +1,202 @@
+"""Planning a mission's tube: the one entry point the rest of Columba calls.
+
+:func:`plan_mission` plans a collision-free path with the mission's planner (PIO by
+default; PSO, GA, PPPIO or the exact tangent-graph planner on request), measures it
+against the exact shortest path at the same clearance, and fits the virtual tube
+around it (:mod:`columba.planner.path.tube_fit`).  Missions that give their tube outright
+(``tube.given`` / ``tube.sine``) get that tube back without planning.
+
+Pure: no clocks, no printing.  The same mission, planner and seed give the same
+result; callers that want a plan time measure it themselves.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any, Callable
+
+import numpy as np
+from numpy.typing import NDArray
+
+from columba.planner.path.cost import FEASIBILITY_TOL_M, PathCost
+from columba.planner.path.exact import ExactPath, shortest_path
+from columba.planner.mission.geometry import Obstacles, path_length
+from columba.planner.mission.schema import Mission, PlannerSpec
+from columba.planner.path.pio import PIOParams, pio
+from columba.planner.path.rivals import ga, pppio, pso
+from columba.planner.path.search import SearchResult
+from columba.planner.tube import Tube
+from columba.planner.path.tube_fit import fit_tube
+
+FloatArray = NDArray[np.float64]
+
+ALGORITHMS = ("pio", "pso", "ga", "pppio", "exact")
+
+
+class PlanningError(RuntimeError):
+    """The planner found no collision-free path (the mission itself is valid)."""
+
+
+@dataclass(frozen=True, eq=False)
+class PlanResult:
+    """A planned (or given) tube and how good its path is.
+
+    Attributes:
+        planner: algorithm (``pio``, ``pso``, ``ga``, ``pppio``, ``exact``) or
+            ``given`` / ``sine`` for a tube given by the mission.
+        seed: the random seed used (None for given tubes and the exact planner).
+        waypoints: the path, start and goal included [m; (K, 2)]; for a given tube its
+            centre line.
+        path_length_m: length of that path [m].
+        exact_length_m: the exact shortest length at the same clearance [m] (None for
+            given tubes).
+        ratio_to_exact: ``path_length_m / exact_length_m`` (None for given tubes).
+        clearance_m: the clearance the path keeps from every obstacle [m]
+            (``tube.min_radius_m``; for a given tube, its minimum radius).
+        evaluations: path evaluations the planner spent.
+        feasible: every segment keeps ``clearance_m``.
+        tube: the virtual tube.
+    """
+
+    planner: str
+    seed: int | None
+    waypoints: FloatArray
+    path_length_m: float
+    exact_length_m: float | None
+    ratio_to_exact: float | None
+    clearance_m: float
+    evaluations: int
+    feasible: bool
+    tube: Tube
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-able summary (``columba plan --json`` adds ``plan_time_s``)."""
+        return {
+            "planner": self.planner,
+            "seed": self.seed,
+            "path_length_m": self.path_length_m,
+            "exact_length_m": self.exact_length_m,
+            "ratio_to_exact": self.ratio_to_exact,
+            "clearance_m": self.clearance_m,
+            "evaluations": self.evaluations,
+            "feasible": self.feasible,
+            "waypoints": np.asarray(self.waypoints).round(6).tolist(),
+            "tube": self.tube.to_dict(),
+        }
+
+
+def pio_params(spec: PlannerSpec) -> PIOParams:
+    """PIO settings from a mission's planner section."""
+    nc1 = spec.nc1 if spec.nc1 is not None else max(1, (3 * spec.iterations) // 4)
+    nc2 = spec.nc2 if spec.nc2 is not None else max(0, spec.iterations - nc1)
+    r = spec.map_compass_factor if spec.map_compass_factor is not None else 0.2
+    return PIOParams(population=spec.population, nc1=nc1, nc2=nc2, map_compass_factor=r, polish=spec.polish)
+
+
+def evaluation_budget(spec: PlannerSpec) -> int:
+    """The evaluation budget every population planner gets for this mission."""
+    return spec.evaluations if spec.evaluations is not None else spec.population * spec.iterations
+
+
+def run_planner(
+    algorithm: str,
+    cost: PathCost,
+    spec: PlannerSpec,
+    rng: np.random.Generator,
+    reference: FloatArray | None,
+) -> SearchResult:
+    """Run one population planner on ``cost`` (which carries the budget)."""
+    d = spec.waypoints
+    params = pio_params(spec)
+    runners: dict[str, Callable[[], SearchResult]] = {
+        "pio": lambda: pio(cost, d, rng, params, reference),
+        "pppio": lambda: pppio(cost, d, rng, params, reference),
+        "pso": lambda: pso(
+            cost, d, rng, population=spec.population, iterations=spec.iterations,
+            polish=spec.polish, reference=reference,
+        ),
+        "ga": lambda: ga(
+            cost, d, rng, population=spec.population, iterations=spec.iterations,
+            polish=spec.polish, reference=reference,
+        ),
+    }
+    if algorithm not in runners:
+        raise ValueError(f"unknown planner {algorithm!r}; choose one of {', '.join(ALGORITHMS)}")
+    return runners[algorithm]()
+
+
+def plan_path(
+    mission: Mission, *, algorithm: str | None = None, seed: int | None = None
+) -> tuple[str, int | None, FloatArray, int, bool, ExactPath]:
+    """Plan the path only: (algorithm, seed, path (K, 2), evaluations, feasible, exact)."""
+    spec = mission.planner
+    algo = algorithm or spec.algorithm
+    if algo not in ALGORITHMS:
+        raise ValueError(f"unknown planner {algo!r}; choose one of {', '.join(ALGORITHMS)}")
+    env = mission.environment
+    obstacles = Obstacles.from_environment(env)
+    clearance = mission.tube.min_radius_m
+    start = np.asarray(mission.route.start, dtype=float)
+    goal = np.asarray(mission.route.goal, dtype=float)
+    exact = shortest_path(obstacles, start, goal, clearance, env.bounds)
+    if algo == "exact":
+        feasible = obstacles.count == 0 or obstacles.path_clearance(exact.points) >= clearance - FEASIBILITY_TOL_M
+        return algo, None, exact.points, 0, bool(feasible), exact
+    used_seed = spec.seed if seed is None else seed
+    if used_seed < 0:
+        raise ValueError(f"seed must be a non-negative integer, got {used_seed}")
+    cost = PathCost(obstacles, start, goal, clearance, env.bounds, budget=evaluation_budget(spec))
+    result = run_planner(algo, cost, spec, np.random.default_rng(used_seed), exact.points)
+    path = np.vstack([start, result.waypoints, goal])
+    return algo, used_seed, path, result.evaluations, result.feasible, exact
+
+
+def plan_mission(mission: Mission, *, algorithm: str | None = None, seed: int | None = None) -> PlanResult:
+    """Plan the mission's tube (or return its given tube); see the module docstring.
+
+    Raises :class:`PlanningError` if the planner's best path is not collision-free and
+    :class:`~columba.planner.path.tube_fit.TubeFitError` if no tube of ``tube.min_radius_m`` fits.
+    """
+    tube_spec = mission.tube
+    if tube_spec.given is not None or tube_spec.sine is not None:
+        kind = "given" if tube_spec.given is not None else "sine"
+        tube = Tube.from_given(tube_spec.given) if tube_spec.given is not None else Tube.from_sine(tube_spec.sine)  # type: ignore[arg-type]
+        return PlanResult(
+            planner=kind,
+            seed=None,
+            waypoints=tube.centerline,
+            path_length_m=tube.length,
+            exact_length_m=None,
+            ratio_to_exact=None,
+            clearance_m=tube.min_radius,
+            evaluations=0,
+            feasible=True,
+            tube=tube,
+        )
+    algo, used_seed, path, evaluations, feasible, exact = plan_path(mission, algorithm=algorithm, seed=seed)
+    if not feasible:
+        raise PlanningError(
+            f"planner {algo} found no collision-free path keeping {tube_spec.min_radius_m:g} m "
+            f"within {evaluations} evaluations (try more evaluations or --planner exact)"
+        )
+    obstacles = Obstacles.from_environment(mission.environment)
+    tube = fit_tube(
+        path,
+        obstacles,
+        min_radius_m=tube_spec.min_radius_m,
+        max_radius_m=tube_spec.max_radius_m,
+        smoothing_m=tube_spec.smoothing,
+    )
+    length = path_length(path)
+    return PlanResult(
+        planner=algo,
+        seed=used_seed,
+        waypoints=path,
+        path_length_m=length,
+        exact_length_m=exact.length_m,
+        ratio_to_exact=length / exact.length_m,
+        clearance_m=tube_spec.min_radius_m,
+        evaluations=evaluations,
+        feasible=feasible,
+        tube=tube,
+    )

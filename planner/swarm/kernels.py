@@ -1,0 +1,366 @@
+"""The compiled velocity law (numba): every agent's command, one agent at a time.
+
+* :func:`agent_commands` -- every agent's command ``v_c`` from its own state and the
+  points it knows of, one agent at a time: a cell list finds each agent's sources
+  within range, and the terms, the priority saturation and the safety filter follow
+  :mod:`columba.planner.swarm.control` (whose docstrings are the specification).  The one-agent
+  form and the vectorised form of the law both call it, so they cannot drift apart.
+
+Why compiled: the numpy form cost 4.4 ms for 1,000 agents and 57 ms for 10,000 (tens
+of array passes over ragged neighbour lists, and a Gauss-Seidel sweep vectorised
+over agents that runs as many sweeps as the worst agent needs); the targets are 1 ms
+and 10 ms.  ``cache=True`` keeps the machine code next to this file (or in numba's
+user cache), so a process pays the compilation once per installation, not per start.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+import numpy as np
+from numba import njit
+
+
+class LawParams(NamedTuple):
+    """:class:`columba.planner.swarm.control.ControlParams` as the kernel reads them (derived values
+    resolved; an option that is off is -1 or inf, see ``ControlParams.kernel_params``)."""
+
+    k1: float
+    k2: float
+    k3: float
+    v_max: float
+    r_s: float
+    r_c: float
+    r_d: float
+    pair_offset: float  # distance between filtered positions where the pair barrier blows up [m]
+    wall_offset_eff: float  # the wall barrier's offset [m]
+    gap_floor: float
+    cap3: float  # pair term cap / k3 (inf: none)
+    wall_step: float  # -1: off
+    dt: float
+    gamma: float  # safety filter rate; -1: off
+    iterations: int
+    latency: float  # latency margin [s]
+    wall_offset: float  # the filter's wall offset [m]
+    exit_distance: float
+    range: float  # neighbour range [m]
+    gap_barrier: bool
+    priority: bool
+
+# --------------------------------------------------------------------------- law
+
+
+@njit(cache=True, nogil=True)
+def _barrier(gap: float, band: float, floor: float) -> float:
+    """``(1/gap - 1/band)^2`` for ``gap < band``, else 0; the gap clamped to ``floor``."""
+    if gap >= band:
+        return 0.0
+    g = max(gap, floor)
+    x = 1.0 / g - 1.0 / band
+    return x * x
+
+
+@njit(cache=True, nogil=True)
+def _add_within(bx: float, by: float, ex: float, ey: float, vmax: float):
+    """``base + alpha * extra`` with the largest ``alpha in [0, 1]`` keeping the norm
+    within ``vmax`` (``base`` already within it; a saturated base takes it all)."""
+    uu = ex * ex + ey * ey
+    su = bx * ex + by * ey
+    ss = bx * bx + by * by
+    if ss >= vmax * vmax * (1.0 - 1e-12):
+        return bx, by
+    if uu > 0.0:
+        disc = max(su * su - uu * (ss - vmax * vmax), 0.0)
+        root = (-su + math.sqrt(disc)) / uu
+    else:
+        root = 1.0
+    root = min(max(root, 0.0), 1.0)
+    return bx + root * ex, by + root * ey
+
+
+@njit(cache=True, nogil=True)
+def _not_against(x: float, y: float, ux: float, uy: float, active: bool):
+    along = x * ux + y * uy
+    if active and along < 0.0:
+        return x - along * ux, y - along * uy
+    return x, y
+
+
+@njit(cache=True, nogil=True)
+def _pseudo_angle(x: float, y: float) -> float:
+    """A number in (-2, 2] that grows with the angle of the unit vector (x, y) over
+    (-pi, pi], as atan2 does, at a fraction of its cost."""
+    r = abs(x) + abs(y)
+    if r == 0.0:  # coincident points: no direction
+        return 0.0
+    p = 1.0 - x / r
+    return p if y >= 0.0 else -p
+
+
+@njit(cache=True, nogil=True)
+def _cell_list(src: np.ndarray, cell: float):
+    """Sources sorted by grid cell (counting sort): origin, shape, starts, order."""
+    m = src.shape[0]
+    x0 = np.inf
+    y0 = np.inf
+    x1 = -np.inf
+    y1 = -np.inf
+    for j in range(m):
+        x0 = min(x0, src[j, 0])
+        y0 = min(y0, src[j, 1])
+        x1 = max(x1, src[j, 0])
+        y1 = max(y1, src[j, 1])
+    if m == 0:
+        x0 = y0 = x1 = y1 = 0.0
+    # never more cells than about 4 per source (sources spread far apart: bigger
+    # cells; the 3 x 3 search stays exact because a cell is never below the range)
+    area = (x1 - x0 + cell) * (y1 - y0 + cell)
+    cell = max(cell, math.sqrt(area / (4.0 * m + 16.0)))
+    nx = int((x1 - x0) / cell) + 1
+    ny = int((y1 - y0) / cell) + 1
+    starts, order = _bucket(_cell_keys(src, x0, y0, cell, nx, ny), nx * ny)
+    return x0, y0, cell, nx, ny, starts, order
+
+
+@njit(cache=True, nogil=True)
+def _cell_keys(pts: np.ndarray, x0: float, y0: float, cell: float, nx: int, ny: int) -> np.ndarray:
+    """The grid cell of every point (clamped to the grid), as ``ix * ny + iy``."""
+    key = np.empty(pts.shape[0], dtype=np.int64)
+    for i in range(pts.shape[0]):
+        kx = min(max(int(math.floor((pts[i, 0] - x0) / cell)), 0), nx - 1)
+        ky = min(max(int(math.floor((pts[i, 1] - y0) / cell)), 0), ny - 1)
+        key[i] = kx * ny + ky
+    return key
+
+
+@njit(cache=True, nogil=True)
+def _bucket(key: np.ndarray, cells: int):
+    """Stable counting sort by cell: where each cell starts in ``order`` (``cells + 1``
+    entries), and the rows in cell order."""
+    count = np.zeros(cells + 1, dtype=np.int64)
+    for i in range(key.shape[0]):
+        count[key[i] + 1] += 1
+    for q in range(cells):
+        count[q + 1] += count[q]
+    fill = count[:-1].copy()
+    order = np.empty(key.shape[0], dtype=np.int64)
+    for i in range(key.shape[0]):
+        order[fill[key[i]]] = i
+        fill[key[i]] += 1
+    return count, order
+
+
+@njit(cache=True, nogil=True)
+def agent_commands(
+    xi: np.ndarray,  # (N, 2) own filtered positions [m]
+    agent_id: np.ndarray,  # (N,) int64: a source with this id is the agent itself
+    along: np.ndarray,  # (N,) projection of xi: extended arc length [m]
+    tangent: np.ndarray,  # (N, 2)
+    normal: np.ndarray,  # (N, 2)
+    lateral: np.ndarray,  # (N,) [m]
+    radius: np.ndarray,  # (N,) [m]
+    done: np.ndarray,  # (N,) bool: past the finishing line
+    follow: np.ndarray,  # (N, 2) leader-follower term, already capped (0 when done) [m/s]
+    src: np.ndarray,  # (M, 2) points the agents avoid [m]
+    src_id: np.ndarray,  # (M,) int64 owner of each point (-1: nobody's)
+    t0: np.ndarray,  # (2,) the tube's tangent at the start terminal
+    length: float,  # tube length [m]
+    lp: "LawParams",
+) -> np.ndarray:
+    k1, k2, k3, v_max, r_s, r_c, r_d = lp.k1, lp.k2, lp.k3, lp.v_max, lp.r_s, lp.r_c, lp.r_d
+    pair_offset, wall_off_eff, gap_floor, cap3 = lp.pair_offset, lp.wall_offset_eff, lp.gap_floor, lp.cap3
+    wall_step, dt, gamma, iterations = lp.wall_step, lp.dt, lp.gamma, lp.iterations
+    latency, wall_offset, exit_distance, rng = lp.latency, lp.wall_offset, lp.exit_distance, lp.range
+    gap_barrier, priority = lp.gap_barrier, lp.priority
+    n = xi.shape[0]
+    out = np.empty((n, 2))
+    gx0, gy0, cell, nx, ny, starts, order = _cell_list(src, rng)
+    # sources copied in cell order (contiguous per cell), agents visited in cell order:
+    # neighbouring agents then read neighbouring memory
+    m = src.shape[0]
+    sx = np.empty(m)
+    sy = np.empty(m)
+    sid = np.empty(m, dtype=np.int64)
+    for t in range(m):
+        sx[t] = src[order[t], 0]
+        sy[t] = src[order[t], 1]
+        sid[t] = src_id[order[t]]
+    _, visit = _bucket(_cell_keys(xi, gx0, gy0, cell, nx, ny), nx * ny)
+    # per-agent scratch: constraints of the safety filter (pairs, then 3 walls)
+    cap_k = m + 3
+    cu = np.empty((cap_k, 2))
+    cb = np.empty(cap_k)
+    ckey = np.empty(cap_k)
+    idx = np.empty(cap_k, dtype=np.int64)
+    rng2 = rng * rng
+    for i in visit:
+        xx = xi[i, 0]
+        xy = xi[i, 1]
+        me = agent_id[i]
+        active = not done[i]
+        # -- migration (continues along the final tangent for exit_distance past the line)
+        running = active or (exit_distance > 0.0 and along[i] < length + exit_distance)
+        mig_x = k1 * v_max * tangent[i, 0] if running else 0.0
+        mig_y = k1 * v_max * tangent[i, 1] if running else 0.0
+        # -- tube boundary
+        d_left = radius[i] - lateral[i] - wall_off_eff
+        d_right = radius[i] + lateral[i] - wall_off_eff
+        mag = 0.0
+        if active:
+            mag = k2 * (_barrier(d_right, r_d, gap_floor) - _barrier(d_left, r_d, gap_floor))
+        if wall_step > 0.0:
+            limit = wall_step * abs(lateral[i]) / dt
+            mag = min(max(mag, -limit), limit)
+        wall_x = mag * normal[i, 0]
+        wall_y = mag * normal[i, 1]
+        if gap_barrier and active:
+            rear = k2 * _barrier(along[i] - wall_off_eff, r_d, gap_floor)
+            wall_x += rear * t0[0]
+            wall_y += rear * t0[1]
+        # -- neighbours within range (cell list), repulsion and filter constraints
+        mut_x = 0.0
+        mut_y = 0.0
+        nk = 0
+        cx = int(math.floor((xx - gx0) / cell))
+        cy = int(math.floor((xy - gy0) / cell))
+        for ax in range(max(cx - 1, 0), min(cx + 2, nx)):
+            for ay in range(max(cy - 1, 0), min(cy + 2, ny)):
+                q = ax * ny + ay
+                for t in range(starts[q], starts[q + 1]):
+                    if sid[t] == me and me >= 0:
+                        continue
+                    rx = xx - sx[t]
+                    ry = xy - sy[t]
+                    d2 = rx * rx + ry * ry
+                    if d2 > rng2:
+                        continue
+                    dist = math.sqrt(d2)
+                    inv = 1.0 / max(dist, 1e-12)
+                    pm = k3 * min(_barrier(dist - pair_offset, r_c, gap_floor), cap3)
+                    mut_x += pm * rx * inv
+                    mut_y += pm * ry * inv
+                    if gamma > 0.0:
+                        bound = gamma * max(dist - 2.0 * r_s - v_max * latency, 0.0) / (2.0 * dt)
+                        if bound < v_max:  # the others can never bind within v_max
+                            cu[nk, 0] = -rx * inv  # towards the neighbour
+                            cu[nk, 1] = -ry * inv
+                            cb[nk] = bound
+                            ckey[nk] = 2.0 * bound / v_max
+                            nk += 1
+        # -- task and saturation
+        task_x = mig_x + follow[i, 0]
+        task_y = mig_y + follow[i, 1]
+        if priority:
+            wn = math.sqrt(wall_x * wall_x + wall_y * wall_y)
+            sc = v_max / max(wn, v_max)
+            wx = wall_x * sc
+            wy = wall_y * sc
+            on = wn > 0.0
+            ux = wall_x / max(wn, 1e-300)
+            uy = wall_y / max(wn, 1e-300)
+            mx, my = _not_against(mut_x, mut_y, ux, uy, on)
+            ox, oy = _add_within(wx, wy, mx, my, v_max)
+            tx, ty = _not_against(task_x, task_y, ux, uy, on)
+            ox, oy = _add_within(ox, oy, tx, ty, v_max)
+        else:
+            ox = wall_x + mut_x + task_x
+            oy = wall_y + mut_y + task_y
+            sc = v_max / max(math.sqrt(ox * ox + oy * oy), v_max)
+            ox *= sc
+            oy *= sc
+        # -- discrete safety filter
+        if gamma > 0.0:
+            if active:
+                for side in (1.0, -1.0):  # +1: left wall (outward = +normal), -1: right wall
+                    gap = radius[i] - side * lateral[i] - wall_offset
+                    bound = gamma * max(gap, 0.0) / dt
+                    if bound < v_max:
+                        cu[nk, 0] = side * normal[i, 0]
+                        cu[nk, 1] = side * normal[i, 1]
+                        cb[nk] = bound
+                        ckey[nk] = 8.0 + 2.0 * bound / v_max
+                        nk += 1
+                bound = gamma * max(along[i] - wall_offset, 0.0) / dt
+                if bound < v_max:  # the start terminal: towards it = against t0
+                    cu[nk, 0] = -t0[0]
+                    cu[nk, 1] = -t0[1]
+                    cb[nk] = bound
+                    ckey[nk] = 8.0 + 2.0 * bound / v_max
+                    nk += 1
+            violated = False
+            for k in range(nk):
+                if ox * cu[k, 0] + oy * cu[k, 1] > cb[k] + 1e-12:
+                    violated = True
+                    break
+            if violated:
+                # canonical order (pairs by bound, then the walls; ties by direction), so
+                # the result does not depend on the order the neighbours were found in
+                for k in range(nk):  # stable insertion sort: a few dozen at most
+                    ckey[k] += 1.5e-4 * _pseudo_angle(cu[k, 0], cu[k, 1])
+                    q = k
+                    while q > 0 and ckey[idx[q - 1]] > ckey[k]:
+                        idx[q] = idx[q - 1]
+                        q -= 1
+                    idx[q] = k
+                u0 = ox
+                u1 = oy
+                for _ in range(iterations):
+                    worst = 0.0
+                    for q in range(nk):
+                        k = idx[q]
+                        ex = u0 * cu[k, 0] + u1 * cu[k, 1] - cb[k]
+                        if ex > 0.0:
+                            u0 -= ex * cu[k, 0]
+                            u1 -= ex * cu[k, 1]
+                            worst = max(worst, ex)
+                    if worst < 1e-9:
+                        break
+                # what the sweeps left violated, a shrink towards zero fixes exactly
+                scale = 1.0
+                for k in range(nk):
+                    dot = u0 * cu[k, 0] + u1 * cu[k, 1]
+                    if dot > cb[k] + 1e-12 and cb[k] >= 0.0:
+                        scale = min(scale, cb[k] / dot)
+                scale = min(max(scale, 0.0), 1.0)
+                ox = u0 * scale
+                oy = u1 * scale
+            sc = v_max / max(math.sqrt(ox * ox + oy * oy), v_max)
+            ox *= sc
+            oy *= sc
+        out[i, 0] = ox
+        out[i, 1] = oy
+    return out
+
+
+@njit(cache=True, nogil=True)
+def follow_terms(
+    xi: np.ndarray,  # (N, 2) followers' filtered positions [m]
+    v: np.ndarray,  # (N, 2) followers' velocities [m/s]
+    owner: np.ndarray,  # (E,) int64: follower row of each edge
+    lead: np.ndarray,  # (E,) int64: row of the leader in lx, lv
+    lx: np.ndarray,  # (L, 2) leader filtered positions [m]
+    lv: np.ndarray,  # (L, 2) leader velocities [m/s]
+    done: np.ndarray,  # (N,) bool: finished followers follow nobody
+    k4: float,
+    k5: float,
+    cap: float,  # |v_f| limit [m/s] (inf: none)
+) -> np.ndarray:
+    """``v_f,i = -sum_le k4 (xi_i - xi_le) + k5 (v_i - v_le)``, capped to ``cap``."""
+    n = xi.shape[0]
+    out = np.zeros((n, 2))
+    for r in range(owner.shape[0]):
+        i = owner[r]
+        j = lead[r]
+        out[i, 0] -= k4 * (xi[i, 0] - lx[j, 0]) + k5 * (v[i, 0] - lv[j, 0])
+        out[i, 1] -= k4 * (xi[i, 1] - lx[j, 1]) + k5 * (v[i, 1] - lv[j, 1])
+    for i in range(n):
+        if done[i]:
+            out[i, 0] = 0.0
+            out[i, 1] = 0.0
+            continue
+        norm = math.sqrt(out[i, 0] ** 2 + out[i, 1] ** 2)
+        if norm > cap:
+            out[i, 0] *= cap / norm
+            out[i, 1] *= cap / norm
+    return out

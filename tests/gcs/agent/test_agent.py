@@ -1,0 +1,142 @@
+"""One agent process against real parts: the simulator in-process, a Zenoh router in the test.
+
+No daemon: the test's own router session plays the GCS side of the protocol (answers
+``plan/current`` and ``swarm/command`` queries, publishes the command), so what is tested
+is the agent alone -- MAVSDK lifecycle, setpoints reaching the vehicle, and the law fed
+only by what the agent hears.  The agent itself runs as ``python -m columba.gcs.cli agent run``
+(a real process, stopped in ``finally``).
+"""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from columba.gcs.agent.runner import parse_sysids
+from columba.gcs.harness import free_tcp_port, free_udp_block
+from columba.gcs.protocol import FLAG_OFFBOARD, AgentState, Keys, SwarmCommand, SwarmPlan, VehiclePlan
+from columba.gcs.zenoh_session import ZenohSettings, open_session
+from columba.planner.swarm.control import DEFAULTS
+from columba.planner.mission.frames import ned_to_plane
+from columba.planner.tube import Tube
+from columba.vehicle_sim.config import SimConfig, positions_from_plane
+from columba.vehicle_sim.server import SimServer
+
+
+def test_parse_sysids() -> None:
+    assert parse_sysids("3") == (3,)
+    assert parse_sysids("1-4,7,9-10") == (1, 2, 3, 4, 7, 9, 10)
+    for bad in ("", "0", "256", "4-2", "a", "1-x"):
+        with pytest.raises(ValueError, match="sysids"):
+            parse_sysids(bad)
+
+
+class _Gcs:
+    """The GCS side of the protocol, just enough: plan and command, queryable and published."""
+
+    def __init__(self, endpoint: str, plan: SwarmPlan) -> None:
+        self.keys = Keys()
+        self.session = open_session(ZenohSettings(mode="router", listen=[endpoint]))
+        self.plan = plan
+        self.command: SwarmCommand | None = None
+        self._decl = [
+            self.session.declare_queryable(self.keys.plan_current, self._answer_plan),
+            self.session.declare_queryable(self.keys.swarm_command, self._answer_command),
+        ]
+        self.states: dict[int, AgentState] = {}
+        self._decl.append(self.session.declare_subscriber(
+            self.keys.state_any, lambda s: self._on_state(AgentState.decode(s.payload.to_bytes()))))
+
+    def _on_state(self, st: AgentState) -> None:
+        self.states[st.sysid] = st
+
+    def _answer_plan(self, query) -> None:
+        query.reply(self.keys.plan_current, self.plan.model_dump_json())
+
+    def _answer_command(self, query) -> None:
+        if self.command is not None:
+            query.reply(self.keys.swarm_command, self.command.model_dump_json())
+        else:
+            query.reply_err("no command yet")
+
+    def issue(self, command: str, seq: int) -> None:
+        self.command = SwarmCommand(seq=seq, mission_id=self.plan.mission_id, command=command, issued_at=time.time())
+        self.session.put(self.keys.swarm_command, self.command.model_dump_json())
+
+    def put_state(self, st: AgentState) -> None:
+        self.session.put(self.keys.state(st.sysid), st.encode())
+
+    def close(self) -> None:
+        for d in self._decl:
+            d.undeclare()
+        self.session.close()
+
+
+@pytest.mark.timeout(120)
+def test_agent_flies_past_a_ghost_leader_standing_in_its_way(tmp_path: Path) -> None:
+    """Vehicle 1's only leader, vehicle 2, was heard once, standing in the tube ahead of
+    it, and then fell silent (no liveliness token, its state goes stale).  The agent
+    must treat it as a stationary obstacle where it was last seen -- never closer than
+    2 r_p -- drop it as a leader (otherwise it would stop at the ghost), and fly the tube
+    to the end, its setpoints arriving at the vehicle."""
+    tube = Tube.from_samples([[0.0, 0.0], [14.0, 0.0]], [2.0, 2.0])
+    start = (0.5, 0.0)
+    ghost = np.array([6.0, 0.5])  # off the centre line: a way around it exists
+    params = DEFAULTS
+    plan = SwarmPlan(
+        mission_id="ghost", version=1, issued_at=time.time(), altitude_m=3.0,
+        tube=tube.to_dict(), controller=params.to_dict(),
+        vehicles=[VehiclePlan(sysid=1, level=1, leaders=[2], start_xy=start),
+                  VehiclePlan(sysid=2, level=0, leaders=[], start_xy=tuple(ghost))],
+    )
+    base = free_udp_block(1)
+    endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
+    cfg = SimConfig(count=1, base_port=base, gcs_port=None, initial_positions_ned=positions_from_plane([start]))
+    gcs = _Gcs(endpoint, plan)
+    agent = None
+    try:
+        with SimServer(cfg) as sim:
+            log = open(tmp_path / "agent.log", "wb")
+            agent = subprocess.Popen(
+                [sys.executable, "-m", "columba.gcs.cli", "-v", "agent", "run", "--sysid", "1", "--base-port", str(base),
+                 "--zenoh", endpoint], stdout=log, stderr=subprocess.STDOUT)
+            deadline = time.monotonic() + 30
+            while 1 not in gcs.states and time.monotonic() < deadline:
+                time.sleep(0.1)
+            assert 1 in gcs.states, (tmp_path / "agent.log").read_text()
+            # the ghost: one state, in offboard, then silence
+            gcs.put_state(AgentState(2, time.time(), tuple(ghost), (0.0, 0.0), tuple(ghost), 6.0, FLAG_OFFBOARD))
+            gcs.issue("start", seq=1)
+            closest = np.inf
+            reached = False
+            deadline = time.monotonic() + 60
+            while time.monotonic() < deadline:
+                st = sim.vehicle_state(1)
+                p = ned_to_plane(st.position_ned[:2])
+                if -st.position_ned[2] > 2.0:
+                    closest = min(closest, float(np.linalg.norm(p - ghost)))
+                if tube.project(p).past_finish[0]:
+                    reached = True
+                    break
+                time.sleep(0.05)
+            agent_log = (tmp_path / "agent.log").read_text()
+            assert reached, f"vehicle stopped at {p}\n{agent_log[-3000:]}"
+            assert closest > 2 * params.r_p, closest
+            assert "leader(s) [2] lost" in agent_log
+            assert st.mode.name == "OFFBOARD" and abs(-st.position_ned[2] - plan.altitude_m) < 0.5
+            gaps = np.diff(sim.setpoint_times(1))
+            assert len(gaps) > 100 and np.median(gaps) < 0.1  # a stream, not a trickle
+            assert gcs.states[1].flags & FLAG_OFFBOARD
+    finally:
+        if agent is not None:
+            agent.terminate()
+            try:
+                agent.wait(15)
+            except subprocess.TimeoutExpired:
+                agent.kill()
+        gcs.close()
