@@ -14,6 +14,7 @@ Missions are found as given, then among the configs shipped with the package
 
 from __future__ import annotations
 
+import contextlib
 import json
 import logging
 import time
@@ -22,7 +23,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from columba.gcs.harness import LoopbackStack
+from columba.gcs.harness import LoopbackStack, UploadRefused
 from columba.planner.mission.schema import MissionError
 
 log = logging.getLogger(__name__)
@@ -160,7 +161,16 @@ def run_demo(settings: DemoSettings, *, echo: Callable[[str], None] = print) -> 
     stack = LoopbackStack(settings.mission, out, count, agent_groups=settings.agent_groups)
     result: dict[str, Any] | None = None
     status: dict[str, Any] = {}
-    with stack:
+    try:
+        stack.start()
+    except UploadRefused as err:
+        stack.stop()
+        echo(f"columba demo: upload refused: {err}")
+        return 2
+    except BaseException:
+        stack.stop()
+        raise
+    with contextlib.closing(stack):
         client = stack.client()
         try:
             echo(f"  daemon on {stack.endpoint}, vehicles on UDP {stack.base_port}..{stack.base_port + count - 1}, "

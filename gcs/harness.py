@@ -39,7 +39,7 @@ def free_udp_block(count: int, *, low: int = 0, high: int = 0, attempts: int = 2
 
     Chosen below the kernel's ephemeral range: the simulator's vehicle sockets bind
     ephemeral ports after this check, and one landing in the block would take a
-    vehicle's port from its agent (seen: MAVSDK BIND_ERROR).
+    vehicle's port from its agent.
     """
     import random
 
@@ -66,6 +66,10 @@ def free_udp_block(count: int, *, low: int = 0, high: int = 0, attempts: int = 2
             for s in socks:
                 s.close()
     raise RuntimeError(f"no block of {count} free UDP ports found")
+
+
+class UploadRefused(RuntimeError):
+    """The daemon refused the stack's mission (its reply's error is the message)."""
 
 
 # ---------------------------------------------------------------------- processes
@@ -179,9 +183,28 @@ class LoopbackStack:
             nice=self.yield_to_sim,
         ))
 
+    @property
+    def plan_path(self) -> Path:
+        return self.out_dir / "plan.json"
+
+    def upload_and_save_plan(self) -> None:
+        """Upload the mission to the daemon and keep its plan message in ``plan_path``.
+
+        The simulator places the vehicles at that plan's start positions; re-uploading
+        the same file later (as a flight does) is idempotent.
+        """
+        client = self.client()
+        try:
+            reply = client.upload(self.mission_path)
+            if not reply.ok:
+                raise UploadRefused(reply.error or "refused")
+            self.plan_path.write_text(client.plan().model_dump_json(), encoding="utf-8")
+        finally:
+            client.close()
+
     def start_sim(self) -> _Proc:
         return self._launch("sim", self._cli(
-            "sim", "spawn", "-n", str(self.count), "--mission", str(self.mission_path),
+            "sim", "spawn", "-n", str(self.count), "--plan", str(self.plan_path),
             "--base-port", str(self.base_port), "--gcs-port", str(self.gcs_port), *self.sim_args,
         ))
 
@@ -205,6 +228,7 @@ class LoopbackStack:
             shutil.rmtree(self.out_dir / sub, ignore_errors=True)
         self.out_dir.mkdir(parents=True, exist_ok=True)
         self.start_daemon()
+        self.upload_and_save_plan()
         self.start_sim()
         self.start_agents()
         return self
@@ -226,6 +250,8 @@ class LoopbackStack:
 
     def __exit__(self, *_: Any) -> None:
         self.stop()
+
+    close = stop  # contextlib.closing
 
     def dead(self) -> list[str]:
         """Names of processes that exited although nobody stopped them."""

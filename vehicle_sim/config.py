@@ -231,15 +231,39 @@ def positions_from_plane(xy: Sequence[Sequence[float]]) -> tuple[tuple[float, fl
 
 
 def initial_positions_from_mission(mission: object, count: int) -> tuple[tuple[float, float, float], ...]:
-    """Ground NED start positions: the mission's start-terminal formation.
+    """Ground NED start positions: the formation of a mission whose tube it gives outright.
 
-    The tube is the one ``columba.planner.path.planning.plan_mission`` returns (seeded, so the GCS
-    daemon plans the same tube), packed by ``columba.planner.swarm.formation.start_positions``.
-    Raises MissionError / ValueError from the planner if the swarm does not fit.
+    Packed by ``columba.planner.swarm.formation.start_positions`` in the mission's own
+    ``tube.given`` or ``tube.sine``.  A tube the daemon plans is not re-planned here (that
+    would rely on two planners agreeing): such a mission raises MissionError on field
+    ``tube``, and its start positions come from the plan message (``--plan``).  Raises
+    ValueError if the swarm does not fit.
     """
+    from columba.planner.mission.schema import MissionError
     from columba.planner.swarm.formation import start_positions
-    from columba.planner.path.planning import plan_mission
+    from columba.planner.tube import Tube
 
-    plan = plan_mission(mission)  # type: ignore[arg-type]
-    xy = start_positions(plan.tube, count, mission.swarm.formation)  # type: ignore[attr-defined]
+    spec = mission.tube  # type: ignore[attr-defined]
+    if spec.given is not None:
+        tube = Tube.from_given(spec.given)
+    elif spec.sine is not None:
+        tube = Tube.from_sine(spec.sine)
+    else:
+        raise MissionError(
+            "the tube is planned by the GCS daemon, so the start positions are in its plan: "
+            "pass --plan FILE (`columba mission plan --out FILE`) instead of --mission",
+            field="tube",
+        )
+    xy = start_positions(tube, count, mission.swarm.formation)  # type: ignore[attr-defined]
     return positions_from_plane(xy)
+
+
+def initial_positions_from_plan(starts: Mapping[int, Sequence[float]]) -> tuple[tuple[float, float, float], ...]:
+    """Ground NED start positions of vehicles 1..N from a plan's ``{sysid: (x, y)}``.
+
+    Raises ConfigError unless the sysids are exactly 1..N (vehicle i is system id i).
+    """
+    ids = sorted(starts)
+    if ids != list(range(1, len(ids) + 1)):
+        raise ConfigError(f"plan: vehicles must be system ids 1..N, got {ids[:10]}{'...' if len(ids) > 10 else ''}")
+    return positions_from_plane([starts[i] for i in ids])

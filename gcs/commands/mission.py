@@ -225,6 +225,33 @@ def status(ctx: click.Context, as_json: bool) -> None:
         )
 
 
+# ---------------------------------------------------------------------------- plan
+@command.command(name="plan")
+@click.option("--out", "out", type=click.Path(dir_okay=False, path_type=Path), default=None,
+              help="Write the plan message to FILE instead of standard output.")
+@click.pass_context
+def plan(ctx: click.Context, out: Path | None) -> None:
+    """The current plan message (JSON): tube, controller, every vehicle's role and start.
+
+    What the agents fly; ``columba sim spawn --plan FILE`` places simulated vehicles at
+    its start positions.
+    """
+    from columba.gcs.client import GcsError, GcsUnreachable
+
+    client = _client(ctx)
+    try:
+        message = client.plan()
+    except (GcsUnreachable, GcsError) as err:
+        _fail(str(err))
+    finally:
+        client.close()
+    text = message.model_dump_json(indent=2)
+    if out is None:
+        print(text)
+    else:
+        out.write_text(text + "\n", encoding="utf-8")
+
+
 # ---------------------------------------------------------------------------- commands
 def _command(ctx: click.Context, name: str, mission_id: str | None) -> None:
     from columba.gcs.client import GcsUnreachable

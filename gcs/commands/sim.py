@@ -80,17 +80,37 @@ def _optional_seconds(value: float) -> float | None:
     return None if value < 0 else value
 
 
+def _plan_starts(path: Path) -> dict[int, tuple[float, float]]:
+    """``{sysid: (x, y)}`` from a plan message file (``columba mission plan --out``)."""
+    from pydantic import ValidationError
+
+    from columba.gcs.protocol import SwarmPlan
+    from columba.vehicle_sim.config import ConfigError
+
+    try:
+        plan = SwarmPlan.model_validate_json(path.read_bytes())
+    except OSError as err:
+        raise ConfigError(f"{path}: cannot read: {err.strerror}") from err
+    except ValidationError as err:
+        first = err.errors()[0]
+        where = ".".join(str(x) for x in first.get("loc", ())) or "plan"
+        raise ConfigError(f"{path}: {where}: {first.get('msg', 'invalid')}") from None
+    return {v.sysid: v.start_xy for v in plan.vehicles}
+
+
 @click.group()
 def command() -> None:
     """Simulated PX4 vehicles speaking MAVLink over UDP."""
 
 
 @command.command("spawn")
-@click.option("-n", "--count", type=int, default=None, help="Number of vehicles [default: the mission's swarm.count, else 1].")
+@click.option("-n", "--count", type=int, default=None, help="Number of vehicles [default: the plan's or the mission's, else 1].")
 @click.option("--base-port", type=int, default=14540, show_default=True, help="Vehicle i streams to BASE_PORT + i - 1.")
 @click.option("--gcs-port", type=int, default=14550, show_default=True, help="Ground station port (0: none).")
 @click.option("--mission", "mission_path", type=click.Path(dir_okay=False, path_type=Path), default=None,
-              help="Mission TOML: vehicles start in its start-terminal formation.")
+              help="Mission TOML with a given or sinusoidal tube: vehicles start in its start-terminal formation.")
+@click.option("--plan", "plan_path", type=click.Path(dir_okay=False, path_type=Path), default=None,
+              help="Plan message JSON (columba mission plan --out FILE): vehicles start where the plan puts them.")
 @click.option("--origin", default=None, help="Geodetic origin of local NED: LAT,LON[,ALT]  [default: PX4 SITL home].")
 @click.option("--target-host", default="127.0.0.1", show_default=True, help="Host the streams are sent to.")
 @click.option("--bind", "bind_address", default="127.0.0.1", show_default=True, help="Address the vehicle sockets bind.")
@@ -106,7 +126,7 @@ def command() -> None:
 @click.option("--v-max", type=float, default=5.0, show_default=True, help="Horizontal speed limit [m/s].")
 @click.option("--a-max", type=float, default=15.0, show_default=True, help="Acceleration limit [m/s^2] (0: none).")
 @click.option("--gain-l", type=float, default=4.0, show_default=True, help="Velocity-tracking gain l [1/s] of the vehicle model.")
-@click.option("--spacing", type=float, default=2.0, show_default=True, help="Default grid spacing [m] (without --mission).")
+@click.option("--spacing", type=float, default=2.0, show_default=True, help="Default grid spacing [m] (without --plan or --mission).")
 @click.option("--signing-key", "signing_key", type=click.Path(dir_okay=False, path_type=Path), default=None,
               help="MAVLink 2 signing key file (32 raw bytes, hex or base64): unsigned commands are rejected.")
 @click.option("--vehicle-signing-key", "vehicle_keys", multiple=True, metavar="SYSID=FILE",
@@ -119,7 +139,8 @@ def command() -> None:
               help="Write per-vehicle statistics (setpoint arrival times, counters) here on SIGUSR1 and at exit.")
 @invalid_input_exits_2
 def spawn(
-    count: int | None, base_port: int, gcs_port: int, mission_path: Path | None, origin: str | None,
+    count: int | None, base_port: int, gcs_port: int, mission_path: Path | None, plan_path: Path | None,
+    origin: str | None,
     target_host: str, bind_address: str, local_base_port: int, takeoff_alt: float, offboard_loss_timeout: float,
     failsafe_land_delay: float, disarm_after_land: float, disarm_preflight: float, v_max: float, a_max: float,
     gain_l: float, spacing: float, signing_key: Path | None, vehicle_keys: tuple[str, ...],
@@ -133,6 +154,7 @@ def spawn(
         SimConfig,
         VehicleLimits,
         initial_positions_from_mission,
+        initial_positions_from_plan,
         load_signing_key,
         parse_origin,
     )
@@ -140,18 +162,25 @@ def spawn(
 
     try:
         initial = None
+        if plan_path is not None and mission_path is not None:
+            raise ConfigError("--plan and --mission: give one of them")
+        if plan_path is not None:
+            starts = _plan_starts(plan_path)
+            if count is not None and count != len(starts):
+                raise ConfigError(f"{plan_path}: the plan has {len(starts)} vehicles, -n asked for {count}")
+            count = len(starts)
+            initial = initial_positions_from_plan(starts)
         if mission_path is not None:
             from columba.planner.mission.loading import load_mission
+            from columba.planner.mission.schema import MissionError
 
             mission = load_mission(mission_path)
             count = mission.swarm.count if count is None else count
             try:
                 initial = initial_positions_from_mission(mission, count)
+            except MissionError as err:
+                raise MissionError(err.reason, source=str(mission_path), field=err.field) from None
             except ValueError as err:
-                from columba.planner.mission.schema import MissionError
-
-                if isinstance(err, MissionError):
-                    raise
                 raise MissionError(str(err), source=str(mission_path)) from err
         limits = VehicleLimits(v_max_m_s=v_max, a_max_m_s2=a_max or None, gain_l=gain_l)
         config = SimConfig(

@@ -135,7 +135,7 @@ def test_missing_file_is_reported(tmp_path: Path) -> None:
 
 
 def test_shipped_paper_mission_is_valid() -> None:
-    m = load_mission(Path(__file__).resolve().parents[2] / "configs" / "paper_table2.toml")
+    m = load_mission(Path(__file__).resolve().parents[3] / "configs" / "paper_table2.toml")
     assert m.swarm.count == 20 and len(m.environment.obstacles) == 4
 
 
@@ -147,7 +147,7 @@ def test_cli_exits_2_with_one_line_naming_the_field(tmp_path: Path, name: str) -
     path = write(tmp_path, text)
     proc = subprocess.run(
         [sys.executable, "-m", "columba.gcs.cli", "plan", str(path)], capture_output=True, text=True, timeout=120,
-        cwd=Path(__file__).resolve().parents[2]
+        cwd=Path(__file__).resolve().parents[3]
     )
     assert proc.returncode == 2, proc.stderr
     lines = proc.stderr.strip().splitlines()

@@ -18,7 +18,7 @@ BOUNDS = (0.0, 10.0, 0.0, 10.0)
 
 
 def table2() -> tuple[Obstacles, tuple[float, float], tuple[float, float]]:
-    m = load_mission(Path(__file__).resolve().parents[2] / "configs" / "paper_table2.toml", check_geometry=False)
+    m = load_mission(Path(__file__).resolve().parents[3] / "configs" / "paper_table2.toml", check_geometry=False)
     return Obstacles.from_environment(m.environment), m.route.start, m.route.goal
 
 

@@ -21,7 +21,7 @@ from columba.planner.path.planning import PlanningError, plan_mission
 from columba.planner.path.rivals import ga, pppio, pso
 from columba.planner.path.search import SearchSpace, initial_population
 
-TABLE2 = str(Path(__file__).resolve().parents[2] / "configs" / "paper_table2.toml")
+TABLE2 = str(Path(__file__).resolve().parents[3] / "configs" / "paper_table2.toml")
 
 
 def table2_cost(budget: int | None = 6000) -> tuple[PathCost, np.ndarray]:

@@ -16,13 +16,13 @@ from columba.gcs.cli import cli
 from columba.planner.mission.geometry import Obstacles
 from columba.planner.mission.loading import load_mission
 
-TABLE2 = str(Path(__file__).resolve().parents[2] / "configs" / "paper_table2.toml")
+TABLE2 = str(Path(__file__).resolve().parents[3] / "configs" / "paper_table2.toml")
 
 
 def run(*args: str) -> subprocess.CompletedProcess[str]:
     return subprocess.run(
         [sys.executable, "-m", "columba.gcs.cli", "plan", *args], capture_output=True, text=True, timeout=120,
-        cwd=Path(__file__).resolve().parents[2]
+        cwd=Path(__file__).resolve().parents[3]
     )
 
 

@@ -16,7 +16,7 @@ from columba.planner.mission.schema import parse_mission
 from columba.planner.path.planning import plan_mission
 from columba.planner.path.tube_fit import TubeFitError, fit_tube, generating_curve, smooth_radius
 
-TABLE2 = str(Path(__file__).resolve().parents[2] / "configs" / "paper_table2.toml")
+TABLE2 = str(Path(__file__).resolve().parents[3] / "configs" / "paper_table2.toml")
 
 
 def assert_obstacle_free(tube, obs: Obstacles) -> None:  # type: ignore[no-untyped-def]

@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-ROOT = Path(__file__).resolve().parents[2]
+ROOT = Path(__file__).resolve().parents[3]
 FIG6 = str(ROOT / "configs" / "paper_fig6.toml")
 SINE = str(ROOT / "configs" / "sine_tube.toml")
 
