@@ -28,19 +28,23 @@ from pathlib import Path
 from typing import Any, Callable
 
 import numpy as np
+from columba.planner.mission.loading import load_mission
+from columba.planner.mission.schema import FormationSpec, SineTube
+from columba.planner.swarm.control import (
+    DEFAULTS,
+    PAPER,
+    ControlParams,
+    leader_edges,
+    pigeon_commands,
+)
+from columba.planner.swarm.dynamics import filtered_position
+from columba.planner.swarm.flocking import FlockingParams, flocking_commands
+from columba.planner.swarm.formation import start_positions
+from columba.planner.swarm.hierarchy import Hierarchy
+from columba.planner.swarm.simulation import mission_tube, simulate
+from columba.planner.tube import Tube
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-
-from columba.planner.swarm.control import DEFAULTS, PAPER, ControlParams, leader_edges, pigeon_commands  # noqa: E402
-from columba.planner.swarm.dynamics import filtered_position  # noqa: E402
-from columba.planner.swarm.flocking import FlockingParams, flocking_commands  # noqa: E402
-from columba.planner.swarm.formation import start_positions  # noqa: E402
-from columba.planner.swarm.hierarchy import Hierarchy  # noqa: E402
-from columba.planner.mission.schema import FormationSpec, SineTube
-from columba.planner.mission.loading import load_mission  # noqa: E402
-from columba.planner.swarm.simulation import mission_tube, simulate  # noqa: E402
-from columba.planner.tube import Tube  # noqa: E402
 
 
 def median_ms(fn: Callable[[], Any], repeats: int) -> float:
@@ -146,7 +150,7 @@ def comparison() -> None:
 
 
 def sweep(count: int) -> None:
-    sys.path.insert(0, str(ROOT / "tests" / "planner"))
+    sys.path.insert(0, str(ROOT / "tests" / "planner" / "swarm"))
     from test_safety_montecarlo import random_case  # the test's own generator
 
     print(f"## 4. Safety sweep of Columba's defaults: {count} random cases per latency\n")

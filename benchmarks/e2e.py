@@ -45,10 +45,7 @@ import time
 from pathlib import Path
 
 import numpy as np
-
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-from columba.gcs.harness import LoopbackStack  # noqa: E402
+from columba.gcs.harness import LoopbackStack
 
 CLK_TCK = os.sysconf("SC_CLK_TCK")
 
