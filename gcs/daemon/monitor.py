@@ -9,29 +9,25 @@ mission's shared local frame) takes the vehicle's position in the paper's plane
 Two pieces, one per concern:
 
 * :class:`SafetyMonitor` (no sockets, no clock): the latest position of every mission
-  vehicle; :meth:`SafetyMonitor.evaluate` (called at the monitor rate) measures
+  vehicle; :meth:`SafetyMonitor.evaluate` (called at the monitor rate) feeds them to
+  :class:`columba.planner.swarm.metrics.PassageMetrics`, the model the offline simulator
+  is judged by, so the monitor's numbers, a simulated run and a replay of the tlogs
+  agree.  Its definitions: ``min_separation_m`` (smallest distance between two
+  vehicles), ``conflicts`` (pairs coming closer than ``2 r_p``, once per approach),
+  ``min_boundary_clearance_m`` and ``tube_exits`` (the tube keeping of the vehicles
+  that have not passed the finishing line), and the latched pass of each vehicle.
+  What the monitor adds:
 
-  - ``min_separation_m``: the smallest distance between any two vehicles, in 3-D (in
-    flight every vehicle is at the mission altitude, so this is the paper's planar
-    distance; a vehicle that landed, e.g. after an offboard-loss failsafe, is not a
-    conflict for the ones flying over it);
-  - ``conflicts``: the number of times a pair came closer than ``2 r_p`` (their discs
-    touch); a pair that stays close counts once until it separates again;
-  - ``min_boundary_clearance_m``: the smallest distance from a vehicle's centre to the
-    tube boundary while it has not passed the finishing line (negative: outside);
-  - ``tube_exits``: how many vehicles ever had their centre outside the tube before
-    passing (each exit is also logged as an event);
-  - each vehicle's arc length along the tube and progress, and whether it has passed
-    the finishing line (latched: vehicles stop beyond it).
-
-  These are :mod:`columba.planner.swarm.metrics`' definitions, so the monitor's numbers and an offline
-  replay of the tlogs agree.  The vehicles' latest samples are taken at slightly
-  different times (30 Hz streams, decoded at the monitor rate); :meth:`evaluate` brings
-  each to the evaluation time with its own reported velocity (at most
-  ``MAX_EXTRAPOLATION_S``) so that pairs are compared at one instant.
-
-  Metrics accumulate only while the monitor is ``active`` (the daemon activates it at
-  the start command), so vehicles parked in the start formation are not judged.
+  - separation in 3-D: in flight every vehicle is at the mission altitude, so this is
+    the paper's planar distance; a vehicle that landed (e.g. after an offboard-loss
+    failsafe) is not a conflict for the ones flying over it;
+  - one instant: the vehicles' latest samples are taken at slightly different times
+    (30 Hz streams, decoded at the monitor rate); :meth:`evaluate` brings each to the
+    evaluation time with its own reported velocity (at most ``MAX_EXTRAPOLATION_S``);
+  - the active window: metrics accumulate only while the monitor is ``active`` (the
+    daemon activates it at the start command), so vehicles parked in the start
+    formation are not judged; progress along the tube is tracked throughout;
+  - an events list (every tube exit and conflict), a snapshot and :meth:`restore`.
 
 * :class:`MavlinkListener`: a UDP socket and a thread; decodes each datagram, hands
   every frame's raw bytes to a :class:`~columba.gcs.daemon.tlog.TlogRecorder` and positions and
@@ -50,10 +46,10 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from scipy.spatial import cKDTree
 
 from columba.gcs.daemon.tlog import TlogRecorder
 from columba.planner.mission.frames import ned_to_plane
+from columba.planner.swarm.metrics import PassageMetrics
 from columba.planner.tube import Tube
 
 log = logging.getLogger(__name__)
@@ -64,7 +60,7 @@ MAX_EXTRAPOLATION_S = 0.1  # older samples are judged where they were last seen
 
 @dataclass
 class VehicleTrack:
-    """The latest telemetry of one vehicle and its tube-keeping state."""
+    """The latest telemetry of one vehicle and where it is along the tube."""
 
     sysid: int
     xy: tuple[float, float] = (math.nan, math.nan)  # plane [m]
@@ -73,9 +69,6 @@ class VehicleTrack:
     stamp_s: float = -math.inf  # receive time [Unix s]
     along_m: float = math.nan
     boundary_distance_m: float = math.nan
-    outside: bool = False  # currently outside the boundary within the span
-    finished: bool = False
-    finished_at_s: float | None = None
 
     @property
     def known(self) -> bool:
@@ -83,25 +76,47 @@ class VehicleTrack:
 
 
 class SafetyMonitor:
-    """Separation, conflicts, tube keeping and progress of one mission's vehicles."""
+    """Separation, conflicts, tube keeping and progress of one mission's vehicles.
+
+    The metrics are a :class:`~columba.planner.swarm.metrics.PassageMetrics` (``passage``)
+    fed at each :meth:`evaluate` while active; the monitor adds the telemetry intake, the
+    evaluation instant, the events and the snapshot.
+    """
 
     def __init__(self, tube: Tube, *, r_p: float, sysids: Iterable[int]) -> None:
         self.tube = tube
         self.r_p = float(r_p)
         self.conflict_distance_m = 2.0 * self.r_p
         self.tracks: dict[int, VehicleTrack] = {int(i): VehicleTrack(int(i)) for i in sysids}
+        self.passage = PassageMetrics(tube, tuple(self.tracks), self.r_p)
+        self._row = {sysid: k for k, sysid in enumerate(self.tracks)}
         self.active = False
-        self.min_separation_m = math.inf
-        self.conflicts = 0
-        self.min_boundary_clearance_m = math.inf
-        self.tube_exits = 0
-        self.exited: set[int] = set()
         self.samples = 0
         self.events: list[dict[str, Any]] = []
-        self._close_pairs: set[tuple[int, int]] = set()
         # latest raw NED sample per vehicle since the last evaluate
         self._ned: dict[int, tuple[float, float, float, float, float, float]] = {}
         self._lock = threading.Lock()
+
+    # the metrics the daemon reads, from the shared model
+    @property
+    def min_separation_m(self) -> float:
+        return self.passage.min_separation_m
+
+    @property
+    def min_boundary_clearance_m(self) -> float:
+        return self.passage.min_boundary_clearance_m
+
+    @property
+    def conflicts(self) -> int:
+        return self.passage.conflicts
+
+    @property
+    def exited(self) -> set[int]:
+        return self.passage.exited
+
+    @property
+    def tube_exits(self) -> int:
+        return len(self.passage.exited)
 
     # ------------------------------------------------------------------ input
     def observe(
@@ -157,66 +172,50 @@ class SafetyMonitor:
                 return
             age = np.clip(now_s - np.array([t.stamp_s for t in tracks]), 0.0, MAX_EXTRAPOLATION_S)
             pts = np.array([t.xy for t in tracks]) + np.array([t.v_xy for t in tracks]) * age[:, None]
-            proj = self.tube.project(pts)
-            pts3 = np.column_stack([pts, [t.altitude_m for t in tracks]])
+            step = None
+            if self.active:
+                rows = np.array([self._row[t.sysid] for t in tracks], dtype=np.intp)
+                pts3 = np.column_stack([pts, [t.altitude_m for t in tracks]])
+                step = self.passage.observe(now_s, pts, rows=rows, points=pts3)
+                proj = step.projection
+            else:
+                proj = self.tube.project(pts)
             for k, track in enumerate(tracks):
-                along = float(proj.along[k])
-                track.along_m = along
+                track.along_m = float(proj.along[k])
                 track.boundary_distance_m = float(proj.boundary_distance[k])
-                if not self.active:
-                    continue
-                if bool(proj.past_finish[k]) and not track.finished:
-                    track.finished = True
-                    track.finished_at_s = now_s
-                if track.finished and track.finished_at_s != now_s:
-                    track.outside = False  # beyond the finishing line the tube has ended
-                    continue
-                bd = track.boundary_distance_m
-                self.min_boundary_clearance_m = min(self.min_boundary_clearance_m, bd)
-                if bd < 0.0 and not track.outside:
-                    track.outside = True
-                    if track.sysid not in self.exited:
-                        self.exited.add(track.sysid)
-                        self.tube_exits += 1
-                    self._event("tube_exit", now_s, sysid=track.sysid, along_m=round(along, 3),
-                                boundary_distance_m=round(bd, 3))
-                elif bd > 0.0:
-                    track.outside = False
-            if not self.active:
+            if step is None:
                 return
             self.samples += 1
-            if len(tracks) >= 2:
-                tree = cKDTree(pts3)
-                dist, _ = tree.query(pts3, k=2)
-                self.min_separation_m = min(self.min_separation_m, float(dist[:, 1].min()))
-                ids = [t.sysid for t in tracks]
-                close = {
-                    (min(ids[a], ids[b]), max(ids[a], ids[b]))
-                    for a, b in tree.query_pairs(self.conflict_distance_m)
-                }
-                for pair in sorted(close - self._close_pairs):
-                    self.conflicts += 1
-                    a, b = self.tracks[pair[0]], self.tracks[pair[1]]
-                    d = math.dist((*a.xy, a.altitude_m), (*b.xy, b.altitude_m))
-                    self._event("conflict", now_s, sysids=list(pair), distance_m=round(d, 3))
-                self._close_pairs = close
+            for k in step.exits.tolist():
+                track = tracks[k]
+                self._event("tube_exit", now_s, sysid=track.sysid, along_m=round(track.along_m, 3),
+                            boundary_distance_m=round(track.boundary_distance_m, 3))
+            pairs = sorted((min(tracks[a].sysid, tracks[b].sysid), max(tracks[a].sysid, tracks[b].sysid))
+                           for a, b in step.conflicts)
+            for pair in pairs:
+                a, b = self.tracks[pair[0]], self.tracks[pair[1]]
+                d = math.dist((*a.xy, a.altitude_m), (*b.xy, b.altitude_m))  # as measured
+                self._event("conflict", now_s, sysids=list(pair), distance_m=round(d, 3))
 
     def _event(self, kind: str, now_s: float, **data: Any) -> None:
         if len(self.events) < MAX_EVENTS:
             self.events.append({"kind": kind, "t": round(now_s, 3), **data})
 
     # ------------------------------------------------------------------ queries
+    def _passed(self, sysid: int) -> bool:
+        return bool(self.passage.passed[self._row[sysid]])
+
     def finished(self, sysids: Iterable[int] | None = None) -> bool:
         """Whether every listed (default: every) vehicle is past the finishing line."""
         with self._lock:
             ids = list(self.tracks) if sysids is None else list(sysids)
-            return bool(ids) and all(self.tracks[i].finished for i in ids if i in self.tracks)
+            return bool(ids) and all(self._passed(i) for i in ids if i in self.tracks)
 
     def finish_time(self, sysids: Iterable[int]) -> float | None:
         """When the last of ``sysids`` crossed the finishing line (None if unknown)."""
         with self._lock:
-            times = [self.tracks[i].finished_at_s for i in sysids if i in self.tracks]
-            return None if not times or any(t is None for t in times) else max(t for t in times if t is not None)
+            times = [float(self.passage.passed_at[self._row[i]]) for i in sysids if i in self.tracks]
+            return None if not times or any(math.isnan(t) for t in times) else max(times)
 
     def telemetry_stamp(self, sysid: int) -> float:
         pending = self._ned.get(sysid)
@@ -239,41 +238,42 @@ class SafetyMonitor:
                 "boundary_distance_m": (
                     round(t.boundary_distance_m, 3) if math.isfinite(t.boundary_distance_m) else None
                 ),
-                "finished": t.finished,
+                "finished": self._passed(sysid),
             }
 
     def metrics(self) -> dict[str, Any]:
         """The metrics so far (JSON-ready; ``None`` where nothing was measured yet)."""
         with self._lock:
+            m = self.passage
             return {
-                "min_separation_m": _finite_or_none(self.min_separation_m),
-                "conflicts": self.conflicts,
+                "min_separation_m": _finite_or_none(m.min_separation_m),
+                "conflicts": m.conflicts,
                 "conflict_distance_m": self.conflict_distance_m,
-                "min_boundary_clearance_m": _finite_or_none(self.min_boundary_clearance_m),
-                "tube_exits": self.tube_exits,
-                "finished": sum(t.finished for t in self.tracks.values()),
+                "min_boundary_clearance_m": _finite_or_none(m.min_boundary_clearance_m),
+                "tube_exits": len(m.exited),
+                "finished": int(m.passed.sum()),
                 "count": len(self.tracks),
                 "samples": self.samples,
                 "events": list(self.events),
-                "finished_sysids": sorted(t.sysid for t in self.tracks.values() if t.finished),
-                "exited_sysids": sorted(self.exited),
+                "finished_sysids": sorted(i for i in self.tracks if self._passed(i)),
+                "exited_sysids": sorted(m.exited),
             }
 
     def restore(self, metrics: dict[str, Any]) -> None:
         """Continue from a snapshot (a daemon restarted mid-mission)."""
         with self._lock:
+            m = self.passage
             if metrics.get("min_separation_m") is not None:
-                self.min_separation_m = float(metrics["min_separation_m"])
+                m.min_separation_m = float(metrics["min_separation_m"])
             if metrics.get("min_boundary_clearance_m") is not None:
-                self.min_boundary_clearance_m = float(metrics["min_boundary_clearance_m"])
-            self.conflicts = int(metrics.get("conflicts", 0))
-            self.tube_exits = int(metrics.get("tube_exits", 0))
-            self.exited = set(metrics.get("exited_sysids", []))
+                m.min_boundary_clearance_m = float(metrics["min_boundary_clearance_m"])
+            m.conflicts = int(metrics.get("conflicts", 0))
+            m.exited = {int(i) for i in metrics.get("exited_sysids", [])}
             self.samples = int(metrics.get("samples", 0))
             self.events = list(metrics.get("events", []))[:MAX_EVENTS]
             for sysid in metrics.get("finished_sysids", []):
                 if sysid in self.tracks:
-                    self.tracks[sysid].finished = True
+                    m.passed[self._row[sysid]] = True  # when is not in the snapshot
 
 
 def _finite_or_none(value: float) -> float | None:

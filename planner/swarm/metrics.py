@@ -1,8 +1,11 @@
-"""The paper's safety and efficiency metrics of one swarm passage, sampled every step.
+"""The paper's safety and efficiency metrics of one swarm passage, one instant at a time.
 
-:class:`PassageRecorder` is an observer: the simulator hands it the positions [m] of
-every vehicle at every physics step and it keeps running minima and counts (no history
-kept here; the simulator records trajectories separately).
+:class:`PassageMetrics` is the one model of these metrics: it is handed the positions
+[m] of the vehicles at successive instants and keeps running minima, latches and
+counts (no history).  Two observers are built on it: :class:`PassageRecorder` (the
+offline simulator's, every physics step, with the lower bounds and the JSON summary)
+and the daemon's :class:`columba.gcs.daemon.monitor.SafetyMonitor` (live telemetry), so
+a simulated run, a live mission and a replay of its tlogs are judged alike.
 
 Definitions (positions are vehicle centres ``p``; ``r_p`` is the physical radius):
 
@@ -15,10 +18,12 @@ Definitions (positions are vehicle centres ``p``; ``r_p`` is the physical radius
   a pair entering that distance counts once per entry, however long it stays.
   ``conflicts_rp`` is the same with the paper's own criterion ``r_p``.
 * ``min_boundary_clearance_m``: minimum over the run of ``Projection.boundary_distance``
-  of the vehicles that have not passed yet (beyond the finishing line the tube has
-  ended).  Negative means a centre left the tube.
+  of the vehicles that have not passed yet (a vehicle is judged up to and including the
+  instant it passes: beyond the finishing line the tube has ended).  Negative means a
+  centre left the tube.
 * ``tube_exits``: how many vehicles ever had their centre outside the tube before
-  passing.
+  passing.  An *exit* is a judged vehicle going from inside to outside (``< 0``); it is
+  back inside once its clearance is ``> 0``.
 * lower bound of the pass-through time (physical, ignoring acceleration; straight
   lines, because a vehicle may cut the inside of a bend):
   ``lower_bound_distance_s = max_i dist(p_i, finishing line) / v_max`` (the last
@@ -28,19 +33,23 @@ Definitions (positions are vehicle centres ``p``; ``r_p`` is the physical radius
   first vehicle's distance to that section and the section's distance to the
   finishing line.
   ``lower_bound_time_s`` is the larger of the two.
+
+Separation is measured on whatever coordinates the observer passes (the plane for the
+simulator; the plane plus altitude for the monitor, so a landed vehicle is no conflict
+for one flying over it); tube keeping always on the plane.
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.spatial import cKDTree
 
-from columba.planner.tube import Tube
+from columba.planner.tube import Projection, Tube
 
 FloatArray = NDArray[np.float64]
 
@@ -97,16 +106,35 @@ def _crossing_time(n: int, width: float, v_max: float, spacing: float) -> float:
     return x / v_max
 
 
+class PassageStep(NamedTuple):
+    """What one observed instant showed.
+
+    ``exits`` and ``conflicts`` index the rows of the arrays passed to
+    :meth:`PassageMetrics.observe`: the vehicles that went outside the tube at this
+    instant, and the pairs ``(a, b)``, ``a < b``, that came within ``2 r_p`` (sorted).
+    """
+
+    separation_m: float  # min pairwise distance now (inf with fewer than two vehicles)
+    clearance_m: float  # min boundary clearance of the judged vehicles now (inf: none)
+    projection: Projection
+    exits: NDArray[np.intp]
+    conflicts: list[tuple[int, int]]
+
+
 @dataclass
-class PassageRecorder:
-    """Running metrics of one passage; feed :meth:`observe` every step."""
+class PassageMetrics:
+    """The running passage metrics of the module docstring; pure (no clock, no I/O).
+
+    Feed :meth:`observe` the vehicles' positions at successive instants.  The public
+    fields are the metrics so far; an observer restoring a snapshot may set them.
+    """
 
     tube: Tube
     ids: tuple[int, ...]
     r_p: float
-    v_max: float
-    start: FloatArray
-    passed_at: FloatArray = field(init=False)
+    passed: NDArray[np.bool_] = field(init=False)
+    passed_at: FloatArray = field(init=False)  # [s]; nan if not passed (or not known when)
+    outside: NDArray[np.bool_] = field(init=False)  # centre outside the tube now
     min_separation_m: float = field(init=False, default=math.inf)
     min_separation_time_s: float | None = field(init=False, default=None)
     min_separation_pair: tuple[int, int] | None = field(init=False, default=None)
@@ -115,21 +143,114 @@ class PassageRecorder:
     conflicts: int = field(init=False, default=0)
     conflicts_rp: int = field(init=False, default=0)
     exited: set[int] = field(init=False, default_factory=set)
+    time_s: float = field(init=False, default=0.0)  # the last instant observed
     _in_2rp: set[tuple[int, int]] = field(init=False, default_factory=set)
     _in_rp: set[tuple[int, int]] = field(init=False, default_factory=set)
-    time_s: float = field(init=False, default=0.0)
+    _all: NDArray[np.intp] = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
-        self.passed_at = np.full(len(self.ids), np.nan)
-        self.start = np.asarray(self.start, dtype=float)
-
-    @property
-    def passed(self) -> NDArray[np.bool_]:
-        return ~np.isnan(self.passed_at)
+        self.ids = tuple(int(i) for i in self.ids)
+        n = len(self.ids)
+        self.passed = np.zeros(n, dtype=bool)
+        self.passed_at = np.full(n, np.nan)
+        self.outside = np.zeros(n, dtype=bool)
+        self._all = np.arange(n)
 
     @property
     def completed(self) -> bool:
         return bool(np.all(self.passed))
+
+    def observe(
+        self,
+        t: float,
+        xy: FloatArray,
+        *,
+        rows: NDArray[np.intp] | None = None,
+        points: FloatArray | None = None,
+    ) -> PassageStep:
+        """Record the vehicles at time ``t`` [s].
+
+        Args:
+            xy: plane positions [m; (M, 2)] of the vehicles ``rows``.
+            rows: which vehicles (indices into ``ids``, ascending); default all, in order.
+            points: the coordinates [m; (M, d)] separation is measured on; default ``xy``.
+        """
+        rows = self._all if rows is None else np.asarray(rows, dtype=np.intp)
+        points = xy if points is None else points
+        self.time_s = t
+        proj = self.tube.project(xy)
+        was = self.passed[rows]
+        newly = proj.past_finish & ~was
+        self.passed[rows[newly]] = True
+        self.passed_at[rows[newly]] = t
+        # tube keeping: only vehicles still in the tube (not passed before now)
+        judged = ~was
+        clearance = math.inf
+        exits = np.empty(0, dtype=np.intp)
+        self.outside[rows[was]] = False
+        if np.any(judged):
+            k = np.flatnonzero(judged)
+            bd = proj.boundary_distance[k]
+            clearance = float(bd.min())
+            if clearance < self.min_boundary_clearance_m:
+                self.min_boundary_clearance_m, self.min_boundary_time_s = clearance, t
+            out = bd < 0.0
+            exits = k[out & ~self.outside[rows[k]]]
+            self.outside[rows[k[out]]] = True
+            self.outside[rows[k[bd > 0.0]]] = False
+            self.exited.update(self.ids[r] for r in rows[exits])
+        sep = math.inf
+        conflicts: list[tuple[int, int]] = []
+        if len(rows) > 1:
+            tree = cKDTree(points)
+            d, nn = tree.query(points, k=2)
+            i = int(np.argmin(d[:, 1]))
+            sep = float(d[i, 1])
+            if sep < self.min_separation_m:
+                a, b = self.ids[rows[i]], self.ids[rows[int(nn[i, 1])]]
+                self.min_separation_m, self.min_separation_time_s = sep, t
+                self.min_separation_pair = (min(a, b), max(a, b))
+            if sep < 2.0 * self.r_p:
+                conflicts = self._count_conflicts(tree, points, rows)
+            else:
+                self._in_2rp, self._in_rp = set(), set()
+        return PassageStep(sep, clearance, proj, exits, conflicts)
+
+    def _count_conflicts(self, tree: cKDTree, points: FloatArray, rows: NDArray[np.intp]) -> list[tuple[int, int]]:
+        """Pairs closer than 2 r_p (and r_p) now; count those that were not already."""
+        limit = 2.0 * self.r_p
+        pairs = tree.query_pairs(limit, output_type="ndarray")
+        dist = np.linalg.norm(points[pairs[:, 0]] - points[pairs[:, 1]], axis=1)
+        pairs, dist = pairs[dist < limit], dist[dist < limit]
+        keys = [(a, b) for a, b in rows[pairs].tolist()]  # rows ascending: a < b
+        close = set(keys)
+        close_rp = {key for key, d in zip(keys, dist.tolist()) if d < self.r_p}
+        new = close - self._in_2rp
+        self.conflicts += len(new)
+        self.conflicts_rp += len(close_rp - self._in_rp)
+        self._in_2rp, self._in_rp = close, close_rp
+        return sorted((i, j) for (i, j), key in zip(pairs.tolist(), keys) if key in new)
+
+
+@dataclass
+class PassageRecorder:
+    """The offline simulator's observer: :class:`PassageMetrics` plus the lower bounds
+    and the summary; feed :meth:`observe` every step."""
+
+    tube: Tube
+    ids: tuple[int, ...]
+    r_p: float
+    v_max: float
+    start: FloatArray
+    passage: PassageMetrics = field(init=False)
+
+    def __post_init__(self) -> None:
+        self.start = np.asarray(self.start, dtype=float)
+        self.passage = PassageMetrics(self.tube, self.ids, self.r_p)
+
+    @property
+    def completed(self) -> bool:
+        return self.passage.completed
 
     def observe(self, t: float, p: FloatArray) -> tuple[float, float]:
         """Record positions ``p`` [m; (N, 2)] at time ``t`` [s].
@@ -137,66 +258,34 @@ class PassageRecorder:
         Returns this step's (min pairwise distance, min boundary clearance) for the
         time series plots (``inf`` when undefined).
         """
-        self.time_s = t
-        proj = self.tube.project(p)
-        newly = proj.past_finish & ~self.passed
-        self.passed_at[newly] = t
-        # boundary: only vehicles still in the tube (not yet passed)
-        active = ~self.passed | newly
-        clearance = math.inf
-        if np.any(active):
-            bd = proj.boundary_distance[active]
-            clearance = float(bd.min())
-            if clearance < self.min_boundary_clearance_m:
-                self.min_boundary_clearance_m, self.min_boundary_time_s = clearance, t
-            out = np.flatnonzero(active)[bd < 0.0]
-            self.exited.update(int(self.ids[k]) for k in out)
-        sep = math.inf
-        n = p.shape[0]
-        if n > 1:
-            tree = cKDTree(p)
-            d, k = tree.query(p, k=2)
-            i = int(np.argmin(d[:, 1]))
-            sep = float(d[i, 1])
-            if sep < self.min_separation_m:
-                j = int(k[i, 1])
-                self.min_separation_m, self.min_separation_time_s = sep, t
-                self.min_separation_pair = (min(self.ids[i], self.ids[j]), max(self.ids[i], self.ids[j]))
-            if sep < 2.0 * self.r_p:
-                pairs = {tuple(x) for x in tree.query_pairs(2.0 * self.r_p, output_type="ndarray").tolist()}
-                self.conflicts += len(pairs - self._in_2rp)
-                self._in_2rp = pairs
-                close = {q for q in pairs if np.hypot(*(p[q[0]] - p[q[1]])) < self.r_p}
-                self.conflicts_rp += len(close - self._in_rp)
-                self._in_rp = close
-            else:
-                self._in_2rp, self._in_rp = set(), set()
-        return sep, clearance
+        step = self.passage.observe(t, p)
+        return step.separation_m, step.clearance_m
 
     def summary(self) -> dict[str, Any]:
         """The JSON-able metrics (keys as in ``columba simulate --json``)."""
+        m = self.passage
         dist_lb, cap_lb = lower_bounds(self.tube, self.start, self.v_max, self.r_p)
         lb = max(dist_lb, cap_lb)
-        done = self.completed
-        ptt = float(np.max(self.passed_at)) if done else None
+        done = m.completed
+        ptt = float(np.max(m.passed_at)) if done else None
         return {
             "n": len(self.ids),
             "completed": done,
-            "passed": int(np.sum(self.passed)),
+            "passed": int(np.sum(m.passed)),
             "pass_through_time_s": ptt,
             "lower_bound_time_s": lb,
             "lower_bound_distance_s": dist_lb,
             "lower_bound_capacity_s": cap_lb,
             "ratio_to_lower_bound": (ptt / lb) if done and lb > 0 else None,
-            "min_separation_m": None if math.isinf(self.min_separation_m) else self.min_separation_m,
-            "min_separation_time_s": self.min_separation_time_s,
-            "min_separation_pair": list(self.min_separation_pair) if self.min_separation_pair else None,
+            "min_separation_m": None if math.isinf(m.min_separation_m) else m.min_separation_m,
+            "min_separation_time_s": m.min_separation_time_s,
+            "min_separation_pair": list(m.min_separation_pair) if m.min_separation_pair else None,
             "r_p_m": self.r_p,
-            "conflicts": self.conflicts,
-            "conflicts_rp": self.conflicts_rp,
-            "min_boundary_clearance_m": None if math.isinf(self.min_boundary_clearance_m) else self.min_boundary_clearance_m,
-            "min_boundary_time_s": self.min_boundary_time_s,
-            "tube_exits": len(self.exited),
-            "exited_vehicles": sorted(self.exited),
-            "simulated_time_s": self.time_s,
+            "conflicts": m.conflicts,
+            "conflicts_rp": m.conflicts_rp,
+            "min_boundary_clearance_m": None if math.isinf(m.min_boundary_clearance_m) else m.min_boundary_clearance_m,
+            "min_boundary_time_s": m.min_boundary_time_s,
+            "tube_exits": len(m.exited),
+            "exited_vehicles": sorted(m.exited),
+            "simulated_time_s": m.time_s,
         }

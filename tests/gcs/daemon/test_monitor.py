@@ -12,16 +12,22 @@ import math
 import socket
 import time
 from collections.abc import Callable
+from pathlib import Path
 
 import numpy as np
 import pytest
 from pymavlink.dialects.v20 import common as mavlink2
 
 from columba.gcs.daemon.monitor import MavlinkListener, SafetyMonitor
+from columba.planner.mission.frames import plane_to_ned, plane_velocity_to_ned
+from columba.planner.mission.loading import load_mission
 from columba.planner.mission.schema import GivenTube
+from columba.planner.swarm.metrics import PassageRecorder
+from columba.planner.swarm.simulation import simulate
 from columba.planner.tube import Tube
 
 R_P = 0.25
+CONFIGS = Path(__file__).resolve().parents[3] / "configs"
 
 
 def straight_tube(length: float = 10.0, radius: float = 1.5) -> Tube:
@@ -147,6 +153,37 @@ def test_restore_continues_from_a_snapshot() -> None:
     after = fresh.metrics()
     assert after["conflicts"] == 1 and after["min_separation_m"] == pytest.approx(0.4, abs=1e-6)
     assert after["finished_sysids"] == [1]
+
+
+@pytest.mark.parametrize("config, controller", [("paper_table2", "flocking"), ("paper_fig6", "pigeon")])
+def test_monitor_and_offline_recorder_agree_on_a_simulated_run(config: str, controller: str) -> None:
+    """One offline run's trajectories, as NED telemetry through the monitor and as plane
+    positions through the simulator's recorder, give the same metrics."""
+    run = simulate(load_mission(CONFIGS / f"{config}.toml"), controller=controller)
+    recorder = PassageRecorder(run.tube, run.ids, run.params.r_p, run.params.v_max, run.positions[0])
+    monitor = SafetyMonitor(run.tube, r_p=run.params.r_p, sysids=run.ids)
+    monitor.activate()
+    t0 = 1_700_000_000.0  # telemetry stamps are Unix times
+    for k, t in enumerate(run.times_s):
+        ned = plane_to_ned(run.positions[k], 5.0)
+        vel = plane_velocity_to_ned(run.velocities[k])
+        for j, sysid in enumerate(run.ids):
+            monitor.observe(sysid, t0 + t, *ned[j], *vel[j, :2])
+        monitor.evaluate(t0 + t)
+        recorder.observe(float(t), run.positions[k])
+    offline, live = recorder.summary(), monitor.metrics()
+    if config == "paper_table2":  # flocking through the narrow tube: conflicts and exits to count
+        assert offline["conflicts"] > 0 and offline["tube_exits"] > 0
+    assert live["conflicts"] == offline["conflicts"]
+    assert live["exited_sysids"] == offline["exited_vehicles"] and live["tube_exits"] == offline["tube_exits"]
+    assert live["min_separation_m"] == pytest.approx(offline["min_separation_m"], abs=1e-4)
+    assert live["min_boundary_clearance_m"] == pytest.approx(offline["min_boundary_clearance_m"], abs=1e-4)
+    assert live["finished"] == offline["passed"] == run.n
+    assert monitor.finish_time(run.ids) - t0 == pytest.approx(offline["pass_through_time_s"], abs=1e-6)
+    events = live["events"]
+    if len(events) < 200:  # every conflict and exit is logged, up to the cap
+        assert sum(e["kind"] == "conflict" for e in events) == offline["conflicts"]
+        assert {e["sysid"] for e in events if e["kind"] == "tube_exit"} == set(offline["exited_vehicles"])
 
 
 # ------------------------------------------------------------------ real MAVLink over UDP
