@@ -7,8 +7,8 @@ An :class:`Agent` flies one vehicle.  It knows
 * the current :class:`~columba.gcs.protocol.SwarmPlan` (tube, its leaders, the controller
   parameters) and the latest :class:`~columba.gcs.protocol.SwarmCommand`;
 * what it *heard* on Zenoh from the other vehicles' agents: their time-stamped
-  :class:`~columba.gcs.protocol.AgentState` (filtered position, velocity, position), collected
-  in a :class:`Heard` table, plus their liveliness.
+  :class:`~columba.gcs.protocol.AgentState` (filtered position, velocity, position, last
+  command), decoded into a :class:`Heard` table, plus their liveliness.
 
 Each control step (on every telemetry sample, at most at ``rate_hz``; a watchdog covers
 gaps) it computes the law from those alone, sends one velocity setpoint (horizontal from
@@ -20,15 +20,18 @@ the per-call overhead once per agent.
 
 Conservative rules:
 
-* a neighbour whose state is older than ``stale_after_s`` (or whose agent's liveliness
-  token is gone) is a stationary obstacle, not ignored: standing (``xi = p``, ``v = 0``)
-  where it comes to rest -- its last known state carried forward with the vehicle model
-  on its last command for as long as a vehicle that lost its agent flies on before the
-  offboard-loss failsafe stops it (``coast_s``), then braking; a plan vehicle never heard
-  at all stands at its plan start;
+* the others are seen as :mod:`columba.planner.swarm.neighbours` says: a fresh state
+  carried forward by its age; a neighbour whose state is older than ``stale_after_s`` (or
+  whose agent's liveliness token is gone) a stationary obstacle where it comes to rest,
+  after flying on its last command for ``coast_s`` (the offboard-loss failsafe); a plan
+  vehicle never heard at all standing at its plan start;
 * a leader that is lost that way is removed with :meth:`Hierarchy.without` (the rebuilt
   network re-attaches its followers), so nobody follows a ghost;
-* without fresh own telemetry (``own_timeout_s``) the agent commands zero velocity.
+* without fresh own telemetry (``own_timeout_s``) the agent commands zero velocity;
+* a loop that runs late gets more cautious parameters (``neighbours.degraded``).
+
+Time comes from a :class:`~columba.gcs.clock.Clock`: monotonic for ages, periods and
+the watchdog; wall for the stamps it publishes and compares with the others' stamps.
 
 Lifecycle, driven by sequence-numbered swarm commands (a restarted agent resumes the
 latest one): ``start`` = wait armable, arm, take off, prime and enter offboard, climb to
@@ -39,24 +42,25 @@ hold, then land.  Steps already done (armed, in the air, in offboard) are skippe
 
 Threads: a telemetry sample arrives on MAVSDK's thread, which only stores it and asks
 for a step; the runner's control thread runs the step on the agent's latest sample (see
-:meth:`Agent.request_step`).  ``Heard`` is written by Zenoh's thread.  A step reads a consistent-enough snapshot:
-each row is written as one numpy assignment, and a torn row is at worst one period old.
+:meth:`Agent.request_step`).  ``Heard`` is written by Zenoh's thread.  A step reads a
+consistent-enough snapshot: each row is written as one numpy assignment, and a torn row
+is at worst one period old.
 """
 
 from __future__ import annotations
 
 import asyncio
-import dataclasses
-import functools
 import logging
-import math
 import threading
-import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Protocol
 
 import numpy as np
+from numpy.typing import NDArray
 
+from columba.gcs.agent.link import Telemetry
+from columba.gcs.clock import SYSTEM_CLOCK, Clock
 from columba.gcs.protocol import (
     FLAG_FINISHED,
     FLAG_HOLDING,
@@ -66,55 +70,63 @@ from columba.gcs.protocol import (
     SwarmCommand,
     SwarmPlan,
 )
-from columba.gcs.agent.link import Telemetry, VehicleLink
-from columba.planner.swarm.dynamics import step
+from columba.planner.swarm.neighbours import HeardTable, degraded, heard_view
+
+if TYPE_CHECKING:
+    from columba.planner.swarm.control import ControlParams
+    from columba.planner.swarm.hierarchy import Hierarchy
+    from columba.planner.tube import Tube
 
 log = logging.getLogger(__name__)
 
-MAX_SYSID = 255
 
-
-class Heard:
+class Heard(HeardTable):
     """What one process heard on Zenoh: every vehicle's latest state and liveliness.
 
-    Rows are indexed by sysid.  Shared by the agents of one process (fed by a single
-    subscription: one Python callback per message, not one per agent), read-only for
-    them.  ``stamp`` is the sender's Unix time [s]; ``-inf`` = never heard.
+    Shared by the agents of one process (fed by a single subscription: one Python
+    callback per message, not one per agent), read-only for them.  Stamps are the
+    senders' wall time [Unix s].
     """
 
-    def __init__(self) -> None:
-        n = MAX_SYSID + 1
-        self.xi = np.zeros((n, 2))
-        self.v = np.zeros((n, 2))
-        self.p = np.zeros((n, 2))
-        self.along = np.zeros(n)
-        self.stamp = np.full(n, -np.inf)
-        self.flags = np.zeros(n, dtype=np.int64)
-        # the velocity command each agent last sent (carried in its state)
-        self.v_cmd = np.zeros((n, 2))
-        self.alive = np.zeros(n, dtype=bool)
-
-    def record(self, state: AgentState) -> None:
-        i = state.sysid
-        if not 1 <= i <= MAX_SYSID or state.stamp < self.stamp[i]:
-            return  # out of range, or older than what we have (reordered)
-        self.v_cmd[i] = state.v_cmd
-        self.xi[i] = state.xi
-        self.v[i] = state.v
-        self.p[i] = state.p
-        self.along[i] = state.along
-        self.flags[i] = state.flags
-        self.stamp[i] = state.stamp
+    def record_state(self, state: AgentState) -> None:
+        self.record(
+            state.sysid, state.stamp, xi=state.xi, v=state.v, p=state.p, v_cmd=state.v_cmd, along=state.along,
+            offboard=bool(state.flags & FLAG_OFFBOARD), finished=state.finished,
+        )
 
     def record_bytes(self, payload: bytes) -> None:
         try:
-            self.record(AgentState.decode(payload))
+            state = AgentState.decode(payload)
         except ValueError:
             log.warning("ignoring a malformed agent state (%d bytes)", len(payload))
+            return
+        self.record_state(state)
 
-    def set_alive(self, sysid: int, alive: bool) -> None:
-        if 1 <= sysid <= MAX_SYSID:
-            self.alive[sysid] = alive
+
+class Link(Protocol):
+    """What an agent uses of its vehicle's link (:class:`~columba.gcs.agent.link.VehicleLink`)."""
+
+    def on_telemetry(self, callback: Callable[[Telemetry], None] | None) -> None: ...
+
+    async def request_telemetry_rate(self, rate_hz: float) -> bool: ...
+
+    def in_air(self) -> bool: ...
+
+    async def wait_armable(self) -> None: ...
+
+    async def arm(self) -> None: ...
+
+    async def take_off(self, altitude_m: float) -> None: ...
+
+    async def start_offboard(self, prime: Callable[[], None], *, rate_hz: float = 20.0) -> None: ...
+
+    def send_velocity(self, v_xy: tuple[float, float], climb_m_s: float = 0.0) -> None: ...
+
+    async def hold(self) -> None: ...
+
+    async def land(self) -> None: ...
+
+    async def wait_landed(self) -> bool: ...
 
 
 @dataclass(frozen=True)
@@ -135,20 +147,20 @@ class AgentConfig:
 
 
 @dataclass(frozen=True)
-class _Flight:
+class Flight:
     """Everything derived from one plan version, swapped in atomically."""
 
     plan: SwarmPlan
-    tube: object  # columba.planner.tube.Tube
-    params: object  # columba.planner.swarm.control.ControlParams
-    hierarchy: object  # columba.planner.swarm.hierarchy.Hierarchy (as planned)
-    others: np.ndarray  # sysids of the other plan vehicles
-    ids: np.ndarray  # sysids of every plan vehicle, this one included
-    starts: np.ndarray  # their plan start positions [m; (K, 2)]
+    tube: Tube
+    params: ControlParams
+    hierarchy: Hierarchy  # as planned
+    others: NDArray[np.intp]  # sysids of the other plan vehicles
+    ids: NDArray[np.intp]  # sysids of every plan vehicle, this one included
+    starts: NDArray[np.float64]  # their plan start positions [m; (K, 2)]
     row: dict[int, int]  # sysid -> its row in ``ids``
 
     @classmethod
-    def from_plan(cls, plan: SwarmPlan, sysid: int, parsed: "ParsedPlans | None" = None) -> "_Flight":
+    def from_plan(cls, plan: SwarmPlan, sysid: int, parsed: ParsedPlans | None = None) -> Flight:
         tube, params, hierarchy = (parsed or ParsedPlans()).get(plan)
         ids = np.array([vp.sysid for vp in plan.vehicles], dtype=np.intp)
         return cls(
@@ -178,10 +190,10 @@ class ParsedPlans:
     def __init__(self, keep: int = 4) -> None:
         self._keep = keep
         self._lock = threading.Lock()
-        self._parsed: dict[tuple[str, int, float], tuple] = {}
-        self._rebuilt: dict[tuple, object] = {}
+        self._parsed: dict[tuple[str, int, float], tuple[Tube, ControlParams, Hierarchy]] = {}
+        self._rebuilt: dict[tuple[tuple[str, int], float, frozenset[int]], Hierarchy] = {}
 
-    def without(self, flight: "_Flight", lost: frozenset[int]) -> object:
+    def without(self, flight: Flight, lost: frozenset[int]) -> Hierarchy:
         """The plan's hierarchy rebuilt without ``lost`` (``Hierarchy.without_all``),
         built once per process for each lost set: when a whole agent process falls
         silent, every agent here loses the same vehicles in the same step."""
@@ -196,7 +208,7 @@ class ParsedPlans:
                     self._rebuilt.pop(next(iter(self._rebuilt)))
         return hit
 
-    def get(self, plan: SwarmPlan) -> tuple:
+    def get(self, plan: SwarmPlan) -> tuple[Tube, ControlParams, Hierarchy]:
         from columba.planner.swarm.control import ControlParams
         from columba.planner.swarm.hierarchy import Hierarchy
         from columba.planner.tube import Tube
@@ -236,12 +248,12 @@ class Agent:
     def __init__(
         self,
         sysid: int,
-        link: VehicleLink,
-        heard: Heard,
+        link: Link,
+        heard: HeardTable,
         publish: Callable[[bytes], None],
         config: AgentConfig = AgentConfig(),
         *,
-        clock: Callable[[], float] = time.time,
+        clock: Clock = SYSTEM_CLOCK,
         plans: ParsedPlans | None = None,
     ) -> None:
         self.sysid = sysid
@@ -250,11 +262,11 @@ class Agent:
         self.heard = heard
         self._publish = publish
         self.config = config
-        self._clock = clock
+        self.clock = clock
         self._period = 1.0 / config.rate_hz
-        self._flight: _Flight | None = None
+        self._flight: Flight | None = None
         self._lost: frozenset[int] = frozenset()
-        self._hierarchy = None  # current (after losses)
+        self._hierarchy: Hierarchy | None = None  # current (after losses)
         self.phase = "idle"  # idle, starting, ready, flying, holding, landing, landed, failed
         self.finished = False
         self.last_seq = -1
@@ -268,12 +280,12 @@ class Agent:
         self._steps = 0
         self._last_sample: Telemetry | None = None
         self._commands: asyncio.Queue[SwarmCommand] = asyncio.Queue()
-        self._task: asyncio.Task | None = None
+        self._task: asyncio.Task[None] | None = None
         self._ready_since: float | None = None
         self.stats = StepStats()
         self.error: str | None = None
         # set by a runner that runs every step on its control thread (see request_step)
-        self.stepper: Callable[["Agent"], None] | None = None
+        self.stepper: Callable[[Agent], None] | None = None
 
     # ------------------------------------------------------------------ inputs
     def set_plan(self, plan: SwarmPlan) -> None:
@@ -289,7 +301,7 @@ class Agent:
             self.finished = False
             if self.phase in ("landed", "failed"):
                 self.phase = "idle"
-        self._flight = _Flight.from_plan(plan, self.sysid, self._plans)
+        self._flight = Flight.from_plan(plan, self.sysid, self._plans)
         self._lost = frozenset()
         self._hierarchy = self._flight.hierarchy
         log.info("agent %d: plan %s v%d", self.sysid, plan.mission_id, plan.version)
@@ -297,6 +309,16 @@ class Agent:
     @property
     def plan(self) -> SwarmPlan | None:
         return self._flight.plan if self._flight else None
+
+    @property
+    def flight(self) -> Flight | None:
+        """The plan being flown, parsed (None before the first plan)."""
+        return self._flight
+
+    @property
+    def latest_sample(self) -> Telemetry | None:
+        """The own vehicle's latest telemetry sample (None before the first)."""
+        return self._last_sample
 
     def submit(self, command: SwarmCommand) -> None:
         """Queue a swarm command (ignored unless its ``seq`` is new)."""
@@ -324,29 +346,29 @@ class Agent:
         Not computing on MAVSDK's callback thread matters: when the law falls behind,
         MAVSDK queues the samples, and a sample stamped on arrival at the end of a long
         queue looks fresh while it is hundreds of ms old -- a delayed feedback loop
-        that oscillates (seen: altitude swinging to 9 m, vehicles thrown out of the
-        tube).  The control thread always takes each agent's *latest* sample.
+        that oscillates.  The control thread always takes each agent's *latest* sample.
         """
         stepper = self.stepper
         if stepper is None:
-            self.step(self._last_sample)
+            self.step()
         else:
             stepper(self)
 
-    def step(self, sample: Telemetry | None) -> None:
-        """One control step from ``sample`` (None or old: hold still)."""
-        pending = self.begin_step(sample)
+    def step(self) -> None:
+        """One control step from the latest sample (none or old: hold still)."""
+        pending = self.begin_step()
         if pending is not None:
             cmd = step_commands([pending])[0] if pending.wants_law else None
             self.finish_step(pending, cmd)
 
-    def begin_step(self, sample: Telemetry | None) -> "PendingStep | None":
-        """First half of a step: the own state from ``sample``; whether the law is due.
+    def begin_step(self) -> PendingStep | None:
+        """First half of a step: the own state from the latest sample; whether the law is due.
 
         The law itself runs in :func:`step_commands`, for every agent of a process whose
         step is due at once; :meth:`finish_step` then sends and publishes.
         """
-        now_mono = time.monotonic()
+        sample = self._last_sample
+        now_mono = self.clock.monotonic()
         gap = now_mono - self._last_send_mono
         if gap < 1.0:  # the hold time of each command: rises at once, decays slowly
             self._hold_s = gap if gap > self._hold_s else self._hold_s + 0.1 * (gap - self._hold_s)
@@ -370,12 +392,12 @@ class Agent:
         xi_now = xi + self._sent * (now_mono - sample.received_mono)
         return PendingStep(self, sample, flight, xi_now, v, p, fresh, wants_law, max(self._hold_s, self._period))
 
-    def finish_step(self, pending: "PendingStep", v_cmd: np.ndarray | None) -> None:
+    def finish_step(self, pending: PendingStep, v_cmd: np.ndarray | None) -> None:
         """Second half: send the setpoint (in offboard) and publish the own state."""
         self.send_setpoint(pending, v_cmd)
         self.publish_state(pending)
 
-    def send_setpoint(self, pending: "PendingStep", v_cmd: np.ndarray | None) -> None:
+    def send_setpoint(self, pending: PendingStep, v_cmd: np.ndarray | None) -> None:
         """Hand the step's setpoint to the link (in offboard; zero unless flying)."""
         sample, flight = pending.sample, pending.flight
         sent = np.zeros(2)  # not in offboard: the autopilot holds or lands (no horizontal command)
@@ -386,14 +408,14 @@ class Agent:
             self.link.send_velocity((float(v_cmd[0]), float(v_cmd[1])), climb)
             sent = np.asarray(v_cmd, dtype=float)
             # telemetry sample handed over by MAVSDK -> its setpoint handed back to MAVSDK
-            self.stats.add(time.monotonic() - sample.received_mono)
+            self.stats.add(self.clock.monotonic() - sample.received_mono)
         self._sent = sent
 
-    def publish_state(self, pending: "PendingStep") -> None:
+    def publish_state(self, pending: PendingStep) -> None:
         """Publish the step's own state, with the command just sent."""
         self._publish_state(pending.xi, pending.v, pending.p, self._along, self._sent)
 
-    def _track_progress(self, p: np.ndarray, flight: _Flight) -> None:
+    def _track_progress(self, p: np.ndarray, flight: Flight) -> None:
         """Arc length of the *vehicle* along the tube, and the finished latch.
 
         Past the finishing line is decided on the vehicle position (as the controller
@@ -408,19 +430,20 @@ class Agent:
             if bool(proj.past_finish[0]) and self.phase == "flying":
                 self.finished = True
 
-    def _climb(self, sample: Telemetry, flight: _Flight) -> float:
+    def _climb(self, sample: Telemetry, flight: Flight) -> float:
         err = flight.plan.altitude_m - sample.altitude_m
         c = self.config
         return max(-c.climb_max_m_s, min(c.climb_max_m_s, c.climb_gain * err))
 
-    def _leaders_now(self, flight: _Flight, lost: frozenset[int]) -> list[int]:
-        """This agent's leaders that are not lost (the hierarchy rebuilt without them)."""
+    def leaders_now(self, flight: Flight, lost: frozenset[int]) -> list[int]:
+        """This agent's leaders when ``lost`` are lost (the hierarchy rebuilt without them)."""
         lost = lost - {self.sysid}
         if lost != self._lost or self._hierarchy is None:
             self._rebuild_hierarchy(flight, lost)
+        assert self._hierarchy is not None
         return [le for le in self._hierarchy.leaders.get(self.sysid, ()) if le not in lost]
 
-    def _rebuild_hierarchy(self, flight: _Flight, lost: frozenset[int]) -> None:
+    def _rebuild_hierarchy(self, flight: Flight, lost: frozenset[int]) -> None:
         h = self._plans.without(flight, lost)
         newly = sorted(lost - self._lost)
         if newly and self.phase == "flying":
@@ -447,7 +470,7 @@ class Agent:
         self, xi: np.ndarray, v: np.ndarray, p: np.ndarray, along: float, v_cmd: np.ndarray
     ) -> None:
         state = AgentState(
-            self.sysid, self._clock(),
+            self.sysid, self.clock.wall(),
             (float(xi[0]), float(xi[1])), (float(v[0]), float(v[1])), (float(p[0]), float(p[1])),
             along, self._flags(), (float(v_cmd[0]), float(v_cmd[1])),
         )
@@ -530,21 +553,23 @@ class Agent:
         # "ready": in offboard, holding position while climbing (the step sends zero
         # horizontal velocity) until everyone heard is in offboard too.
         self.phase = "ready"
-        self._ready_since = time.monotonic()
+        self._ready_since = self.clock.monotonic()
         log.info("agent %d: offboard", self.sysid)
-        while not self._may_go():
+        while not self.may_go():
             await asyncio.sleep(self._period)
         self.phase = "flying"
         log.info("agent %d: flying", self.sysid)
 
-    def _may_go(self) -> bool:
+    def may_go(self) -> bool:
+        """In ``ready``: at the mission altitude and every live agent's vehicle heard in
+        offboard (or finished), or ``go_timeout_s`` after entering offboard."""
         flight = self._flight
         sample = self._last_sample
         if flight is None or sample is None:
             return False
         if abs(flight.plan.altitude_m - sample.altitude_m) > self.config.altitude_tolerance_m:
             return False
-        if time.monotonic() - (self._ready_since or 0.0) > self.config.go_timeout_s:
+        if self.clock.monotonic() - (self._ready_since or 0.0) > self.config.go_timeout_s:
             return True
         # Wait for every vehicle whose agent is alive: it must be heard (fresh) in
         # offboard or already beyond (finished: a resumed flight).  A vehicle without an
@@ -552,9 +577,8 @@ class Agent:
         ids = flight.others
         heard = self.heard
         alive = heard.alive[ids]
-        now = self._clock()
-        fresh = np.isfinite(heard.stamp[ids]) & (now - heard.stamp[ids] <= self.config.stale_after_s)
-        ready = fresh & ((heard.flags[ids] & (FLAG_OFFBOARD | FLAG_FINISHED)) != 0)
+        fresh = heard.fresh(ids, self.clock.wall(), self.config.stale_after_s)
+        ready = fresh & (heard.offboard[ids] | heard.finished[ids])
         return bool(np.all(ready[alive]))
 
     async def _hold(self) -> None:
@@ -575,7 +599,7 @@ class Agent:
     def watchdog_tick(self) -> None:
         """Call every half period: keeps the stream steady when telemetry is late (and
         zero without fresh telemetry); publishes presence when there is no flight."""
-        since = time.monotonic() - self._last_send_mono
+        since = self.clock.monotonic() - self._last_send_mono
         if self.phase not in ("ready", "flying"):
             if since >= self._period and self._last_sample is not None:
                 self.request_step()
@@ -590,7 +614,7 @@ class PendingStep:
 
     agent: Agent
     sample: Telemetry
-    flight: _Flight | None
+    flight: Flight | None
     xi: np.ndarray  # own filtered position [m; plane]
     v: np.ndarray  # own velocity [m/s; plane]
     p: np.ndarray  # own position [m; plane]
@@ -604,7 +628,7 @@ def step_commands(steps: list[PendingStep]) -> list[np.ndarray]:
 
     What an agent knows of the others is the :class:`Heard` table of its process, the
     same for all of them, so the table is turned into obstacle points once per batch
-    (:func:`heard_view`) and every agent's law runs in one call
+    (:func:`columba.planner.swarm.neighbours.heard_view`) and every agent's law runs in one call
     (:func:`columba.planner.swarm.control.local_commands`): agent ``i`` skips the points that are its
     own reports and follows only its own leaders, so its command is exactly what it
     would compute alone (``tests/gcs/agent/test_agent_law.py``).  Agents on different plan
@@ -613,20 +637,25 @@ def step_commands(steps: list[PendingStep]) -> list[np.ndarray]:
     from columba.planner.swarm.control import local_commands
 
     out: list[np.ndarray] = [np.zeros(2)] * len(steps)
-    groups: dict[tuple, list[int]] = {}
+    groups: dict[tuple[int, int, AgentConfig, tuple[str, int]], list[int]] = {}
     for k, st in enumerate(steps):
         a = st.agent
-        groups.setdefault((id(a.heard), a.config, st.flight.key), []).append(k)
+        if st.flight is None:
+            raise ValueError(f"agent {a.sysid}: no plan to run the law on")
+        groups.setdefault((id(a.heard), id(a.clock), a.config, st.flight.key), []).append(k)
     for rows in groups.values():
         first = steps[rows[0]]
         agent, flight = first.agent, first.flight
-        view = heard_view(agent.heard, flight, agent._clock(), agent.config)
+        assert flight is not None
+        cfg = agent.config
+        view = heard_view(agent.heard, flight.ids, flight.starts, agent.clock.wall(),
+                          stale_after_s=cfg.stale_after_s, coast_s=cfg.coast_s, gain_l=flight.params.gain_l)
         params = degraded(flight.params, max(steps[k].hold_s for k in rows), view.max_fresh_age_s)
         owner: list[int] = []
         lead_rows: list[int] = []
         for r, k in enumerate(rows):
             a = steps[k].agent
-            for le in a._leaders_now(flight, view.lost):
+            for le in a.leaders_now(flight, view.lost):
                 owner.append(r)
                 lead_rows.append(flight.row[le])
         lead_ids = flight.ids[lead_rows] if lead_rows else np.zeros(0, dtype=np.intp)
@@ -642,121 +671,3 @@ def step_commands(steps: list[PendingStep]) -> list[np.ndarray]:
         for r, k in enumerate(rows):
             out[k] = cmds[r]
     return out
-
-
-@dataclass(frozen=True)
-class HeardView:
-    """The plan vehicles as one process's agents must treat them now (see the module
-    docstring's conservative rules)."""
-
-    xi_now: np.ndarray  # row by row as the plan's ids: fresh, filtered position carried forward by the state's age [m]
-    points: np.ndarray  # obstacle points [m; (P, 2)]: one per vehicle, two more if silent
-    point_ids: np.ndarray  # (P,) the sysid each point stands for
-    lost: frozenset[int]  # vehicles not fresh (stale, gone or never heard)
-    max_fresh_age_s: float = 0.0  # age of the oldest fresh state [s]
-
-
-def heard_view(heard: Heard, flight: _Flight, now: float, config: AgentConfig) -> HeardView:
-    """Turn the heard table into points to avoid, for every vehicle of the plan."""
-    ids = flight.ids
-    stamp = heard.stamp[ids]
-    ever = np.isfinite(stamp)
-    fresh = ever & (now - stamp <= config.stale_after_s) & heard.alive[ids]
-    # Fresh: their filtered position carried forward by the state's age on the command
-    # sent with it (xi' = v_c exactly under the vehicle model; in offboard that is the
-    # agent's command, otherwise the autopilot's, unknown: the velocity stands in):
-    # at 3 m/s a state 50 ms old is 15 cm behind, a large part of the safety margin.
-    # Stale or gone: where the vehicle goes when its agent is gone (coast_points).
-    # Never heard: at the plan's start position.
-    age = np.clip(now - stamp, 0.0, config.stale_after_s)
-    rate = np.where(((heard.flags[ids] & FLAG_OFFBOARD) != 0)[:, None], heard.v_cmd[ids], heard.v[ids])
-    xi_now = heard.xi[ids] + rate * np.where(fresh, age, 0.0)[:, None]
-    points = np.where(fresh[:, None], xi_now, flight.starts)
-    point_ids = ids
-    silent = ever & ~fresh
-    if np.any(silent):
-        s_ids = ids[silent]
-        now_pt, soon, far = coast_points(heard.p[s_ids], heard.v[s_ids], heard.v_cmd[s_ids], now - stamp[silent],
-                                         flight.params.gain_l, config.coast_s)
-        points = points.copy()
-        points[silent] = now_pt
-        points = np.vstack([points, soon, far])
-        point_ids = np.concatenate([ids, s_ids, s_ids])
-    return HeardView(
-        xi_now=xi_now, points=points, point_ids=point_ids,
-        lost=frozenset(int(j) for j in ids[~fresh]),
-        max_fresh_age_s=float(age[fresh].max()) if np.any(fresh) else 0.0,
-    )
-
-
-def degraded(params, hold_s: float, state_age_s: float):
-    """The law's parameters for the loop as it runs, never less cautious than planned.
-
-    The safety filter's bounds assume each command is held for ``dt`` and that the
-    neighbours' states are at most ``latency_margin_s`` old.  A loaded process steps
-    late and hears late; then the measured hold time and the oldest fresh state take
-    their place (rounded up to 5 ms), so the filter keeps its guarantee -- no gap
-    shrinks by more than ``gamma`` per step -- at the price of speed, instead of
-    keeping its speed and losing the guarantee.  The speed limit shrinks by
-    ``dt / hold`` too, so that a command held that long still moves a vehicle no
-    further than one planned period at full speed: a loop that is late once is likely
-    late again, and the wall and neighbour terms can only correct once per step.
-    """
-    dt = max(params.dt, math.ceil(hold_s / 0.005) * 0.005)
-    lat = max(params.latency_margin_s, math.ceil(state_age_s / 0.005) * 0.005)
-    if dt == params.dt and lat == params.latency_margin_s:
-        return params
-    return _replaced(params, round(dt, 3), round(lat, 3))
-
-
-@functools.lru_cache(maxsize=64)
-def _replaced(params, dt: float, latency_margin_s: float):
-    return dataclasses.replace(params, dt=dt, latency_margin_s=latency_margin_s,
-                               v_max=params.v_max * min(1.0, params.dt / dt))
-
-
-def coast_points(
-    p: np.ndarray, v: np.ndarray, v_cmd: np.ndarray, age: np.ndarray, gain_l: float, coast: float
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Where a silent vehicle is, ``age`` seconds after its last state, and the path
-    it sweeps next: three (n, 2) arrays [m] (now, in 0.25 s, in 0.5 s or at rest).
-
-    A vehicle whose agent died keeps flying its last setpoint ``v_c`` until the
-    offboard-loss failsafe (PX4 COM_OF_LOSS_T, ``coast_s``), then brakes to a hold.
-    With the vehicle model ``v' = -l (v - v_c)`` that is, for ``t <= coast_s``,
-    ``p + v_c t + (v - v_c)(1 - e^{-l t}) / l``, then braking from ``v(coast_s)``
-    to rest ``v(coast_s) / l`` further on.  ``v_c`` is the command the agent last
-    published with its state: exact (estimating it from consecutive states was off
-    by up to a third, states at 20 Hz being built on telemetry at 30 Hz, which over a
-    1 s coast put the obstacle a metre away from the vehicle).  Treating the vehicle as standing at its last reported
-    position instead puts the obstacle up to 3 m behind the real vehicle, and the
-    vehicles behind fly around the phantom into the real one (seen in the killed-agent
-    test); a point along the current velocity was 0.7 m off when the vehicle was
-    turning.  Once it has come to rest the point stays put: a stationary obstacle.
-    """
-
-    def at(tau: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """The model's position ``tau`` s after the last state; braking point, speed.
-
-        The vehicle model's exact step (``columba.planner.swarm.dynamics.step``, one ``dt`` per
-        vehicle): flying ``v_c`` up to ``coast``, then commanded to zero.
-        """
-        free = np.full(len(p), np.inf)  # v_c is already within the vehicle's limit
-        p_t, v_t = step(p, v, v_cmd, gain_l, free, np.clip(tau, 0.0, coast)[:, None])
-        brake = np.maximum(tau - coast, 0.0)[:, None]
-        p_rest, _ = step(p_t, v_t, np.zeros_like(v_t), gain_l, free, brake)
-        return p_rest, p_t, v_t
-
-    # A silent vehicle cooperates in nothing: the safety filter's pair bound lets
-    # each side close half a gap, so a coasting or braking vehicle closing on its
-    # neighbours would take the other half.  It is therefore passed as the path the
-    # model says it sweeps over the next half second (three points), and once it
-    # brakes, as the span to its rest point ``v / l`` beyond the braking point
-    # (PX4 brakes with limited deceleration; the model's rest point is the
-    # reference).  Once it has come to rest the points stay put.
-    now_pt, _, _ = at(age)
-    soon, _, _ = at(age + 0.25)
-    later, p_b, v_b = at(age + 0.5)
-    rest = p_b + v_b / gain_l
-    far = np.where((age > coast)[:, None], rest, later)
-    return now_pt, soon, far

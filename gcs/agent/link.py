@@ -7,21 +7,21 @@ take-off, offboard start, hold, land, disarm) with MAVSDK's Action/Offboard plug
 streams ``SET_POSITION_TARGET_LOCAL_NED`` velocity setpoints with
 ``Offboard.set_velocity_ned`` (type_mask 0x9C7: velocity and yaw).
 
-Threads: MAVSDK delivers telemetry on its own callback thread.  The hot path (one
-``LOCAL_POSITION_NED`` in, one setpoint out) therefore runs there, without a hop through
-the asyncio loop (measured: the hop costs about a third of the per-vehicle CPU);
-the lifecycle calls block for a COMMAND_ACK, so they run in an executor and are awaited.
+Threads: MAVSDK delivers telemetry on its own callback thread, which hands each sample
+to the agent directly, without a hop through the asyncio loop (the hop is a large part
+of the per-vehicle CPU); setpoints are sent from any thread.  The lifecycle calls block
+for a COMMAND_ACK, so they run in an executor and are awaited.
 
 Sharing: a ``Mavsdk`` instance costs CPU by itself (its I/O thread, timers and
-user-callback thread wake up whether or not anything arrives): measured here with 50
-vehicles streaming telemetry and taking setpoints at 20 Hz, 50 instances took 46 % of a
-core, one :class:`MavsdkHub` serving all 50 links took 16 %.  A hub is a packaging
-choice like the agents' shared Zenoh session: each link still has its own UDP port
-(its own MAVSDK connection), its own ``System`` and its own plugin instances, and
-MAVSDK sends what targets a system only on the connection that system was heard on.
+user-callback thread wake up whether or not anything arrives), so one
+:class:`MavsdkHub` may serve many links.  A hub is a packaging choice like the agents'
+shared Zenoh session: each link still has its own UDP port (its own MAVSDK connection),
+its own ``System`` and its own plugin instances, and MAVSDK sends what targets a system
+only on the connection that system was heard on.
 
 Frames are said once, here: MAVSDK speaks NED; :class:`Telemetry` hands the agent the
-plane (x = east, y = north, via :mod:`columba.planner.mission.frames`) and the altitude up [m].
+plane (x = east, y = north) and the altitude up [m], and setpoints go back the same way,
+both through :mod:`columba.planner.mission.frames`.
 """
 
 from __future__ import annotations
@@ -33,6 +33,9 @@ import time
 from collections.abc import Callable
 from concurrent.futures import Executor
 from dataclasses import dataclass
+
+from columba.gcs.clock import SYSTEM_CLOCK, Clock
+from columba.planner.mission.frames import ned_scalars_to_plane, plane_scalars_to_ned
 
 log = logging.getLogger(__name__)
 
@@ -48,7 +51,7 @@ class Telemetry:
         v_xy: velocity (east, north) [m/s; plane].
         altitude_m: height above the local origin [m, up] (= -down).
         climb_m_s: vertical speed [m/s, up].
-        received_mono: ``time.monotonic()`` when the sample reached this process [s].
+        received_mono: the clock's ``monotonic()`` when the sample reached this process [s].
     """
 
     p_xy: tuple[float, float]
@@ -56,6 +59,18 @@ class Telemetry:
     altitude_m: float
     climb_m_s: float
     received_mono: float
+
+    @classmethod
+    def from_ned(
+        cls,
+        position_ned: tuple[float, float, float],
+        velocity_ned: tuple[float, float, float],
+        received_mono: float,
+    ) -> "Telemetry":
+        """From a NED position [m] and velocity [m/s] (north, east, down)."""
+        x, y, up = ned_scalars_to_plane(*position_ned)
+        vx, vy, climb = ned_scalars_to_plane(*velocity_ned)
+        return cls((x, y), (vx, vy), up, climb, received_mono)
 
 
 class LinkError(RuntimeError):
@@ -156,7 +171,8 @@ class VehicleLink:
     """MAVSDK client for one vehicle.  Create, ``await connect()``, then fly.
 
     ``hub``: share one ``Mavsdk`` instance with other links (see :class:`MavsdkHub`);
-    without it the link owns its own instance.
+    without it the link owns its own instance.  ``clock`` stamps the telemetry samples
+    (the agent's clock: it ages them); the lifecycle's own timeouts are real time.
     """
 
     def __init__(
@@ -167,8 +183,10 @@ class VehicleLink:
         host: str = "127.0.0.1",
         executor: Executor | None = None,
         hub: MavsdkHub | None = None,
+        clock: Clock = SYSTEM_CLOCK,
     ) -> None:
         self.sysid = sysid
+        self._clock = clock
         self.url = f"udpin://{host}:{vehicle_port(base_port, sysid)}"
         self._executor = executor
         self._hub = hub
@@ -238,14 +256,10 @@ class VehicleLink:
         self._on_telemetry = callback
 
     def _on_position_velocity(self, pv, _user_data) -> None:
-        now = time.monotonic()
+        now = self._clock.monotonic()
         pos, vel = pv.position, pv.velocity
-        sample = Telemetry(
-            p_xy=(pos.east_m, pos.north_m),
-            v_xy=(vel.east_m_s, vel.north_m_s),
-            altitude_m=-pos.down_m,
-            climb_m_s=-vel.down_m_s,
-            received_mono=now,
+        sample = Telemetry.from_ned(
+            (pos.north_m, pos.east_m, pos.down_m), (vel.north_m_s, vel.east_m_s, vel.down_m_s), now
         )
         self.last = sample
         callback = self._on_telemetry
@@ -309,8 +323,8 @@ class VehicleLink:
 
         Thread-safe and non-blocking (MAVSDK only queues the packet).
         """
-        north, east = float(v_xy[1]), float(v_xy[0])
-        self._offboard.set_velocity_ned(self._velocity_cls(north, east, -float(climb_m_s), 0.0))
+        north, east, down = plane_scalars_to_ned(float(v_xy[0]), float(v_xy[1]), float(climb_m_s))
+        self._offboard.set_velocity_ned(self._velocity_cls(north, east, down, 0.0))
 
     async def start_offboard(self, prime: Callable[[], None], *, rate_hz: float = 20.0, prime_s: float = 0.5) -> None:
         """Stream ``prime()`` setpoints for ``prime_s`` then switch to OFFBOARD.

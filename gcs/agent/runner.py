@@ -1,16 +1,16 @@
 """Several agents in one process: a packaging choice to save memory, nothing shared but I/O.
 
-Each :class:`~columba.gcs.agent.agent.Agent` keeps its own state, its own MAVSDK link (own UDP port,
-own MAVSDK connection, ``System`` and plugins), its own state publisher and liveliness
-token.  What the
-process shares is plumbing whose cost would otherwise grow with the number of agents:
+Each :class:`~columba.gcs.agent.agent.Agent` keeps its own state, its own MAVSDK link
+(own UDP port, own MAVSDK connection, ``System`` and plugins), its own state publisher
+and liveliness token.  What the process shares is plumbing whose cost would otherwise
+grow with the number of agents:
 
 * one Zenoh session: a *client* of the daemon's router by default (opening is retried
   until the router answers, so agents may start first).  With ``listen`` endpoints it
   is a *peer* instead, which also accepts direct links from other agent processes (so
   they keep hearing each other while the daemon restarts); that mode is opt-in because
-  a peer's first declarations were seen, once in a dozen runs, not to reach the router;
-  within one process agents hear each other through the session in either mode;
+  a peer's first declarations may not reach the router; within one process agents
+  hear each other through the session in either mode;
 * one subscription to every vehicle's state, decoded once into a :class:`Heard` table
   that every agent reads (the agents of one process hear exactly the same messages);
 * one liveliness subscription, one plan subscription, one swarm-command subscription;
@@ -20,7 +20,8 @@ process shares is plumbing whose cost would otherwise grow with the number of ag
 * one control thread that runs every agent's step on its latest sample, the law of all
   the agents due at once in one call (:class:`ControlThread`; see
   :meth:`columba.gcs.agent.agent.Agent.request_step`);
-* the parsed plan (tube, parameters, hierarchy: immutable) of each plan version.
+* the parsed plan (tube, parameters, hierarchy: immutable) of each plan version;
+* one clock (:class:`~columba.gcs.clock.Clock`), for the agents and their links.
 
 Start-up: the plan is queried (``Keys.plan_current``) and re-queried until one arrives;
 the latest swarm command is queried (``Keys.swarm_command``) so a restarted agent
@@ -43,8 +44,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from columba.gcs.agent.agent import Agent, AgentConfig, Heard, ParsedPlans, PendingStep, step_commands
-from columba.gcs.protocol import DEFAULT_PREFIX, Keys, SwarmCommand, SwarmPlan
 from columba.gcs.agent.link import DEFAULT_BASE_PORT, MavsdkHub, VehicleLink, quiet_mavsdk_logs
+from columba.gcs.clock import SYSTEM_CLOCK, Clock
+from columba.gcs.protocol import DEFAULT_PREFIX, Keys, SwarmCommand, SwarmPlan
 from columba.gcs.zenoh_session import DEFAULT_ENDPOINT, ZenohSettings, open_session
 
 log = logging.getLogger(__name__)
@@ -87,8 +89,7 @@ class RunnerSettings:
     zenoh_config: Path | None = None
     # Links per MAVSDK instance.  An instance costs CPU by itself, but it delivers every
     # telemetry callback of its links on one thread, which must take the GIL for each:
-    # at 125 links per instance (2,500 callbacks/s) it fell behind and MAVSDK dropped
-    # samples; 25 keeps up.
+    # too many links per instance and it falls behind and MAVSDK drops samples.
     links_per_hub: int = 25
 
 
@@ -133,7 +134,7 @@ class ControlThread:
             pending: list[PendingStep] = []
             for agent in due.values():
                 try:
-                    step = agent.begin_step(agent._last_sample)
+                    step = agent.begin_step()
                 except Exception:
                     log.exception("agent %d: control step failed", agent.sysid)
                     continue
@@ -167,8 +168,9 @@ class ControlThread:
 class AgentRunner:
     """Runs the agents of ``settings.sysids`` until :meth:`stop` (or a signal)."""
 
-    def __init__(self, settings: RunnerSettings) -> None:
+    def __init__(self, settings: RunnerSettings, *, clock: Clock = SYSTEM_CLOCK) -> None:
         self.settings = settings
+        self.clock = clock
         self.keys = Keys(settings.prefix)
         self.heard = Heard()
         self.agents: dict[int, Agent] = {}
@@ -177,7 +179,7 @@ class AgentRunner:
         self._declared: list = []
         self._loop: asyncio.AbstractEventLoop | None = None
         self._executor = ThreadPoolExecutor(max_workers=min(64, 4 + 2 * len(settings.sysids)), thread_name_prefix="mavsdk")
-        self.started_mono = time.monotonic()
+        self.started_mono = clock.monotonic()
 
     def stop(self) -> None:
         self._stop.set()
@@ -295,12 +297,12 @@ class AgentRunner:
         # own connection, System and plugins
         per = max(1, s.links_per_hub)
         hubs = [MavsdkHub() for _ in range(0, len(s.sysids), per)]
-        links = {i: VehicleLink(i, base_port=s.base_port, executor=self._executor, hub=hubs[k // per])
+        links = {i: VehicleLink(i, base_port=s.base_port, executor=self._executor, hub=hubs[k // per], clock=self.clock)
                  for k, i in enumerate(s.sysids)}
         for i, link in links.items():
             pub = session.declare_publisher(keys.state(i))
             self._declared.append(pub)
-            self.agents[i] = Agent(i, link, heard, pub.put, s.agent, plans=plans)
+            self.agents[i] = Agent(i, link, heard, pub.put, s.agent, clock=self.clock, plans=plans)
             self.agents[i].stepper = control.request
         tasks: list[asyncio.Task] = []
         try:
@@ -364,7 +366,7 @@ class AgentRunner:
             str(i): {"setpoints": a.stats.setpoints, "latency_s": a.stats.latency_s, "phase": a.phase}
             for i, a in self.agents.items()
         }
-        Path(path).write_text(json.dumps({"elapsed_s": time.monotonic() - self.started_mono, "agents": data}))
+        Path(path).write_text(json.dumps({"elapsed_s": self.clock.monotonic() - self.started_mono, "agents": data}))
 
 
 def main(settings: RunnerSettings) -> int:

@@ -30,3 +30,15 @@ def plane_velocity_to_ned(v_xy: ArrayLike, down_m_s: ArrayLike = 0.0) -> NDArray
     v = np.asarray(v_xy, dtype=float)
     d = np.broadcast_to(np.asarray(down_m_s, dtype=float), v.shape[:-1])
     return np.stack([v[..., 1], v[..., 0], d], axis=-1)
+
+
+# The same mapping for one MAVLink sample's scalars, where a numpy call per sample
+# would cost more than the rest of the conversion.
+def ned_scalars_to_plane(north: float, east: float, down: float) -> tuple[float, float, float]:
+    """One NED point [m] or velocity [m/s] to plane ``(x, y)`` and up: ``(east, north, -down)``."""
+    return east, north, -down
+
+
+def plane_scalars_to_ned(x: float, y: float, up: float = 0.0) -> tuple[float, float, float]:
+    """One plane point [m] or velocity [m/s] ``(x, y)`` and up to NED: ``(y, x, -up)``."""
+    return y, x, -up

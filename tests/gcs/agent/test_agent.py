@@ -78,7 +78,7 @@ class _Gcs:
 
 
 @pytest.mark.timeout(120)
-def test_agent_flies_past_a_ghost_leader_standing_in_its_way(tmp_path: Path) -> None:
+def test_agent_flies_past_a_ghost_leader_standing_in_its_way(tmp_path: Path, wait_for) -> None:
     """Vehicle 1's only leader, vehicle 2, was heard once, standing in the tube ahead of
     it, and then fell silent (no liveliness token, its state goes stale).  The agent
     must treat it as a stationary obstacle where it was last seen -- never closer than
@@ -105,17 +105,14 @@ def test_agent_flies_past_a_ghost_leader_standing_in_its_way(tmp_path: Path) -> 
             agent = subprocess.Popen(
                 [sys.executable, "-m", "columba.gcs.cli", "-v", "agent", "run", "--sysid", "1", "--base-port", str(base),
                  "--zenoh", endpoint], stdout=log, stderr=subprocess.STDOUT)
-            deadline = time.monotonic() + 30
-            while 1 not in gcs.states and time.monotonic() < deadline:
-                time.sleep(0.1)
-            assert 1 in gcs.states, (tmp_path / "agent.log").read_text()
+            assert wait_for(lambda: 1 in gcs.states, 30), (tmp_path / "agent.log").read_text()
             # the ghost: one state, in offboard, then silence
             gcs.put_state(AgentState(2, time.time(), tuple(ghost), (0.0, 0.0), tuple(ghost), 6.0, FLAG_OFFBOARD))
             gcs.issue("start", seq=1)
             closest = np.inf
             reached = False
             deadline = time.monotonic() + 60
-            while time.monotonic() < deadline:
+            while time.monotonic() < deadline:  # sampled at 20 Hz until past the finishing line
                 st = sim.vehicle_state(1)
                 p = ned_to_plane(st.position_ned[:2])
                 if -st.position_ned[2] > 2.0:
@@ -126,6 +123,7 @@ def test_agent_flies_past_a_ghost_leader_standing_in_its_way(tmp_path: Path) -> 
                 time.sleep(0.05)
             agent_log = (tmp_path / "agent.log").read_text()
             assert reached, f"vehicle stopped at {p}\n{agent_log[-3000:]}"
+            assert np.isfinite(closest), "never sampled in flight (above 2 m)"
             assert closest > 2 * params.r_p, closest
             assert "leader(s) [2] lost" in agent_log
             assert st.mode.name == "OFFBOARD" and abs(-st.position_ned[2] - plan.altitude_m) < 0.5

@@ -10,28 +10,19 @@ plan start), never its own reports, and only its own leaders that are not lost.
 
 from __future__ import annotations
 
-import time
-
 import numpy as np
 import pytest
 
-from columba.gcs.agent.agent import (
-    Agent,
-    AgentConfig,
-    Heard,
-    ParsedPlans,
-    coast_points,
-    degraded,
-    heard_view,
-    step_commands,
-)
-from columba.gcs.protocol import FLAG_OFFBOARD, AgentState, SwarmPlan, VehiclePlan
+from columba.gcs.agent.agent import Agent, AgentConfig, Heard, ParsedPlans, step_commands
 from columba.gcs.agent.link import Telemetry
+from columba.gcs.clock import ManualClock
+from columba.gcs.protocol import FLAG_OFFBOARD, AgentState, SwarmPlan, VehiclePlan
 from columba.planner.swarm.control import DEFAULTS, pigeon_command
 from columba.planner.swarm.hierarchy import Hierarchy
+from columba.planner.swarm.neighbours import coast_points, degraded, heard_view
 from columba.planner.tube import Tube
 
-NOW = 1_700_000_000.0
+NOW = 1_700_000_000.0  # the agents' wall clock [Unix s]
 
 
 def _setup(seed: int, n: int = 24):
@@ -55,7 +46,7 @@ def _setup(seed: int, n: int = 24):
             continue
         age = rng.uniform(0.0, 0.1) if kind[k] == "fresh" else rng.uniform(0.6, 2.0)
         xi = p[k] + v[k] / DEFAULTS.gain_l
-        heard.record(AgentState(i, NOW - age, tuple(xi), tuple(v[k]), tuple(p[k]), float(s[k]), FLAG_OFFBOARD,
+        heard.record_state(AgentState(i, NOW - age, tuple(xi), tuple(v[k]), tuple(p[k]), float(s[k]), FLAG_OFFBOARD,
                                 tuple(rng.normal(size=2))))
         heard.set_alive(i, kind[k] == "fresh" or rng.random() < 0.5)
     return tube, plan, heard, p, v, ids, kind
@@ -63,12 +54,14 @@ def _setup(seed: int, n: int = 24):
 
 def _agents(plan, heard, ids, p, v):
     plans = ParsedPlans()
+    clock = ManualClock(wall_s=NOW)
     out = []
     for k, i in enumerate(ids):
-        a = Agent(i, None, heard, lambda _b: None, AgentConfig(), clock=lambda: NOW, plans=plans)
+        a = Agent(i, None, heard, lambda _b: None, AgentConfig(), clock=clock, plans=plans)
+        a.stepper = lambda _a: None  # steps are run by the test
         a.set_plan(plan)
         a.phase = "flying"
-        a._last_sample = Telemetry(tuple(p[k]), tuple(v[k]), 3.0, 0.0, time.monotonic())
+        a.on_telemetry(Telemetry(tuple(p[k]), tuple(v[k]), 3.0, 0.0, clock.monotonic()))
         out.append(a)
     return out
 
@@ -79,16 +72,18 @@ def test_a_batch_gives_each_agent_the_command_it_computes_alone(seed: int) -> No
     agents = _agents(plan, heard, ids, p, v)
     # the agents this process runs: every other vehicle (the rest are heard only)
     mine = agents[::2]
-    steps = [a.begin_step(a._last_sample) for a in mine]
+    steps = [a.begin_step() for a in mine]
     assert all(st.wants_law for st in steps)
     batch = step_commands(steps)
     alone = [step_commands([st])[0] for st in steps]
     np.testing.assert_allclose(np.array(batch), np.array(alone), rtol=0, atol=1e-12)
 
     # ... and alone is pigeon_command of the agent's own view, built here from the spec
-    view = heard_view(heard, agents[0]._flight, NOW, AgentConfig())
-    starts = {vp.sysid: np.array(vp.start_xy) for vp in plan.vehicles}
     config = AgentConfig()
+    flight = agents[0].flight
+    view = heard_view(heard, flight.ids, flight.starts, NOW, stale_after_s=config.stale_after_s,
+                      coast_s=config.coast_s, gain_l=flight.params.gain_l)
+    starts = {vp.sysid: np.array(vp.start_xy) for vp in plan.vehicles}
     for st, cmd in zip(steps, batch):
         me = st.agent.sysid
         nb, lost, ages = [], set(), [0.0]
@@ -131,10 +126,10 @@ def test_an_agent_never_avoids_its_own_reports() -> None:
     tube, plan, heard, p, v, ids, kind = _setup(7, n=2)
     for k, i in enumerate(ids):
         xi = p[k] + v[k] / DEFAULTS.gain_l
-        heard.record(AgentState(i, NOW, tuple(xi), tuple(v[k]), tuple(p[k]), 1.0, FLAG_OFFBOARD, (0.0, 0.0)))
+        heard.record_state(AgentState(i, NOW, tuple(xi), tuple(v[k]), tuple(p[k]), 1.0, FLAG_OFFBOARD, (0.0, 0.0)))
         heard.set_alive(i, True)
     a = _agents(plan, heard, ids, p, v)[0]
-    st = a.begin_step(a._last_sample)
+    st = a.begin_step()
     got = step_commands([st])[0]
     other = np.array([heard.xi[2]])
     lv = heard.v[[2]] if 2 in plan.vehicles[0].leaders else np.zeros((0, 2))

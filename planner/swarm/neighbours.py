@@ -1,0 +1,220 @@
+"""The other vehicles as one agent must treat them: what it heard, carried to now.
+
+An agent knows the others only from their time-stamped states (filtered position
+``xi``, velocity ``v``, position ``p`` [m, m/s; plane], the velocity command ``v_cmd``
+they last sent, whether they are in offboard) and whether their agent is alive.  The
+conservative rules that turn that into points to avoid (:func:`heard_view`):
+
+* fresh (at most ``stale_after_s`` old, agent alive): its filtered position carried
+  forward by the state's age on the command it sent with it;
+* silent (older, or its agent gone): not ignored, a stationary obstacle where it comes
+  to rest -- its last state carried forward with the vehicle model on its last command
+  for as long as a vehicle that lost its agent flies on (``coast_s``), then braking
+  (:func:`coast_points`);
+* never heard: standing at its plan start.
+
+:func:`degraded` gives the law's parameters for a loop that runs late.  Pure numpy: the
+times (``now``, the senders' stamps) come in as arguments, in one time base [s].
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import math
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from columba.planner.swarm.dynamics import step
+
+if TYPE_CHECKING:
+    from columba.planner.swarm.control import ControlParams
+
+FloatArray = NDArray[np.float64]
+IdArray = NDArray[np.intp]
+
+MAX_SYSID = 255
+
+
+class HeardTable:
+    """Every vehicle's latest state, rows indexed by sysid (1..``max_sysid``).
+
+    ``stamp`` is the sender's time [s]; ``-inf`` = never heard.  Each field of a row is
+    written as one numpy assignment, the stamp last, so a reader on another thread sees
+    at worst a row mixing two consecutive states.
+    """
+
+    def __init__(self, max_sysid: int = MAX_SYSID) -> None:
+        n = max_sysid + 1
+        self.max_sysid = max_sysid
+        self.xi: FloatArray = np.zeros((n, 2))  # filtered position [m; plane]
+        self.v: FloatArray = np.zeros((n, 2))  # velocity [m/s; plane]
+        self.p: FloatArray = np.zeros((n, 2))  # position [m; plane]
+        self.v_cmd: FloatArray = np.zeros((n, 2))  # the velocity command it last sent [m/s; plane]
+        self.along: FloatArray = np.zeros(n)  # arc length along the tube [m]
+        self.stamp: FloatArray = np.full(n, -np.inf)
+        self.offboard = np.zeros(n, dtype=bool)  # flying the agent's commands
+        self.finished = np.zeros(n, dtype=bool)  # past the finishing line
+        self.alive = np.zeros(n, dtype=bool)  # its agent is up
+
+    def record(
+        self,
+        sysid: int,
+        stamp: float,
+        *,
+        xi: ArrayLike,
+        v: ArrayLike,
+        p: ArrayLike,
+        v_cmd: ArrayLike,
+        along: float = 0.0,
+        offboard: bool = False,
+        finished: bool = False,
+    ) -> None:
+        """Store one state, unless ``sysid`` is out of range or it is older than the
+        stored one (reordered in transit)."""
+        if not 1 <= sysid <= self.max_sysid or stamp < self.stamp[sysid]:
+            return
+        self.v_cmd[sysid] = v_cmd
+        self.xi[sysid] = xi
+        self.v[sysid] = v
+        self.p[sysid] = p
+        self.along[sysid] = along
+        self.offboard[sysid] = offboard
+        self.finished[sysid] = finished
+        self.stamp[sysid] = stamp
+
+    def set_alive(self, sysid: int, alive: bool) -> None:
+        if 1 <= sysid <= self.max_sysid:
+            self.alive[sysid] = alive
+
+    def fresh(self, ids: IdArray, now: float, stale_after_s: float) -> NDArray[np.bool_]:
+        """Per vehicle of ``ids``: heard within ``stale_after_s`` of ``now`` (liveliness aside)."""
+        stamp = self.stamp[ids]
+        return np.isfinite(stamp) & (now - stamp <= stale_after_s)
+
+
+@dataclass(frozen=True)
+class HeardView:
+    """The vehicles of a plan as an agent must treat them at one instant."""
+
+    xi_now: FloatArray  # row by row as the plan's ids: fresh, filtered position carried forward by the state's age [m]
+    points: FloatArray  # obstacle points [m; (P, 2)]: one per vehicle, two more if silent
+    point_ids: IdArray  # (P,) the sysid each point stands for
+    lost: frozenset[int]  # vehicles not fresh (stale, gone or never heard)
+    max_fresh_age_s: float = 0.0  # age of the oldest fresh state [s]
+
+
+def heard_view(
+    table: HeardTable,
+    ids: IdArray,
+    starts: FloatArray,
+    now: float,
+    *,
+    stale_after_s: float,
+    coast_s: float,
+    gain_l: float,
+) -> HeardView:
+    """The plan vehicles ``ids`` (plan starts ``starts`` [m; (K, 2)]) as points to avoid
+    at ``now`` [s, the stamps' time base], by the module docstring's rules.
+
+    ``gain_l`` [1/s] is the vehicle model's velocity-tracking gain, ``coast_s`` [s] how
+    long a vehicle whose agent fell silent flies on its last command.
+    """
+    stamp = table.stamp[ids]
+    ever = np.isfinite(stamp)
+    fresh = ever & (now - stamp <= stale_after_s) & table.alive[ids]
+    # Fresh: under the vehicle model xi' = v_c exactly; in offboard v_c is the agent's
+    # command, otherwise the autopilot's (unknown: the velocity stands in).  At 3 m/s a
+    # state 50 ms old is 15 cm behind, a large part of the safety margin.
+    age = np.clip(now - stamp, 0.0, stale_after_s)
+    rate = np.where(table.offboard[ids][:, None], table.v_cmd[ids], table.v[ids])
+    xi_now = table.xi[ids] + rate * np.where(fresh, age, 0.0)[:, None]
+    points = np.where(fresh[:, None], xi_now, starts)
+    point_ids = ids
+    silent = ever & ~fresh
+    if np.any(silent):
+        s_ids = ids[silent]
+        now_pt, soon, far = coast_points(table.p[s_ids], table.v[s_ids], table.v_cmd[s_ids], now - stamp[silent],
+                                         gain_l, coast_s)
+        points = points.copy()
+        points[silent] = now_pt
+        points = np.vstack([points, soon, far])
+        point_ids = np.concatenate([ids, s_ids, s_ids])
+    return HeardView(
+        xi_now=xi_now, points=points, point_ids=point_ids,
+        lost=frozenset(int(j) for j in ids[~fresh]),
+        max_fresh_age_s=float(age[fresh].max()) if np.any(fresh) else 0.0,
+    )
+
+
+def coast_points(
+    p: FloatArray, v: FloatArray, v_cmd: FloatArray, age: FloatArray, gain_l: float, coast: float
+) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """Where a silent vehicle is, ``age`` [s] after its last state, and the path it
+    sweeps next: three (n, 2) arrays [m] (now, in 0.25 s, in 0.5 s or at rest).
+
+    A vehicle whose agent died keeps flying its last setpoint ``v_c`` until the
+    offboard-loss failsafe (PX4 COM_OF_LOSS_T, ``coast``), then brakes to a hold.
+    With the vehicle model ``v' = -l (v - v_c)`` that is, for ``t <= coast``,
+    ``p + v_c t + (v - v_c)(1 - e^{-l t}) / l``, then braking from ``v(coast)`` to
+    rest ``v(coast) / l`` further on.  ``v_c`` is the command the agent published with
+    its last state: exact, where one estimated from consecutive states is not.  A
+    vehicle taken as standing at its last reported position would be up to
+    ``coast * speed`` behind the real one.  Once it has come to rest the points stay
+    put: a stationary obstacle.
+    """
+
+    def at(tau: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """The model's position ``tau`` s after the last state; braking point, speed.
+
+        The vehicle model's exact step (one ``dt`` per vehicle): flying ``v_c`` up to
+        ``coast``, then commanded to zero.
+        """
+        free = np.full(len(p), np.inf)  # v_c is already within the vehicle's limit
+        p_t, v_t = step(p, v, v_cmd, gain_l, free, np.clip(tau, 0.0, coast)[:, None])
+        brake = np.maximum(tau - coast, 0.0)[:, None]
+        p_rest, _ = step(p_t, v_t, np.zeros_like(v_t), gain_l, free, brake)
+        return p_rest, p_t, v_t
+
+    # A silent vehicle cooperates in nothing: the safety filter's pair bound lets each
+    # side close half a gap, so a coasting or braking vehicle closing on its neighbours
+    # would take the other half.  It is therefore passed as the path the model says it
+    # sweeps over the next half second (three points), and once it brakes, as the span
+    # to its rest point ``v / l`` beyond the braking point (PX4 brakes with limited
+    # deceleration; the model's rest point is the reference).
+    now_pt, _, _ = at(age)
+    soon, _, _ = at(age + 0.25)
+    later, p_b, v_b = at(age + 0.5)
+    rest = p_b + v_b / gain_l
+    far = np.where((age > coast)[:, None], rest, later)
+    return now_pt, soon, far
+
+
+def degraded(params: ControlParams, hold_s: float, state_age_s: float) -> ControlParams:
+    """The law's parameters for the loop as it runs, never less cautious than planned.
+
+    The safety filter's bounds assume each command is held for ``dt`` and that the
+    neighbours' states are at most ``latency_margin_s`` old.  A loaded process steps
+    late and hears late; then the measured hold time ``hold_s`` and the oldest fresh
+    state's age ``state_age_s`` [s] take their place (rounded up to 5 ms), so the filter
+    keeps its guarantee -- no gap shrinks by more than ``gamma`` per step -- at the
+    price of speed.  The speed limit shrinks by ``dt / hold`` too, so that a command
+    held that long still moves a vehicle no further than one planned period at full
+    speed: a loop that is late once is likely late again, and the wall and neighbour
+    terms can only correct once per step.  On time, ``params`` itself is returned.
+    """
+    dt = max(params.dt, math.ceil(hold_s / 0.005) * 0.005)
+    lat = max(params.latency_margin_s, math.ceil(state_age_s / 0.005) * 0.005)
+    if dt == params.dt and lat == params.latency_margin_s:
+        return params
+    return _replaced(params, round(dt, 3), round(lat, 3))
+
+
+@functools.lru_cache(maxsize=64)
+def _replaced(params: ControlParams, dt: float, latency_margin_s: float) -> ControlParams:
+    """One parameter set per (plan, level of lateness): the kernels see few distinct ones."""
+    return dataclasses.replace(params, dt=dt, latency_margin_s=latency_margin_s,
+                               v_max=params.v_max * min(1.0, params.dt / dt))
