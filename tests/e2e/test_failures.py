@@ -2,17 +2,22 @@
 
 from __future__ import annotations
 
-import math
+import socket
 import time
 
 import numpy as np
 import pytest
+from pymavlink.dialects.v20 import common as mavlink2
 
 from columba.gcs.daemon.flight_log import read_tlogs
 
 pytestmark = pytest.mark.timeout(240)
 
 HOLD_MODE = 0x03040000  # PX4 AUTO.LOITER (main 4, sub 3)
+
+
+def _entry(status, sysid):
+    return next(v for v in status["vehicles"] if v["sysid"] == sysid)
 
 
 def test_killed_agent_vehicle_holds_others_keep_clear_and_the_daemon_reports_it_lost(stack, e2e) -> None:
@@ -24,43 +29,57 @@ def test_killed_agent_vehicle_holds_others_keep_clear_and_the_daemon_reports_it_
 
     s.procs[s.group_name([victim])].kill()
     killed = time.time()
-    lost = e2e.wait_for(lambda: victim in client.status().get("vehicles_lost", []), 10, poll_s=0.1,
-                        what=f"vehicle {victim} reported lost")
-    assert lost
+    e2e.wait_for(lambda: victim in client.status().get("vehicles_lost", []), 10, poll_s=0.1,
+                 what=f"vehicle {victim} reported lost")
     assert time.time() - killed <= 3.0  # the issue's bound on detection
 
-    # Its vehicle holds (offboard-loss failsafe) where it was.
-    def victim_entry():
-        return next(v for v in client.status()["vehicles"] if v["sysid"] == victim)
+    # Its vehicle holds (offboard-loss failsafe) and brakes to rest where it was.
+    e2e.wait_for(lambda: _entry(client.status(), victim)["custom_mode"] == HOLD_MODE, 5, what="failsafe hold")
+    last: dict[str, np.ndarray] = {}
 
-    e2e.wait_for(lambda: victim_entry()["custom_mode"] == HOLD_MODE, 5, what="failsafe hold")
-    time.sleep(1.5)  # it was flying at up to v_max: let it brake
-    held_at = np.array(victim_entry()["xy"])
-    time.sleep(5.0)  # the others fly past / around it meanwhile
-    entry = victim_entry()
-    assert entry["custom_mode"] == HOLD_MODE and entry["armed"]
-    assert np.linalg.norm(np.array(entry["xy"]) - held_at) < 0.3
+    def at_rest() -> bool:  # the monitor's position of it changes by < 1 cm between polls
+        xy = np.array(_entry(client.status(), victim)["xy"])
+        prev, last["xy"] = last.get("xy"), xy
+        return prev is not None and float(np.linalg.norm(xy - prev)) < 0.01
+
+    e2e.wait_for(at_rest, 10, what=f"vehicle {victim} at rest")
+    rested = time.time()
+    status = client.status()
+    held = _entry(status, victim)
+    held_at, held_along = np.array(held["xy"]), held["along_m"]
+    behind = {v["sysid"] for v in status["vehicles"] if v["sysid"] != victim and v["along_m"] < held_along}
+    assert behind, f"no vehicle behind the held vehicle at {held_along} m: {status['vehicles']}"
+
+    # The others keep going: one from behind gets past it along the tube (they may wait
+    # behind it until the vehicles ahead are out of the way), while it stays held.
+    def passed() -> list[int]:
+        st = client.status()
+        e = _entry(st, victim)
+        assert e["custom_mode"] == HOLD_MODE and e["armed"], e
+        assert np.linalg.norm(np.array(e["xy"]) - held_at) < 0.3, (e["xy"], held_at)
+        return [v["sysid"] for v in st["vehicles"] if v["sysid"] in behind and v["along_m"] > held_along]
+
+    e2e.wait_for(passed, 90, what=f"one of {sorted(behind)} past the held vehicle {victim} ({held_along} m along)")
     s.stop()
 
     # From the vehicles' own telemetry: after the kill nobody came within 2 r_p of it.
     tracks = read_tlogs(s.tlog_dir)
     r_p = plan.controller["r_p"]
-    t_from = killed
     v = tracks[victim]
-    closest = math.inf
-    for sysid, tr in tracks.items():
-        if sysid == victim:
-            continue
-        sel = tr[:, 0] >= t_from
-        if not sel.any():
-            continue
+    others = [sysid for sysid in tracks if sysid != victim]
+    assert sorted(others) == sorted(x.sysid for x in plan.vehicles if x.sysid != victim)
+    for sysid in others:
+        tr = tracks[sysid]
+        sel = tr[:, 0] >= killed
+        assert sel.any(), f"no telemetry of vehicle {sysid} after the kill"
         t = tr[sel, 0]
         vx = np.interp(t, v[:, 0], v[:, 1])
         vy = np.interp(t, v[:, 0], v[:, 2])
-        closest = min(closest, float(np.hypot(tr[sel, 1] - vx, tr[sel, 2] - vy).min()))
-    assert closest > 2 * r_p, closest
-    # The others kept going: someone got past the held vehicle along the tube.
-    assert math.isfinite(closest)
+        closest = float(np.hypot(tr[sel, 1] - vx, tr[sel, 2] - vy).min())
+        assert closest > 2 * r_p, (sysid, closest)
+    # ... and it stayed where it came to rest until the end.
+    after = v[:, 0] >= rested
+    assert after.any() and np.hypot(*(v[after, 1:3] - held_at).T).max() < 0.3
 
 
 def test_daemon_killed_and_restarted_mid_flight_the_mission_completes(stack, e2e) -> None:
@@ -69,7 +88,28 @@ def test_daemon_killed_and_restarted_mid_flight_the_mission_completes(stack, e2e
     e2e.wait_for(lambda: e2e.progress_of(client.status()) > 0.25, 90, what="a quarter of the tube flown")
     client.close()
     s.procs["gcs"].kill()  # no clean shutdown
-    time.sleep(2.0)  # the agents fly on the tube they hold, hearing each other directly
+    # Without the daemon the agents fly on the tube they hold, hearing each other directly:
+    # seen on the daemon's own MAVLink port (free while it is down), every vehicle moves on.
+    ids = {v.sysid for v in plan.vehicles}
+    first: dict[int, float] = {}
+    moved: dict[int, float] = {}
+    mav = mavlink2.MAVLink(None)
+    mav.robust_parsing = True
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
+        sock.bind(("127.0.0.1", s.gcs_port))
+        sock.settimeout(0.5)
+        deadline = time.monotonic() + 20.0
+        while not (set(moved) == ids and min(moved.values()) > 0.5) and time.monotonic() < deadline:
+            try:
+                data = sock.recv(65535)
+            except TimeoutError:
+                continue
+            for m in mav.parse_buffer(data) or []:
+                if m.get_type() == "LOCAL_POSITION_NED" and m.get_srcSystem() in ids:
+                    east = float(m.y)  # plane x: along this tube
+                    first.setdefault(m.get_srcSystem(), east)
+                    moved[m.get_srcSystem()] = east - first[m.get_srcSystem()]
+    assert set(moved) == ids and min(moved.values()) > 0.5, f"metres flown east without the daemon: {moved}"
     s.start_daemon()
     client = s.client()
     status = client.status()
@@ -79,7 +119,7 @@ def test_daemon_killed_and_restarted_mid_flight_the_mission_completes(stack, e2e
     assert status["phase"] == "completed", status
     assert result["completed"] and result["finished"] == len(plan.vehicles)
     assert result["conflicts"] == 0 and result["tube_exits"] == 0
-    # status is whole again: every vehicle up, none lost, each with state and telemetry
+    # status is whole again: every vehicle up, none lost, each with state and fresh telemetry
     status = client.status()
     assert status["vehicles_up"] == len(plan.vehicles) and status["vehicles_lost"] == []
     assert all(v["agent"] is not None and v["telemetry_age_s"] is not None and v["telemetry_age_s"] < 2.0

@@ -18,11 +18,12 @@ import time
 from pathlib import Path
 
 import pytest
+from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink2
 
+from columba.gcs.client import GcsClient
 from columba.gcs.daemon.config import load_config
 from columba.gcs.daemon.service import GcsDaemon
-from columba.gcs.protocol import SwarmPlan
 
 pytestmark = pytest.mark.timeout(120)
 
@@ -91,39 +92,42 @@ def mission_file(tmp_path: Path) -> Path:
     return path
 
 
-def fly_when_started(daemon: GcsDaemon, *, swerve: bool = False) -> threading.Thread:
-    """A thread: once the mission flies, move its vehicles along the tube past the finish."""
+@pytest.fixture
+def fly_when_started(gcs: Gcs, wait_for):
+    """``fly_when_started(swerve=False)`` -> a thread: once the mission flies, it moves the
+    vehicles along the tube past the finish (if it never flies, nothing moves and the
+    test's own wait fails); ``swerve`` takes vehicle 1 out of the tube on the way."""
 
-    def run() -> None:
-        deadline = time.monotonic() + 30
-        while daemon.status()["phase"] != "flying":
-            if time.monotonic() > deadline:
+    def start(*, swerve: bool = False) -> threading.Thread:
+        def run() -> None:
+            if not wait_for(lambda: gcs.daemon.status()["phase"] == "flying", 30.0):
                 return
-            time.sleep(0.05)
-        with daemon._lock:  # noqa: SLF001 - the test plays the vehicles of this plan
-            plan: SwarmPlan = daemon._active.plan  # noqa: SLF001
-        port = daemon.mavlink_port
-        socks = {v.sysid: socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for v in plan.vehicles}
-        mavs = {i: mavlink2.MAVLink(None, srcSystem=i, srcComponent=1) for i in socks}
-        try:
-            for k in itertools.count():
-                done = True
-                for v in plan.vehicles:
-                    x = v.start_xy[0] + 0.1 * k
-                    y = v.start_xy[1] + (2.0 if swerve and v.sysid == 1 and 4 < x < 6 else 0.0)
-                    done = done and x > LENGTH_M + 0.3
-                    frame = mavs[v.sysid].local_position_ned_encode(k, y, x, -3.0, 0, 5.0, 0).pack(mavs[v.sysid])
-                    socks[v.sysid].sendto(frame, ("127.0.0.1", port))
-                time.sleep(0.02)
-                if done:
-                    return
-        finally:
-            for s in socks.values():
-                s.close()
+            with GcsClient.connect(gcs.endpoint) as client:
+                plan = client.plan()
+            port = gcs.daemon.mavlink_port
+            socks = {v.sysid: socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for v in plan.vehicles}
+            mavs = {i: mavlink2.MAVLink(None, srcSystem=i, srcComponent=1) for i in socks}
+            try:
+                for k in itertools.count():
+                    done = True
+                    for v in plan.vehicles:
+                        x = v.start_xy[0] + 0.1 * k
+                        y = v.start_xy[1] + (2.0 if swerve and v.sysid == 1 and 4 < x < 6 else 0.0)
+                        done = done and x > LENGTH_M + 0.3
+                        frame = mavs[v.sysid].local_position_ned_encode(k, y, x, -3.0, 0, 5.0, 0).pack(mavs[v.sysid])
+                        socks[v.sysid].sendto(frame, ("127.0.0.1", port))
+                    time.sleep(0.02)
+                    if done:
+                        return
+            finally:
+                for s in socks.values():
+                    s.close()
 
-    t = threading.Thread(target=run, daemon=True)
-    t.start()
-    return t
+        t = threading.Thread(target=run, daemon=True)
+        t.start()
+        return t
+
+    return start
 
 
 # ============================================================================ upload
@@ -146,11 +150,11 @@ def test_an_invalid_mission_exits_2_with_one_line_naming_the_field(gcs: Gcs, tmp
     assert len(lines) == 1 and str(bad) in lines[0] and "swarm.count" in lines[0]
     missing = gcs.run("upload", str(tmp_path / "nope.toml"))
     assert missing.returncode == 2 and "nope.toml" in missing.stderr
-    assert columba.gcs.daemon.service.status()["phase"] == "idle"  # nothing stored
+    assert gcs.daemon.status()["phase"] == "idle"  # nothing stored
 
 
-def test_upload_start_wait_exits_0_with_the_result(gcs: Gcs, mission_file: Path) -> None:
-    flight = fly_when_started(columba.gcs.daemon.service)
+def test_upload_start_wait_exits_0_with_the_result(gcs: Gcs, mission_file: Path, fly_when_started) -> None:
+    flight = fly_when_started()
     proc = gcs.run("upload", str(mission_file), "--start", "--wait", "--timeout", "60")
     flight.join(timeout=30)
     assert proc.returncode == 0, proc.stdout + proc.stderr
@@ -163,8 +167,8 @@ def test_upload_start_wait_exits_0_with_the_result(gcs: Gcs, mission_file: Path)
     assert float(table["pass_through_time_s"]) > 0
 
 
-def test_upload_wait_json_reports_a_failed_flight_and_exits_1(gcs: Gcs, mission_file: Path) -> None:
-    flight = fly_when_started(columba.gcs.daemon.service, swerve=True)
+def test_upload_wait_json_reports_a_failed_flight_and_exits_1(gcs: Gcs, mission_file: Path, fly_when_started) -> None:
+    flight = fly_when_started(swerve=True)
     proc = gcs.run("upload", str(mission_file), "--start", "--wait", "--json")
     flight.join(timeout=30)
     assert proc.returncode == 1, proc.stdout + proc.stderr
@@ -190,7 +194,7 @@ def test_status_and_commands(gcs: Gcs, mission_file: Path) -> None:
     assert human.returncode == 0 and "mission cli-line v1: holding" in human.stdout
     abort = gcs.run("abort")
     assert abort.returncode == 0 and "aborted" in abort.stdout
-    assert columba.gcs.daemon.service.status()["command"]["command"] == "abort"
+    assert gcs.daemon.status()["command"]["command"] == "abort"
     again = gcs.run("start")  # an aborted mission is not restarted by accident
     assert again.returncode == 1 and "cannot start" in again.stderr
 
@@ -204,7 +208,7 @@ def test_no_daemon_exits_1(tmp_path: Path, mission_file: Path) -> None:
 
 
 # ============================================================================ the real service
-def test_gcs_serve_as_a_process(tmp_path: Path, mission_file: Path) -> None:
+def test_gcs_serve_as_a_process(tmp_path: Path, mission_file: Path, wait_for) -> None:
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     data = tmp_path / "served"
     mav_port = free_port(socket.SOCK_DGRAM)
@@ -218,21 +222,31 @@ def test_gcs_serve_as_a_process(tmp_path: Path, mission_file: Path) -> None:
             return subprocess.run(columba("mission", "--connect", endpoint, "upload", str(mission_file), "--json"),
                                   capture_output=True, text=True, timeout=60)
 
-        deadline = time.monotonic() + 30
-        proc = upload()
-        while proc.returncode != 0 and time.monotonic() < deadline:  # the daemon is still starting
-            time.sleep(0.3)
-            proc = upload()
-        assert proc.returncode == 0, proc.stderr
-        assert json.loads(proc.stdout)["version"] == 1
-        # the monitor listens where it was told: a frame sent there shows up in the tlog
+        tries: list[subprocess.CompletedProcess[str]] = []
+
+        def uploaded() -> bool:  # refused until the daemon is up
+            tries.append(upload())
+            return tries[-1].returncode == 0
+
+        assert wait_for(uploaded, 30.0), tries[-1].stderr
+        assert json.loads(tries[-1].stdout)["version"] == 1
+        # the monitor listens where it was told: frames sent there show up in the tlog
+        # (flushed once a second, so keep sending until they do)
+        tlog = data / "tlogs" / "vehicle-001.tlog"
         mav = mavlink2.MAVLink(None, srcSystem=1, srcComponent=1)
         with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-            s.sendto(mav.heartbeat_encode(2, 12, 129, 0, 4).pack(mav), ("127.0.0.1", mav_port))
+            def recorded() -> bool:
+                s.sendto(mav.heartbeat_encode(2, 12, 129, 0, 4).pack(mav), ("127.0.0.1", mav_port))
+                return tlog.exists() and tlog.stat().st_size > 8
+
+            assert wait_for(recorded, 10.0), f"nothing recorded in {tlog}"
         daemon.send_signal(signal.SIGTERM)
         assert daemon.wait(timeout=20) == 0
         assert (data / "gcs.sqlite3").exists()
-        assert (data / "tlogs" / "vehicle-001.tlog").stat().st_size > 8
+        conn = mavutil.mavlink_connection(str(tlog), dialect="common")
+        hb = conn.recv_match(type="HEARTBEAT")
+        conn.close()
+        assert hb is not None and hb.get_srcSystem() == 1
     finally:
         if daemon.poll() is None:
             daemon.kill()
@@ -255,12 +269,12 @@ def test_gcs_serve_reports_a_taken_port_in_one_line(tmp_path: Path) -> None:
     assert len(lines) == 1 and f"127.0.0.1:{port}" in lines[0], proc.stderr
 
 
-def test_wait_on_a_terminal_redraws_one_progress_line(gcs: Gcs, mission_file: Path) -> None:
+def test_wait_on_a_terminal_redraws_one_progress_line(gcs: Gcs, mission_file: Path, fly_when_started) -> None:
     import os
     import pty
 
     master, slave = pty.openpty()
-    flight = fly_when_started(columba.gcs.daemon.service)
+    flight = fly_when_started()
     try:
         proc = subprocess.Popen(columba("mission", "--connect", gcs.endpoint, "upload", str(mission_file),
                                         "--start", "--wait"), stdout=slave, stderr=subprocess.PIPE)
@@ -291,4 +305,4 @@ def test_the_cli_reaches_the_daemon_through_a_zenoh_json5_file(gcs: Gcs, tmp_pat
     proc = subprocess.run(columba("mission", "--zenoh-config", str(conf), "status", "--json"),
                           capture_output=True, text=True, timeout=60)
     assert proc.returncode == 0, proc.stderr
-    assert json.loads(proc.stdout)["mavlink_port"] == columba.gcs.daemon.service.mavlink_port
+    assert json.loads(proc.stdout)["mavlink_port"] == gcs.daemon.mavlink_port

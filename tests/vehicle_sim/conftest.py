@@ -112,6 +112,16 @@ class MavClient:
                 return m
         return None
 
+    def heartbeats(self, sysids: set[int], timeout_s: float) -> set[int]:
+        """The systems heard heartbeating, as soon as all of ``sysids`` were (or at ``timeout_s``)."""
+        seen: set[int] = set()
+        for m in self.messages(timeout_s):
+            if m.get_type() == "HEARTBEAT":
+                seen.add(m.get_srcSystem())
+                if sysids <= seen:
+                    break
+        return seen
+
     def command(self, to: tuple[str, int], target: int, command: int, *params: float, timeout_s: float = 2.0) -> int | None:
         """Send COMMAND_LONG, return the ACK's result (None: no ack)."""
         self.send(self.command_msg(target, command, *params), to)
@@ -161,17 +171,20 @@ def make_client() -> Iterator[Callable[..., MavClient]]:
             c.close()
 
 
-def wait_until(pred: Callable[[], bool], timeout_s: float, period_s: float = 0.02) -> bool:
+def wait_until(pred: Callable[[], Any], timeout_s: float, period_s: float = 0.02) -> Any:
+    """Poll ``pred`` until it returns something truthy (returned) or ``timeout_s`` passes
+    (then its last value: callers assert it, naming what was not reached)."""
     end = time.monotonic() + timeout_s
     while time.monotonic() < end:
-        if pred():
-            return True
+        value = pred()
+        if value:
+            return value
         time.sleep(period_s)
     return pred()
 
 
 @pytest.fixture(name="wait_until")
-def _wait_until_fixture() -> Callable[..., bool]:
+def _wait_until_fixture() -> Callable[..., Any]:
     return wait_until
 
 

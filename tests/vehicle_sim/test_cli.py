@@ -52,7 +52,7 @@ def _ready_line(proc: subprocess.Popen, timeout_s: float = 20.0) -> str:
     raise AssertionError(f"no ready line; stderr: {proc.stderr.read() if proc.stderr else ''}")
 
 
-def test_spawn_from_mission_streams_to_client_and_gcs_ports(tmp_path: Path, make_client, free_ports):
+def test_spawn_from_mission_streams_to_client_and_gcs_ports(tmp_path: Path, make_client, free_ports, wait_until):
     mission = tmp_path / "m.toml"
     mission.write_text(MISSION)
     base = free_ports(6)
@@ -68,8 +68,7 @@ def test_spawn_from_mission_streams_to_client_and_gcs_ports(tmp_path: Path, make
         for i, c in enumerate(clients):
             hb = c.wait("HEARTBEAT", 5.0)
             assert hb is not None and hb.get_srcSystem() == i + 1
-        seen = {m.get_srcSystem() for m in gcs.messages(2.5) if m.get_type() == "HEARTBEAT"}
-        assert seen == {1, 2, 3, 4}  # one ground station sees every vehicle
+        assert gcs.heartbeats({1, 2, 3, 4}, 5.0) == {1, 2, 3, 4}  # one ground station sees every vehicle
         # start positions: the mission's start formation (plane x -> east, y -> north)
         pos = clients[0].wait("LOCAL_POSITION_NED", 2.0)
         assert pos is not None and abs(pos.z) < 1e-6 and abs(pos.x) < 3.0 and 0.0 <= pos.y < 5.0
@@ -80,13 +79,13 @@ def test_spawn_from_mission_streams_to_client_and_gcs_ports(tmp_path: Path, make
         clients[0].send(mavlink.MAVLink_param_request_read_message(1, 1, b"COM_OF_LOSS_T", -1), addr)
         pv = clients[0].wait("PARAM_VALUE", 2.0)
         assert pv is not None and pv.param_value == pytest.approx(0.5)
-        proc.send_signal(signal.SIGUSR1)
-        assert _wait_file(stats)
+        proc.send_signal(signal.SIGUSR1)  # writes the stats file
+        data = wait_until(lambda: _json_or_none(stats), 5.0)
+        assert data, f"no stats in {stats} after SIGUSR1"
         proc.send_signal(signal.SIGTERM)
         out, err = proc.communicate(timeout=10)
         assert proc.returncode == 0, err
         assert "stopped" in out
-        data = json.loads(stats.read_text())
         assert data["count"] == 4 and set(data["vehicles"]) == {"1", "2", "3", "4"}
         assert data["counters"]["handler_errors"] == 0
     finally:
@@ -124,10 +123,9 @@ def test_bad_input_exits_2_with_one_line(args, words):
     assert len(lines) == 1 and words in lines[0], proc.stderr
 
 
-def _wait_file(path: Path, timeout_s: float = 5.0) -> bool:
-    end = time.monotonic() + timeout_s
-    while time.monotonic() < end:
-        if path.exists() and path.stat().st_size > 0:
-            return True
-        time.sleep(0.05)
-    return False
+def _json_or_none(path: Path) -> dict | None:
+    """The file's JSON, or None while it is missing or only partly written."""
+    try:
+        return json.loads(path.read_text())
+    except (FileNotFoundError, json.JSONDecodeError):
+        return None

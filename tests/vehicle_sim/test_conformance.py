@@ -39,34 +39,44 @@ def link(make_sim, make_client):
     return build
 
 
-def _fly_to_hover(sim, client, sysid=1, altitude=2.0):
-    to = sim.local_address(sysid)
-    assert client.command(to, sysid, 400, 1) == ACCEPTED
-    assert client.command(to, sysid, 22, NAN, NAN, NAN, NAN, NAN, NAN, sim.config.origin[2] + altitude) == ACCEPTED
-    _wait_hover(sim, sysid, altitude)
-    return to
+@pytest.fixture
+def wait_hover(wait_until):
+    """``wait_hover(sim, sysid, altitude)``: until the takeoff is complete (holding, in the
+    air, at the altitude)."""
+
+    def wait(sim, sysid, altitude, timeout_s=10.0):
+        def hovering():
+            st = sim.vehicle_state(sysid)
+            return st.mode is FlightMode.HOLD and not st.landed and abs(st.position_ned[2] + altitude) < 0.12
+
+        assert wait_until(hovering, timeout_s), \
+            f"vehicle {sysid} never hovered at {altitude} m: {sim.vehicle_state(sysid)}"
+
+    return wait
 
 
-def _wait_hover(sim, sysid, altitude, timeout_s=10.0):
-    """Until the takeoff is complete: holding, in the air, at the altitude."""
-    end = time.monotonic() + timeout_s
-    while time.monotonic() < end:
-        st = sim.vehicle_state(sysid)
-        if st.mode is FlightMode.HOLD and not st.landed and abs(st.position_ned[2] + altitude) < 0.12:
-            return st
-        time.sleep(0.02)
-    raise AssertionError(f"vehicle {sysid} never hovered at {altitude} m: {sim.vehicle_state(sysid)}")
+@pytest.fixture
+def fly_to_hover(wait_hover):
+    """``fly_to_hover(sim, client, sysid, altitude)``: arm, take off, hover; returns the vehicle's address."""
+
+    def fly(sim, client, sysid=1, altitude=2.0):
+        to = sim.local_address(sysid)
+        assert client.command(to, sysid, 400, 1) == ACCEPTED
+        assert client.command(to, sysid, 22, NAN, NAN, NAN, NAN, NAN, NAN, sim.config.origin[2] + altitude) == ACCEPTED
+        wait_hover(sim, sysid, altitude)
+        return to
+
+    return fly
 
 
 def test_heartbeat_content_and_rate(link):
     sim, client = link(2)
-    beats = {1: [], 2: []}
-    for m in client.messages(3.3):
+    beats: dict[int, list] = {}
+    for m in client.messages(3.3):  # a rate: measured over a fixed window
         if m.get_type() == "HEARTBEAT":
-            beats[m.get_srcSystem()].append((time.monotonic(), m))
-    assert set(beats) == {1, 2}
-    assert len(beats[1]) >= 3, "vehicle 1 heartbeat below 1 Hz"
-    assert not beats[2], "vehicle 2 streams to its own port, not vehicle 1's"
+            beats.setdefault(m.get_srcSystem(), []).append((time.monotonic(), m))
+    assert set(beats) <= {1}, "vehicle 2 streams to its own port, not vehicle 1's"
+    assert len(beats.get(1, [])) >= 3, "vehicle 1 heartbeat below 1 Hz"
     t = [b[0] for b in beats[1]]
     assert all(0.5 < b - a < 1.5 for a, b in zip(t, t[1:]))
     hb = beats[1][-1][1]
@@ -150,12 +160,12 @@ def test_every_command_is_acked(link, wait_until):
     assert ack is not None and ack.result == ACCEPTED
 
 
-def test_reposition_and_return_to_launch(link):
+def test_reposition_and_return_to_launch(link, fly_to_hover, wait_until):
     """DO_REPOSITION (COMMAND_INT, relative altitude) flies there and holds; RTL comes home and lands."""
     from pymavlink.dialects.v20 import common as mavlink
 
     sim, client = link()
-    to = _fly_to_hover(sim, client)
+    to = fly_to_hover(sim, client)
     home = sim.vehicle_state(1).position_ned
     lat0, lon0, _ = sim.config.origin
     lat = lat0 + math.degrees((home[0] + 3.0) / EARTH_RADIUS_M)
@@ -164,14 +174,10 @@ def test_reposition_and_return_to_launch(link):
                                                     int(round(lat * 1e7)), int(round(lon * 1e7)), 3.0), to)
     ack = client.wait("COMMAND_ACK", 2.0, 1, lambda m: m.command == 192)
     assert ack is not None and ack.result == ACCEPTED
-    end = time.monotonic() + 10.0
-    while time.monotonic() < end:
-        st = sim.vehicle_state(1)
-        if math.dist(st.position_ned, (home[0] + 3.0, home[1] - 2.0, -3.0)) < 0.1:
-            break
-        time.sleep(0.05)
-    assert math.dist(st.position_ned, (home[0] + 3.0, home[1] - 2.0, -3.0)) < 0.1, st.position_ned
-    assert st.mode is FlightMode.HOLD
+    there = (home[0] + 3.0, home[1] - 2.0, -3.0)
+    assert wait_until(lambda: math.dist(sim.vehicle_state(1).position_ned, there) < 0.1, 10.0), \
+        f"never reached {there}: {sim.vehicle_state(1).position_ned}"
+    assert sim.vehicle_state(1).mode is FlightMode.HOLD
     assert client.command(to, 1, 20) == ACCEPTED
     assert client.wait("HEARTBEAT", 15.0, 1, lambda m: m.custom_mode == LAND) is not None
     assert client.wait("EXTENDED_SYS_STATE", 10.0, 1, lambda m: m.landed_state == 1) is not None
@@ -179,7 +185,7 @@ def test_reposition_and_return_to_launch(link):
     assert math.dist(st.position_ned[:2], home[:2]) < 0.35 and st.position_ned[2] == 0.0
 
 
-def test_other_clients_commands_and_requests(link):
+def test_other_clients_commands_and_requests(link, wait_hover):
     """TIMESYNC, parameters and mission count are answered to the requester."""
     from pymavlink.dialects.v20 import common as mavlink
 
@@ -190,9 +196,14 @@ def test_other_clients_commands_and_requests(link):
     assert ts is not None and ts.ts1 == 12345 and ts.tc1 > 0
     client.send(mavlink.MAVLink_param_request_list_message(1, 1), to)
     params = {}
-    for m in client.messages(1.0):
+    total = None
+    for m in client.messages(3.0):
         if m.get_type() == "PARAM_VALUE":
             params[m.param_id] = m.param_value
+            total = m.param_count
+            if len(params) == total:
+                break
+    assert total is not None and len(params) == total, f"{len(params)} of {total} parameters"
     assert params["COM_OF_LOSS_T"] == pytest.approx(0.5)
     assert params["MIS_TAKEOFF_ALT"] == pytest.approx(2.5)
     # MIS_TAKEOFF_ALT is writable (MAVSDK's set_takeoff_altitude); others are read-only
@@ -204,7 +215,7 @@ def test_other_clients_commands_and_requests(link):
     assert pv is not None and pv.param_value == pytest.approx(sim.config.limits.v_max_m_s)
     assert client.command(to, 1, 400, 1) == ACCEPTED
     assert client.command(to, 1, 22, NAN, NAN, NAN, NAN, NAN, NAN, NAN) == ACCEPTED
-    _wait_hover(sim, 1, 4.0)
+    wait_hover(sim, 1, 4.0)
     client.send(mavlink.MAVLink_mission_request_list_message(1, 1, 0), to)
     mc = client.wait("MISSION_COUNT", 2.0, 1)
     assert mc is not None and mc.count == 0
@@ -225,7 +236,7 @@ def test_setpoints_filtered_by_system_id(link):
     assert sim.vehicle_state(2).mode is FlightMode.HOLD
 
 
-def test_offboard_entry_needs_a_stream(link):
+def test_offboard_entry_needs_a_stream(link, wait_until):
     sim, client = link(offboard_loss_timeout_s=1.0)
     to = sim.local_address(1)
     client.send(client.setpoint_msg(1, vel=(1.0, 0, 0)), to)  # a single setpoint
@@ -233,13 +244,15 @@ def test_offboard_entry_needs_a_stream(link):
     client.stream_setpoints(to, 1, 0.5, rate_hz=1.5)  # too slow: <= 2 Hz
     assert client.command(to, 1, 176, 129, 6, 0) == TEMP_REJECTED
     client.stream_setpoints(to, 1, 0.5, rate_hz=20.0)
-    time.sleep(0.7)  # a stream that stopped is no stream
+    assert sim.vehicle_state(1).offboard_available
+    # a stream that stopped is no stream
+    assert wait_until(lambda: not sim.vehicle_state(1).offboard_available, 2.0), "stream still counted"
     assert client.command(to, 1, 176, 129, 6, 0) == TEMP_REJECTED
     client.stream_setpoints(to, 1, 0.5, rate_hz=20.0)
     assert client.command(to, 1, 176, 129, 6, 0) == ACCEPTED
 
 
-def test_invalid_setpoints_rejected_and_do_not_keep_the_stream(link):
+def test_invalid_setpoints_rejected_and_do_not_keep_the_stream(link, wait_until):
     sim, client = link()
     to = sim.local_address(1)
     bad = [
@@ -255,17 +268,18 @@ def test_invalid_setpoints_rejected_and_do_not_keep_the_stream(link):
     for _ in range(8):
         for kw in bad:
             client.send(client.setpoint_msg(1, **kw), to)
-        time.sleep(0.05)
+        time.sleep(0.05)  # a stream over time, not one burst
+    assert wait_until(lambda: sim.counters(1)["setpoints_rejected"] >= 8 * len(bad), 2.0), sim.counters(1)
     c = sim.counters(1)
     assert c["setpoints_accepted"] == 0 and c["setpoints_rejected"] == 8 * len(bad)
     assert "north and east" in sim.vehicle_state(1).last_setpoint_rejection  # the last one's reason
     assert client.command(to, 1, 176, 129, 6, 0) == TEMP_REJECTED
 
 
-def test_velocity_tracking_matches_the_model(link):
+def test_velocity_tracking_matches_the_model(link, fly_to_hover):
     """After the switch, LOCAL_POSITION_NED velocity follows v_c (1 - exp(-l t))."""
     sim, client = link(offboard_loss_timeout_s=1.0)
-    to = _fly_to_hover(sim, client)
+    to = fly_to_hover(sim, client)
     l = sim.config.limits.gain_l
     vc = (1.2, -0.6)
     client.stream_setpoints(to, 1, 0.4, vel=(*vc, 0.0))
@@ -293,6 +307,7 @@ def test_velocity_tracking_matches_the_model(link):
     target = math.hypot(*vc)
     # the switch happened between sample k0 (at rest) and k0 + 1, at a physics tick
     window = samples[k0 + 1][0] - t0 + 0.011
+    assert len(samples) - k0 > 30, "under a second of samples after the switch"
     for t, vx, vy, *_ in samples[k0 + 1:]:
         tau = t - t0
         hi = target * (1 - math.exp(-l * tau))
@@ -304,23 +319,30 @@ def test_velocity_tracking_matches_the_model(link):
     assert abs(final[1] - vc[0]) < 0.02 and abs(final[2] - vc[1]) < 0.02  # reached within ~5 time constants
     assert abs(final[5] + 2.0) < 0.2  # altitude held
     # positions integrate the reported velocities
-    for a, b in zip(samples[k0:], samples[k0 + 1:]):
-        dt = b[0] - a[0]
-        if 0 < dt < 0.1:
-            assert abs((b[3] - a[3]) - 0.5 * (a[1] + b[1]) * dt) < 0.02
+    pairs = [(a, b) for a, b in zip(samples[k0:], samples[k0 + 1:]) if 0 < b[0] - a[0] < 0.1]
+    assert len(pairs) > 30
+    for a, b in pairs:
+        assert abs((b[3] - a[3]) - 0.5 * (a[1] + b[1]) * (b[0] - a[0])) < 0.02
 
 
-def test_speed_is_clamped_and_position_setpoints_fly(link):
+def test_speed_is_clamped_and_position_setpoints_fly(link, fly_to_hover):
     sim, client = link(offboard_loss_timeout_s=1.0)
-    to = _fly_to_hover(sim, client)
+    to = fly_to_hover(sim, client)
     client.stream_setpoints(to, 1, 0.4, vel=(40.0, 0.0, 0.0))
     assert client.command(to, 1, 176, 129, 6, 0) == ACCEPTED
-    client.stream_setpoints(to, 1, 1.5, vel=(40.0, 0.0, 0.0))
-    st = sim.vehicle_state(1)
     v_max = sim.config.limits.v_max_m_s
-    assert math.hypot(*st.velocity_ned[:2]) <= v_max + 1e-6
-    assert math.hypot(*st.velocity_ned[:2]) > 0.9 * v_max
-    # a position setpoint: fly back to a point and stop there
+    speeds = [0.0]
+
+    def steady() -> bool:  # near v_max and no longer accelerating
+        return speeds[-1] > 0.9 * v_max and abs(speeds[-1] - speeds[-2]) < 0.005 * v_max
+
+    end = time.monotonic() + 5.0
+    while time.monotonic() < end and not steady():
+        client.stream_setpoints(to, 1, 0.05, vel=(40.0, 0.0, 0.0))
+        speeds.append(math.hypot(*sim.vehicle_state(1).velocity_ned[:2]))
+    assert steady(), f"no steady speed near v_max = {v_max}: {speeds[-5:]}"
+    assert max(speeds) <= v_max + 1e-6  # all along, not only at the end
+    # a position setpoint: fly back to a point and stop there (streaming it all along)
     target = (1.0, 2.0, -3.0)
     end = time.monotonic() + 10.0
     while time.monotonic() < end:
@@ -328,16 +350,16 @@ def test_speed_is_clamped_and_position_setpoints_fly(link):
         st = sim.vehicle_state(1)
         if math.dist(st.position_ned, target) < 0.1 and math.hypot(*st.velocity_ned) < 0.1:
             break
-    assert all(abs(a - b) < 0.25 for a, b in zip(st.position_ned, target)), st.position_ned
+    assert math.dist(st.position_ned, target) < 0.1 and math.hypot(*st.velocity_ned) < 0.1, st
     client.drain()  # the echo of the active setpoint, not an old one
     client.send(client.setpoint_msg(1, pos=target), to)
     echo = client.wait("POSITION_TARGET_LOCAL_NED", 1.0, 1)
     assert echo is not None and (echo.x, echo.y, echo.z) == pytest.approx(target)
 
 
-def test_failsafe_holds_then_lands_and_disarms(link):
+def test_failsafe_holds_then_lands_and_disarms(link, fly_to_hover):
     sim, client = link()
-    to = _fly_to_hover(sim, client)
+    to = fly_to_hover(sim, client)
     client.stream_setpoints(to, 1, 0.4, vel=(2.0, 0.0, 0.0))
     assert client.command(to, 1, 176, 129, 6, 0) == ACCEPTED
     client.stream_setpoints(to, 1, 1.0, vel=(2.0, 0.0, 0.0))
@@ -362,35 +384,38 @@ def test_failsafe_holds_then_lands_and_disarms(link):
     assert abs(st.position_ned[0] - pos.x) < 0.3
 
 
-def test_default_offboard_loss_timeout_is_one_second(make_sim, make_client):
+def test_default_offboard_loss_timeout_is_one_second(make_sim, make_client, fly_to_hover, wait_until):
     sim = make_sim(1)  # PX4 defaults: COM_OF_LOSS_T = 1.0 s
     client = make_client(port=sim.config.base_port)
-    to = _fly_to_hover(sim, client)
+    to = fly_to_hover(sim, client)
     client.stream_setpoints(to, 1, 0.4)
     assert client.command(to, 1, 176, 129, 6, 0) == ACCEPTED
     client.stream_setpoints(to, 1, 0.3)
-    time.sleep(0.7)
-    assert sim.vehicle_state(1).mode is FlightMode.OFFBOARD
-    time.sleep(0.6)
-    st = sim.vehicle_state(1)
-    assert st.mode is FlightMode.HOLD and st.failsafe
+    stopped = time.monotonic()
+    offboard_seen = stopped  # the last time it was seen in offboard
+    while (st := sim.vehicle_state(1)).mode is FlightMode.OFFBOARD and time.monotonic() < stopped + 3.0:
+        offboard_seen = time.monotonic()
+        time.sleep(0.01)
+    hold_seen = time.monotonic()
+    assert st.mode is FlightMode.HOLD and st.failsafe, st
+    # the switch came between the two sightings: after 0.7 s (not at 0.5 s), by 1.5 s
+    assert offboard_seen - stopped >= 0.7 and hold_seen - stopped <= 1.5, (offboard_seen - stopped, hold_seen - stopped)
 
 
-def test_one_process_many_vehicles(make_sim, make_client, free_ports):
+def test_one_process_many_vehicles(make_sim, make_client, free_ports, fly_to_hover):
     """40 vehicles behind one selector: the GCS port sees all, each answers only for itself."""
     n = 40
     base = free_ports(n + 1)
     sim = make_sim(n, base_port=base, gcs_port=base + n, offboard_loss_timeout_s=1.0)
     gcs = make_client(port=base + n)
     last = make_client(port=base + n - 1)  # vehicle 40's offboard client
-    seen = {m.get_srcSystem() for m in gcs.messages(2.5) if m.get_type() == "HEARTBEAT"}
-    assert seen == set(range(1, n + 1))
+    assert gcs.heartbeats(set(range(1, n + 1)), 5.0) == set(range(1, n + 1))
     # a command to vehicle 17 through its own socket changes vehicle 17 only
     assert gcs.command(sim.local_address(17), 17, 400, 1) == ACCEPTED
     assert [sim.vehicle_state(i).armed for i in range(1, n + 1)].count(True) == 1
     assert sim.vehicle_state(17).armed
     # vehicle 40 flies offboard from its own client while the others idle
-    to = _fly_to_hover(sim, last, sysid=n)
+    to = fly_to_hover(sim, last, sysid=n)
     last.stream_setpoints(to, n, 0.4, vel=(0.0, 1.0, 0.0))
     assert last.command(to, n, 176, 129, 6, 0) == ACCEPTED
     last.stream_setpoints(to, n, 1.5, vel=(0.0, 1.0, 0.0))

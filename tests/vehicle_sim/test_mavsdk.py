@@ -8,7 +8,6 @@ default timings (COM_OF_LOSS_T = 1 s, takeoff altitude 2.5 m).
 from __future__ import annotations
 
 import math
-import time
 
 import pytest
 from mavsdk import ComponentType, Configuration, ConnectionResult, Mavsdk
@@ -19,18 +18,8 @@ from mavsdk.plugins.telemetry import Telemetry
 from columba.gcs.mavlink.modes import FlightMode
 
 
-def _poll(pred, timeout_s: float, period_s: float = 0.1):
-    end = time.monotonic() + timeout_s
-    while time.monotonic() < end:
-        value = pred()
-        if value:
-            return value
-        time.sleep(period_s)
-    return pred()
-
-
 @pytest.mark.timeout(90)
-def test_mavsdk_flies_offboard_velocity(make_sim, free_ports):
+def test_mavsdk_flies_offboard_velocity(make_sim, free_ports, wait_until):
     base = free_ports(2)
     sim = make_sim(2, base_port=base, disarm_after_land_s=30.0)
     drone = Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
@@ -41,37 +30,41 @@ def test_mavsdk_flies_offboard_velocity(make_sim, free_ports):
         assert system.get_system_id() == 1
         telemetry, action, offboard = Telemetry(system), Action(system), Offboard(system)
 
-        health = _poll(lambda: (h := telemetry.health()).is_armable and h.is_local_position_ok and h, 10.0)
+        health = wait_until(lambda: (h := telemetry.health()).is_armable and h.is_local_position_ok and h, 10.0)
         assert health, f"never armable: {telemetry.health()}"
-        assert _poll(telemetry.health_all_ok, 5.0)  # global position and home too
+        assert wait_until(telemetry.health_all_ok, 5.0)  # global position and home too
 
         action.set_takeoff_altitude(3.0)  # PARAM_SET MIS_TAKEOFF_ALT
         assert action.get_takeoff_altitude() == pytest.approx(3.0)
         action.arm()
-        assert _poll(telemetry.armed, 3.0)
+        assert wait_until(telemetry.armed, 3.0)
         action.takeoff()
-        assert _poll(telemetry.in_air, 10.0), "takeoff never left the ground"
+        assert wait_until(telemetry.in_air, 10.0), "takeoff never left the ground"
         # climbs to the 3 m just set and holds there
         def settled():
             pv = telemetry.position_velocity_ned()
             return pv.position.down_m < -2.9 and abs(pv.velocity.down_m_s) < 0.05
 
-        assert _poll(settled, 10.0)
+        assert wait_until(settled, 10.0)
         start = telemetry.position_velocity_ned().position
 
         # MAVSDK re-sends the setpoint at 20 Hz once set; PX4 wants the stream before the switch
         offboard.set_velocity_ned(VelocityNedYaw(1.0, -0.5, 0.0, 0.0))
-        time.sleep(0.6)
+        assert wait_until(lambda: sim.vehicle_state(1).offboard_available, 3.0), "no setpoint stream from MAVSDK"
         offboard.start()
         assert sim.vehicle_state(1).mode is FlightMode.OFFBOARD
-        time.sleep(3.0)
+
+        def flown_north():
+            pv = telemetry.position_velocity_ned()
+            return pv if pv.position.north_m - start.north_m > 2.5 else None
+
+        moved = wait_until(flown_north, 6.0, 0.1)  # 1 m/s less the 0.25 s time constant: ~2.8 s
+        assert moved, f"never flew 2.5 m north: {telemetry.position_velocity_ned()}"
         assert offboard.is_active()
-        moved = telemetry.position_velocity_ned()
         d_north = moved.position.north_m - start.north_m
         d_east = moved.position.east_m - start.east_m
-        # ~3 s at (1.0, -0.5) m/s, less the 0.25 s velocity time constant
-        assert 2.0 < d_north < 3.6, d_north
-        assert -1.8 < d_east < -1.0, d_east
+        # along the commanded (1.0, -0.5) m/s: each axis has the same first-order lag
+        assert abs(d_east + 0.5 * d_north) < 0.1, (d_north, d_east)
         assert math.isclose(moved.velocity.north_m_s, 1.0, abs_tol=0.05)
         assert math.isclose(moved.velocity.east_m_s, -0.5, abs_tol=0.05)
         assert abs(moved.position.down_m - start.down_m) < 0.2
@@ -80,13 +73,13 @@ def test_mavsdk_flies_offboard_velocity(make_sim, free_ports):
         assert gaps["count"] > 40 and 0.03 < gaps["p50"] < 0.07
 
         offboard.stop()  # DO_SET_MODE (129, 4, 3): hold
-        assert _poll(lambda: sim.vehicle_state(1).mode is FlightMode.HOLD, 2.0)
-        assert _poll(lambda: abs(telemetry.position_velocity_ned().velocity.north_m_s) < 0.05, 3.0)
+        assert wait_until(lambda: sim.vehicle_state(1).mode is FlightMode.HOLD, 2.0)
+        assert wait_until(lambda: abs(telemetry.position_velocity_ned().velocity.north_m_s) < 0.05, 3.0)
 
         action.land()
-        assert _poll(lambda: not telemetry.in_air(), 15.0), "never landed"
+        assert wait_until(lambda: not telemetry.in_air(), 15.0), "never landed"
         action.disarm()
-        assert _poll(lambda: not telemetry.armed(), 3.0)
+        assert wait_until(lambda: not telemetry.armed(), 3.0)
         state = sim.vehicle_state(1)
         assert not state.armed and state.landed and abs(state.position_ned[2]) < 0.05
         # vehicle 2 never moved: MAVSDK's commands were for system 1 only
@@ -97,7 +90,7 @@ def test_mavsdk_flies_offboard_velocity(make_sim, free_ports):
 
 
 @pytest.mark.timeout(60)
-def test_links_sharing_one_mavsdk_instance_stay_separate(make_sim):
+def test_links_sharing_one_mavsdk_instance_stay_separate(make_sim, wait_until):
     """Three links on one MavsdkHub: each hears only its own vehicle, and a setpoint
     sent through one reaches that vehicle alone; closing one link leaves the others."""
     import asyncio
@@ -107,6 +100,10 @@ def test_links_sharing_one_mavsdk_instance_stay_separate(make_sim):
     sim = make_sim(3, initial_positions_ned=((0.0, 0.0, 0.0), (4.0, -2.0, 0.0), (-3.0, 5.0, 0.0)))
     base = sim.config.base_port
 
+    async def until(pred, timeout_s: float):
+        """The shared poll, in a thread: the event loop keeps running meanwhile."""
+        return await asyncio.to_thread(wait_until, pred, timeout_s)
+
     async def scenario() -> None:
         hub = MavsdkHub()
         links = [VehicleLink(i, base_port=base, hub=hub) for i in (1, 2, 3)]
@@ -115,25 +112,22 @@ def test_links_sharing_one_mavsdk_instance_stay_separate(make_sim):
             await asyncio.gather(*(link.connect(15.0) for link in links))
             for link in links:
                 link.on_telemetry(heard[link.sysid].append)
-            await asyncio.sleep(1.0)
+            assert await until(lambda: all(heard.values()), 5.0), {i: len(h) for i, h in heard.items()}
             for link in links:
                 state = sim.vehicle_state(link.sysid)
-                assert heard[link.sysid], f"vehicle {link.sysid}: no telemetry"
                 north, east, _ = state.position_ned
                 # plane = (east, north): each link reports its own vehicle's position
                 assert heard[link.sysid][-1].p_xy == pytest.approx((east, north), abs=1e-3)
             for _ in range(10):
                 links[1].send_velocity((0.5, -0.25), 0.0)
-                await asyncio.sleep(0.05)
-            await asyncio.sleep(0.2)
-            assert len(sim.setpoint_times(2)) >= 10
+                await asyncio.sleep(0.05)  # a 20 Hz stream
+            assert await until(lambda: len(sim.setpoint_times(2)) >= 10, 2.0), sim.setpoint_times(2)
             assert sim.setpoint_times(1) == [] and sim.setpoint_times(3) == []
             # nothing meant for one vehicle was sent over another vehicle's connection
             assert all(sim.counters(i)["rx_wrong_target"] == 0 for i in (1, 2, 3))
             links[0].close()
             before = len(heard[3])
-            await asyncio.sleep(0.5)
-            assert len(heard[3]) > before, "closing one link stopped another"
+            assert await until(lambda: len(heard[3]) > before, 2.0), "closing one link stopped another"
         finally:
             for link in links:
                 link.close()

@@ -8,7 +8,6 @@ The simulator verifies first; the same frame is shown to lock out a pymavlink re
 
 from __future__ import annotations
 
-import math
 import os
 import struct
 
@@ -97,7 +96,7 @@ def test_signing_key_formats(tmp_path):
         parse_signing_key(b"\x00" * 31)
 
 
-def test_signed_vehicle_rejects_everything_but_the_genuine_client(make_sim, make_client):
+def test_signed_vehicle_rejects_everything_but_the_genuine_client(make_sim, make_client, wait_until):
     sim = make_sim(2, signing_key=KEY)
     base = sim.config.base_port
     genuine = make_client(port=base, signing_key=KEY, link_id=1)
@@ -108,17 +107,17 @@ def test_signed_vehicle_rejects_everything_but_the_genuine_client(make_sim, make
     assert hb is not None and hb.get_header().incompat_flags & 1
     assert genuine.command(to, 1, 512, 148) == 0
 
-    # unsigned: ignored (no ACK, no effect), counted
+    # unsigned: ignored (no ACK, no effect), counted -- the count shows the frame arrived
     unsigned = make_client(sysid=254)
     unsigned.send(unsigned.command_msg(1, 400, 1), to)
-    assert unsigned.wait("COMMAND_ACK", 0.8) is None
+    assert wait_until(lambda: sim.counters(1)["rx_unsigned_rejected"] >= 1, 2.0), sim.counters(1)
+    assert unsigned.wait("COMMAND_ACK", 0.5) is None
     # wrong key
     wrong = make_client(sysid=253, signing_key=OTHER_KEY)
     wrong.send(wrong.command_msg(1, 400, 1), to)
-    assert wrong.wait("COMMAND_ACK", 0.8) is None
+    assert wait_until(lambda: sim.counters(1)["rx_bad_signature"] >= 1, 2.0), sim.counters(1)
+    assert wrong.wait("COMMAND_ACK", 0.5) is None
     assert not sim.vehicle_state(1).armed
-    c = sim.counters(1)
-    assert c["rx_unsigned_rejected"] >= 1 and c["rx_bad_signature"] >= 1
 
     # the genuine client arms; then disarms; a replay of its arm frame must not re-arm
     assert genuine.command(to, 1, 400, 1) == 0
@@ -127,33 +126,39 @@ def test_signed_vehicle_rejects_everything_but_the_genuine_client(make_sim, make
     assert genuine.command(to, 1, 400, 0) == 0
     attacker = make_client(sysid=252)
     attacker.send_raw(arm_frame, to)
-    assert attacker.wait("COMMAND_ACK", 0.8) is None
+    assert wait_until(lambda: sim.counters(1)["rx_replay"] >= 1, 2.0), sim.counters(1)
+    assert attacker.wait("COMMAND_ACK", 0.5) is None
     assert not sim.vehicle_state(1).armed
-    assert sim.counters(1)["rx_replay"] >= 1
 
     # the huge-timestamp forgery on the genuine client's own stream id
+    bad_before = sim.counters(1)["rx_bad_signature"]
     attacker.send_raw(_forge_huge_timestamp(genuine.sent[-1]), to)
+    assert wait_until(lambda: sim.counters(1)["rx_bad_signature"] > bad_before, 2.0), sim.counters(1)
     assert attacker.wait("COMMAND_ACK", 0.5) is None
     # ... and the genuine client is not locked out
     assert genuine.command(to, 1, 400, 1) == 0
     assert sim.vehicle_state(1).armed
     assert genuine.command(to, 1, 400, 0) == 0
-    # signed setpoints keep working; unsigned ones do not count as a stream
+    # unsigned setpoints do not count as a stream (all 12 arrived, none accepted); signed ones do
+    rejected = sim.counters(1)["rx_unsigned_rejected"]
     for _ in range(12):
         unsigned.send(unsigned.setpoint_msg(1, vel=(1.0, 0.0, 0.0)), to)
+    assert wait_until(lambda: sim.counters(1)["rx_unsigned_rejected"] == rejected + 12, 2.0), sim.counters(1)
     assert sim.counters(1)["setpoints_accepted"] == 0
+    for _ in range(12):
+        genuine.send(genuine.setpoint_msg(1, vel=(1.0, 0.0, 0.0)), to)
+    assert wait_until(lambda: sim.counters(1)["setpoints_accepted"] == 12, 2.0), sim.counters(1)
     assert sim.counters()["handler_errors"] == 0
 
 
-def test_per_vehicle_keys(make_sim, make_client):
+def test_per_vehicle_keys(make_sim, make_client, wait_until):
     sim = make_sim(2, vehicle_signing_keys={2: KEY})
     base = sim.config.base_port
     c1 = make_client(port=base)  # vehicle 1 unsigned
     c2 = make_client(port=base + 1, signing_key=KEY)
     assert c1.command(sim.local_address(1), 1, 512, 148) == 0
     assert c2.command(sim.local_address(2), 2, 512, 148) == 0
-    c3 = make_client()
+    c3 = make_client()  # unsigned, to the signed vehicle 2
     c3.send(c3.command_msg(2, 512, 148), sim.local_address(2))
-    assert c3.wait("COMMAND_ACK", 0.8) is None
-    assert math.isfinite(sim.counters(2)["rx_unsigned_rejected"])
-    assert sim.counters(2)["rx_unsigned_rejected"] >= 1
+    assert wait_until(lambda: sim.counters(2)["rx_unsigned_rejected"] >= 1, 2.0), sim.counters(2)
+    assert c3.wait("COMMAND_ACK", 0.5) is None

@@ -50,18 +50,34 @@ def test_setpoint_masks():
             _sp(**bad)
 
 
-@settings(max_examples=300, deadline=None)
-@given(st.integers(0, 0xFFFF), st.lists(st.floats(allow_nan=True, allow_infinity=True), min_size=8, max_size=8),
-       st.integers(0, 30))
-def test_accepted_setpoints_are_always_finite(mask, values, frame):
-    try:
-        sp = parse_setpoint(frame, mask, tuple(values[:3]), tuple(values[3:6]), (0.0, 0.0, 0.0), values[6], values[7])
-    except SetpointRejected:
-        return
-    used = [*sp.ne_velocity_m_s, sp.down_velocity_m_s, *(sp.ne_position_m or ()),
-            *([] if sp.down_position_m is None else [sp.down_position_m])]
-    assert all(math.isfinite(x) for x in used)
-    assert sp.yaw_rad is None or math.isfinite(sp.yaw_rad)
+# Mostly-valid masks, frames and values as well as arbitrary ones: arbitrary ones alone are
+# (nearly) never accepted, and the property is about the accepted ones.
+_MASKS = st.one_of(st.sampled_from([0x9C7, 0xDC7, 0x5C7, 0xDF8, 0xDC0, 0x9C0, 0xDF8 | 0x400, 0xDC7 | 0x800]),
+                   st.integers(0, 0xFFFF))
+_FRAMES = st.one_of(st.just(1), st.integers(0, 30))
+_VALUES = st.one_of(st.floats(-50.0, 50.0), st.floats(allow_nan=True, allow_infinity=True))
+
+
+def test_accepted_setpoints_are_always_finite():
+    accepted = []
+
+    @settings(max_examples=300, deadline=None)
+    @given(_MASKS, st.lists(_VALUES, min_size=8, max_size=8), _FRAMES)
+    def check(mask, values, frame):
+        try:
+            sp = parse_setpoint(frame, mask, tuple(values[:3]), tuple(values[3:6]), (0.0, 0.0, 0.0),
+                                values[6], values[7])
+        except SetpointRejected:
+            return
+        accepted.append(sp)
+        used = [*sp.ne_velocity_m_s, sp.down_velocity_m_s, *(sp.ne_position_m or ()),
+                *([] if sp.down_position_m is None else [sp.down_position_m])]
+        assert all(math.isfinite(x) for x in used)
+        assert sp.yaw_rad is None or math.isfinite(sp.yaw_rad)
+        assert sp.yaw_rate_rad_s is None or math.isfinite(sp.yaw_rate_rad_s)
+
+    check()
+    assert len(accepted) >= 5, f"only {len(accepted)} accepted setpoints were checked"
 
 
 def _vehicle(**cfg):

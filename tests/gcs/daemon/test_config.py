@@ -8,10 +8,10 @@ from pathlib import Path
 
 import pytest
 
-from columba.gcs.daemon.config import ConfigError, GcsConfig, load_config
+from columba.gcs.daemon.config import ConfigError, load_config
 from columba.gcs.zenoh_session import DEFAULT_ENDPOINT
 
-REPO = Path(__file__).resolve().parents[2]
+REPO = Path(__file__).resolve().parents[3]
 
 
 def test_defaults_host_a_loopback_router_and_listen_on_14550() -> None:
@@ -76,7 +76,7 @@ def test_unreadable_or_broken_files_are_config_errors(tmp_path: Path) -> None:
 
 def test_shipped_examples_are_valid() -> None:
     cfg = load_config(REPO / "configs" / "gcs.toml")
-    assert isinstance(cfg, GcsConfig)
+    assert (cfg.prefix, cfg.mavlink.port, cfg.lost_timeout_s) == ("columba", 14550, 2.0)  # what the file says
     import zenoh
 
     zenoh.Config.from_file(str(REPO / "configs" / "zenoh-client.json5"))  # parses as a Zenoh config
