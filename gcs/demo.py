@@ -112,12 +112,11 @@ def write_figures(out_dir: Path, mission, plan, tracks, *, t0: float, t1: float 
     import matplotlib.pyplot as plt
 
     from columba.gcs.figures.tube import draw_tube
-    from columba.planner.tube import Tube
 
     fig_dir = out_dir / "figures"
     fig_dir.mkdir(parents=True, exist_ok=True)
     paths: list[Path] = []
-    tube = Tube.from_dict(plan.tube)
+    tube = plan.tube.to_tube()
     fig, ax = plt.subplots(figsize=(8.0, 6.0), dpi=110)
     draw_tube(ax, tube, mission)
     starts = [vp.start_xy for vp in plan.vehicles]
@@ -234,7 +233,7 @@ def run_demo(settings: DemoSettings, *, echo: Callable[[str], None] = print) -> 
     if result is None:
         echo(f"columba demo: no result (phase {status.get('phase')})")
         return 1
-    r_p = plan.controller.get("r_p") if plan else None
+    r_p = plan.controller.r_p if plan else None
     echo(result_table(result, flown, r_p))
     (out / "result.json").write_text(json.dumps({"result": result, "tlog_replay": flown}, indent=1, default=str))
     tlogs = sorted(stack.tlog_dir.glob("*.tlog"))

@@ -33,9 +33,13 @@ edge (x -> east, y -> north).
 from __future__ import annotations
 
 import struct
-from typing import Any, Literal
+from typing import TYPE_CHECKING, Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, ValidationInfo, field_validator, model_validator
+
+if TYPE_CHECKING:  # pragma: no cover - the planner (numpy, scipy) loads only when a plan is used
+    from columba.planner.swarm.control import ControlParams
+    from columba.planner.tube import Tube
 
 DEFAULT_PREFIX = "columba"
 
@@ -98,7 +102,7 @@ class Keys:
 
 
 class _Msg(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
 
 
 class VehiclePlan(_Msg):
@@ -108,6 +112,87 @@ class VehiclePlan(_Msg):
     start_xy: tuple[float, float]
 
 
+_Positive = Annotated[float, Field(gt=0)]
+
+
+class TubeMessage(_Msg):
+    """The virtual tube as a plan carries it: :meth:`columba.planner.tube.Tube.to_dict`.
+
+    The centre line [m; plane] and the radius [m] at every sample, finite, one radius
+    per point; ``length_m`` and ``min_radius_m`` are facts about it for readers.
+    """
+
+    centerline: list[tuple[float, float]] = Field(min_length=2)
+    radius: list[_Positive]
+    length_m: _Positive
+    min_radius_m: _Positive
+
+    @field_validator("radius")
+    @classmethod
+    def _one_radius_per_point(cls, radius: list[float], info: ValidationInfo) -> list[float]:
+        points = info.data.get("centerline")
+        if points is not None and len(radius) != len(points):
+            raise ValueError(f"{len(radius)} radii for {len(points)} centre-line points")
+        return radius
+
+    @classmethod
+    def from_tube(cls, tube: "Tube") -> "TubeMessage":
+        return cls.model_validate(tube.to_dict())
+
+    def to_tube(self) -> "Tube":
+        from columba.planner.tube import Tube
+
+        return Tube.from_dict(self.model_dump())
+
+
+class ControllerMessage(_Msg):
+    """Every :class:`~columba.planner.swarm.control.ControlParams` field, typed.
+
+    All are required: a plan carries the parameters it was planned with, and defaults
+    live in :mod:`columba.planner.swarm.control` alone.  The law's own range checks run
+    on validation, so a plan an agent could not fly is refused naming the field.
+    """
+
+    k1: float
+    k2: float
+    k3: float
+    k4: float
+    k5: float
+    r_p: float
+    r_s: float
+    r_c: float
+    r_d: float
+    v_max: float
+    gain_l: float
+    dt: float
+    time_limit_s: float
+    barrier: Literal["paper", "gap"]
+    saturation: Literal["clip", "priority"]
+    wall_offset_m: float
+    gap_floor_m: float
+    pair_cap: float | None
+    exit_distance_m: float
+    follow_cap: float | None
+    wall_step: float | None
+    filter_gamma: float | None
+    filter_iterations: int
+    latency_margin_s: float
+
+    @model_validator(mode="after")
+    def _flyable(self) -> "ControllerMessage":
+        self.to_params()  # ValueError("controller.<field> must be ...")
+        return self
+
+    @classmethod
+    def from_params(cls, params: "ControlParams") -> "ControllerMessage":
+        return cls.model_validate(params.to_dict())
+
+    def to_params(self) -> "ControlParams":
+        from columba.planner.swarm.control import ControlParams
+
+        return ControlParams(**self.model_dump())
+
+
 class SwarmPlan(_Msg):
     """Everything an agent needs to fly: the tube, its role, the controller parameters."""
 
@@ -115,8 +200,8 @@ class SwarmPlan(_Msg):
     version: int = Field(ge=1)
     issued_at: float  # Unix time [s]
     altitude_m: float
-    tube: dict[str, Any]  # columba.planner.tube.Tube.to_dict()
-    controller: dict[str, Any]  # columba.planner.swarm.control.ControlParams as a dict
+    tube: TubeMessage
+    controller: ControllerMessage
     vehicles: list[VehiclePlan]
 
 

@@ -209,17 +209,15 @@ class ParsedPlans:
         return hit
 
     def get(self, plan: SwarmPlan) -> tuple[Tube, ControlParams, Hierarchy]:
-        from columba.planner.swarm.control import ControlParams
         from columba.planner.swarm.hierarchy import Hierarchy
-        from columba.planner.tube import Tube
 
         key = (plan.mission_id, plan.version, plan.issued_at)
         with self._lock:
             hit = self._parsed.get(key)
             if hit is None:
                 hit = (
-                    Tube.from_dict(plan.tube),
-                    ControlParams.from_dict(plan.controller),
+                    plan.tube.to_tube(),
+                    plan.controller.to_params(),
                     Hierarchy.from_leaders({vp.sysid: tuple(vp.leaders) for vp in plan.vehicles}),
                 )
                 self._parsed[key] = hit

@@ -50,11 +50,9 @@ def flown_passage(plan, tracks: dict[int, FloatArray], *, t0: float, t1: float |
     sampled by linear interpolation every ``dt`` [s] (the telemetry rate is 20-30 Hz);
     the metrics come from :class:`~columba.planner.swarm.metrics.PassageRecorder` on those samples.
     """
-    from columba.planner.swarm.control import ControlParams
     from columba.planner.swarm.hierarchy import Hierarchy
     from columba.planner.swarm.metrics import PassageRecorder
     from columba.planner.swarm.simulation import SimResult
-    from columba.planner.tube import Tube
 
     ids = tuple(sorted(vp.sysid for vp in plan.vehicles if vp.sysid in tracks))
     if not ids:
@@ -72,8 +70,8 @@ def flown_passage(plan, tracks: dict[int, FloatArray], *, t0: float, t1: float |
         for c in range(2):
             pos[:, k, c] = np.interp(times, tr[:, 0], tr[:, 1 + c])
             vel[:, k, c] = np.interp(times, tr[:, 0], tr[:, 4 + c])
-    tube = Tube.from_dict(plan.tube)
-    params = ControlParams.from_dict(plan.controller)
+    tube = plan.tube.to_tube()
+    params = plan.controller.to_params()
     hierarchy = Hierarchy.from_leaders({vp.sysid: tuple(vp.leaders) for vp in plan.vehicles if vp.sysid in ids})
     rec = PassageRecorder(tube=tube, ids=ids, r_p=params.r_p, v_max=params.v_max, start=pos[0])
     rel = times - start

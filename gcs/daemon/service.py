@@ -1,39 +1,34 @@
-"""The GCS daemon: plans, stores and distributes missions over Zenoh; monitors the swarm.
+"""The GCS daemon's Zenoh edge: wires the pure parts to Zenoh, the MAVLink port and SQLite.
 
 ``GcsDaemon(config).start()`` / ``.stop()`` (tests run it in-process); ``main(config)``
-runs it until SIGINT/SIGTERM (``columba gcs serve``).
+runs it until SIGINT/SIGTERM (``columba gcs serve``).  ``GcsDaemon(config, clock=...)``
+takes a :class:`~columba.gcs.clock.Clock`: monotonic time for timeouts and ages, wall
+time for stamps on the wire and in the store.
 
 What it does (the key expressions are in :mod:`columba.gcs.protocol`):
 
 * **Upload** (queryable ``mission/upload``; payload = mission TOML text; optional
   attachment = JSON ``{"start": bool, "source": "file name for errors"}``).  On a worker
-  thread, off the Zenoh callback: validate (schema, then geometry), plan the tube,
-  assign the hierarchy, the start formation and the controller parameters, store the
-  plan durably, publish it under ``plan/{id}/v{version}`` and reply an
+  thread, off the Zenoh callback: compile the mission (:mod:`columba.gcs.daemon.compile`),
+  store the plan durably, publish it under ``plan/{id}/v{version}`` and reply an
   :class:`~columba.gcs.protocol.UploadReply`.  An invalid upload only gets its error reply.
-  The same id with the same text is idempotent (same version, no re-planning); different
-  text for a mission in flight, or any other mission while one is in flight, is refused.
+  The same id with the same text is idempotent (same version, no re-planning); other
+  uploads wait while a mission is in flight (:func:`columba.gcs.daemon.phases.upload_refusal`).
 * **Distribution**: ``plan/current`` and ``swarm/command`` answer queries with the
   latest plan and swarm command, so late or restarted agents catch up at once.
 * **Commands** (queryable ``mission/command``): start, hold, land, abort; each is
-  logged (global sequence number), moves the mission phase, is published as a
-  :class:`~columba.gcs.protocol.SwarmCommand` and acknowledged.  ``hold``/``land``/``abort``
-  are never refused while a mission exists.
-* **Presence**: agents' liveliness tokens (with history) and their AgentState
-  publications.  A vehicle is *lost* once its token is gone, or when neither its state
-  nor its telemetry has been heard for ``lost_timeout_s``.
+  logged (global sequence number), moves the mission phase
+  (:mod:`columba.gcs.daemon.phases`), is published as a
+  :class:`~columba.gcs.protocol.SwarmCommand` and acknowledged.
+* **Presence**: agents' liveliness tokens (with history), their AgentState publications
+  and the vehicles' telemetry feed :mod:`columba.gcs.daemon.presence`.
 * **Monitor**: :mod:`columba.gcs.daemon.monitor` on the MAVLink GCS port, recording ``.tlog`` files.
-* **Verdict**: when every vehicle still up is past the finishing line the mission ends:
-  ``completed``, or ``failed`` if a conflict (< 2 r_p), a tube exit or a lost vehicle
-  happened (the :class:`~columba.gcs.daemon.config.FailurePolicy`), or if the time limit (the plan's
-  ``time_limit_s`` plus ``takeoff_allowance_s``, time spent holding excluded) ran out, or
-  every vehicle is lost.  Then ``land`` is commanded.
+* **Verdict**: at the monitor rate, :mod:`columba.gcs.daemon.verdict` logs failures and
+  ends a flying mission ``completed`` or ``failed``; then ``land`` is commanded.
+* **Status** (queryable ``mission/status``): :mod:`columba.gcs.daemon.status`.
 * **Restart**: the current mission, plan, phase, last command and metrics come back
   from SQLite; the plan and command are re-announced with their version and ``seq``
   unchanged, so agents flying on them are not disturbed.
-
-Mission phases: idle, planned, flying, holding, landing (commanded before completion),
-completed, failed, aborted.
 """
 
 from __future__ import annotations
@@ -41,39 +36,32 @@ from __future__ import annotations
 import hashlib
 import json
 import logging
-import math
-import re
 import signal
 import threading
 import time
-from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 from pydantic import ValidationError
 
+from columba.gcs.clock import SYSTEM_CLOCK, Clock
+from columba.gcs.daemon import phases
+from columba.gcs.daemon.compile import compile_mission, read_mission
 from columba.gcs.daemon.config import GcsConfig
 from columba.gcs.daemon.monitor import MavlinkListener, SafetyMonitor
-from columba.gcs.protocol import (
-    AgentState,
-    CommandRequest,
-    Keys,
-    SwarmCommand,
-    SwarmPlan,
-    UploadReply,
-    VehiclePlan,
-)
-from columba.gcs.daemon.store import FINAL, IN_FLIGHT, MissionRecord, Store
+from columba.gcs.daemon.phases import FINAL, IN_FLIGHT, CommandRefused
+from columba.gcs.daemon.presence import Presence
+from columba.gcs.daemon.status import idle_report, mission_report
+from columba.gcs.daemon.store import MissionRecord, Store
 from columba.gcs.daemon.tlog import TlogRecorder
+from columba.gcs.daemon.verdict import FlightTimer, Verdict, time_limit_s
+from columba.gcs.protocol import AgentState, CommandRequest, Keys, SwarmCommand, SwarmPlan, UploadReply
 from columba.gcs.zenoh_session import open_session
-from columba.planner.mission.schema import Mission, MissionError, loads_mission
+from columba.planner.mission.schema import Mission, MissionError
 from columba.planner.tube import Tube
 
 log = logging.getLogger(__name__)
-
-MAX_SYSID = 255  # MAVLink system ids are one byte; 0 is broadcast
-_FIELD_PREFIX = re.compile(r"^([A-Za-z_][A-Za-z0-9_]*(?:\.[A-Za-z0-9_\[\]]+)*):? (.*)$")
 
 
 @dataclass
@@ -84,12 +72,8 @@ class _Active:
     plan: SwarmPlan
     tube: Tube
     monitor: SafetyMonitor
-    sysids: list[int]
-    time_limit_s: float
-    lost: set[int] = field(default_factory=set)
-    failures: list[dict[str, Any]] = field(default_factory=list)
-    held_s: float = 0.0  # time spent holding (not counted against the time limit)
-    hold_since: float | None = None
+    verdict: Verdict
+    timer: FlightTimer
 
     @property
     def id(self) -> str:
@@ -99,22 +83,15 @@ class _Active:
     def phase(self) -> str:
         return self.record.phase
 
-
-def _as_mission_error(err: Exception, source: str) -> MissionError:
-    """A planner ValueError ("swarm.formation: ...") as a MissionError naming the field."""
-    if isinstance(err, MissionError):
-        return err
-    text = str(err).splitlines()[0] if str(err) else type(err).__name__
-    match = _FIELD_PREFIX.match(text)
-    if match and "." in match.group(1):
-        return MissionError(match.group(2), source=source, field=match.group(1))
-    return MissionError(text, source=source)
+    @property
+    def sysids(self) -> list[int]:
+        return self.verdict.sysids
 
 
 class GcsDaemon:
     """The ground-station service; see the module docstring."""
 
-    def __init__(self, config: GcsConfig, *, clock: Callable[[], float] = time.time) -> None:
+    def __init__(self, config: GcsConfig, *, clock: Clock = SYSTEM_CLOCK) -> None:
         self.config = config
         self.keys = Keys(config.prefix)
         self._clock = clock
@@ -129,16 +106,10 @@ class GcsDaemon:
         self._stopping = threading.Event()
         self._active: _Active | None = None
         self._last_command: SwarmCommand | None = None
-        self._alive: dict[int, bool] = {}
-        self._states: dict[int, tuple[AgentState, float]] = {}
+        self._presence = Presence(config.lost_timeout_s)
         self._heartbeat: dict[int, tuple[int, int]] = {}  # sysid -> (base_mode, custom_mode)
-        self._last_persist = 0.0
+        self._last_persist = -float("inf")  # [monotonic s]
         self.bad_states = 0
-
-    @property
-    def _telemetry(self) -> dict[int, float]:
-        """Last frame time per sysid, straight from the listener thread's counters."""
-        return self._listener.last_seen if self._listener is not None else {}
 
     # ================================================================ lifecycle
     @property
@@ -163,9 +134,10 @@ class GcsDaemon:
         self._recover()
         self._executor = ThreadPoolExecutor(max_workers=1, thread_name_prefix="gcs-plan")
         self._recorder = TlogRecorder(cfg.resolved_tlog_dir)
+        # wall stamps: the tlogs and the monitor's events are read against Unix time
         self._listener = MavlinkListener(
             cfg.mavlink.bind, cfg.mavlink.port, on_message=self._on_mavlink, recorder=self._recorder,
-            clock=self._clock,
+            clock=self._clock.wall,
         )
         self._sample_kind_put = zenoh.SampleKind.PUT  # before the history callbacks fire
         try:
@@ -224,8 +196,9 @@ class GcsDaemon:
             self._recorder.close()
             self._recorder = None
         with self._lock:
-            if self._active is not None and self._store is not None and self._active.phase in IN_FLIGHT:
-                self._store.save_metrics(self._active.id, self._metrics_snapshot(self._active), now=self._clock())
+            active = self._active
+            if active is not None and self._store is not None and active.phase in IN_FLIGHT:
+                self._store.save_metrics(active.id, self._snapshot(active), now=self._clock.wall())
         if self._store is not None:
             self._store.close()
             self._store = None
@@ -262,28 +235,27 @@ class GcsDaemon:
             log.error("mission %s has no stored plan v%d; not recovered", record.id, record.version)
             return
         plan = SwarmPlan.model_validate(plan_rec.plan)
-        self._active = self._make_active(record, plan)
-        if record.metrics:
-            self._active.monitor.restore(record.metrics)
-            self._active.failures = list(record.metrics.get("failures", []))
-            self._active.lost = set(record.metrics.get("lost_sysids", []))
+        active = self._active = self._make_active(record, plan, metrics=record.metrics)
         if record.phase in IN_FLIGHT:
-            self._active.monitor.activate()
+            active.monitor.activate()
+        if record.started_at is not None:
+            # only the wall stamp survives a restart: the flight time is taken up from it
+            active.timer.recover(self._clock.monotonic(), started_ago_s=self._clock.wall() - record.started_at,
+                                 holding=record.phase == "holding")
         log.info("recovered mission %s v%d in phase %s", record.id, record.version, record.phase)
 
-    def _make_active(self, record: MissionRecord, plan: SwarmPlan) -> _Active:
-        tube = Tube.from_dict(plan.tube)
+    def _make_active(self, record: MissionRecord, plan: SwarmPlan,
+                     metrics: dict[str, Any] | None = None) -> _Active:
+        """The tracking state of a plan; ``metrics``: a stored snapshot to continue from."""
+        tube = plan.tube.to_tube()
         sysids = [v.sysid for v in plan.vehicles]
-        r_p = float(plan.controller.get("r_p", 0.25))
-        time_limit = float(plan.controller.get("time_limit_s", 120.0))
-        if self.config.mission_timeout_s is not None:
-            limit = self.config.mission_timeout_s
-        else:
-            limit = time_limit + self.config.takeoff_allowance_s
-        return _Active(
-            record=record, plan=plan, tube=tube,
-            monitor=SafetyMonitor(tube, r_p=r_p, sysids=sysids), sysids=sysids, time_limit_s=limit,
-        )
+        monitor = SafetyMonitor(tube, r_p=plan.controller.r_p, sysids=sysids)
+        metrics = metrics or {}
+        if metrics:
+            monitor.restore(metrics)
+        verdict = Verdict(self.config.failure, sysids, time_limit_s(self.config, plan.controller),
+                          failures=metrics.get("failures", []), lost=metrics.get("lost_sysids", []))
+        return _Active(record=record, plan=plan, tube=tube, monitor=monitor, verdict=verdict, timer=FlightTimer())
 
     # ================================================================ upload
     def _on_upload(self, query: Any) -> None:
@@ -322,10 +294,9 @@ class GcsDaemon:
 
     def upload(self, text: str, *, start: bool = False, source: str = "<upload>") -> UploadReply:
         """Validate, plan, store and publish a mission (also callable in-process)."""
-        t0 = time.perf_counter()
+        t0 = self._clock.monotonic()
         try:
-            mission = loads_mission(text, source)
-            self._check_geometry(mission, source)
+            mission = read_mission(text, source)
         except MissionError as err:
             return UploadReply(ok=False, error=str(err), field=err.field or None)
         sha = hashlib.sha256(text.encode("utf-8")).hexdigest()
@@ -339,22 +310,21 @@ class GcsDaemon:
                 return self._reupload(existing, start=start)
 
         try:
-            plan, summary = self._plan(mission, source)
+            compiled = compile_mission(mission, source, issued_at=self._clock.wall())
         except MissionError as err:
             return UploadReply(ok=False, error=str(err), field=err.field or None)
-        summary["plan_time_s"] = round(time.perf_counter() - t0, 3)
+        summary = {**compiled.summary, "plan_time_s": round(self._clock.monotonic() - t0, 3)}
 
         with self._lock:
             # Re-check: a command may have changed things while we planned.
             refusal = self._refuse_upload(mission, sha, source)
             if refusal is not None:
                 return refusal
-            now = self._clock()
             version = self.store.save_plan(
                 mission_id=mission.id, name=mission.name, toml=text, sha256=sha,
-                plan=plan.model_dump(mode="json"), summary=summary, now=now,
+                plan=compiled.plan.model_dump(mode="json"), summary=summary, now=self._clock.wall(),
             )
-            plan = plan.model_copy(update={"version": version})
+            plan = compiled.plan.model_copy(update={"version": version})
             record = self.store.mission(mission.id)
             assert record is not None
             self._active = self._make_active(record, plan)
@@ -369,34 +339,18 @@ class GcsDaemon:
                 reply.summary["phase"] = self._active.phase
             return reply
 
-    def _check_geometry(self, mission: Mission, source: str) -> None:
-        from columba.planner.mission.feasibility import check_mission
-
-        try:
-            check_mission(mission, source=source)
-        except MissionError:
-            raise
-        except ValueError as err:
-            raise _as_mission_error(err, source) from None
-
     def _refuse_upload(self, mission: Mission, sha: str, source: str) -> UploadReply | None:
         active = self._active
-        if active is None or active.phase not in IN_FLIGHT:
+        if active is None:
             return None
-        if active.id != mission.id:
-            err = MissionError(
-                f"mission {active.id!r} is {active.phase}; land or abort it before uploading {mission.id!r}",
-                source=source, field="id",
-            )
-            return UploadReply(ok=False, mission_id=mission.id, error=str(err), field="id")
-        if active.record.sha256 != sha:
-            err = MissionError(
-                f"mission {mission.id!r} is {active.phase} with other content (v{active.record.version}); "
-                "land or abort it before changing it",
-                source=source, field="id",
-            )
-            return UploadReply(ok=False, mission_id=mission.id, error=str(err), field="id")
-        return None
+        why = phases.upload_refusal(
+            current_id=active.id, phase=active.phase, current_sha=active.record.sha256,
+            current_version=active.record.version, mission_id=mission.id, sha=sha,
+        )
+        if why is None:
+            return None
+        err = MissionError(why, source=source, field="id")
+        return UploadReply(ok=False, mission_id=mission.id, error=str(err), field="id")
 
     def _reupload(self, existing: MissionRecord, *, start: bool) -> UploadReply:
         """Same id, same text: no re-planning, same version."""
@@ -404,8 +358,7 @@ class GcsDaemon:
         assert plan_rec is not None
         if existing.phase in FINAL or self._active is None or self._active.id != existing.id:
             # Fly it again (or make it current again): same plan version, fresh phase.
-            now = self._clock()
-            self.store.reset_flight(existing.id, now=now)
+            self.store.reset_flight(existing.id, now=self._clock.wall())
             record = self.store.mission(existing.id)
             assert record is not None
             plan = SwarmPlan.model_validate(plan_rec.plan)
@@ -418,66 +371,6 @@ class GcsDaemon:
             reply.summary["start"] = self.command("start", existing.id)
             reply.summary["phase"] = self._active.phase
         return reply
-
-    def _plan(self, mission: Mission, source: str) -> tuple[SwarmPlan, dict[str, Any]]:
-        """The CPU-heavy part: tube, hierarchy, formation, controller parameters."""
-        from columba.planner.swarm.control import ControlParams
-        from columba.planner.swarm.formation import start_positions
-        from columba.planner.swarm.hierarchy import Hierarchy
-        from columba.planner.path.planning import PlanningError, plan_mission
-
-        count = mission.swarm.count
-        if count > MAX_SYSID - 1:
-            raise MissionError(f"at most {MAX_SYSID - 1} vehicles (MAVLink system ids), got {count}",
-                               source=source, field="swarm.count")
-        try:
-            result = plan_mission(mission)
-            tube = result.tube
-            ids = list(range(1, count + 1))
-            hierarchy = Hierarchy.from_spec(mission.swarm, ids=ids)
-            starts = start_positions(tube, count, mission.swarm.formation)
-            params = ControlParams.from_spec(mission.controller)
-        except MissionError:
-            raise
-        except PlanningError as err:  # a valid mission no collision-free path was found for
-            raise MissionError(f"no collision-free path found: {err}", source=source, field="planner") from None
-        except ValueError as err:
-            raise _as_mission_error(err, source) from None
-        controller = params.to_dict()
-        vehicles = [
-            VehiclePlan(
-                sysid=i,
-                level=int(hierarchy.level.get(i, 0)),
-                leaders=[int(x) for x in hierarchy.leaders.get(i, ())],
-                start_xy=(float(starts[k][0]), float(starts[k][1])),
-            )
-            for k, i in enumerate(ids)
-        ]
-        plan = SwarmPlan(
-            mission_id=mission.id, version=1, issued_at=self._clock(), altitude_m=mission.swarm.altitude_m,
-            tube=tube.to_dict(), controller=controller, vehicles=vehicles,
-        )
-
-        def num(name: str) -> float | None:
-            value = getattr(result, name, None)
-            return round(float(value), 4) if value is not None and math.isfinite(float(value)) else None
-
-        summary = {
-            "name": mission.name,
-            "vehicles": count,
-            "altitude_m": mission.swarm.altitude_m,
-            "tube_length_m": round(tube.length, 4),
-            "min_radius_m": round(tube.min_radius, 4),
-            "path_length_m": num("path_length_m"),
-            "exact_length_m": num("exact_length_m"),
-            "ratio_to_exact": num("ratio_to_exact"),
-            "clearance_m": num("clearance_m"),
-            "planner": getattr(result, "planner", None),
-            "seed": getattr(result, "seed", None),
-            "levels": max(hierarchy.level.values(), default=0) + 1,
-            "r_p": params.r_p,
-        }
-        return plan, summary
 
     # ================================================================ commands
     def _on_command(self, query: Any) -> None:
@@ -498,7 +391,8 @@ class GcsDaemon:
             query.reply(self.keys.command, json.dumps(ack))
 
     def command(self, name: str, mission_id: str | None = None) -> dict[str, Any]:
-        """Apply a user command; returns the acknowledgement (also callable in-process)."""
+        """Apply a user command (:mod:`columba.gcs.daemon.phases`); returns the
+        acknowledgement (also callable in-process)."""
         with self._lock:
             active = self._active
             if active is None:
@@ -506,60 +400,41 @@ class GcsDaemon:
             if mission_id is not None and mission_id != active.id:
                 return {"ok": False, "command": name,
                         "error": f"mission {mission_id!r} is not the current mission ({active.id!r})"}
-            phase = active.phase
-            new_phase = phase
-            now = self._clock()
-            if name == "start":
-                if phase not in ("planned", "holding"):
-                    return {"ok": False, "command": name, "mission_id": active.id, "phase": phase,
-                            "error": f"cannot start: mission {active.id!r} is {phase}"
-                            + ("; upload it again to fly it again" if phase in FINAL else "")}
-                new_phase = "flying"
-            elif name == "hold":
-                if phase in ("flying", "holding"):
-                    new_phase = "holding"
-            elif name == "land":
-                if phase in ("planned", "flying", "holding"):
-                    new_phase = "landing"
-            elif name == "abort":
-                if phase not in FINAL:
-                    new_phase = "aborted"
-            else:
-                return {"ok": False, "command": name, "error": f"unknown command {name!r}"}
-
-            started_at = None
-            if name == "start" and active.record.started_at is None:
-                started_at = now
-            result = None
-            if new_phase in ("landing", "aborted") and phase not in ("landing", "aborted"):
-                result = self._result(active, now, completed=False)
-            self._set_phase(active, new_phase, now=now, started_at=started_at, result=result)
-            if name == "start":
+            try:
+                move = phases.command(active.phase, name, mission_id=active.id)
+            except CommandRefused as err:
+                return {"ok": False, "command": name, "mission_id": active.id, "phase": active.phase,
+                        "error": str(err)}
+            except ValueError as err:
+                return {"ok": False, "command": name, "error": str(err)}
+            wall, now = self._clock.wall(), self._clock.monotonic()
+            started_at = wall if name == "start" and active.record.started_at is None else None
+            result = self._result(active, wall, completed=False) if move.ends_flight_early else None
+            self._set_phase(active, move.after, wall, started_at=started_at, result=result)
+            if move.monitor_on:
                 active.monitor.activate()
-                if active.hold_since is not None:
-                    active.held_s += now - active.hold_since
-                    active.hold_since = None
-            elif new_phase == "holding" and active.hold_since is None:
-                active.hold_since = now
-            elif new_phase == "aborted" or (new_phase == "landing" and phase == "planned"):
+                active.timer.start(now)
+            if move.starts_hold:
+                active.timer.hold(now)
+            if move.monitor_off:
                 active.monitor.deactivate()
             seq = self._issue(name, active.id)
-            log.info("command %s (seq %d): mission %s %s -> %s", name, seq, active.id, phase, new_phase)
-            return {"ok": True, "command": name, "seq": seq, "mission_id": active.id, "phase": new_phase}
+            log.info("command %s (seq %d): mission %s %s -> %s", name, seq, active.id, move.before, move.after)
+            return {"ok": True, "command": name, "seq": seq, "mission_id": active.id, "phase": move.after}
 
-    def _set_phase(self, active: _Active, phase: str, *, now: float, started_at: float | None = None,
+    def _set_phase(self, active: _Active, phase: str, wall: float, *, started_at: float | None = None,
                    result: dict[str, Any] | None = None) -> None:
-        metrics = self._metrics_snapshot(active)
-        self.store.set_phase(active.id, phase, now=now, started_at=started_at, result=result, metrics=metrics)
+        self.store.set_phase(active.id, phase, now=wall, started_at=started_at, result=result,
+                             metrics=self._snapshot(active))
         record = self.store.mission(active.id)
         assert record is not None
         active.record = record
 
     def _issue(self, command: str, mission_id: str) -> int:
         """Log, then publish, a swarm command; returns its sequence number."""
-        now = self._clock()
-        seq = self.store.append_command(mission_id, command, now=now)
-        cmd = SwarmCommand(seq=seq, mission_id=mission_id, command=command, issued_at=now)  # type: ignore[arg-type]
+        wall = self._clock.wall()
+        seq = self.store.append_command(mission_id, command, now=wall)
+        cmd = SwarmCommand(seq=seq, mission_id=mission_id, command=command, issued_at=wall)  # type: ignore[arg-type]
         self._last_command = cmd
         self._publish_command(cmd)
         return seq
@@ -595,15 +470,14 @@ class GcsDaemon:
             else:
                 query.reply(self.keys.swarm_command, cmd.model_dump_json())
 
-    # ================================================================ presence and state
+    # ================================================================ presence and telemetry
     def _on_alive(self, sample: Any) -> None:
         try:
             sysid = Keys.sysid_of(str(sample.key_expr))
         except ValueError:
             return
         up = sample.kind == self._sample_kind_put
-        with self._lock:
-            self._alive[sysid] = up
+        self._presence.token(sysid, up)
         log.info("agent %d %s", sysid, "up" if up else "gone")
 
     def _on_state(self, sample: Any) -> None:
@@ -612,7 +486,7 @@ class GcsDaemon:
         except ValueError:
             self.bad_states += 1
             return
-        self._states[state.sysid] = (state, self._clock())
+        self._presence.state(state, self._clock.monotonic())
 
     def _on_mavlink(self, sysid: int, stamp_s: float, msg: Any) -> None:
         """The newest HEARTBEAT / LOCAL_POSITION_NED of a vehicle (from ``drain``)."""
@@ -624,23 +498,14 @@ class GcsDaemon:
         elif kind == "HEARTBEAT":
             self._heartbeat[sysid] = (int(msg.base_mode), int(msg.custom_mode))
 
-    def _vehicle_lost(self, sysid: int, now: float) -> bool:
-        """Lost: token gone, or nothing (state or telemetry) for ``lost_timeout_s``."""
-        if self._alive.get(sysid) is False:
-            return True
-        state = self._states.get(sysid)
-        heard = max(state[1] if state else -math.inf, self._telemetry.get(sysid, -math.inf))
-        if not math.isfinite(heard):
-            return False  # never seen: absent, not lost
-        return now - heard > self.config.lost_timeout_s
-
     # ================================================================ monitoring loop
     def _tick_loop(self) -> None:
+        # Paced in real time (how often to look); what a tick decides reads the clock.
         period = 1.0 / self.config.monitor_rate_hz
         next_t = time.monotonic()
         while not self._stopping.is_set():
             try:
-                self._tick(self._clock())
+                self._tick()
             except Exception:  # keep monitoring whatever one tick hit
                 log.exception("monitor tick failed")
             next_t += period
@@ -650,86 +515,63 @@ class GcsDaemon:
                 delay = 0.0
             self._stopping.wait(delay)
 
-    def _tick(self, now: float) -> None:
+    def _tick(self) -> None:
+        """Feed the monitor, judge presence and events, give the verdict, persist."""
+        now = self._clock.monotonic()
         if self._listener is not None:
             self._listener.drain()  # decode each vehicle's newest frames, feed the monitor
+            self._presence.telemetry_seen(dict(self._listener.last_seen), now)
+        wall = self._clock.wall()
         with self._lock:
             active = self._active
             if active is None:
                 return
-            active.monitor.evaluate(now)
+            active.monitor.evaluate(wall)
             if active.phase not in IN_FLIGHT:
                 return
-            policy = self.config.failure
-            for sysid in active.sysids:
-                lost = self._vehicle_lost(sysid, now)
-                if lost and sysid not in active.lost:
-                    active.lost.add(sysid)
-                    log.warning("vehicle %d lost during mission %s", sysid, active.id)
-                    self._failure(active, "lost_vehicle", now, sysid=sysid, counts=policy.lost_vehicle)
-                elif not lost and sysid in active.lost and self._alive.get(sysid):
-                    active.lost.discard(sysid)  # back (agent restarted); the event stays logged
-            m = active.monitor
-            if m.conflicts > sum(1 for f in active.failures if f["kind"] == "conflict"):
-                self._failure(active, "conflict", now, count=m.conflicts, counts=policy.conflict)
-            if m.tube_exits > sum(1 for f in active.failures if f["kind"] == "tube_exit"):
-                self._failure(active, "tube_exit", now, count=m.tube_exits, counts=policy.tube_exit)
-
+            verdict, m = active.verdict, active.monitor
+            lost_now = {i for i in active.sysids if self._presence.lost(i, now)}
+            up = {i for i in active.sysids if self._presence.up(i)}
+            for failure in verdict.presence(lost_now, up, wall):
+                log.warning("vehicle %d lost during mission %s", failure["sysid"], active.id)
+                self._fail(active, failure)
+            for failure in verdict.monitor_failure(conflicts=m.conflicts, tube_exits=m.tube_exits, t=wall):
+                self._fail(active, failure)
             if active.phase == "flying":
-                flying = [i for i in active.sysids if i not in active.lost]
-                started = active.record.started_at or now
-                if flying and m.finished(flying):
-                    self._finish(active, now, passed_at=m.finish_time(flying) or now)
-                elif not flying:  # every vehicle lost: nothing left that could finish
-                    self._failure(active, "all_vehicles_lost", now, counts=True)
-                    self._finish(active, now)
-                elif now - started - active.held_s > active.time_limit_s:
-                    self._failure(active, "time_limit", now, limit_s=active.time_limit_s, counts=True)
-                    self._finish(active, now)
+                flying = verdict.flying()
+                passed = bool(flying) and m.finished(flying)
+                ending = verdict.ending(passed=passed, passed_at=m.finish_time(flying) if passed else None,
+                                        flown_s=active.timer.flown_s(now), t=wall)
+                if ending is not None:
+                    if ending.failure is not None:
+                        self._fail(active, ending.failure)
+                    self._finish(active, wall, passed_at=ending.passed_at)
             if now - self._last_persist >= 1.0 / self.config.persist_rate_hz and active.phase in IN_FLIGHT:
                 self._last_persist = now
-                self.store.save_metrics(active.id, self._metrics_snapshot(active), now=now)
+                self.store.save_metrics(active.id, self._snapshot(active), now=wall)
 
-    def _failure(self, active: _Active, kind: str, now: float, *, counts: bool, **data: Any) -> None:
-        active.failures.append({"kind": kind, "t": round(now, 3), "counts": counts, **data})
-        if counts and self.config.failure.abort_on_failure and active.phase in ("flying", "holding"):
-            log.warning("mission %s: %s; aborting (failure.abort_on_failure)", active.id, kind)
+    def _fail(self, active: _Active, failure: dict[str, Any]) -> None:
+        if active.verdict.record(failure) and active.phase in ("flying", "holding"):
+            log.warning("mission %s: %s; aborting (failure.abort_on_failure)", active.id, failure["kind"])
             self.command("abort", active.id)
 
-    def _finish(self, active: _Active, now: float, *, passed_at: float | None = None) -> None:
+    def _finish(self, active: _Active, wall: float, *, passed_at: float | None = None) -> None:
         """The verdict; ``passed_at``: when the last vehicle crossed the finishing line."""
-        failed = any(f["counts"] for f in active.failures)
-        result = self._result(active, now, completed=not failed, passed_at=passed_at)
-        self._set_phase(active, "failed" if failed else "completed", now=now, result=result)
+        outcome = active.verdict.outcome
+        result = self._result(active, wall, completed=outcome == "completed", passed_at=passed_at)
+        self._set_phase(active, phases.verdict(active.phase, outcome), wall, result=result)
         active.monitor.deactivate()
         log.info("mission %s %s: %s", active.id, active.phase, json.dumps(result))
         if self.config.land_on_completion:
             self._issue("land", active.id)
 
-    def _result(self, active: _Active, now: float, *, completed: bool,
+    def _result(self, active: _Active, wall: float, *, completed: bool,
                 passed_at: float | None = None) -> dict[str, Any]:
-        """The mission's numbers; ``pass_through_time_s`` (start command to the last
-        vehicle past the finishing line) whenever they all passed, failed or not."""
-        m = active.monitor.metrics()
-        started = active.record.started_at
-        through = round(passed_at - started, 3) if (passed_at is not None and started is not None) else None
-        return {
-            "completed": completed,
-            "pass_through_time_s": through,
-            "elapsed_s": round(now - started, 3) if started is not None else None,
-            "min_separation_m": m["min_separation_m"],
-            "conflicts": m["conflicts"],
-            "conflict_distance_m": m["conflict_distance_m"],
-            "min_boundary_clearance_m": m["min_boundary_clearance_m"],
-            "tube_exits": m["tube_exits"],
-            "finished": m["finished"],
-            "count": m["count"],
-            "lost_vehicles": sorted(active.lost),
-            "failures": [f for f in active.failures if f["counts"]],
-        }
+        return active.verdict.result(active.monitor.metrics(), completed=completed,
+                                     started_at=active.record.started_at, now=wall, passed_at=passed_at)
 
-    def _metrics_snapshot(self, active: _Active) -> dict[str, Any]:
-        return {**active.monitor.metrics(), "failures": active.failures, "lost_sysids": sorted(active.lost)}
+    def _snapshot(self, active: _Active) -> dict[str, Any]:
+        return active.verdict.snapshot(active.monitor.metrics())
 
     # ================================================================ status
     def _on_status(self, query: Any) -> None:
@@ -737,69 +579,18 @@ class GcsDaemon:
             query.reply(self.keys.status, json.dumps(self.status()))
 
     def status(self) -> dict[str, Any]:
-        """The status reply (JSON-ready).
-
-        Keys: ``mission_id``, ``name``, ``version``, ``phase``, ``started_at`` [Unix s],
-        ``elapsed_s``, ``tube_length_m``, ``command`` (the latest SwarmCommand),
-        ``mavlink_port``; ``vehicles``: one entry per planned vehicle with ``sysid``, ``up``
-        (liveliness token present), ``lost``, ``state_age_s``, ``telemetry_age_s``,
-        ``armed`` / ``custom_mode`` (latest HEARTBEAT), from the monitor ``xy`` [m],
-        ``altitude_m``, ``along_m``, ``progress`` (0..1), ``boundary_distance_m``,
-        ``finished``, and ``agent`` (what the agent reports, or None); ``vehicles_up``,
-        ``vehicles_lost``; ``monitor`` (the metrics so far); ``events`` (the last 20
-        conflicts/exits); ``failures``; ``result`` (once the mission ended).
-        """
-        now = self._clock()
+        """The status reply (JSON-ready; its keys: :mod:`columba.gcs.daemon.status`)."""
+        wall, now = self._clock.wall(), self._clock.monotonic()
         with self._lock:
-            cmd = self._last_command
-            base: dict[str, Any] = {
-                "gcs_time": now,
-                "command": cmd.model_dump(mode="json") if cmd is not None else None,
-                "mavlink_port": self._listener.port if self._listener is not None else None,
-            }
+            port = self._listener.port if self._listener is not None else None
             active = self._active
             if active is None:
-                return {**base, "mission_id": None, "phase": "idle", "vehicles": [], "monitor": None,
-                        "result": None}
-            rec = active.record
-            vehicles = []
-            for sysid in active.sysids:
-                state = self._states.get(sysid)
-                tele = self._telemetry.get(sysid)
-                hb = self._heartbeat.get(sysid)
-                entry: dict[str, Any] = {
-                    "sysid": sysid,
-                    "up": bool(self._alive.get(sysid, False)),
-                    "lost": self._vehicle_lost(sysid, now),
-                    "state_age_s": round(now - state[1], 3) if state else None,
-                    "telemetry_age_s": round(now - tele, 3) if tele is not None else None,
-                    "armed": bool(hb[0] & 128) if hb else None,
-                    "custom_mode": hb[1] if hb else None,
-                    **active.monitor.progress(sysid),
-                }
-                entry["agent"] = None  # what the agent itself reports (not used for safety)
-                if state:
-                    st = state[0]
-                    entry["agent"] = {"along_m": round(st.along, 3), "flags": st.flags, "finished": st.finished}
-                vehicles.append(entry)
-            started = rec.started_at
-            return {
-                **base,
-                "mission_id": rec.id,
-                "name": rec.name,
-                "version": rec.version,
-                "phase": rec.phase,
-                "started_at": started,
-                "elapsed_s": round(now - started, 3) if started is not None and rec.phase in IN_FLIGHT else None,
-                "tube_length_m": round(active.tube.length, 4),
-                "vehicles": vehicles,
-                "vehicles_up": sum(v["up"] for v in vehicles),
-                "vehicles_lost": [v["sysid"] for v in vehicles if v["lost"]],
-                "monitor": {k: v for k, v in active.monitor.metrics().items() if k != "events"},
-                "events": active.monitor.metrics()["events"][-20:],
-                "failures": active.failures,
-                "result": rec.result,
-            }
+                return idle_report(wall=wall, command=self._last_command, mavlink_port=port)
+            return mission_report(
+                wall=wall, now=now, command=self._last_command, mavlink_port=port, record=active.record,
+                sysids=active.sysids, tube_length_m=active.tube.length, monitor=active.monitor,
+                failures=active.verdict.failures, presence=self._presence, heartbeats=self._heartbeat,
+            )
 
 
 def main(config: GcsConfig) -> int:

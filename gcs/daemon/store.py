@@ -25,9 +25,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-PHASES = ("idle", "planned", "flying", "holding", "landing", "completed", "failed", "aborted")
-IN_FLIGHT = frozenset({"flying", "holding", "landing"})
-FINAL = frozenset({"completed", "failed", "aborted"})
+from columba.gcs.daemon.phases import PHASES
 
 _SCHEMA = """
 CREATE TABLE IF NOT EXISTS missions (

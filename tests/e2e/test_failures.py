@@ -64,7 +64,7 @@ def test_killed_agent_vehicle_holds_others_keep_clear_and_the_daemon_reports_it_
 
     # From the vehicles' own telemetry: after the kill nobody came within 2 r_p of it.
     tracks = read_tlogs(s.tlog_dir)
-    r_p = plan.controller["r_p"]
+    r_p = plan.controller.r_p
     v = tracks[victim]
     others = [sysid for sysid in tracks if sysid != victim]
     assert sorted(others) == sorted(x.sysid for x in plan.vehicles if x.sysid != victim)

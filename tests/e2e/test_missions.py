@@ -28,7 +28,7 @@ def test_sine_tube_completes_safely_and_an_invalid_upload_mid_flight_changes_not
     result = status["result"]
     assert status["phase"] == "completed", status
     assert result["completed"] is True
-    assert result["conflicts"] == 0 and result["min_separation_m"] >= 2 * plan.controller["r_p"]
+    assert result["conflicts"] == 0 and result["min_separation_m"] >= 2 * plan.controller.r_p
     assert result["tube_exits"] == 0 and result["min_boundary_clearance_m"] > 0
     assert result["finished"] == len(plan.vehicles)
     assert s.dead() == []  # nobody crashed along the way
@@ -41,4 +41,4 @@ def test_paper_fig6_parameters_keep_the_tube_and_separation_above_r_p(stack, e2e
     result = status["result"]
     assert result["finished"] == len(plan.vehicles), status
     assert result["tube_exits"] == 0 and result["min_boundary_clearance_m"] > 0
-    assert result["min_separation_m"] > plan.controller["r_p"]
+    assert result["min_separation_m"] > plan.controller.r_p

@@ -30,7 +30,6 @@ from columba.gcs.daemon.service import GcsDaemon
 from columba.gcs.protocol import AgentState, Keys, SwarmCommand, SwarmPlan
 from columba.gcs.daemon.store import Store
 from columba.gcs.zenoh_session import ZenohSettings, open_session
-from columba.planner.tube import Tube
 
 pytestmark = pytest.mark.timeout(90)
 
@@ -124,15 +123,30 @@ def client(gcs: Gcs):
     return c
 
 
+PROBE = b"test-probe"
+
+
 class Collector:
-    """A Zenoh subscriber that keeps every sample's payload."""
+    """A Zenoh subscriber that keeps every sample's payload (but probes)."""
 
     def __init__(self, session: Any, key: str) -> None:
-        self.items: list[bytes] = []
-        self._sub = session.declare_subscriber(key, lambda s: self.items.append(s.payload.to_bytes()))
+        self._raw: list[bytes] = []
+        self._sub = session.declare_subscriber(key, lambda s: self._raw.append(s.payload.to_bytes()))
+
+    @property
+    def items(self) -> list[bytes]:
+        return [p for p in self._raw if p != PROBE]
+
+    def reached(self, via: Any, probe_key: str) -> bool:
+        """Publish a probe on ``probe_key`` from another session ``via`` until it arrives:
+        then the router knows the subscription, and the daemon's publications reach it."""
+        return bool(wait_for(lambda: via.put(probe_key, PROBE) or PROBE in self._raw))
 
     def close(self) -> None:
         self._sub.undeclare()
+
+
+PLAN_PROBE_KEY = Keys().plan_version("probe", 1)  # matches plan/*/*; no mission has that id
 
 
 class Fleet:
@@ -192,10 +206,10 @@ def query_json(session: Any, key: str) -> Any:
 
 # ============================================================================ upload
 def test_upload_plans_stores_and_publishes_the_swarm_plan(gcs: Gcs, client: GcsClient) -> None:
-    watcher = gcs.session()
+    watcher, prober = gcs.session(), gcs.session()
     plans = Collector(watcher, Keys().plan_any)
     try:
-        time.sleep(0.3)  # let the subscription reach the router
+        assert plans.reached(prober, PLAN_PROBE_KEY)
         reply = client.upload(mission_toml(count=5))
         assert reply.ok and reply.mission_id == "line" and reply.version == 1, reply
         assert reply.summary["vehicles"] == 5 and reply.summary["tube_length_m"] == pytest.approx(LENGTH_M)
@@ -204,14 +218,15 @@ def test_upload_plans_stores_and_publishes_the_swarm_plan(gcs: Gcs, client: GcsC
     finally:
         plans.close()
         watcher.close()
+        prober.close()
     assert (published.mission_id, published.version, published.altitude_m) == ("line", 1, 3.0)
     assert [v.sysid for v in published.vehicles] == [1, 2, 3, 4, 5]
     assert published.vehicles[0].leaders == [] and all(1 in v.leaders for v in published.vehicles[1:])
-    tube = Tube.from_dict(published.tube)
+    tube = published.tube.to_tube()
     starts = np.array([v.start_xy for v in published.vehicles])
     assert tube.contains(starts).all()
     assert min(math.dist(a, b) for a, b in itertools.combinations(starts, 2)) >= 0.8 - 1e-9  # formation spacing
-    assert published.controller["r_p"] > 0
+    assert published.controller.r_p > 0
     # the same plan is answered to a query, and is in SQLite (read through its own connection)
     assert client.plan().model_dump() == published.model_dump()
     store = Store(gcs.config.database_path)
@@ -242,30 +257,35 @@ def test_invalid_upload_never_disturbs_a_flying_mission(gcs: Gcs, client: GcsCli
     assert client.upload(mission_toml(), start=True).ok
     before = client.status()
     assert before["phase"] == "flying"
-    watcher = gcs.session()
+    watcher, prober = gcs.session(), gcs.session()
     plans = Collector(watcher, Keys().plan_any)
     commands = Collector(watcher, Keys().swarm_command)
     try:
-        time.sleep(0.3)
+        assert plans.reached(prober, PLAN_PROBE_KEY) and commands.reached(prober, Keys().swarm_command)
         refused = [
             client.upload(mission_toml(count=0)),  # invalid
             client.upload("id = \n"),  # not TOML
             client.upload(mission_toml("other")),  # valid, but another mission is flying
             client.upload(mission_toml(count=3)),  # same id, different content, in flight
         ]
-        time.sleep(0.3)
         assert [r.ok for r in refused] == [False] * 4
         assert [r.field for r in refused[2:]] == ["id", "id"]
         assert "flying" in refused[3].error
-        assert plans.items == [] and commands.items == []
+        after = client.status()
+        assert client.plan().version == 1
+        # A publication after the refusals: once it has arrived, anything the daemon
+        # published before it (on the same link, in order) has arrived too.
+        fence = client.command("hold")
+        assert wait_for(lambda: len(commands.items) == 1)
+        assert plans.items == []
+        assert [SwarmCommand.model_validate_json(b).seq for b in commands.items] == [fence["seq"]]
     finally:
         plans.close()
         commands.close()
         watcher.close()
-    after = client.status()
+        prober.close()
     for key in ("mission_id", "version", "phase", "started_at", "command"):
         assert after[key] == before[key]
-    assert client.plan().version == 1
 
 
 def test_reupload_of_the_same_mission_is_idempotent(gcs: Gcs, client: GcsClient) -> None:
@@ -286,10 +306,10 @@ def test_reupload_of_the_same_mission_is_idempotent(gcs: Gcs, client: GcsClient)
 # ============================================================================ commands
 def test_commands_are_acknowledged_logged_and_published_in_sequence(gcs: Gcs, client: GcsClient) -> None:
     assert client.upload(mission_toml()).ok
-    watcher = gcs.session()
+    watcher, prober = gcs.session(), gcs.session()
     got = Collector(watcher, Keys().swarm_command)
     try:
-        time.sleep(0.3)
+        assert got.reached(prober, Keys().swarm_command)
         acks = [client.command(name) for name in ("start", "hold", "start", "land")]
         assert [a["ok"] for a in acks] == [True] * 4
         assert [a["phase"] for a in acks] == ["flying", "holding", "flying", "landing"]
@@ -304,6 +324,7 @@ def test_commands_are_acknowledged_logged_and_published_in_sequence(gcs: Gcs, cl
     finally:
         got.close()
         watcher.close()
+        prober.close()
     expected = zip([*seqs, abort["seq"]], ["start", "hold", "start", "land", "abort"], strict=True)
     assert [(c.seq, c.command) for c in published] == list(expected)
     assert all(c.mission_id == "line" for c in published)
@@ -389,18 +410,22 @@ def test_a_silent_vehicle_is_lost_after_the_timeout(gcs: Gcs, client: GcsClient)
     assert client.upload(mission_toml(), start=True).ok
     session = gcs.session()
     token = session.liveliness().declare_token(Keys().agent_alive(3))  # presence stays...
+    put_at: list[float] = []
+
+    def put_state() -> None:
+        put_at.append(time.monotonic())
+        session.put(Keys().state(3), AgentState(3, time.time(), (1, 0), (0, 0), (1, 0)).encode())
+
+    def v3() -> dict[str, Any]:
+        return next(v for v in client.status()["vehicles"] if v["sysid"] == 3)
+
     try:
-        for _ in range(5):
-            session.put(Keys().state(3), AgentState(3, time.time(), (1, 0), (0, 0), (1, 0)).encode())
-            time.sleep(0.05)
-        last = time.monotonic()
-
-        def v3() -> dict[str, Any]:
-            return next(v for v in client.status()["vehicles"] if v["sysid"] == 3)
-
-        assert wait_for(lambda: v3()["up"] and v3()["state_age_s"] is not None)
+        assert wait_for(lambda: put_state() or (v3()["up"] and v3()["state_age_s"] is not None))
+        last = put_at[-1]
         # ...but neither state nor telemetry arrives any more (a hung agent)
         assert wait_for(lambda: v3()["lost"], timeout_s=3.5 - (time.monotonic() - last))
+        # the daemon's clock is this process's monotonic clock: not before the timeout
+        assert time.monotonic() - last > gcs.config.lost_timeout_s
         assert v3()["up"]
     finally:
         token.undeclare()
@@ -465,14 +490,11 @@ def test_a_restarted_daemon_recovers_the_mission_and_resumes_tracking(tmp_path: 
             reply = c.upload(mission_toml(), start=True)
             starts = _starts(c)
             status_before = c.status()
-        fleet = Fleet(g.mavlink_port, list(starts))
-        # vehicles 1 and 2 brush past each other (0.45 m < 2 r_p) before the restart
-        close = dict(starts)
-        close[2] = (starts[1][0] + 0.45, starts[1][1])
-        for _ in range(10):
-            fleet.send(close)
-            time.sleep(0.05)
-        time.sleep(0.3)  # > one persist period
+            fleet = Fleet(g.mavlink_port, list(starts))
+            # vehicles 1 and 2 brush past each other (0.45 m < 2 r_p) before the restart
+            close = dict(starts)
+            close[2] = (starts[1][0] + 0.45, starts[1][1])
+            assert wait_for(lambda: fleet.send(close) or c.status()["monitor"]["conflicts"] == 1)
         g.stop()
         g.start()
         with g.client() as c:
@@ -519,9 +541,9 @@ def test_planning_runs_off_the_zenoh_callback_thread(gcs: Gcs, client: GcsClient
     t = threading.Thread(target=poll)
     t.start()
     try:
-        time.sleep(0.3)
+        assert wait_for(lambda: answered)
         n_before = len(answered)
-        text = Path(__file__).resolve().parents[2].joinpath("configs", "paper_table2.toml").read_text()
+        text = Path(__file__).resolve().parents[3].joinpath("configs", "paper_table2.toml").read_text()
         text = text.replace("count = 20", "count = 6")  # PIO-planned: takes a while
         reply = client.upload(text)
         n_during = len(answered) - n_before
@@ -578,10 +600,12 @@ def test_a_mission_whose_every_vehicle_is_lost_fails_without_waiting_for_the_tim
     assert client.upload(mission_toml(count=2), start=True).ok
     starts = _starts(client)
     fleet = Fleet(gcs.mavlink_port, list(starts))
+
+    def heard() -> bool:
+        return all(v["telemetry_age_s"] is not None for v in client.status()["vehicles"])
+
     try:
-        for _ in range(5):
-            fleet.send(starts)
-            time.sleep(0.05)
+        assert wait_for(lambda: fleet.send(starts) or heard())
         # then silence: both vehicles go quiet mid-mission
         final = client.wait("line", timeout_s=8.0)
     finally:

@@ -1,0 +1,115 @@
+"""The pure mission compile: mission text -> a validated mission -> the swarm plan message.
+
+:func:`read_mission` validates (schema, then geometry); :func:`compile_mission` plans the
+tube, assigns the hierarchy, the start formation and the controller parameters, and
+returns the :class:`~columba.gcs.protocol.SwarmPlan` (version 1; the store assigns the
+real one) with the upload summary.  No Zenoh, no store, no clock: the caller stamps
+``issued_at``.  Every error is a :class:`~columba.planner.mission.schema.MissionError`
+naming the field.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+from dataclasses import dataclass
+from typing import Any
+
+from columba.gcs.protocol import ControllerMessage, SwarmPlan, TubeMessage, VehiclePlan
+from columba.planner.mission.schema import Mission, MissionError, loads_mission
+
+MAX_SYSID = 255  # MAVLink system ids are one byte; 0 is broadcast
+_FIELD_PREFIX = re.compile(r"^([A-Za-z_][A-Za-z0-9_]*(?:\.[A-Za-z0-9_\[\]]+)*):? (.*)$")
+
+
+@dataclass(frozen=True)
+class Compiled:
+    """A compiled mission: the plan message and the numbers the upload reply reports."""
+
+    plan: SwarmPlan
+    summary: dict[str, Any]
+
+
+def as_mission_error(err: Exception, source: str) -> MissionError:
+    """A planner ValueError ("swarm.formation: ...") as a MissionError naming the field."""
+    if isinstance(err, MissionError):
+        return err
+    text = str(err).splitlines()[0] if str(err) else type(err).__name__
+    match = _FIELD_PREFIX.match(text)
+    if match and "." in match.group(1):
+        return MissionError(match.group(2), source=source, field=match.group(1))
+    return MissionError(text, source=source)
+
+
+def read_mission(text: str, source: str) -> Mission:
+    """Parse and validate a mission: its schema, then its geometry."""
+    from columba.planner.mission.feasibility import check_mission
+
+    mission = loads_mission(text, source)
+    try:
+        check_mission(mission, source=source)
+    except MissionError:
+        raise
+    except ValueError as err:
+        raise as_mission_error(err, source) from None
+    return mission
+
+
+def compile_mission(mission: Mission, source: str, *, issued_at: float) -> Compiled:
+    """The CPU-heavy part: tube, hierarchy, formation, controller parameters."""
+    from columba.planner.path.planning import PlanningError, plan_mission
+    from columba.planner.swarm.control import ControlParams
+    from columba.planner.swarm.formation import start_positions
+    from columba.planner.swarm.hierarchy import Hierarchy
+
+    count = mission.swarm.count
+    if count > MAX_SYSID - 1:
+        raise MissionError(f"at most {MAX_SYSID - 1} vehicles (MAVLink system ids), got {count}",
+                           source=source, field="swarm.count")
+    try:
+        result = plan_mission(mission)
+        tube = result.tube
+        ids = list(range(1, count + 1))
+        hierarchy = Hierarchy.from_spec(mission.swarm, ids=ids)
+        starts = start_positions(tube, count, mission.swarm.formation)
+        params = ControlParams.from_spec(mission.controller)
+    except MissionError:
+        raise
+    except PlanningError as err:  # a valid mission no collision-free path was found for
+        raise MissionError(f"no collision-free path found: {err}", source=source, field="planner") from None
+    except ValueError as err:
+        raise as_mission_error(err, source) from None
+    vehicles = [
+        VehiclePlan(
+            sysid=i,
+            level=int(hierarchy.level.get(i, 0)),
+            leaders=[int(x) for x in hierarchy.leaders.get(i, ())],
+            start_xy=(float(starts[k][0]), float(starts[k][1])),
+        )
+        for k, i in enumerate(ids)
+    ]
+    plan = SwarmPlan(
+        mission_id=mission.id, version=1, issued_at=issued_at, altitude_m=mission.swarm.altitude_m,
+        tube=TubeMessage.from_tube(tube), controller=ControllerMessage.from_params(params), vehicles=vehicles,
+    )
+
+    def num(name: str) -> float | None:
+        value = getattr(result, name, None)
+        return round(float(value), 4) if value is not None and math.isfinite(float(value)) else None
+
+    summary = {
+        "name": mission.name,
+        "vehicles": count,
+        "altitude_m": mission.swarm.altitude_m,
+        "tube_length_m": round(tube.length, 4),
+        "min_radius_m": round(tube.min_radius, 4),
+        "path_length_m": num("path_length_m"),
+        "exact_length_m": num("exact_length_m"),
+        "ratio_to_exact": num("ratio_to_exact"),
+        "clearance_m": num("clearance_m"),
+        "planner": getattr(result, "planner", None),
+        "seed": getattr(result, "seed", None),
+        "levels": max(hierarchy.level.values(), default=0) + 1,
+        "r_p": params.r_p,
+    }
+    return Compiled(plan, summary)
