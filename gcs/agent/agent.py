@@ -70,6 +70,7 @@ from columba.gcs.protocol import (
     SwarmCommand,
     SwarmPlan,
 )
+from columba.planner.swarm.control import DEFAULTS
 from columba.planner.swarm.neighbours import HeardTable, degraded, heard_view
 
 if TYPE_CHECKING:
@@ -379,7 +380,7 @@ class Agent:
         fresh = now_mono - sample.received_mono <= self.config.own_timeout_s
         p = np.asarray(sample.p_xy)
         v = np.asarray(sample.v_xy)
-        gain_l = flight.params.gain_l if flight else 4.0
+        gain_l = (flight.params if flight else DEFAULTS).gain_l  # no plan yet: the defaults' vehicle model
         xi = p + v / gain_l
         if flight is not None:
             self._track_progress(p, flight)
