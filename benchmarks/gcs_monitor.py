@@ -15,11 +15,14 @@ Measures, on this machine, side by side:
    Zenoh, for 10 s: the daemon process's CPU, the share of frames recorded, and the
    status query's round trip (p50/p99) while loaded.
 
-    .venv/bin/python benchmarks/gcs_monitor.py [--daemon-only]
+    python benchmarks/gcs_monitor.py [--vehicles N ...] [--seconds S] [--no-daemon | --daemon-only]
+
+(``--help`` lists the options; ``--vehicles 50 250 --seconds 6`` is a short run.)
 """
 
 from __future__ import annotations
 
+import argparse
 import json
 import socket
 import statistics
@@ -204,31 +207,46 @@ formation = {{ spacing_m = 0.8 }}
     }
 
 
-def print_daemon_table(parts_table: bool = False) -> None:
+def print_daemon_table(sizes: list[int], seconds: float, parts_table: bool = False) -> None:
     if parts_table:
-        print("Daemon CPU by load component, N = 250 (m: MAVLink stream, s: agent states, q: status at 2 Hz)")
+        n = max(sizes)
+        print(f"Daemon CPU by load component, N = {n} (m: MAVLink stream, s: agent states, q: status at 2 Hz)")
         print("| load | daemon CPU [% of one core] | frames recorded [%] | status p50 [ms] |")
         print("|---|---|---|---|")
         for parts in ("m", "s", "q", "msq"):
-            r = daemon_under_load(250, 6.0, parts)
+            r = daemon_under_load(n, 0.6 * seconds, parts)
             print(f"| {parts} | {r['cpu_pct']:.1f} | {r['received_pct']:.1f} | {r['status_p50_ms']:.1f} |")
         print()
-    print("Daemon process under load (N vehicles' MAVLink + N agents' states at 20 Hz, 10 s,"
+    print(f"Daemon process under load (N vehicles' MAVLink + N agents' states at 20 Hz, {seconds:g} s,"
           " load from another process)")
     print("| N | offered frames/s | frames recorded [%] | daemon CPU [% of one core] "
           "| status p50 [ms] | status p99 [ms] |")
     print("|---|---|---|---|---|---|")
-    for n in (10, 50, 100, 250):
-        r = daemon_under_load(n)
+    for n in sizes:
+        r = daemon_under_load(n, seconds)
         print(f"| {n} | {r['offered_frames_s']:,.0f} | {r['received_pct']:.1f} | {r['cpu_pct']:.1f} "
               f"| {r['status_p50_ms']:.1f} | {r['status_p99_ms']:.1f} |")
 
 
-def main() -> None:
-    if "--daemon-only" in sys.argv:
-        print_daemon_table(parts_table="--parts" in sys.argv)
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--vehicles", type=int, nargs="+", default=[10, 50, 100, 250], metavar="N",
+                        help="vehicle counts of the tables (default: 10 50 100 250)")
+    parser.add_argument("--seconds", type=float, default=10.0, metavar="S",
+                        help="load duration of each daemon run (default: 10)")
+    parser.add_argument("--intake-vehicles", type=int, default=50, metavar="N",
+                        help="vehicles in the intake measurement (default: 50)")
+    which = parser.add_mutually_exclusive_group()
+    which.add_argument("--no-daemon", action="store_true", help="only the in-process measurements (1-3)")
+    which.add_argument("--daemon-only", action="store_true", help="only the daemon under load (4)")
+    parser.add_argument("--parts", action="store_true",
+                        help="with --daemon-only: also the table by load component")
+    args = parser.parse_args(argv)
+    if args.daemon_only:
+        print_daemon_table(args.vehicles, args.seconds, parts_table=args.parts)
         return
-    lean, lean_tlog, full = intake()
+    lean, lean_tlog, full = intake(args.intake_vehicles)
     print("MAVLink intake (frames per CPU-second, one core; simulator's GCS frame mix)")
     print("| path | frames/s | ratio |\n|---|---|---|")
     print(f"| listener: split + CRC, decode newest 2 types at 20 Hz + monitor | {lean:,.0f} | {lean / full:.2f} |")
@@ -238,12 +256,14 @@ def main() -> None:
     print(f"Monitor cost per vehicle count ({FRAMES_PER_VEHICLE_S} frames/s per vehicle, evaluate at 20 Hz)")
     print("| N | evaluate p50 [ms] | evaluate p99 [ms] | intake+tlog [% core] | evaluate [% core] |")
     print("|---|---|---|---|---|")
-    for n in (10, 50, 100, 250):
+    for n in args.vehicles:
         p50, p99 = evaluate_ms(n)
         intake_pct = 100.0 * n * FRAMES_PER_VEHICLE_S / lean_tlog
         print(f"| {n} | {p50:.3f} | {p99:.3f} | {intake_pct:.1f} | {100.0 * p50 * 20 / 1000:.1f} |")
+    if args.no_daemon:
+        return
     print()
-    print_daemon_table(parts_table=True)
+    print_daemon_table(args.vehicles, args.seconds, parts_table=True)
 
 
 if __name__ == "__main__":

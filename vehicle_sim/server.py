@@ -459,16 +459,11 @@ class SimServer:
         c.rx_datagrams += 1
         c.rx_bytes += len(data)
         verifier = self.verifiers[i]
-        for raw in split_frames(data, c):
-            if raw.version == 1:
-                c.rx_mavlink1 += 1
+        for raw in split_frames(data, c):  # CRC-checked; garbage, bad and unknown frames counted
             try:
                 msg = self.codec.decode(raw.data)
-            except Exception:  # pymavlink raises MAVError, struct.error, UnicodeError ...
+            except Exception:  # a payload pymavlink refuses: MAVError, struct.error, UnicodeError ...
                 c.rx_bad_crc += 1
-                continue
-            if msg.get_msgId() < 0 or msg.get_type().startswith("UNKNOWN"):
-                c.rx_unknown_msgid += 1
                 continue
             if verifier is not None:
                 verdict = verifier.check(raw.data)

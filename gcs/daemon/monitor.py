@@ -29,9 +29,10 @@ Two pieces, one per concern:
     formation are not judged; progress along the tube is tracked throughout;
   - an events list (every tube exit and conflict), a snapshot and :meth:`restore`.
 
-* :class:`MavlinkListener`: a UDP socket and a thread; decodes each datagram, hands
-  every frame's raw bytes to a :class:`~columba.gcs.daemon.tlog.TlogRecorder` and positions and
-  heartbeats to a callback.
+* :class:`MavlinkListener`: a UDP socket and a thread; cuts each datagram into frames
+  with the simulator's splitter (:func:`columba.gcs.mavlink.codec.split_frames`), hands
+  every frame's raw bytes to a :class:`~columba.gcs.daemon.tlog.TlogRecorder` and
+  positions and heartbeats to a callback.
 """
 
 from __future__ import annotations
@@ -186,13 +187,12 @@ class SafetyMonitor:
             if step is None:
                 return
             self.samples += 1
-            for k in step.exits.tolist():
-                track = tracks[k]
+            ids = self.passage.ids
+            for row in step.exits.tolist():
+                track = self.tracks[ids[row]]
                 self._event("tube_exit", now_s, sysid=track.sysid, along_m=round(track.along_m, 3),
                             boundary_distance_m=round(track.boundary_distance_m, 3))
-            pairs = sorted((min(tracks[a].sysid, tracks[b].sysid), max(tracks[a].sysid, tracks[b].sysid))
-                           for a, b in step.conflicts)
-            for pair in pairs:
+            for pair in sorted((min(ids[a], ids[b]), max(ids[a], ids[b])) for a, b in step.conflicts):
                 a, b = self.tracks[pair[0]], self.tracks[pair[1]]
                 d = math.dist((*a.xy, a.altitude_m), (*b.xy, b.altitude_m))  # as measured
                 self._event("conflict", now_s, sysids=list(pair), distance_m=round(d, 3))
@@ -283,49 +283,16 @@ def _finite_or_none(value: float) -> float | None:
 # ---------------------------------------------------------------------- MAVLink edge
 PositionCallback = Callable[[int, float, Any], None]
 
-_MARKER_V1 = 0xFE
-_MARKER_V2 = 0xFD
-_SIGNED = 0x01  # MAVLink 2 incompat flag: a 13-byte signature follows the CRC
 MSGID_HEARTBEAT = 0
 MSGID_LOCAL_POSITION_NED = 32
-
-
-def split_frames(data: bytes) -> tuple[list[tuple[int, int, int, int]], int]:
-    """The MAVLink frames in one UDP datagram: ``([(start, end, sysid, msgid)], bad_bytes)``.
-
-    Only the framing is read here (marker, length, ids); bytes that are not a frame
-    (a bad prefix or a truncated tail) are skipped and counted.  CRCs are checked by
-    :func:`crc_ok` or pymavlink's decoder.
-    """
-    frames: list[tuple[int, int, int, int]] = []
-    bad = 0
-    i, n = 0, len(data)
-    while i < n:
-        marker = data[i]
-        if marker == _MARKER_V2 and i + 10 <= n:
-            end = i + 12 + data[i + 1] + (13 if data[i + 2] & _SIGNED else 0)
-            sysid, msgid = data[i + 5], data[i + 7] | data[i + 8] << 8 | data[i + 9] << 16
-        elif marker == _MARKER_V1 and i + 6 <= n:
-            end = i + 8 + data[i + 1]
-            sysid, msgid = data[i + 3], data[i + 5]
-        else:
-            end = n + 1
-        if end > n:  # not a frame start, or truncated: resynchronise on the next marker
-            j = i + 1
-            while j < n and data[j] != _MARKER_V2 and data[j] != _MARKER_V1:
-                j += 1
-            bad += j - i
-            i = j
-            continue
-        frames.append((i, end, sysid, msgid))
-        i = end
-    return frames, bad
 
 
 class MavlinkListener:
     """Receives the vehicles' MAVLink on a UDP port; records everything, keeps the latest.
 
-    On the listener thread, every frame whose CRC checks is appended to ``recorder`` (raw
+    On the listener thread each datagram is cut into CRC-checked frames by
+    :func:`columba.gcs.mavlink.codec.split_frames` (the simulator's vehicles use the same
+    splitter, rules and ``counters``); every such frame is appended to ``recorder`` (raw
     bytes, one ``.tlog`` per sysid) and counted in ``last_seen``; of ``HEARTBEAT`` and
     ``LOCAL_POSITION_NED`` only the newest raw frame per vehicle is kept.  :meth:`drain`
     (the daemon calls it at the monitor rate, just before evaluating) decodes those with
@@ -346,8 +313,7 @@ class MavlinkListener:
         recorder: TlogRecorder | None = None,
         clock: Callable[[], float] = time.time,
     ) -> None:
-        from pymavlink.dialects.v20 import common as mavlink2
-        from pymavlink.generator.mavcrc import x25crc
+        from columba.gcs.mavlink.codec import LinkCounters, MessageCodec, split_frames
 
         self._bind = bind
         self._requested_port = port
@@ -357,15 +323,27 @@ class MavlinkListener:
         self._sock: socket.socket | None = None
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
-        self._decoder = mavlink2.MAVLink(None, srcSystem=255, srcComponent=190)
-        self._x25crc = x25crc
-        self._crc_extra = {msgid: cls.crc_extra for msgid, cls in mavlink2.mavlink_map.items()}
+        self._codec = MessageCodec()
+        self._split = split_frames
         self._latest: dict[tuple[int, int], tuple[float, bytes]] = {}
         self._latest_lock = threading.Lock()
-        self.frames = 0
-        self.bad_frames = 0
-        self.unknown_frames = 0
+        self.counters = LinkCounters()
         self.last_seen: dict[int, float] = {}
+
+    @property
+    def frames(self) -> int:
+        """CRC-valid frames received (each recorded)."""
+        return self.counters.rx_frames
+
+    @property
+    def bad_frames(self) -> int:
+        """Frames dropped as damaged: bad CRC or flags, truncated, or refused by pymavlink."""
+        return self.counters.rx_bad_crc + self.counters.rx_truncated
+
+    @property
+    def unknown_frames(self) -> int:
+        """Frames of message ids the dialect does not define (not recorded)."""
+        return self.counters.rx_unknown_msgid
 
     @property
     def port(self) -> int:
@@ -409,35 +387,20 @@ class MavlinkListener:
             if data:
                 self.handle_datagram(data, self._clock())
 
-    def crc_ok(self, frame: bytes, msgid: int) -> bool:
-        extra = self._crc_extra.get(msgid)
-        if extra is None:
-            return False
-        tail = 2 + (13 if frame[0] == _MARKER_V2 and frame[2] & _SIGNED else 0)
-        crc = self._x25crc(frame[1:-tail])
-        crc.accumulate(bytes((extra,)))
-        return crc.crc == (frame[-tail] | frame[-tail + 1] << 8)
-
     def handle_datagram(self, data: bytes, stamp: float) -> None:
         """Split, check, record and keep one datagram's frames (public for benchmarks)."""
-        frames, bad = split_frames(data)
-        if bad:
-            self.bad_frames += 1
-        for start, end, sysid, msgid in frames:
-            frame = data[start:end]
-            if msgid not in self._crc_extra:
-                self.unknown_frames += 1
-                continue
-            if not self.crc_ok(frame, msgid):
-                self.bad_frames += 1
-                continue
-            self.frames += 1
-            self.last_seen[sysid] = stamp
-            if self._recorder is not None:
-                self._recorder.record(sysid, frame, stamp)
-            if msgid in self.FORWARDED:
+        counters = self.counters
+        counters.rx_datagrams += 1
+        counters.rx_bytes += len(data)
+        recorder = self._recorder
+        for raw in self._split(data, counters):
+            counters.rx_frames += 1
+            self.last_seen[raw.sysid] = stamp
+            if recorder is not None:
+                recorder.record(raw.sysid, raw.data, stamp)
+            if raw.msgid in self.FORWARDED:
                 with self._latest_lock:
-                    self._latest[(sysid, msgid)] = (stamp, frame)
+                    self._latest[(raw.sysid, raw.msgid)] = (stamp, raw.data)
 
     def drain(self) -> int:
         """Decode the newest HEARTBEAT/LOCAL_POSITION_NED per vehicle since the last call
@@ -446,9 +409,9 @@ class MavlinkListener:
             pending, self._latest = self._latest, {}
         for (sysid, _msgid), (stamp, frame) in pending.items():
             try:
-                msg = self._decoder.decode(bytearray(frame))
-            except Exception:  # a frame pymavlink rejects must not stop the monitor
-                self.bad_frames += 1
+                msg = self._codec.decode(frame)
+            except Exception:  # a payload pymavlink refuses must not stop the monitor
+                self.counters.rx_bad_crc += 1
                 continue
             try:
                 self._on_message(sysid, stamp, msg)

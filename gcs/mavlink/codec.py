@@ -1,4 +1,4 @@
-"""pymavlink wrapped at the edge: cheap frame encoding, robust frame splitting, decoding.
+"""pymavlink wrapped at the edge: cheap frame encoding, the one frame splitter, decoding.
 
 Encoding: pymavlink builds a message object and repacks its header for every send
 (~130k messages/s per core).  A simulator of hundreds of vehicles streams tens of
@@ -7,13 +7,15 @@ directly from each message class's wire layout (taken from pymavlink's generated
 dialect, so the wire format has one source of truth), with the fastcrc CRC pymavlink
 itself uses.  The frame is packed once and sent to every destination.
 
-Decoding: :func:`split_frames` cuts a datagram into frames, skipping garbage and
-counting everything odd; :class:`MessageCodec.decode` lets pymavlink check the CRC and
-unpack the payload -- except for the one message that arrives per vehicle at the
-control rate (SET_POSITION_TARGET_LOCAL_NED, unsigned MAVLink 2), which it checks and
-unpacks itself with the same wire layout and CRC into the same pymavlink message class
-(pymavlink's generic decode was a third of the simulator's per-setpoint cost).  Signatures are verified separately (:mod:`columba.gcs.mavlink.signing`),
-never by pymavlink.
+Receiving: :func:`split_frames` is the one place a datagram becomes frames, for the
+simulator's vehicles and the daemon's monitor alike: framing, CRC and the counters, by
+the rules of MAVLink's reference parsers (its docstring).  :class:`MessageCodec.decode`
+then lets pymavlink unpack the payload -- except for the one message that arrives per
+vehicle at the control rate (SET_POSITION_TARGET_LOCAL_NED, unsigned MAVLink 2), which it
+unpacks itself with the same wire layout into the same pymavlink message class
+(pymavlink's generic decode was a third of the simulator's per-setpoint cost).
+Signatures are verified separately (:mod:`columba.gcs.mavlink.signing`), never by
+pymavlink.
 """
 
 from __future__ import annotations
@@ -43,9 +45,18 @@ except ImportError:  # pragma: no cover - fastcrc is a declared dependency
 
 MAGIC_V1 = 0xFE
 MAGIC_V2 = 0xFD
-_HEADER_V2 = struct.Struct("<BBBBBBBHB")
+HEADER_V2 = struct.Struct("<BBBBBBBHB")  # magic, len, incompat, compat, seq, sysid, compid, msgid
 MAVError = mavlink.MAVError
 Message = mavlink.MAVLink_message
+
+# the CRC_EXTRA byte of every message the dialect defines (the last byte of each CRC)
+CRC_EXTRA: dict[int, bytes] = {msgid: bytes((cls.crc_extra,)) for msgid, cls in mavlink.mavlink_map.items()}
+
+
+def frame_crc(buf: bytes, start: int, end: int, crc_extra: bytes) -> int:
+    """The CRC of a frame whose header (without the magic byte) and payload are
+    ``buf[start:end]``: CRC-16/MCRF4XX over them, then the message's CRC_EXTRA byte."""
+    return _mcrf4xx(crc_extra, _mcrf4xx(buf[start:end], 0xFFFF))
 
 
 @dataclass
@@ -54,12 +65,12 @@ class LinkCounters:
 
     rx_datagrams: int = 0
     rx_bytes: int = 0
-    rx_frames: int = 0  # decoded, CRC-valid frames
+    rx_frames: int = 0  # frames accepted (CRC-valid, and whatever the receiver checks on top)
     rx_garbage_bytes: int = 0  # bytes skipped while looking for a frame start
     rx_truncated: int = 0  # frames cut short by the end of the datagram
-    rx_bad_crc: int = 0  # includes malformed payloads pymavlink refuses
-    rx_unknown_msgid: int = 0
-    rx_mavlink1: int = 0
+    rx_bad_crc: int = 0  # frames dropped whole: bad CRC, unknown incompat flags, a payload pymavlink refuses
+    rx_unknown_msgid: int = 0  # message ids the dialect does not define (their CRC cannot be checked)
+    rx_mavlink1: int = 0  # CRC-valid MAVLink 1 frames among those split
     rx_unsigned_rejected: int = 0
     rx_bad_signature: int = 0
     rx_replay: int = 0
@@ -88,6 +99,7 @@ class MessageSpec:
         self.cls = cls
         self.msgid: int = cls.id
         self.crc_extra: int = cls.crc_extra
+        self.crc_extra_byte = bytes((cls.crc_extra,))
         self.name: str = cls.msgname
         self._struct = cls.unpacker
         # constructor order -> wire order; arrays (not strings) are flattened
@@ -171,7 +183,7 @@ class MessageCodec:
         the type's CRC_EXTRA, the truncated payload zero-extended, fields reordered
         from wire order to constructor order."""
         crc = frame[-2] | frame[-1] << 8
-        expected = _mcrf4xx(bytes(frame[1:-2]) + fast.crc_extra, 0xFFFF)
+        expected = frame_crc(frame, 1, len(frame) - 2, fast.crc_extra)
         if crc != expected:
             raise MAVError(f"invalid MAVLink CRC in msgID {fast.cls.id} 0x{crc:04x} should be 0x{expected:04x}")
         values = fast.unpacker.unpack(bytes(frame[10:-2]).ljust(fast.size, b"\x00"))
@@ -199,13 +211,12 @@ class FrameEncoder:
         payload = payload.rstrip(b"\x00") or b"\x00"
         flags = MAVLINK_IFLAG_SIGNED if self.signer is not None else 0
         msgid = spec.msgid
-        header = _HEADER_V2.pack(
+        header = HEADER_V2.pack(
             MAGIC_V2, len(payload), flags, 0, self.seq, self.sysid, self.compid, msgid & 0xFFFF, msgid >> 16
         )
         self.seq = (self.seq + 1) & 0xFF
         body = header + payload
-        crc = _mcrf4xx(body[1:] + bytes((spec.crc_extra,)), 0xFFFF)
-        frame = body + struct.pack("<H", crc)
+        frame = body + struct.pack("<H", frame_crc(body, 1, len(body), spec.crc_extra_byte))
         if self.signer is not None:
             frame += self.signer.sign(frame, now_unix_s)
         return frame
@@ -227,39 +238,67 @@ class RawFrame(NamedTuple):
 
 
 def split_frames(datagram: bytes, counters: LinkCounters) -> Iterator[RawFrame]:
-    """Frames in a datagram, in order.  Garbage is skipped and counted; never raises."""
+    """The CRC-valid frames of one datagram, in order; everything else counted, never raised.
+
+    The rules of MAVLink's reference parsers (PX4's C library, pymavlink):
+
+    * bytes before a start marker (0xFD MAVLink 2, 0xFE MAVLink 1) are garbage, skipped;
+    * the length byte is trusted: a frame is header, payload, CRC, and the 13-byte
+      signature when the MAVLink 2 "signed" flag is set; a frame that fails a check is
+      dropped whole and the scan goes on after it;
+    * a MAVLink 2 frame with incompatibility flags other than "signed" is discarded (the
+      spec); one whose id the dialect does not define cannot be checked (its CRC_EXTRA
+      is unknown) and is only counted;
+    * a frame running past the end of the datagram is truncated and ends the scan (a
+      frame never spans datagrams).
+
+    Signatures are not checked here (:class:`~columba.gcs.mavlink.signing.SignatureVerifier`
+    has the key).
+    """
     i, n = 0, len(datagram)
     while i < n:
         magic = datagram[i]
         if magic == MAGIC_V2:
-            if i + 10 > n:
+            if i + 3 > n:
                 counters.rx_truncated += 1
                 return
-            length = datagram[i + 1]
             flags = datagram[i + 2]
-            if flags & ~MAVLINK_IFLAG_SIGNED:
-                # unknown incompatibility flags: MAVLink says drop; resynchronise
-                counters.rx_garbage_bytes += 1
-                i += 1
-                continue
-            signed = bool(flags & MAVLINK_IFLAG_SIGNED)
-            total = 10 + length + 2 + (SIGNATURE_LEN if signed else 0)
-            if i + total > n:
+            signed = flags & MAVLINK_IFLAG_SIGNED
+            crc_at = i + 10 + datagram[i + 1]
+            end = crc_at + 2 + (SIGNATURE_LEN if signed else 0)
+            if end > n:
                 counters.rx_truncated += 1
                 return
             msgid = datagram[i + 7] | datagram[i + 8] << 8 | datagram[i + 9] << 16
-            yield RawFrame(datagram[i : i + total], 2, signed, msgid, datagram[i + 5], datagram[i + 6])
-            i += total
+            version, ids_at = 2, i + 5
         elif magic == MAGIC_V1:
-            if i + 6 > n:
+            if i + 2 > n:
                 counters.rx_truncated += 1
                 return
-            total = 6 + datagram[i + 1] + 2
-            if i + total > n:
+            flags = signed = 0
+            crc_at = i + 6 + datagram[i + 1]
+            end = crc_at + 2
+            if end > n:
                 counters.rx_truncated += 1
                 return
-            yield RawFrame(datagram[i : i + total], 1, False, datagram[i + 5], datagram[i + 3], datagram[i + 4])
-            i += total
+            msgid = datagram[i + 5]
+            version, ids_at = 1, i + 3
         else:
-            counters.rx_garbage_bytes += 1
-            i += 1
+            j = i + 1
+            while j < n and datagram[j] != MAGIC_V2 and datagram[j] != MAGIC_V1:
+                j += 1
+            counters.rx_garbage_bytes += j - i
+            i = j
+            continue
+        extra = CRC_EXTRA.get(msgid)
+        if flags & ~MAVLINK_IFLAG_SIGNED:
+            counters.rx_bad_crc += 1
+        elif extra is None:
+            counters.rx_unknown_msgid += 1
+        elif frame_crc(datagram, i + 1, crc_at, extra) != datagram[crc_at] | datagram[crc_at + 1] << 8:
+            counters.rx_bad_crc += 1
+        else:
+            if version == 1:
+                counters.rx_mavlink1 += 1
+            yield RawFrame(datagram[i:end], version, bool(signed), msgid, datagram[ids_at], datagram[ids_at + 1])
+        i = end

@@ -106,12 +106,15 @@ def _crossing_time(n: int, width: float, v_max: float, spacing: float) -> float:
     return x / v_max
 
 
+_NONE = np.empty(0, dtype=np.intp)
+
+
 class PassageStep(NamedTuple):
     """What one observed instant showed.
 
-    ``exits`` and ``conflicts`` index the rows of the arrays passed to
-    :meth:`PassageMetrics.observe`: the vehicles that went outside the tube at this
-    instant, and the pairs ``(a, b)``, ``a < b``, that came within ``2 r_p`` (sorted).
+    ``exits`` and ``conflicts`` are rows (indices into ``PassageMetrics.ids``): the
+    vehicles that went outside the tube at this instant, and the pairs ``(a, b)``,
+    ``a < b``, that came closer than ``2 r_p`` (sorted).
     """
 
     separation_m: float  # min pairwise distance now (inf with fewer than two vehicles)
@@ -181,24 +184,27 @@ class PassageMetrics:
         proj = self.tube.project(xy)
         was = self.passed[rows]
         newly = proj.past_finish & ~was
-        self.passed[rows[newly]] = True
-        self.passed_at[rows[newly]] = t
+        if newly.any():
+            self.passed[rows[newly]] = True
+            self.passed_at[rows[newly]] = t
         # tube keeping: only vehicles still in the tube (not passed before now)
-        judged = ~was
+        judged = np.flatnonzero(~was) if was.any() else None
+        if judged is not None:
+            self.outside[rows[was]] = False
         clearance = math.inf
-        exits = np.empty(0, dtype=np.intp)
-        self.outside[rows[was]] = False
-        if np.any(judged):
-            k = np.flatnonzero(judged)
-            bd = proj.boundary_distance[k]
+        exits = _NONE
+        bd = proj.boundary_distance if judged is None else proj.boundary_distance[judged]
+        if bd.size:
             clearance = float(bd.min())
             if clearance < self.min_boundary_clearance_m:
                 self.min_boundary_clearance_m, self.min_boundary_time_s = clearance, t
-            out = bd < 0.0
-            exits = k[out & ~self.outside[rows[k]]]
-            self.outside[rows[k[out]]] = True
-            self.outside[rows[k[bd > 0.0]]] = False
-            self.exited.update(self.ids[r] for r in rows[exits])
+            at = rows if judged is None else rows[judged]
+            if clearance < 0.0 or self.outside[at].any():
+                out = bd < 0.0
+                exits = at[out & ~self.outside[at]]
+                self.outside[at[out]] = True
+                self.outside[at[bd > 0.0]] = False
+                self.exited.update(self.ids[r] for r in exits.tolist())
         sep = math.inf
         conflicts: list[tuple[int, int]] = []
         if len(rows) > 1:
@@ -211,25 +217,27 @@ class PassageMetrics:
                 self.min_separation_m, self.min_separation_time_s = sep, t
                 self.min_separation_pair = (min(a, b), max(a, b))
             if sep < 2.0 * self.r_p:
-                conflicts = self._count_conflicts(tree, points, rows)
+                conflicts = self._count_conflicts(tree, rows, sep)
             else:
                 self._in_2rp, self._in_rp = set(), set()
         return PassageStep(sep, clearance, proj, exits, conflicts)
 
-    def _count_conflicts(self, tree: cKDTree, points: FloatArray, rows: NDArray[np.intp]) -> list[tuple[int, int]]:
-        """Pairs closer than 2 r_p (and r_p) now; count those that were not already."""
-        limit = 2.0 * self.r_p
-        pairs = tree.query_pairs(limit, output_type="ndarray")
-        dist = np.linalg.norm(points[pairs[:, 0]] - points[pairs[:, 1]], axis=1)
-        pairs, dist = pairs[dist < limit], dist[dist < limit]
-        keys = [(a, b) for a, b in rows[pairs].tolist()]  # rows ascending: a < b
-        close = set(keys)
-        close_rp = {key for key, d in zip(keys, dist.tolist()) if d < self.r_p}
+    def _count_conflicts(self, tree: cKDTree, rows: NDArray[np.intp], sep: float) -> list[tuple[int, int]]:
+        """Pairs closer than 2 r_p (and than r_p) now; count those that were not already."""
+        close = _pairs_closer_than(tree, rows, 2.0 * self.r_p)
+        close_rp = _pairs_closer_than(tree, rows, self.r_p) if sep < self.r_p else set()
         new = close - self._in_2rp
         self.conflicts += len(new)
         self.conflicts_rp += len(close_rp - self._in_rp)
         self._in_2rp, self._in_rp = close, close_rp
-        return sorted((i, j) for (i, j), key in zip(pairs.tolist(), keys) if key in new)
+        return sorted(new)
+
+
+def _pairs_closer_than(tree: cKDTree, rows: NDArray[np.intp], limit: float) -> set[tuple[int, int]]:
+    """Row pairs ``(a, b)``, ``a < b``, of the tree's points closer than ``limit``
+    (``query_pairs`` includes pairs at exactly its radius)."""
+    pairs = tree.query_pairs(float(np.nextafter(limit, 0.0)), output_type="ndarray")
+    return {(a, b) for a, b in rows[pairs].tolist()}  # rows ascending: a < b
 
 
 @dataclass

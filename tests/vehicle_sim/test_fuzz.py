@@ -18,7 +18,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from pymavlink.dialects.v20 import common as mavlink
 
-from columba.gcs.mavlink.codec import FrameEncoder, MessageCodec, MessageSpec
+from columba.gcs.mavlink.codec import CRC_EXTRA, HEADER_V2, FrameEncoder, MessageCodec, frame_crc
 
 pytestmark = pytest.mark.timeout(120)
 
@@ -30,14 +30,10 @@ floats = st.floats(allow_nan=True, allow_infinity=True, width=32)
 
 def _frame(msgid: int, payload: bytes, sysid: int, compid: int, seq: int, signed: bool) -> bytes:
     """A MAVLink 2 frame with a correct CRC around arbitrary payload bytes."""
-    from columba.vehicle_sim import mavlink_io
-
-    spec = MessageSpec(mavlink.mavlink_map[msgid])
     payload = payload[:255] or b"\x00"
-    header = mavlink_io._HEADER_V2.pack(0xFD, len(payload), 1 if signed else 0, 0, seq, sysid, compid,
-                                        msgid & 0xFFFF, msgid >> 16)
-    crc = mavlink_io._mcrf4xx(header[1:] + payload + bytes((spec.crc_extra,)), 0xFFFF)
-    frame = header + payload + crc.to_bytes(2, "little")
+    body = HEADER_V2.pack(0xFD, len(payload), 1 if signed else 0, 0, seq, sysid, compid,
+                          msgid & 0xFFFF, msgid >> 16) + payload
+    frame = body + frame_crc(body, 1, len(body), CRC_EXTRA[msgid]).to_bytes(2, "little")
     return frame + (bytes(13) if signed else b"")
 
 

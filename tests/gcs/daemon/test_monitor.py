@@ -270,17 +270,20 @@ def test_garbage_datagrams_do_not_stop_the_monitor(wait_for: Callable[..., bool]
         vehicle.sock.sendto(b"", vehicle.addr)
         vehicle.position(1.0, 2.0)
         assert wait_for(lambda: listener.drain() >= 0 and got == [7])
-        assert listener.bad_frames >= 1
+        # a fake header (flags the spec does not define) dropped whole, then a cut one
+        assert listener.bad_frames == 2 and listener.counters.rx_garbage_bytes > 0
     finally:
         vehicle.close()
         listener.stop()
 
 
 # ------------------------------------------------------------------ framing
-def test_split_frames_handles_v1_v2_signed_garbage_and_truncation() -> None:
+def test_the_listener_records_each_valid_frame_once_around_garbage_and_a_truncated_tail(tmp_path) -> None:
+    """v1, v2 and signed frames in one datagram with junk between them and a cut frame at
+    the end: the codec's splitter (the simulator's) finds the three, the tlogs hold them."""
     from pymavlink.dialects.v10 import common as mavlink1
 
-    from columba.gcs.daemon.monitor import split_frames
+    from columba.gcs.daemon.tlog import TlogRecorder, tlog_name
 
     v2 = mavlink2.MAVLink(None, srcSystem=5, srcComponent=1)
     signed = mavlink2.MAVLink(None, srcSystem=6, srcComponent=1)
@@ -293,10 +296,15 @@ def test_split_frames_handles_v1_v2_signed_garbage_and_truncation() -> None:
     b = signed.heartbeat_encode(2, 12, 129, 0, 4).pack(signed)
     c = v1.heartbeat_encode(2, 12, 129, 0, 4).pack(v1)
     assert len(b) == 12 + 9 + 13
-    data = b"junk" + a + b + b"\x00\x01" + c + a[:10]
-    frames, bad = split_frames(data)
-    assert [(data[s:e], sysid, msgid) for s, e, sysid, msgid in frames] == [(a, 5, 32), (b, 6, 0), (c, 7, 0)]
-    assert bad == 4 + 2 + 10
+    recorder = TlogRecorder(tmp_path)
+    listener = MavlinkListener("127.0.0.1", 0, on_message=lambda *args: None, recorder=recorder)
+    listener.handle_datagram(b"junk" + a + b + b"\x00\x01" + c + a[:10], 100.0)
+    recorder.close()
+    assert listener.frames == 3 and listener.last_seen == {5: 100.0, 6: 100.0, 7: 100.0}
+    counters = listener.counters
+    assert counters.rx_garbage_bytes == 4 + 2 and counters.rx_truncated == 1 and counters.rx_mavlink1 == 1
+    for sysid, frame in ((5, a), (6, b), (7, c)):
+        assert (tmp_path / tlog_name(sysid)).read_bytes()[8:] == frame
 
 
 @pytest.mark.timeout(30)

@@ -23,6 +23,10 @@ def tube() -> Tube:
     return Tube.from_samples([[0.0, 0.0], [10.0, 0.0]], [1.0, 1.0])
 
 
+def _ids(m: PassageMetrics, rows) -> list[int]:
+    return [m.ids[r] for r in rows]
+
+
 def test_a_subset_of_rows_is_judged_as_those_vehicles_alone() -> None:
     """Observing rows (1, 3) of five vehicles gives what a model of just those two gives."""
     rng = np.random.default_rng(3)
@@ -32,8 +36,9 @@ def test_a_subset_of_rows_is_judged_as_those_vehicles_alone() -> None:
         xy = rng.uniform([0.0, -1.3], [10.5, 1.3], size=(2, 2))
         a = full.observe(float(k), xy, rows=np.array([1, 3]))
         b = pair.observe(float(k), xy)
-        assert (a.separation_m, a.clearance_m, a.exits.tolist(), a.conflicts) == (
-            b.separation_m, b.clearance_m, b.exits.tolist(), b.conflicts)
+        assert (a.separation_m, a.clearance_m) == (b.separation_m, b.clearance_m)
+        assert _ids(full, a.exits) == _ids(pair, b.exits)
+        assert [_ids(full, p) for p in a.conflicts] == [_ids(pair, p) for p in b.conflicts]
     assert full.conflicts == pair.conflicts > 0 and full.exited == pair.exited != set()
     assert full.min_separation_pair == pair.min_separation_pair == (11, 13)
     assert full.passed.tolist() == [False, True, False, True, False]
