@@ -16,7 +16,7 @@ from columba.planner.mission.loading import load_mission
 from columba.planner.swarm.simulation import simulate
 from columba.planner.tube import Tube
 
-CONFIGS = Path(__file__).resolve().parents[2] / "configs"
+CONFIGS = Path(__file__).resolve().parents[3] / "configs"
 
 
 @pytest.fixture(scope="module")
