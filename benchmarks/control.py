@@ -28,6 +28,7 @@ from pathlib import Path
 from typing import Any, Callable
 
 import numpy as np
+
 from columba.planner.mission.loading import load_mission
 from columba.planner.mission.schema import FormationSpec, SineTube
 from columba.planner.swarm.control import (

@@ -45,6 +45,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+
 from columba.gcs.harness import LoopbackStack
 
 CLK_TCK = os.sysconf("SC_CLK_TCK")

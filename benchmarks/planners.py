@@ -44,11 +44,11 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.optimize import differential_evolution
 
+from columba.planner.mission.geometry import Obstacles, path_length
+from columba.planner.mission.loading import load_mission
+from columba.planner.mission.schema import Mission
 from columba.planner.path.cost import PathCost
 from columba.planner.path.exact import shortest_path
-from columba.planner.mission.geometry import Obstacles, path_length
-from columba.planner.mission.schema import Mission
-from columba.planner.mission.loading import load_mission
 from columba.planner.path.pio import PIOParams, pio
 from columba.planner.path.planning import evaluation_budget, pio_params
 from columba.planner.path.rivals import ga, pppio, pso
@@ -141,8 +141,8 @@ def de_run(mission: Mission, seed: int, *, lateral: bool, evaluations: int = 10_
 
 def random_field(seed: int) -> Mission:
     """A seeded random disc field with one disc on the start-goal line (a detour is forced)."""
-    from columba.planner.path.exact import NoRouteError
     from columba.planner.mission.schema import parse_mission
+    from columba.planner.path.exact import NoRouteError
 
     rng = np.random.default_rng(seed)
     while True:

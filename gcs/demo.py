@@ -129,8 +129,8 @@ def write_figures(out_dir: Path, mission, plan, tracks, *, t0: float, t1: float 
     paths.append(path)
     flown_metrics = None
     if tracks:
-        from columba.gcs.figures.swarm import write_swarm_figures
         from columba.gcs.daemon.flight_log import flown_passage
+        from columba.gcs.figures.swarm import write_swarm_figures
 
         result = flown_passage(plan, tracks, t0=t0, t1=t1)
         paths += write_swarm_figures(result, fig_dir, mission)

@@ -4,8 +4,8 @@
 or a ``with`` block); ``columba sim spawn`` runs it from the command line.
 """
 
-from columba.vehicle_sim.config import ConfigError, SimConfig, VehicleLimits
 from columba.gcs.mavlink.modes import FlightMode
+from columba.vehicle_sim.config import ConfigError, SimConfig, VehicleLimits
 from columba.vehicle_sim.server import SimServer, VehicleState
 
 __all__ = ["ConfigError", "FlightMode", "SimConfig", "SimServer", "VehicleLimits", "VehicleState"]

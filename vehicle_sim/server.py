@@ -30,12 +30,12 @@ from typing import Any
 
 import numpy as np
 
-from columba.vehicle_sim.config import DEFAULT_RATES_HZ, SimConfig, default_grid_ned
-from columba.vehicle_sim.fleet import Fleet
 from columba.gcs.mavlink.codec import FrameEncoder, LinkCounters, MessageCodec, RawFrame, split_frames
 from columba.gcs.mavlink.modes import MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, FlightMode, mode_from_px4
-from columba.vehicle_sim.network import Address, Network, UdpEndpoint
 from columba.gcs.mavlink.signing import SignatureVerifier, Signer, Verdict
+from columba.vehicle_sim.config import DEFAULT_RATES_HZ, SimConfig, default_grid_ned
+from columba.vehicle_sim.fleet import Fleet
+from columba.vehicle_sim.network import Address, Network, UdpEndpoint
 from columba.vehicle_sim.telemetry import Snapshot, TelemetryBuilder
 from columba.vehicle_sim.vehicle import (
     FORCE_DISARM_MAGIC,

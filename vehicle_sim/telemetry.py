@@ -12,9 +12,9 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Sequence
 
-from columba.vehicle_sim.fleet import Fleet
 from columba.gcs.mavlink.codec import FrameEncoder, MessageCodec
 from columba.gcs.mavlink.modes import FlightMode
+from columba.vehicle_sim.fleet import Fleet
 from columba.vehicle_sim.vehicle import Vehicle
 
 EARTH_RADIUS_M = 6_378_137.0

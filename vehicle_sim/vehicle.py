@@ -19,8 +19,8 @@ import enum
 import math
 from dataclasses import dataclass, replace
 
-from columba.vehicle_sim.config import SimConfig, VehicleLimits
 from columba.gcs.mavlink.modes import FlightMode
+from columba.vehicle_sim.config import SimConfig, VehicleLimits
 
 
 class MavResult(enum.IntEnum):

@@ -21,8 +21,8 @@ from typing import Any
 import click
 
 from columba.gcs.errors import invalid_input_exits_2, planning_failure_exits_1
-from columba.planner.mission.schema import MissionError
 from columba.planner.mission.loading import load_mission
+from columba.planner.mission.schema import MissionError
 
 PLANNERS = ("pio", "pso", "ga", "pppio", "exact")
 

@@ -19,9 +19,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from columba.planner.path.exact import NoRouteError, shortest_path
 from columba.planner.mission.geometry import Obstacles
 from columba.planner.mission.schema import Mission, MissionError
+from columba.planner.path.exact import NoRouteError, shortest_path
 from columba.planner.tube import Tube
 
 

@@ -18,15 +18,15 @@ from typing import Any, Callable
 import numpy as np
 from numpy.typing import NDArray
 
-from columba.planner.path.cost import FEASIBILITY_TOL_M, PathCost
-from columba.planner.path.exact import ExactPath, shortest_path
 from columba.planner.mission.geometry import Obstacles, path_length
 from columba.planner.mission.schema import Mission, PlannerSpec
+from columba.planner.path.cost import FEASIBILITY_TOL_M, PathCost
+from columba.planner.path.exact import ExactPath, shortest_path
 from columba.planner.path.pio import PIOParams, pio
 from columba.planner.path.rivals import ga, pppio, pso
 from columba.planner.path.search import SearchResult
-from columba.planner.tube import Tube
 from columba.planner.path.tube_fit import fit_tube
+from columba.planner.tube import Tube
 
 FloatArray = NDArray[np.float64]
 

@@ -103,9 +103,9 @@ from numpy.typing import ArrayLike, NDArray
 from columba.planner.tube import Projection, Tube
 
 if TYPE_CHECKING:  # pragma: no cover
-    from columba.planner.swarm.kernels import LawParams
-    from columba.planner.swarm.hierarchy import Hierarchy
     from columba.planner.mission.schema import ControllerSpec
+    from columba.planner.swarm.hierarchy import Hierarchy
+    from columba.planner.swarm.kernels import LawParams
 
 FloatArray = NDArray[np.float64]
 

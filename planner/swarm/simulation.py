@@ -28,13 +28,13 @@ from typing import TYPE_CHECKING, Any, Literal
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from columba.planner.mission.schema import FormationSpec
 from columba.planner.swarm.control import ControlParams, leader_edges, pigeon_commands
 from columba.planner.swarm.dynamics import filtered_position, step
 from columba.planner.swarm.flocking import FlockingParams, flocking_commands
 from columba.planner.swarm.formation import start_positions
 from columba.planner.swarm.hierarchy import Hierarchy
 from columba.planner.swarm.metrics import PassageRecorder
-from columba.planner.mission.schema import FormationSpec
 from columba.planner.tube import Tube
 
 if TYPE_CHECKING:  # pragma: no cover

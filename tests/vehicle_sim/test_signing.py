@@ -14,8 +14,8 @@ import struct
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
-from columba.vehicle_sim.config import ConfigError, load_signing_key, parse_signing_key
 from columba.gcs.mavlink.signing import SignatureVerifier, Signer, Verdict, signature, signing_timestamp
+from columba.vehicle_sim.config import ConfigError, load_signing_key, parse_signing_key
 
 pytestmark = pytest.mark.timeout(60)
 

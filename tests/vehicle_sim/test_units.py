@@ -10,10 +10,10 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from columba.gcs.mavlink.modes import FlightMode, decode_custom_mode, encode_custom_mode, mode_from_px4
 from columba.planner.swarm.dynamics import step
 from columba.vehicle_sim.config import ConfigError, SimConfig, VehicleLimits, default_grid_ned, parse_origin
 from columba.vehicle_sim.fleet import Fleet
-from columba.gcs.mavlink.modes import FlightMode, decode_custom_mode, encode_custom_mode, mode_from_px4
 from columba.vehicle_sim.vehicle import Guidance, MavResult, SetpointRejected, Vehicle, parse_setpoint
 
 NAN = math.nan
@@ -219,9 +219,9 @@ def test_frame_encoder_is_byte_identical_to_pymavlink(name, values, signed):
 
 
 def test_initial_positions_are_the_missions_start_formation():
-    from columba.planner.swarm.formation import start_positions
     from columba.planner.mission.schema import loads_mission
     from columba.planner.path.planning import plan_mission
+    from columba.planner.swarm.formation import start_positions
     from columba.vehicle_sim.config import initial_positions_from_mission
 
     mission = loads_mission("""

@@ -21,8 +21,8 @@ from columba.gcs.agent.runner import parse_sysids
 from columba.gcs.harness import free_tcp_port, free_udp_block
 from columba.gcs.protocol import FLAG_OFFBOARD, AgentState, Keys, SwarmCommand, SwarmPlan, VehiclePlan
 from columba.gcs.zenoh_session import ZenohSettings, open_session
-from columba.planner.swarm.control import DEFAULTS
 from columba.planner.mission.frames import ned_to_plane
+from columba.planner.swarm.control import DEFAULTS
 from columba.planner.tube import Tube
 from columba.vehicle_sim.config import SimConfig, positions_from_plane
 from columba.vehicle_sim.server import SimServer

@@ -27,8 +27,8 @@ from pymavlink.dialects.v20 import common as mavlink2
 from columba.gcs.client import GcsClient
 from columba.gcs.daemon.config import load_config
 from columba.gcs.daemon.service import GcsDaemon
-from columba.gcs.protocol import AgentState, Keys, SwarmCommand, SwarmPlan
 from columba.gcs.daemon.store import Store
+from columba.gcs.protocol import AgentState, Keys, SwarmCommand, SwarmPlan
 from columba.gcs.zenoh_session import ZenohSettings, open_session
 
 pytestmark = pytest.mark.timeout(90)

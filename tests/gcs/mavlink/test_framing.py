@@ -14,7 +14,15 @@ from hypothesis import strategies as st
 from pymavlink.dialects.v10 import common as mavlink1
 from pymavlink.dialects.v20 import common as mavlink2
 
-from columba.gcs.mavlink.codec import CRC_EXTRA, HEADER_V2, FrameEncoder, LinkCounters, MessageCodec, frame_crc, split_frames
+from columba.gcs.mavlink.codec import (
+    CRC_EXTRA,
+    HEADER_V2,
+    FrameEncoder,
+    LinkCounters,
+    MessageCodec,
+    frame_crc,
+    split_frames,
+)
 
 MARKERS = (0xFD, 0xFE)
 

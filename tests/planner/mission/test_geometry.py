@@ -9,8 +9,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from columba.planner.path.cost import BudgetExhausted, PathCost
 from columba.planner.mission.geometry import Obstacles, in_bounds, path_length, point_segment_distance
+from columba.planner.path.cost import BudgetExhausted, PathCost
 
 SQUARE = np.array([[-1.0, -1.0], [1.0, -1.0], [1.0, 1.0], [-1.0, 1.0]])
 

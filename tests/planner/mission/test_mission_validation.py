@@ -8,8 +8,8 @@ from pathlib import Path
 
 import pytest
 
-from columba.planner.mission.schema import MissionError
 from columba.planner.mission.loading import load_mission
+from columba.planner.mission.schema import MissionError
 
 VALID = """
 id = "m"

@@ -10,9 +10,9 @@ import pytest
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
-from columba.planner.path.exact import NoRouteError, shortest_path
 from columba.planner.mission.geometry import Obstacles, in_bounds, path_length
 from columba.planner.mission.loading import load_mission
+from columba.planner.path.exact import NoRouteError, shortest_path
 
 BOUNDS = (0.0, 10.0, 0.0, 10.0)
 

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import math
-
 from pathlib import Path
 
 import numpy as np
@@ -11,11 +10,11 @@ import pytest
 from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 
-from columba.planner.path.cost import PathCost
-from columba.planner.path.exact import NoRouteError, shortest_path
 from columba.planner.mission.geometry import Obstacles
 from columba.planner.mission.loading import load_mission
 from columba.planner.mission.schema import parse_mission
+from columba.planner.path.cost import PathCost
+from columba.planner.path.exact import NoRouteError, shortest_path
 from columba.planner.path.pio import PIOParams, landmark_centre, landmark_step, map_compass_step, pio
 from columba.planner.path.planning import PlanningError, plan_mission
 from columba.planner.path.rivals import ga, pppio, pso

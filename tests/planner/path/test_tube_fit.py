@@ -9,10 +9,10 @@ import pytest
 from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 
-from columba.planner.path.exact import NoRouteError, shortest_path
 from columba.planner.mission.geometry import Obstacles
 from columba.planner.mission.loading import load_mission
 from columba.planner.mission.schema import parse_mission
+from columba.planner.path.exact import NoRouteError, shortest_path
 from columba.planner.path.planning import plan_mission
 from columba.planner.path.tube_fit import TubeFitError, fit_tube, generating_curve, smooth_radius
 

@@ -10,9 +10,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from columba.planner.mission.schema import ControllerSpec, SineTube
 from columba.planner.swarm.control import DEFAULTS, PAPER, ControlParams, pigeon_command, pigeon_commands
 from columba.planner.swarm.hierarchy import Hierarchy
-from columba.planner.mission.schema import ControllerSpec, SineTube
 from columba.planner.tube import Tube
 
 

@@ -6,8 +6,8 @@ import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from columba.planner.swarm.dynamics import filtered_position, limit_norm, step
 from columba.planner.mission.frames import ned_to_plane, plane_to_ned, plane_velocity_to_ned
+from columba.planner.swarm.dynamics import filtered_position, limit_norm, step
 
 
 def test_velocity_reaches_command_with_time_constant_one_over_l() -> None:

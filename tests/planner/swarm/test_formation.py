@@ -8,8 +8,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.spatial.distance import pdist
 
-from columba.planner.swarm.formation import start_positions
 from columba.planner.mission.schema import FormationSpec, SineTube
+from columba.planner.swarm.formation import start_positions
 from columba.planner.tube import Tube
 
 

@@ -6,8 +6,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from columba.planner.swarm.hierarchy import Hierarchy
 from columba.planner.mission.schema import HierarchyEdge, SwarmSpec
+from columba.planner.swarm.hierarchy import Hierarchy
 
 
 def _transitive(h: Hierarchy) -> bool:

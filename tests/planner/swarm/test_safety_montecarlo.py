@@ -13,9 +13,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from columba.planner.mission.schema import FormationSpec, SineTube
 from columba.planner.swarm.control import DEFAULTS
 from columba.planner.swarm.formation import start_positions
-from columba.planner.mission.schema import FormationSpec, SineTube
 from columba.planner.swarm.simulation import simulate
 from columba.planner.tube import Tube
 

@@ -7,12 +7,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from columba.planner.mission.loading import load_mission
+from columba.planner.mission.schema import FormationSpec
 from columba.planner.swarm.control import DEFAULTS, PAPER, ControlParams
 from columba.planner.swarm.dynamics import filtered_position
 from columba.planner.swarm.hierarchy import Hierarchy
 from columba.planner.swarm.metrics import PassageRecorder, _crossing_time, lower_bounds
-from columba.planner.mission.schema import FormationSpec
-from columba.planner.mission.loading import load_mission
 from columba.planner.swarm.simulation import simulate
 from columba.planner.tube import Tube
 
