@@ -41,8 +41,8 @@ def shipped_configs_dir() -> Path | None:
         probe = files("columba.configs") / DEFAULT_MISSION
         if probe.is_file():
             return Path(str(probe)).parent
-    except (ModuleNotFoundError, TypeError):
-        pass
+    except (ModuleNotFoundError, TypeError, NotADirectoryError):
+        pass  # an editable install's namespace path is not a directory: the repo's folder below
     repo = Path(__file__).resolve().parents[1] / "configs"
     return repo if repo.is_dir() else None
 

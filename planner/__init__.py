@@ -1,2 +1,6 @@
-"""Pure computation: missions, geometry, tube planning (PIO and rivals), the tube,
-the swarm velocity law and the offline simulation.  No sockets, clocks or printing."""
+"""Pure computation: no sockets, clocks or printing.
+
+``tube`` and ``tube_query`` (the virtual tube and its compiled query, shared by all),
+``mission`` (what a mission is), ``path`` (planning its tube) and ``swarm`` (the law and
+everything that flies it offline).
+"""
