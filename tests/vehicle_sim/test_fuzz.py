@@ -76,17 +76,19 @@ datagrams = st.one_of(
 )
 
 
-def test_fuzzed_datagrams_never_stop_the_simulator(make_sim, make_client):
+def test_fuzzed_datagrams_never_stop_the_simulator(make_sim, make_client, wait_until):
     sim = make_sim(COUNT, disarm_preflight_s=None)
     base = sim.config.base_port
     clients = [make_client(port=base + i) for i in range(COUNT)]
     targets = [sim.local_address(i + 1) for i in range(COUNT)]
     sender = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sent = [0]
     try:
         @settings(max_examples=400, deadline=None, suppress_health_check=list(HealthCheck), database=None)
         @given(datagrams, st.integers(0, COUNT - 1))
         def fire(data: bytes, which: int) -> None:
             sender.sendto(data, targets[which])
+            sent[0] += 1
 
         fire()
         # a seeded random flood on top, at every vehicle
@@ -104,12 +106,14 @@ def test_fuzzed_datagrams_never_stop_the_simulator(make_sim, make_client):
             else:
                 data = b"\xfd" + rng.randbytes(rng.randint(0, 40))
             sender.sendto(data, to)
+            sent[0] += 1
             if k % 500 == 0:
                 time.sleep(0.01)
     finally:
         sender.close()
 
-    time.sleep(0.3)
+    # the simulator has read the whole burst (loopback may drop some of it: not asserted)
+    wait_until(lambda: sum(sim.counters(i + 1)["rx_datagrams"] for i in range(COUNT)) >= sent[0], 5.0)
     for c in clients:
         c.drain()
     # every vehicle keeps its heartbeat and answers the next valid command
@@ -140,7 +144,7 @@ def _flood(target: tuple[str, int], seconds: float, seed: int) -> None:
         sock.close()
 
 
-def test_a_flood_at_one_vehicle_does_not_silence_the_others(make_sim, make_client):
+def test_a_flood_at_one_vehicle_does_not_silence_the_others(make_sim, make_client, wait_until):
     import multiprocessing
 
     sim = make_sim(2)
@@ -148,7 +152,7 @@ def test_a_flood_at_one_vehicle_does_not_silence_the_others(make_sim, make_clien
     flood = multiprocessing.get_context("fork").Process(target=_flood, args=(sim.local_address(1), 2.5, 3))
     flood.start()
     try:
-        time.sleep(0.3)
+        assert wait_until(lambda: sim.counters(1)["rx_datagrams"] > 100, 5.0), "the flood never arrived"
         other.drain()
         stamps = [m.time_boot_ms / 1000.0 for m in other.messages(1.8) if m.get_type() == "LOCAL_POSITION_NED"]
     finally:
