@@ -172,3 +172,36 @@ def test_planner_layers() -> None:
 def test_the_pure_core_does_no_io() -> None:
     used = {m: sorted(t for t in ts if t.split(".")[0] in IO_MODULES) for m, ts in _all_imports("columba.planner").items()}
     assert {m: ts for m, ts in used.items() if ts} == {}
+
+
+def _readme_map() -> str:
+    text = (REPO / "README.md").read_text(encoding="utf-8")
+    start = text.index("## Layout")
+    block = text[start:].split("```", 2)[1]
+    return block
+
+
+def test_the_readme_map_names_every_package_and_only_real_paths() -> None:
+    block = _readme_map()
+    packages = sorted({str(p.parent.relative_to(REPO)) for folder in PACKAGES
+                       for p in (REPO / folder).rglob("__init__.py")})
+    named = set()
+    parent = ""
+    for line in block.splitlines():
+        if not line.strip() or line.startswith(" " * 10):  # blank, or a continued description
+            continue
+        words = line.split()
+        heads = [words[0]]
+        for w in words[1:]:  # a comma-separated list of names, then the description
+            if not heads[-1].endswith(","):
+                break
+            heads.append(w)
+        for head in heads:
+            name = head.rstrip(",").rstrip("/")
+            if not line.startswith(" "):
+                parent = path = name
+            else:
+                path = f"{parent}/{name}"
+            assert (REPO / path).exists(), f"README's layout map names {path}, which does not exist"
+            named.add(path)
+    assert [p for p in packages if p not in named] == []
