@@ -42,6 +42,7 @@ if TYPE_CHECKING:  # pragma: no cover - the planner (numpy, scipy) loads only wh
     from columba.planner.tube import Tube
 
 DEFAULT_PREFIX = "columba"
+MAX_SYSID = 255  # MAVLink system ids are one byte; 0 is broadcast
 
 
 class Keys:
@@ -106,7 +107,7 @@ class _Msg(BaseModel):
 
 
 class VehiclePlan(_Msg):
-    sysid: int = Field(ge=1, le=255)
+    sysid: int = Field(ge=1, le=MAX_SYSID)
     level: int = Field(ge=0)
     leaders: list[int] = Field(default_factory=list)
     start_xy: tuple[float, float]

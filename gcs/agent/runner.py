@@ -46,7 +46,7 @@ from pathlib import Path
 from columba.gcs.agent.agent import Agent, AgentConfig, Heard, ParsedPlans, PendingStep, step_commands
 from columba.gcs.agent.link import DEFAULT_BASE_PORT, MavsdkHub, VehicleLink, quiet_mavsdk_logs
 from columba.gcs.clock import SYSTEM_CLOCK, Clock
-from columba.gcs.protocol import DEFAULT_PREFIX, Keys, SwarmCommand, SwarmPlan
+from columba.gcs.protocol import DEFAULT_PREFIX, MAX_SYSID, Keys, SwarmCommand, SwarmPlan
 from columba.gcs.zenoh_session import DEFAULT_ENDPOINT, ZenohSettings, open_session
 
 log = logging.getLogger(__name__)
@@ -71,9 +71,9 @@ def parse_sysids(text: str) -> tuple[int, ...]:
             raise ValueError(f"sysids: {part!r} is not a number or a range A-B") from None
     if not out:
         raise ValueError("sysids: no vehicle given")
-    bad = [i for i in out if not 1 <= i <= 255]
+    bad = [i for i in out if not 1 <= i <= MAX_SYSID]
     if bad:
-        raise ValueError(f"sysids: {bad[0]} is outside 1..255")
+        raise ValueError(f"sysids: {bad[0]} is outside 1..{MAX_SYSID}")
     return tuple(sorted(out))
 
 

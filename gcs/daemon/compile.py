@@ -15,10 +15,9 @@ import re
 from dataclasses import dataclass
 from typing import Any
 
-from columba.gcs.protocol import ControllerMessage, SwarmPlan, TubeMessage, VehiclePlan
-from columba.planner.mission.schema import Mission, MissionError, loads_mission
+from columba.gcs.protocol import MAX_SYSID, ControllerMessage, SwarmPlan, TubeMessage, VehiclePlan
+from columba.planner.mission.schema import Mission, MissionError
 
-MAX_SYSID = 255  # MAVLink system ids are one byte; 0 is broadcast
 _FIELD_PREFIX = re.compile(r"^([A-Za-z_][A-Za-z0-9_]*(?:\.[A-Za-z0-9_\[\]]+)*):? (.*)$")
 
 
@@ -43,16 +42,14 @@ def as_mission_error(err: Exception, source: str) -> MissionError:
 
 def read_mission(text: str, source: str) -> Mission:
     """Parse and validate a mission: its schema, then its geometry."""
-    from columba.planner.mission.feasibility import check_mission
+    from columba.planner.mission.loading import loads_checked_mission
 
-    mission = loads_mission(text, source)
     try:
-        check_mission(mission, source=source)
+        return loads_checked_mission(text, source)
     except MissionError:
         raise
     except ValueError as err:
         raise as_mission_error(err, source) from None
-    return mission
 
 
 def compile_mission(mission: Mission, source: str, *, issued_at: float) -> Compiled:

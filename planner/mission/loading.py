@@ -8,6 +8,14 @@ from columba.planner.mission.feasibility import check_mission
 from columba.planner.mission.schema import Mission, MissionError, loads_mission
 
 
+def loads_checked_mission(text: str, source: str = "<mission>") -> Mission:
+    """Parse mission TOML text, then check its geometry (what :func:`load_mission` does
+    for a file)."""
+    mission = loads_mission(text, source)
+    check_mission(mission, source=source)
+    return mission
+
+
 def load_mission(path: str | Path, *, check_geometry: bool = True) -> Mission:
     """Load and validate a mission file.
 
@@ -20,7 +28,4 @@ def load_mission(path: str | Path, *, check_geometry: bool = True) -> Mission:
         text = path.read_text(encoding="utf-8")
     except OSError as err:
         raise MissionError(f"cannot read: {err.strerror}", source=source) from None
-    mission = loads_mission(text, source)
-    if check_geometry:
-        check_mission(mission, source=source)
-    return mission
+    return loads_checked_mission(text, source) if check_geometry else loads_mission(text, source)
