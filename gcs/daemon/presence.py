@@ -3,8 +3,12 @@
 Three signals per vehicle: its agent's liveliness token, the last
 :class:`~columba.gcs.protocol.AgentState` its agent published, and the last MAVLink
 frame the vehicle itself sent to the monitor.  A vehicle is *lost* once its token is
-gone, or when neither its state nor its telemetry has been heard for
-``lost_timeout_s``; one never heard from at all is absent, not lost.
+gone, or, once its agent has been heard, when its agent's states stop for
+``lost_timeout_s`` *whatever its telemetry says*: a frozen agent (SIGSTOP, a hung
+process) keeps its Zenoh session, hence its token, for the session's lease (about
+10 s), and its vehicle keeps streaming telemetry while its failsafe holds it, yet
+nobody flies it.  A vehicle no agent ever spoke for is lost when its telemetry stops
+for ``lost_timeout_s``; one never heard from at all is absent, not lost.
 
 Every time here is the daemon's monotonic clock [s], passed in by the caller.  The
 MAVLink listener stamps frames with wall time (its tlogs need it), so its stamps are
@@ -63,14 +67,24 @@ class Presence:
         return self._token.get(sysid, False)
 
     def lost(self, sysid: int, now: float) -> bool:
-        """Token gone, or nothing (state or telemetry) heard for ``lost_timeout_s``."""
+        """Token gone, or its agent silent (else its telemetry) for ``lost_timeout_s``."""
+        return self.lost_reason(sysid, now) is not None
+
+    def lost_reason(self, sysid: int, now: float) -> str | None:
+        """Why ``sysid`` is lost now (None: it is not), for the log and the status."""
         if self._token.get(sysid) is False:
-            return True
+            return "agent gone (its liveliness token was withdrawn)"
         state = self._state.get(sysid)
-        heard = max(state[1] if state else -math.inf, self._telemetry.get(sysid, -math.inf))
-        if not math.isfinite(heard):
-            return False
-        return now - heard > self.lost_timeout_s
+        telemetry = self._telemetry.get(sysid)
+        if state is not None:
+            silent = now - state[1]
+            if silent <= self.lost_timeout_s:
+                return None
+            seen = f"telemetry {now - telemetry:.1f} s old" if telemetry is not None else "no telemetry"
+            return f"agent silent for {silent:.1f} s ({seen})"
+        if telemetry is not None and now - telemetry > self.lost_timeout_s:
+            return f"no agent, telemetry silent for {now - telemetry:.1f} s"
+        return None
 
     def last_state(self, sysid: int) -> AgentState | None:
         state = self._state.get(sysid)

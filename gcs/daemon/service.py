@@ -533,7 +533,8 @@ class GcsDaemon:
             lost_now = {i for i in active.sysids if self._presence.lost(i, now)}
             up = {i for i in active.sysids if self._presence.up(i)}
             for failure in verdict.presence(lost_now, up, wall):
-                log.warning("vehicle %d lost during mission %s", failure["sysid"], active.id)
+                failure["reason"] = self._presence.lost_reason(failure["sysid"], now)
+                log.warning("vehicle %d lost during mission %s: %s", failure["sysid"], active.id, failure["reason"])
                 self._fail(active, failure)
             for failure in verdict.monitor_failure(conflicts=m.conflicts, tube_exits=m.tube_exits, t=wall):
                 self._fail(active, failure)

@@ -5,7 +5,7 @@ Keys: ``gcs_time`` [Unix s], ``command`` (the latest SwarmCommand), ``mavlink_po
 ``name``, ``version``, ``started_at`` [Unix s], ``elapsed_s`` (in flight),
 ``tube_length_m``, ``vehicles_up``, ``vehicles_lost``, ``events`` (the last 20
 conflicts/exits) and ``failures``.  Each of ``vehicles`` (one per planned vehicle):
-``sysid``, ``up`` (liveliness token present), ``lost``, ``state_age_s``,
+``sysid``, ``up`` (liveliness token present), ``lost``, ``lost_reason``, ``state_age_s``,
 ``telemetry_age_s``, ``armed`` / ``custom_mode`` (latest HEARTBEAT), from the monitor
 ``xy`` [m], ``altitude_m``, ``along_m``, ``progress`` (0..1), ``boundary_distance_m``,
 ``finished``, and ``agent`` (what the agent reports, not used for safety, or None).
@@ -87,6 +87,7 @@ def _vehicle(sysid: int, now: float, monitor: SafetyMonitor, presence: Presence,
         "sysid": sysid,
         "up": presence.up(sysid),
         "lost": presence.lost(sysid, now),
+        "lost_reason": presence.lost_reason(sysid, now),
         "state_age_s": round(state_age, 3) if state_age is not None else None,
         "telemetry_age_s": round(telemetry_age, 3) if telemetry_age is not None else None,
         "armed": bool(heartbeat[0] & ARMED) if heartbeat else None,

@@ -27,21 +27,26 @@ def test_a_vehicle_never_heard_from_is_absent_not_lost(clock: ManualClock) -> No
     assert p.state_age_s(1, clock.monotonic()) is None and p.telemetry_age_s(1, clock.monotonic()) is None
 
 
-def test_lost_after_the_timeout_of_silence_on_both_state_and_telemetry_not_before(clock: ManualClock) -> None:
+def test_an_agent_silent_for_the_timeout_is_lost_whatever_its_telemetry_says(clock: ManualClock) -> None:
+    """A frozen agent keeps its token and its vehicle keeps talking (its failsafe holds
+    it), yet nobody flies it: its states stopping is what counts."""
     p = Presence(TIMEOUT_S)
+    p.token(1, True)
     p.state(state(1), clock.monotonic())
-    clock.advance(1.5)
-    p.telemetry(1, clock.monotonic())  # the vehicle still talks after its agent went quiet
-    clock.advance(TIMEOUT_S)
-    assert not p.lost(1, clock.monotonic())  # 3.5 s since the state, exactly the timeout since telemetry
-    assert p.state_age_s(1, clock.monotonic()) == pytest.approx(3.5)
+    for _ in range(int(TIMEOUT_S / 0.05)):
+        clock.advance(0.05)
+        p.telemetry(1, clock.monotonic())  # the vehicle streams on after its agent went quiet
+    assert not p.lost(1, clock.monotonic())  # exactly the timeout since the state
+    assert p.state_age_s(1, clock.monotonic()) == pytest.approx(TIMEOUT_S)
     clock.advance(0.001)
+    p.telemetry(1, clock.monotonic())
     assert p.lost(1, clock.monotonic())
+    assert p.lost_reason(1, clock.monotonic()).startswith("agent silent for 2.0 s (telemetry 0.0 s old")
     p.state(state(1), clock.monotonic())  # heard again: no longer lost
-    assert not p.lost(1, clock.monotonic())
+    assert not p.lost(1, clock.monotonic()) and p.lost_reason(1, clock.monotonic()) is None
 
 
-def test_telemetry_alone_keeps_a_vehicle_present(clock: ManualClock) -> None:
+def test_telemetry_alone_keeps_a_vehicle_no_agent_spoke_for_present(clock: ManualClock) -> None:
     p = Presence(TIMEOUT_S)
     for _ in range(10):
         p.telemetry(1, clock.monotonic())
