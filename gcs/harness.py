@@ -4,18 +4,31 @@
 the simulated vehicles (``columba sim spawn``) and the agents (``columba agent run``, all
 vehicles in one process or in groups), with every log in ``<out>/logs``.  The demo, the
 end-to-end tests and the benchmarks all drive this one class.
+
+For fault injection (``benchmarks/faults.py``, ``tests/e2e/test_faults.py``) it also
+signals one vehicle's agent process (:meth:`LoopbackStack.signal_agent`: SIGSTOP,
+SIGKILL), kills the daemon and restarts it on the same data directory
+(:meth:`LoopbackStack.restart_daemon`), and with ``router=True`` runs the Zenoh router as
+a process of its own (a Python session in router mode; the daemon and the agents are its
+clients) that :meth:`LoopbackStack.restart_router` kills and starts again on the same
+port.  :class:`StatusWatch` polls the daemon's status in the background and keeps the
+slowest reply; :func:`store_problems` checks that the store and the tlogs kept a flown
+mission.
 """
 
 from __future__ import annotations
 
+import contextlib
+import math
 import os
 import shutil
 import signal
 import socket
 import subprocess
 import sys
+import threading
 import time
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -98,6 +111,7 @@ class _Proc:
             return None
         if p.poll() is None:
             p.send_signal(sig)
+            p.send_signal(signal.SIGCONT)  # a SIGSTOPped process acts on it only once resumed
             try:
                 p.wait(timeout_s)
             except subprocess.TimeoutExpired:
@@ -112,14 +126,35 @@ class _Proc:
             p.kill()
             p.wait(5.0)
 
+    def signal(self, sig: int) -> None:
+        """Send ``sig`` (e.g. SIGSTOP: the process hangs, its sockets stay open)."""
+        if self.popen is not None and self.popen.poll() is None:
+            self.popen.send_signal(sig)
+
+
+# A Zenoh router as a process of its own: a Python session in router mode (the stock
+# zenohd is not on PyPI), listening on argv[1] until SIGTERM/SIGINT.
+_ROUTER_SCRIPT = """
+import signal, sys, threading
+from columba.gcs.zenoh_session import ZenohSettings, open_session
+session = open_session(ZenohSettings(mode="router", listen=[sys.argv[1]]))
+print("zenoh router listening on", sys.argv[1], flush=True)
+stop = threading.Event()
+for sig in (signal.SIGTERM, signal.SIGINT):
+    signal.signal(sig, lambda *_: stop.set())
+stop.wait()
+session.close()
+"""
+
 
 @dataclass
 class LoopbackStack:
     """Daemon + simulator + agents as separate processes on free loopback ports.
 
     ``agent_groups`` splits the vehicles over agent processes (default: one process
-    for all).  Use as a context manager: every process is stopped on exit, whatever
-    happened.
+    for all).  ``router=True`` runs the Zenoh router as a separate process that the
+    daemon and the agents connect to as clients (default: the daemon is the router).
+    Use as a context manager: every process is stopped on exit, whatever happened.
     """
 
     mission_path: Path
@@ -138,6 +173,7 @@ class LoopbackStack:
     base_port: int = 0
     gcs_port: int = 0
     zenoh_port: int = 0
+    router: bool = False
     procs: dict[str, _Proc] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
@@ -176,12 +212,39 @@ class LoopbackStack:
         return proc
 
     # -------------------------------------------------------------- pieces
+    def start_router(self) -> _Proc:
+        """The separate Zenoh router (``router=True``) on ``endpoint``; returns once it listens."""
+        proc = self._launch("router", [self.python, "-c", _ROUTER_SCRIPT, self.endpoint])
+        deadline = time.monotonic() + 20.0
+        while time.monotonic() < deadline:
+            if not proc.running:
+                raise RuntimeError(f"the Zenoh router exited; see {proc.log_path}")
+            with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+                if s.connect_ex(("127.0.0.1", self.zenoh_port)) == 0:
+                    return proc
+            time.sleep(0.1)
+        raise RuntimeError(f"the Zenoh router did not listen on {self.endpoint} within 20 s")
+
+    def restart_router(self, down_s: float = 1.0) -> None:
+        """Kill the router (SIGKILL), leave the network without it ``down_s``, start it again."""
+        self.procs["router"].kill()
+        time.sleep(down_s)
+        self.start_router()
+
     def start_daemon(self) -> _Proc:
+        zenoh = (["--zenoh-mode", "client", "--zenoh-connect", self.endpoint] if self.router
+                 else ["--zenoh-listen", self.endpoint])
         return self._launch("gcs", self._cli(
             "gcs", "serve", "--data-dir", str(self.data_dir), "--tlog-dir", str(self.tlog_dir),
-            "--zenoh-listen", self.endpoint, "--mavlink-port", str(self.gcs_port), *self.daemon_args,
+            *zenoh, "--mavlink-port", str(self.gcs_port), *self.daemon_args,
             nice=self.yield_to_sim,
         ))
+
+    def restart_daemon(self, down_s: float = 0.0) -> _Proc:
+        """``kill -9`` the daemon, wait ``down_s``, start it again on the same data directory."""
+        self.procs["gcs"].kill()
+        time.sleep(down_s)
+        return self.start_daemon()
 
     @property
     def plan_path(self) -> Path:
@@ -223,19 +286,51 @@ class LoopbackStack:
     def start_agents(self) -> list[_Proc]:
         return [self._launch(self.group_name(g), self.agent_command(g)) for g in self.agent_groups]
 
-    def start(self) -> "LoopbackStack":
+    def agent_proc(self, sysid: int) -> _Proc:
+        """The agent process flying ``sysid``."""
+        for group in self.agent_groups or ():
+            if sysid in group:
+                return self.procs[self.group_name(group)]
+        raise KeyError(f"no agent group flies vehicle {sysid}")
+
+    def signal_agent(self, sysid: int, sig: int) -> None:
+        """Send ``sig`` to the agent process of ``sysid`` (give it a group of its own to
+        hit that vehicle alone); SIGKILL also reaps it."""
+        proc = self.agent_proc(sysid)
+        if sig == signal.SIGKILL:
+            proc.kill()
+        else:
+            proc.signal(sig)
+
+    def start_service(self) -> "LoopbackStack":
+        """The ground side: (the router,) the daemon, the mission uploaded, its plan saved."""
         for sub in ("data", "tlogs", "logs"):
             shutil.rmtree(self.out_dir / sub, ignore_errors=True)
         self.out_dir.mkdir(parents=True, exist_ok=True)
+        if self.router:
+            self.start_router()
         self.start_daemon()
         self.upload_and_save_plan()
+        return self
+
+    def start_vehicles(self) -> "LoopbackStack":
+        """The simulator on the saved plan, and the agents."""
         self.start_sim()
         self.start_agents()
         return self
 
+    def start(self) -> "LoopbackStack":
+        return self.start_service().start_vehicles()
+
+    def plan(self):  # -> columba.gcs.protocol.SwarmPlan
+        """The plan message saved by :meth:`upload_and_save_plan`."""
+        from columba.gcs.protocol import SwarmPlan
+
+        return SwarmPlan.model_validate_json(self.plan_path.read_text(encoding="utf-8"))
+
     def stop(self) -> None:
         """Agents first (vehicles then fail safe), then simulator, then daemon."""
-        order = [n for n in self.procs if n.startswith("agents")] + ["sim", "gcs"]
+        order = [n for n in self.procs if n.startswith("agents")] + ["sim", "gcs", "router"]
         for name in order:
             proc = self.procs.get(name)
             if proc is not None:
@@ -296,3 +391,313 @@ class LoopbackStack:
                 return status
             time.sleep(0.3)
         raise RuntimeError(f"only {status.get('vehicles_up', 0)} of {count} vehicles came up within {timeout_s:.0f} s")
+
+
+# ---------------------------------------------------------------------- observers
+class StatusWatch:
+    """Polls the daemon's ``mission/status`` in the background and times every reply.
+
+    Its own Zenoh client on ``endpoint``; a query every ``poll_s``, waiting up to
+    ``timeout_s`` (an unanswered query counts as ``timeout_s``).  Inside
+    :meth:`outage` (a daemon or router deliberately down, and ``grace_s`` after it ends,
+    while sessions reconnect) queries are still made but timed separately: ``worst_s``
+    is the slowest reply outside those windows, ``outage_worst_s`` inside them.
+    ``latest`` is the last status answered.  Use as a context manager.
+    """
+
+    def __init__(self, endpoint: str, *, poll_s: float = 0.25, timeout_s: float = 5.0, grace_s: float = 5.0) -> None:
+        self.endpoint = endpoint
+        self.poll_s = poll_s
+        self.timeout_s = timeout_s
+        self.grace_s = grace_s
+        self.samples: list[tuple[float, float, bool]] = []  # (monotonic start, seconds, answered)
+        self.excused: list[tuple[float, float]] = []  # outage windows [monotonic s]
+        self.latest: dict[str, Any] | None = None
+        self._open_outage: float | None = None
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._lock = threading.Lock()
+
+    def __enter__(self) -> "StatusWatch":
+        self.start()
+        return self
+
+    def __exit__(self, *_: Any) -> None:
+        self.stop()
+
+    def start(self) -> None:
+        self._thread = threading.Thread(target=self._run, name="status-watch", daemon=True)
+        self._thread.start()
+
+    def stop(self) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(self.timeout_s + 5.0)
+
+    @contextlib.contextmanager
+    def outage(self) -> Iterator[None]:
+        """Mark the block as a deliberate outage (plus ``grace_s`` after it)."""
+        start = time.monotonic()
+        with self._lock:
+            self._open_outage = start
+        try:
+            yield
+        finally:
+            with self._lock:
+                self._open_outage = None
+                self.excused.append((start, time.monotonic() + self.grace_s))
+
+    def _excused(self, t0: float, t1: float) -> bool:
+        with self._lock:
+            if self._open_outage is not None and t1 >= self._open_outage:
+                return True
+            return any(a <= t1 and t0 <= b for a, b in self.excused)
+
+    def _run(self) -> None:
+        from columba.gcs.client import GcsClient, GcsError
+
+        client = None
+        while not self._stop.is_set():
+            t0 = time.monotonic()
+            answered = False
+            try:
+                if client is None:
+                    client = GcsClient.connect(self.endpoint)
+                self.latest = client.status(timeout_s=self.timeout_s)
+                answered = True
+            except GcsError:
+                pass
+            except Exception:  # the session itself failed (router gone at open): retry
+                if client is not None:
+                    with contextlib.suppress(Exception):
+                        client.close()
+                client = None
+            t1 = time.monotonic()
+            with self._lock:
+                self.samples.append((t0, t1 - t0 if answered else max(t1 - t0, self.timeout_s), answered))
+            self._stop.wait(max(0.0, self.poll_s - (t1 - t0)))
+        if client is not None:
+            with contextlib.suppress(Exception):
+                client.close()
+
+    def _split(self) -> tuple[list[tuple[float, float, bool]], list[tuple[float, float, bool]]]:
+        with self._lock:
+            samples = list(self.samples)
+        inside = [s for s in samples if self._excused(s[0], s[0] + s[1])]
+        outside = [s for s in samples if not self._excused(s[0], s[0] + s[1])]
+        return outside, inside
+
+    @property
+    def worst_s(self) -> float:
+        """The slowest status reply outside outages [s] (nan: none made)."""
+        outside, _ = self._split()
+        return max((s[1] for s in outside), default=math.nan)
+
+    @property
+    def outage_worst_s(self) -> float:
+        _, inside = self._split()
+        return max((s[1] for s in inside), default=math.nan)
+
+    @property
+    def unanswered(self) -> int:
+        """Queries outside outages that got no reply within ``timeout_s``."""
+        outside, _ = self._split()
+        return sum(1 for s in outside if not s[2])
+
+    @property
+    def queries(self) -> int:
+        return len(self.samples)
+
+
+def store_problems(data_dir: Path, mission_id: str, sysids: Sequence[int], tlog_dir: Path | None = None) -> list[str]:
+    """What the store and the tlogs lost of a flown mission (empty: nothing).
+
+    The SQLite store in ``data_dir`` must still hold the mission with its plan, its
+    start command, a final phase with its result (and the monitor's metrics), and
+    ``tlog_dir`` (default ``data_dir/tlogs``) a non-empty ``.tlog`` per vehicle.
+    Open it only once the daemon has stopped or between its writes (SQLite WAL: reading
+    alongside a running daemon is safe too).
+    """
+    from columba.gcs.daemon.phases import FINAL
+    from columba.gcs.daemon.store import Store
+    from columba.gcs.daemon.tlog import tlog_name
+
+    problems: list[str] = []
+    db = Path(data_dir) / "gcs.sqlite3"
+    if not db.is_file():
+        return [f"no store at {db}"]
+    store = Store(db)
+    try:
+        rec = store.mission(mission_id)
+        if rec is None:
+            return [f"mission {mission_id!r} not in the store"]
+        if store.plan(mission_id) is None:
+            problems.append("no plan stored")
+        commands = [c.command for c in store.commands(mission_id)]
+        if "start" not in commands:
+            problems.append(f"no start command logged (commands: {commands})")
+        if rec.phase not in FINAL:
+            problems.append(f"phase {rec.phase!r} is not final")
+        if rec.result is None:
+            problems.append("no result stored")
+        if rec.metrics is None:
+            problems.append("no metrics stored")
+        if rec.started_at is None:
+            problems.append("no start time stored")
+    finally:
+        store.close()
+    tlogs = Path(tlog_dir) if tlog_dir is not None else Path(data_dir) / "tlogs"
+    for sysid in sysids:
+        path = tlogs / tlog_name(sysid)
+        if not path.is_file() or path.stat().st_size == 0:
+            problems.append(f"no tlog for vehicle {sysid} ({path.name})")
+    return problems
+
+
+# ---------------------------------------------------------------------- flights under a fault
+HOLD_MODE = 0x03040000  # PX4 AUTO.LOITER (main 4, sub 3), the offboard-loss failsafe
+LANDED_ALTITUDE_M = 0.3
+
+
+def middle_follower(plan) -> int:
+    """A vehicle that leads nobody, in the middle of the swarm (the median such sysid)."""
+    leaders = {le for v in plan.vehicles for le in v.leaders}
+    leaves = sorted(v.sysid for v in plan.vehicles if v.sysid not in leaders) or sorted(v.sysid for v in plan.vehicles)
+    return leaves[len(leaves) // 2]
+
+
+def first_level_leader(plan) -> int:
+    """The first-level leader (level 1) with the most followers (then the lowest sysid)."""
+    first = [v.sysid for v in plan.vehicles if v.level == 1]
+    if not first:
+        raise ValueError("the plan's hierarchy has no first-level leader")
+    followers = {i: sum(i in v.leaders for v in plan.vehicles) for i in first}
+    return min(first, key=lambda i: (-followers[i], i))
+
+
+@dataclass
+class FaultFlight:
+    """What one flight under a fault showed (see :func:`fly_under_fault`)."""
+
+    mission_id: str
+    sysids: list[int]
+    fault_note: str = ""  # what was done, and when (s after the start command)
+    final: dict[str, Any] = field(default_factory=dict)  # the status at the verdict
+    settled: dict[str, Any] = field(default_factory=dict)  # the status once the vehicles settled
+    end_state: dict[str, list[int]] = field(default_factory=dict)  # landed / holding / flying -> sysids
+    status_worst_s: float = math.nan
+    status_outage_worst_s: float = math.nan
+    status_unanswered: int = 0
+    status_queries: int = 0
+    store_problems: list[str] = field(default_factory=list)
+    error: str | None = None  # the flight itself broke (a timeout, a process died)
+
+    @property
+    def result(self) -> dict[str, Any]:
+        return dict(self.final.get("result") or {})
+
+    @property
+    def phase(self) -> str | None:
+        return self.final.get("phase")
+
+
+def vehicle_end_state(status: dict[str, Any]) -> dict[str, list[int]]:
+    """Each vehicle landed (disarmed, or on the ground), holding (PX4 hold) or still flying."""
+    out: dict[str, list[int]] = {"landed": [], "holding": [], "flying": []}
+    for v in status.get("vehicles", []):
+        alt = v.get("altitude_m")
+        if v.get("armed") is False or (alt is not None and alt < LANDED_ALTITUDE_M):
+            out["landed"].append(v["sysid"])
+        elif v.get("custom_mode") == HOLD_MODE:
+            out["holding"].append(v["sysid"])
+        else:
+            out["flying"].append(v["sysid"])
+    return out
+
+
+def fly_under_fault(
+    stack: LoopbackStack,
+    fault: Any = None,
+    *,
+    trigger_progress: float = 0.15,
+    timeout_s: float = 240.0,
+    settle_s: float = 30.0,
+    status_poll_s: float = 0.25,
+) -> FaultFlight:
+    """Fly the started stack's mission once with ``fault`` injected mid-flight.
+
+    ``stack`` has its service and vehicles started.  Waits for every agent, starts the
+    mission with a :class:`StatusWatch` running, and once the swarm's mean progress along
+    the tube has grown by ``trigger_progress`` (of the tube's length) calls
+    ``fault(stack, watch)`` (which returns a note of what it did; a deliberate outage is
+    done inside ``watch.outage()``); then waits for the verdict (``timeout_s``), for every
+    vehicle to land (or to hold, up to ``settle_s``), stops the stack and checks the
+    store.  Never raises for what the flight did: a broken flight is ``error``.
+    """
+    from columba.gcs.client import TERMINAL_PHASES, GcsError
+
+    plan = stack.plan()
+    flight = FaultFlight(mission_id=plan.mission_id, sysids=sorted(v.sysid for v in plan.vehicles))
+    watch = StatusWatch(stack.endpoint, poll_s=status_poll_s)
+    client = None
+    try:
+        client = stack.client(timeout_s=60.0)
+        stack.wait_agents_up(client, timeout_s=120.0 + stack.count)
+        watch.start()
+        ack = client.command("start", plan.mission_id)
+        if not ack.get("ok"):
+            raise RuntimeError(f"start refused: {ack}")
+        t_start = time.monotonic()
+
+        def mean_progress(st: dict[str, Any]) -> float:
+            vals = [v.get("progress") or 0.0 for v in st.get("vehicles", [])]
+            return sum(vals) / len(vals) if vals else 0.0
+
+        if fault is not None:
+            base: float | None = None
+            deadline = t_start + timeout_s
+            while time.monotonic() < deadline:
+                st = client.status()
+                if st.get("phase") in TERMINAL_PHASES:
+                    break
+                p = mean_progress(st)
+                if base is None and st.get("phase") == "flying":
+                    base = p
+                if base is not None and p - base >= trigger_progress:
+                    break
+                time.sleep(0.1)
+            at = time.monotonic() - t_start
+            note = fault(stack, watch) or ""
+            flight.fault_note = f"{note} at {at:.1f} s".strip()
+        remaining = max(10.0, timeout_s - (time.monotonic() - t_start))
+        flight.final = client.wait(plan.mission_id, timeout_s=remaining, poll_s=0.3)
+        deadline = time.monotonic() + settle_s
+        while True:
+            try:
+                st = client.status()
+            except GcsError:
+                st = None
+            if st is not None:
+                flight.settled = st
+                flight.end_state = vehicle_end_state(st)
+                if not flight.end_state["flying"] and not flight.end_state["holding"]:
+                    break
+            if time.monotonic() > deadline:
+                break
+            time.sleep(0.5)
+        if flight.settled.get("result") and flight.settled.get("phase") in TERMINAL_PHASES:
+            flight.final = {**flight.final, "result": flight.settled["result"], "phase": flight.settled["phase"]}
+    except Exception as err:  # noqa: BLE001 -- reported in the row, the next row still runs
+        flight.error = f"{type(err).__name__}: {err}"
+    finally:
+        watch.stop()
+        if client is not None:
+            with contextlib.suppress(Exception):
+                client.close()
+        stack.stop()
+    flight.status_worst_s = watch.worst_s
+    flight.status_outage_worst_s = watch.outage_worst_s
+    flight.status_unanswered = watch.unanswered
+    flight.status_queries = watch.queries
+    flight.store_problems = store_problems(stack.data_dir, plan.mission_id, flight.sysids, stack.tlog_dir)
+    return flight
