@@ -100,6 +100,7 @@ from typing import TYPE_CHECKING, Any, Literal
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from columba.planner.swarm.detour import detour_terms
 from columba.planner.tube import Projection, Tube
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -268,12 +269,17 @@ DEFAULTS = ControlParams(
 def _law(
     xi: FloatArray, agent_id: NDArray[np.int64], proj: Projection, done: NDArray[np.bool_],
     follow: FloatArray, src: FloatArray, src_id: NDArray[np.int64], tube: Tube, params: ControlParams,
+    stationary: FloatArray | None = None,
 ) -> FloatArray:
     from columba.planner.swarm.kernels import agent_commands
 
+    if stationary is not None and len(stationary):
+        side = detour_terms(xi, proj, done, stationary, tube, params)
+    else:
+        side = np.zeros_like(xi)
     return agent_commands(
         np.ascontiguousarray(xi), agent_id, proj.along, proj.tangent, proj.normal, proj.lateral, proj.radius,
-        np.ascontiguousarray(done), np.ascontiguousarray(follow), np.ascontiguousarray(src, dtype=float),
+        np.ascontiguousarray(done), np.ascontiguousarray(follow), side, np.ascontiguousarray(src, dtype=float),
         np.ascontiguousarray(src_id, dtype=np.int64), np.ascontiguousarray(tube.tangent[0]), tube.length,
         params.kernel_params,
     )
@@ -354,6 +360,7 @@ def local_commands(
     leaders_xi: ArrayLike,
     leaders_v: ArrayLike,
     finished: ArrayLike | None = None,
+    stationary_xi: ArrayLike | None = None,
 ) -> FloatArray:
     """Several agents' commands, each exactly :func:`pigeon_command` of its own inputs.
     [m/s; (N, 2)]
@@ -364,6 +371,10 @@ def local_commands(
     ``leader_owner[r] == k``.  This is the distributed law for a process that runs
     many agents: their views of the others are one shared table, and one call does
     what one call per agent would, without the per-call overhead.
+
+    ``stationary_xi`` [m; (S, 2)]: vehicles standing still in the tube (holding, or
+    silent and come to rest), also among the sources; every agent steps around them
+    (:func:`columba.planner.swarm.detour.detour_terms`; an agent's own point is skipped).
     """
     xi = np.asarray(xi, dtype=float).reshape(-1, 2)
     v = np.asarray(v, dtype=float).reshape(-1, 2)
@@ -373,9 +384,10 @@ def local_commands(
     lx = np.asarray(leaders_xi, dtype=float).reshape(-1, 2)
     lv = np.asarray(leaders_v, dtype=float).reshape(-1, 2)
     follow = _follow(xi, v, lo, np.arange(len(lo)), lx, lv, done, params)
+    stationary = None if stationary_xi is None else np.asarray(stationary_xi, dtype=float).reshape(-1, 2)
     return _law(xi, np.asarray(agent_ids, dtype=np.int64).ravel(), proj, done, follow,
                 np.asarray(sources_xi, dtype=float).reshape(-1, 2),
-                np.asarray(sources_id, dtype=np.int64).ravel(), tube, params)
+                np.asarray(sources_id, dtype=np.int64).ravel(), tube, params, stationary=stationary)
 
 
 def _follow(
@@ -434,7 +446,8 @@ def pigeon_commands(
             positions ``p = xi - v / l``.
         edges: precomputed :func:`leader_edges` (saves rebuilding it every step).
         obstacles_xi: extra stationary points every agent avoids like a neighbour
-            [m; (K, 2)] (e.g. vehicles that have stopped reporting).
+            [m; (K, 2)] (e.g. vehicles that have stopped reporting), and steps around
+            (:func:`columba.planner.swarm.detour.detour_terms`).
         known_xi, known_v: the other vehicles' states as the agents know them (e.g.
             delayed by telemetry latency), row-aligned with ``xi``; used for the
             neighbour and leader terms while each agent's own terms use ``xi``, ``v``.
@@ -463,7 +476,7 @@ def pigeon_commands(
         follow = _follow(xi, v, fol, lead, kx, kv, done, params)
     else:
         follow = np.zeros((n, 2))
-    return _law(xi, rows, proj, done, follow, src, src_id, tube, params)
+    return _law(xi, rows, proj, done, follow, src, src_id, tube, params, stationary=src[n:])
 
 
 def warm_up() -> None:

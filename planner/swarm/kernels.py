@@ -162,6 +162,7 @@ def agent_commands(
     radius: np.ndarray,  # (N,) [m]
     done: np.ndarray,  # (N,) bool: past the finishing line
     follow: np.ndarray,  # (N, 2) leader-follower term, already capped (0 when done) [m/s]
+    side_step: np.ndarray,  # (N, 2) detour around stationary vehicles (planner.swarm.detour) [m/s]
     src: np.ndarray,  # (M, 2) points the agents avoid [m]
     src_id: np.ndarray,  # (M,) int64 owner of each point (-1: nobody's)
     t0: np.ndarray,  # (2,) the tube's tangent at the start terminal
@@ -261,11 +262,15 @@ def agent_commands(
             uy = wall_y / max(wn, 1e-300)
             mx, my = _not_against(mut_x, mut_y, ux, uy, on)
             ox, oy = _add_within(wx, wy, mx, my, v_max)
+            # the side-step around a stationary vehicle is served after the neighbours and
+            # before the task, and may move towards a wall: a lane beside the obstacle is
+            # always within the wall barrier's band, and the safety filter bounds the approach
+            ox, oy = _add_within(ox, oy, side_step[i, 0], side_step[i, 1], v_max)
             tx, ty = _not_against(task_x, task_y, ux, uy, on)
             ox, oy = _add_within(ox, oy, tx, ty, v_max)
         else:
-            ox = wall_x + mut_x + task_x
-            oy = wall_y + mut_y + task_y
+            ox = wall_x + mut_x + side_step[i, 0] + task_x
+            oy = wall_y + mut_y + side_step[i, 1] + task_y
             sc = v_max / max(math.sqrt(ox * ox + oy * oy), v_max)
             ox *= sc
             oy *= sc
