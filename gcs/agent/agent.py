@@ -28,7 +28,32 @@ Conservative rules:
 * a leader that is lost that way is removed with :meth:`Hierarchy.without` (the rebuilt
   network re-attaches its followers), so nobody follows a ghost;
 * without fresh own telemetry (``own_timeout_s``) the agent commands zero velocity;
-* a loop that runs late gets more cautious parameters (``neighbours.degraded``).
+* a loop that runs late gets more cautious parameters (``neighbours.degraded``);
+* the fail-safe (:meth:`Agent.supervise`, below).
+
+Fail-safe.  MAVSDK's offboard plugin re-sends the last setpoint by itself, so a control
+step that stops producing setpoints would leave the vehicle flying its last velocity
+for ever (the autopilot's offboard-loss failsafe never fires: setpoints keep coming).
+So, in offboard:
+
+* a faulty step -- the law raised, own telemetry stale (``own_timeout_s``) or not
+  finite, a non-finite command -- sends zero velocity (and zero climb) in that step;
+* :meth:`Agent.supervise`, run by the watchdog on the asyncio loop, not by the control
+  thread, sees a control thread that completed no step for ``stall_periods`` control
+  periods and sends zero velocity itself (the link is thread-safe, and the new setpoint
+  replaces what MAVSDK re-sends), again on every tick while it lasts, and publishes the
+  own state in its place;
+* a fault that lasts longer than ``fault_hold_after_s`` (stepping well again clears it:
+  one bad step brakes, it does not ground the vehicle) holds: phase ``holding``,
+  ``error`` says why, logged once, published as ``FLAG_HOLDING`` (the others see a
+  stationary obstacle), then the vehicle leaves offboard with ``Action.hold``.  A new
+  ``start`` command resumes.
+
+A process that dies or is stopped (SIGKILL, SIGSTOP) takes MAVSDK with it: nothing is
+sent any more and the autopilot's own offboard-loss failsafe (COM_OF_LOSS_T, 1 s by
+default) holds the vehicle; nothing in the process can be faster than that then.
+Neighbour states with non-finite numbers are dropped on arrival (the neighbour goes
+stale: an obstacle where it was last heard), and no setpoint with one is ever sent.
 
 Time comes from a :class:`~columba.gcs.clock.Clock`: monotonic for ages, periods and
 the watchdog; wall for the stamps it publishes and compares with the others' stamps.
@@ -51,6 +76,7 @@ from __future__ import annotations
 
 import asyncio
 import logging
+import math
 import threading
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -90,10 +116,25 @@ class Heard(HeardTable):
     """
 
     def record_state(self, state: AgentState) -> None:
+        if not math.isfinite(state.stamp + state.along + sum(state.xi) + sum(state.v) + sum(state.p)
+                             + sum(state.v_cmd)):
+            # one sender's bad numbers must not reach anybody's law: dropped, that
+            # vehicle goes stale (an obstacle where it was last heard)
+            self._warn_invalid(state.sysid)
+            return
         self.record(
             state.sysid, state.stamp, xi=state.xi, v=state.v, p=state.p, v_cmd=state.v_cmd, along=state.along,
             offboard=bool(state.flags & FLAG_OFFBOARD), finished=state.finished,
         )
+
+    def __init__(self, *args, **kwargs) -> None:
+        super().__init__(*args, **kwargs)
+        self._invalid_warned: set[int] = set()
+
+    def _warn_invalid(self, sysid: int) -> None:
+        if sysid not in self._invalid_warned:
+            self._invalid_warned.add(sysid)
+            log.warning("ignoring agent states of vehicle %d with non-finite numbers (logged once)", sysid)
 
     def record_bytes(self, payload: bytes) -> None:
         try:
@@ -145,6 +186,21 @@ class AgentConfig:
     altitude_tolerance_m: float = 0.3  # "at altitude" before going
     go_timeout_s: float = 20.0  # stop waiting for the others after this long in offboard
     connect_timeout_s: float = 60.0
+    # Fail-safe (see the module docstring).  No control step completed for this many
+    # control periods: the control thread is stalled, the watchdog sends zero velocity.
+    stall_periods: float = 2.0
+    # A fault (stall, law raised, stale or non-finite inputs or command) lasting longer
+    # than this holds the vehicle.  Zero velocity is already sent at once (at 3 m/s the
+    # vehicle is at rest in about 0.25 s), so this only needs to be long enough that a
+    # transient glitch (a loaded machine, one bad sample) does not ground a vehicle, and
+    # shorter than the autopilot's COM_OF_LOSS_T (1 s): 10 control periods at 20 Hz.
+    fault_hold_after_s: float = 0.5
+
+    def __post_init__(self) -> None:
+        for name in ("rate_hz", "stale_after_s", "own_timeout_s", "stall_periods", "fault_hold_after_s"):
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
+                raise ValueError(f"{name}: must be a positive number, got {value!r}")
 
 
 @dataclass(frozen=True)
@@ -285,6 +341,14 @@ class Agent:
         self.error: str | None = None
         # set by a runner that runs every step on its control thread (see request_step)
         self.stepper: Callable[[Agent], None] | None = None
+        # fail-safe (see the module docstring and supervise)
+        self.flying_since: float | None = None  # monotonic, when the phase became "flying"
+        self._stepped_mono = clock.monotonic()  # when a control step last completed
+        self._published_mono = -math.inf  # when the own state was last published
+        self._fault: Fault | None = None  # the current fault of the own steps (None: stepping well)
+        self._stalled_since: float | None = None  # the supervisor sees the control thread stalled
+        self._law_error: str = ""  # the law's latest exception, for the fault's reason
+        self._loop: asyncio.AbstractEventLoop | None = None
 
     # ------------------------------------------------------------------ inputs
     def set_plan(self, plan: SwarmPlan) -> None:
@@ -357,7 +421,12 @@ class Agent:
         """One control step from the latest sample (none or old: hold still)."""
         pending = self.begin_step()
         if pending is not None:
-            cmd = step_commands([pending])[0] if pending.wants_law else None
+            cmd = None
+            if pending.wants_law:
+                try:
+                    cmd = step_commands([pending])[0]
+                except Exception as err:
+                    self.law_failed(err)
             self.finish_step(pending, cmd)
 
     def begin_step(self) -> PendingStep | None:
@@ -376,13 +445,15 @@ class Agent:
         self._due_mono = due if due > now_mono - self._period else now_mono + self._period
         flight = self._flight
         if sample is None:
+            self._stepped_mono = now_mono  # a step, with nothing to send
             return None
-        fresh = now_mono - sample.received_mono <= self.config.own_timeout_s
+        valid = math.isfinite(sum(sample.p_xy) + sum(sample.v_xy) + sample.altitude_m + sample.climb_m_s)
+        fresh = valid and now_mono - sample.received_mono <= self.config.own_timeout_s
         p = np.asarray(sample.p_xy)
         v = np.asarray(sample.v_xy)
         gain_l = (flight.params if flight else DEFAULTS).gain_l  # no plan yet: the defaults' vehicle model
         xi = p + v / gain_l
-        if flight is not None:
+        if flight is not None and valid:
             self._track_progress(p, flight)
         wants_law = fresh and self.phase == "flying" and flight is not None
         # Under the vehicle model xi' = v_c exactly, so the own filtered position now is
@@ -397,22 +468,79 @@ class Agent:
         self.publish_state(pending)
 
     def send_setpoint(self, pending: PendingStep, v_cmd: np.ndarray | None) -> None:
-        """Hand the step's setpoint to the link (in offboard; zero unless flying)."""
+        """Hand the step's setpoint to the link (in offboard; zero unless flying).
+
+        A faulty step (see :meth:`_step_fault`) sends zero velocity and zero climb.
+        """
         sample, flight = pending.sample, pending.flight
         sent = np.zeros(2)  # not in offboard: the autopilot holds or lands (no horizontal command)
+        now = self.clock.monotonic()
         if self.phase in ("ready", "flying") and flight is not None:
-            if v_cmd is None or self.phase != "flying":
-                v_cmd = np.zeros(2)
-            climb = self._climb(sample, flight) if pending.fresh else 0.0
+            fault = self._step_fault(pending, v_cmd)
+            climb = 0.0
+            if fault is None:
+                if v_cmd is None or self.phase != "flying":
+                    v_cmd = np.zeros(2)
+                climb = self._climb(sample, flight)
+                if not math.isfinite(climb):
+                    fault = "non-finite climb command"
+            if fault is not None:
+                v_cmd, climb = np.zeros(2), 0.0
+            self._note_fault(fault, now)
             self.link.send_velocity((float(v_cmd[0]), float(v_cmd[1])), climb)
             sent = np.asarray(v_cmd, dtype=float)
             # telemetry sample handed over by MAVSDK -> its setpoint handed back to MAVSDK
             self.stats.add(self.clock.monotonic() - sample.received_mono)
+        elif self._fault is not None:
+            self._fault = None  # out of offboard: nothing to fail safe
         self._sent = sent
+        self._stepped_mono = now
+
+    def _step_fault(self, pending: PendingStep, v_cmd: np.ndarray | None) -> str | None:
+        """Why this step must not fly (None: it may)."""
+        if not pending.fresh:
+            s = pending.sample
+            if not math.isfinite(sum(s.p_xy) + sum(s.v_xy) + s.altitude_m + s.climb_m_s):
+                return "own telemetry not finite"
+            return f"own telemetry older than own_timeout_s ({self.config.own_timeout_s:g} s)"
+        if v_cmd is None:
+            return f"control law raised: {self._law_error}" if pending.wants_law and self.phase == "flying" else None
+        if not (math.isfinite(float(v_cmd[0])) and math.isfinite(float(v_cmd[1]))):
+            return "control law returned a non-finite command"
+        return None
+
+    def law_failed(self, err: BaseException) -> None:
+        """Control thread: the law raised for this agent (this step then sends zero).
+
+        The traceback is logged at the first failure of a run of failures only.
+        """
+        self._law_error = f"{type(err).__name__}: {err}"
+        if self._fault is None:
+            log.error("agent %d: control law raised", self.sysid, exc_info=err)
+        else:
+            log.debug("agent %d: control law raised again: %s", self.sysid, self._law_error)
+
+    @property
+    def law_failing(self) -> bool:
+        """The law raised for this agent in its latest step (the runner runs it alone)."""
+        fault = self._fault
+        return fault is not None and fault.reason.startswith("control law raised")
+
+    def _note_fault(self, reason: str | None, now: float) -> None:
+        fault = self._fault
+        if reason is None:
+            if fault is not None:
+                log.info("agent %d: stepping well again after %.2f s (%s)", self.sysid, now - fault.since, fault.reason)
+                self._fault = None
+        elif fault is None:
+            self._fault = Fault(reason, now)
+            log.warning("agent %d: %s: zero velocity; hold if it lasts %g s",
+                        self.sysid, reason, self.config.fault_hold_after_s)
 
     def publish_state(self, pending: PendingStep) -> None:
         """Publish the step's own state, with the command just sent."""
-        self._publish_state(pending.xi, pending.v, pending.p, self._along, self._sent)
+        if pending.valid:
+            self._publish_state(pending.xi, pending.v, pending.p, self._along, self._sent)
 
     def _track_progress(self, p: np.ndarray, flight: Flight) -> None:
         """Arc length of the *vehicle* along the tube, and the finished latch.
@@ -468,6 +596,7 @@ class Agent:
     def _publish_state(
         self, xi: np.ndarray, v: np.ndarray, p: np.ndarray, along: float, v_cmd: np.ndarray
     ) -> None:
+        self._published_mono = self.clock.monotonic()
         state = AgentState(
             self.sysid, self.clock.wall(),
             (float(xi[0]), float(xi[1])), (float(v[0]), float(v[1])), (float(p[0]), float(p[1])),
@@ -485,6 +614,7 @@ class Agent:
         ``watchdog=False`` when the caller calls :meth:`watchdog_tick` itself (the runner
         does, for all its agents from one task: one wake-up instead of one per agent).
         """
+        self._loop = asyncio.get_running_loop()
         self.link.on_telemetry(self.on_telemetry)
         await self.link.request_telemetry_rate(self.config.rate_hz)
         watchdog_task = asyncio.create_task(self._watchdog()) if watchdog else None
@@ -550,12 +680,17 @@ class Agent:
 
         await link.start_offboard(prime, rate_hz=self.config.rate_hz)
         # "ready": in offboard, holding position while climbing (the step sends zero
-        # horizontal velocity) until everyone heard is in offboard too.
+        # horizontal velocity) until everyone heard is in offboard too.  The fail-safe
+        # starts afresh (a resumed flight after a fail-safe hold).
+        self._fault = None
+        self._stalled_since = None
+        self._stepped_mono = self.clock.monotonic()
         self.phase = "ready"
         self._ready_since = self.clock.monotonic()
         log.info("agent %d: offboard", self.sysid)
         while not self.may_go():
             await asyncio.sleep(self._period)
+        self.flying_since = self.clock.monotonic()
         self.phase = "flying"
         log.info("agent %d: flying", self.sysid)
 
@@ -582,10 +717,12 @@ class Agent:
 
     async def _hold(self) -> None:
         self.phase = "holding"
+        self.flying_since = None
         await self.link.hold()
 
     async def _land(self) -> None:
         self.phase = "landing"
+        self.flying_since = None
         await self.link.land()
         if await self.link.wait_landed():
             self.phase = "landed"
@@ -596,14 +733,111 @@ class Agent:
             self.watchdog_tick()
 
     def watchdog_tick(self) -> None:
-        """Call every half period: keeps the stream steady when telemetry is late (and
-        zero without fresh telemetry); publishes presence when there is no flight."""
+        """Call every half period: the fail-safe (:meth:`supervise`); keeps the stream
+        steady when telemetry is late (and zero without fresh telemetry); publishes
+        presence when there is no flight."""
+        self.supervise()
         since = self.clock.monotonic() - self._last_send_mono
         if self.phase not in ("ready", "flying"):
             if since >= self._period and self._last_sample is not None:
                 self.request_step()
         elif since >= 1.5 * self._period:
             self.request_step()
+
+
+    # ------------------------------------------------------------------ fail-safe
+    def supervise(self) -> None:
+        """The fail-safe, run by the watchdog (not by the control thread).
+
+        In offboard: a control thread that completed no step for ``stall_periods``
+        control periods gets zero velocity sent in its place, on every tick while it
+        lasts (MAVSDK would otherwise re-send the last law command for ever), and the
+        own state published in its place; a fault -- that stall, or a faulty step the
+        control thread reported (the law raised, stale or non-finite inputs or command)
+        -- lasting longer than ``fault_hold_after_s`` holds the vehicle
+        (:meth:`_fail_safe_hold`).  Out of offboard a stalled control thread still gets
+        the own state published (holding, landed: the others must know).
+        """
+        now = self.clock.monotonic()
+        period = self._period
+        stalled = now - self._stepped_mono > self.config.stall_periods * period
+        offboard = self.phase in ("ready", "flying")
+        if not stalled:
+            if self._stalled_since is not None:
+                if offboard:
+                    log.info("agent %d: the control thread steps again after %.2f s",
+                             self.sysid, now - self._stalled_since)
+                self._stalled_since = None
+        else:
+            if self._stalled_since is None:
+                self._stalled_since = now
+                if offboard:
+                    log.warning("agent %d: no control step for %.2f s (control thread stalled): zero velocity; "
+                                "hold if it lasts %g s", self.sysid, now - self._stepped_mono,
+                                self.config.fault_hold_after_s)
+            if offboard:
+                self._send_zero()
+            if now - self._published_mono >= period:
+                self._publish_latest()
+        if not offboard:
+            return
+        fault = self._fault
+        if self._stalled_since is not None:
+            reason, since = f"control thread stalled (no step since {now - self._stepped_mono:.2f} s)", \
+                self._stalled_since
+        elif fault is not None:
+            reason, since = fault.reason, fault.since
+        else:
+            return
+        if now - since > self.config.fault_hold_after_s:
+            self._fail_safe_hold(reason, now - since)
+
+    def _send_zero(self) -> None:
+        try:
+            self.link.send_velocity((0.0, 0.0), 0.0)
+        except Exception:  # a closed link at shutdown; the vehicle's own failsafe then
+            log.debug("agent %d: zero setpoint not sent", self.sysid, exc_info=True)
+
+    def _publish_latest(self) -> None:
+        """The own state from the latest sample, commanding zero (the control thread is stalled)."""
+        sample = self._last_sample
+        if sample is None:
+            return
+        p, v = np.asarray(sample.p_xy), np.asarray(sample.v_xy)
+        flight = self._flight
+        xi = p + v / (flight.params if flight else DEFAULTS).gain_l
+        if np.all(np.isfinite(xi)):
+            self._publish_state(xi, v, p, self._along, np.zeros(2))
+
+    def _fail_safe_hold(self, reason: str, lasted_s: float) -> None:
+        """Hold the vehicle: phase ``holding`` now (the control thread sends nothing
+        more), zero velocity and the state published at once, then ``Action.hold``
+        (leave offboard) on the loop, as the agent's lifecycle task (a new swarm command
+        replaces it)."""
+        self.phase = "holding"
+        self.flying_since = None
+        self.error = f"fail-safe hold: {reason}"
+        log.error("agent %d: FAIL-SAFE HOLD: %s for %.2f s (> fault_hold_after_s %g s); zero velocity sent, "
+                  "leaving offboard to hold", self.sysid, reason, lasted_s, self.config.fault_hold_after_s)
+        self._send_zero()
+        self._publish_latest()
+        loop = self._loop
+        if loop is None:  # not running (a bare test): nobody to command the hold
+            return
+        task = self._task
+        if task is not None and not task.done():
+            task.cancel()  # e.g. a start waiting to go: it must not set "flying" again
+        self._task = loop.create_task(self._fail_safe_hold_command())
+
+    async def _fail_safe_hold_command(self) -> None:
+        try:
+            await self.link.hold()
+            log.info("agent %d: holding (fail-safe)", self.sysid)
+        except asyncio.CancelledError:
+            raise
+        except Exception as err:  # the vehicle keeps receiving the zero setpoint re-sent by MAVSDK
+            self.error = f"{self.error}; hold command failed: {err}"
+            log.error("agent %d: fail-safe hold command failed: %s (zero velocity stays set)", self.sysid, err)
 
 
 # ---------------------------------------------------------------------- the law, batched
@@ -617,9 +851,22 @@ class PendingStep:
     xi: np.ndarray  # own filtered position [m; plane]
     v: np.ndarray  # own velocity [m/s; plane]
     p: np.ndarray  # own position [m; plane]
-    fresh: bool  # own telemetry recent enough to fly on
+    fresh: bool  # own telemetry recent enough (and finite) to fly on
     wants_law: bool  # flying on fresh telemetry: the law is due
     hold_s: float = 0.05  # how long this command will be held (the measured step interval) [s]
+
+    @property
+    def valid(self) -> bool:
+        """The own state is finite (publishable)."""
+        return math.isfinite(float(self.xi[0]) + float(self.xi[1]) + float(self.v[0]) + float(self.v[1]))
+
+
+@dataclass(frozen=True, slots=True)
+class Fault:
+    """Why the agent's own steps must not fly, and since when (monotonic [s])."""
+
+    reason: str
+    since: float
 
 
 def step_commands(steps: list[PendingStep]) -> list[np.ndarray]:

@@ -321,9 +321,13 @@ class VehicleLink:
     def send_velocity(self, v_xy: tuple[float, float], climb_m_s: float = 0.0) -> None:
         """One SET_POSITION_TARGET_LOCAL_NED velocity setpoint (plane velocity, climb up).
 
-        Thread-safe and non-blocking (MAVSDK only queues the packet).
+        Thread-safe and non-blocking (MAVSDK only queues the packet).  A non-finite
+        number is refused (ValueError, nothing sent): MAVSDK would re-send it.
         """
-        north, east, down = plane_scalars_to_ned(float(v_xy[0]), float(v_xy[1]), float(climb_m_s))
+        x, y, up = float(v_xy[0]), float(v_xy[1]), float(climb_m_s)
+        if not (math.isfinite(x) and math.isfinite(y) and math.isfinite(up)):
+            raise ValueError(f"vehicle {self.sysid}: non-finite velocity setpoint ({x}, {y}, {up}) not sent")
+        north, east, down = plane_scalars_to_ned(x, y, up)
         self._offboard.set_velocity_ned(self._velocity_cls(north, east, down, 0.0))
 
     async def start_offboard(self, prime: Callable[[], None], *, rate_hz: float = 20.0, prime_s: float = 0.5) -> None:

@@ -21,7 +21,13 @@ grow with the number of agents:
   the agents due at once in one call (:class:`ControlThread`; see
   :meth:`columba.gcs.agent.agent.Agent.request_step`);
 * the parsed plan (tube, parameters, hierarchy: immutable) of each plan version;
-* one clock (:class:`~columba.gcs.clock.Clock`), for the agents and their links.
+* one clock (:class:`~columba.gcs.clock.Clock`), for the agents and their links;
+* one watchdog task on the asyncio loop, which also runs every agent's fail-safe
+  (:meth:`columba.gcs.agent.agent.Agent.supervise`): it does not depend on the control
+  thread, so a stalled control thread still gets its vehicles zero velocity, then hold.
+
+Fault injection (``--fault``, :class:`FaultSpec`) is a testing aid: it makes the law
+raise, or the control thread block, on purpose, to show the fail-safe on real parts.
 
 Start-up: the plan is queried (``Keys.plan_current``) and re-queried until one arrives;
 the latest swarm command is queried (``Keys.swarm_command``) so a restarted agent
@@ -35,6 +41,7 @@ from __future__ import annotations
 import asyncio
 import json
 import logging
+import math
 import signal
 import sys
 import threading
@@ -77,6 +84,83 @@ def parse_sysids(text: str) -> tuple[int, ...]:
     return tuple(sorted(out))
 
 
+FAULT_KINDS = ("law-raise", "control-stall")
+
+
+@dataclass(frozen=True)
+class FaultSpec:
+    """A fault to inject (``--fault KIND:AFTER_S[:SYSID]``; a testing aid).
+
+    ``after_s`` is counted from the agent entering phase ``flying``; ``sysid`` None means
+    every agent of the process.  ``law-raise``: that agent's law raises from then on;
+    ``control-stall``: the control thread blocks for good at that agent's next step (it
+    runs every agent of the process, so all of them stall) while MAVSDK and the asyncio
+    loop stay alive.
+    """
+
+    kind: str
+    after_s: float
+    sysid: int | None = None
+
+
+def parse_fault(text: str) -> FaultSpec:
+    """``"law-raise:3"`` or ``"control-stall:2.5:4"`` -> a :class:`FaultSpec`."""
+    parts = str(text).split(":")
+    if len(parts) not in (2, 3):
+        raise ValueError(f"fault: {text!r} is not KIND:AFTER_S[:SYSID]")
+    kind = parts[0].strip()
+    if kind not in FAULT_KINDS:
+        raise ValueError(f"fault: unknown kind {kind!r} (one of {', '.join(FAULT_KINDS)})")
+    try:
+        after_s = float(parts[1])
+    except ValueError:
+        raise ValueError(f"fault: AFTER_S {parts[1]!r} is not a number of seconds") from None
+    if not (math.isfinite(after_s) and after_s >= 0):
+        raise ValueError(f"fault: AFTER_S must be >= 0 s, got {parts[1]!r}")
+    sysid = None
+    if len(parts) == 3:
+        try:
+            sysid = int(parts[2])
+        except ValueError:
+            raise ValueError(f"fault: SYSID {parts[2]!r} is not a number") from None
+        if not 1 <= sysid <= MAX_SYSID:
+            raise ValueError(f"fault: SYSID {sysid} is outside 1..{MAX_SYSID}")
+    return FaultSpec(kind, after_s, sysid)
+
+
+class InjectedFault(RuntimeError):
+    """Raised by the law of an agent under an injected ``law-raise`` fault."""
+
+
+class FaultInjector:
+    """Applies the :class:`FaultSpec` list in the control thread (see ``--fault``)."""
+
+    def __init__(self, specs: tuple[FaultSpec, ...]) -> None:
+        self.specs = specs
+        self._announced: set[tuple[str, int]] = set()
+
+    def _due(self, kind: str, agent: Agent) -> bool:
+        since = agent.flying_since
+        if since is None:
+            return False
+        elapsed = agent.clock.monotonic() - since
+        for spec in self.specs:
+            if spec.kind == kind and spec.sysid in (None, agent.sysid) and elapsed >= spec.after_s:
+                if (kind, agent.sysid) not in self._announced:
+                    self._announced.add((kind, agent.sysid))
+                    log.warning("agent %d: injected fault %s now (%.2f s after flying)", agent.sysid, kind, elapsed)
+                return True
+        return False
+
+    def check_law(self, steps: list[PendingStep]) -> None:
+        for p in steps:
+            if self._due("law-raise", p.agent):
+                raise InjectedFault(f"injected fault law-raise (agent {p.agent.sysid})")
+
+    def stalls(self, agents) -> bool:
+        return any(self._due("control-stall", a) for a in agents)
+
+
 @dataclass(frozen=True)
 class RunnerSettings:
     sysids: tuple[int, ...]
@@ -91,6 +175,7 @@ class RunnerSettings:
     # telemetry callback of its links on one thread, which must take the GIL for each:
     # too many links per instance and it falls behind and MAVSDK drops samples.
     links_per_hub: int = 25
+    faults: tuple[FaultSpec, ...] = ()  # injected on purpose (a testing aid; see FaultSpec)
 
 
 class ControlThread:
@@ -103,10 +188,13 @@ class ControlThread:
     samples builds up anywhere).
     """
 
-    def __init__(self) -> None:
+    def __init__(self, faults: tuple[FaultSpec, ...] = ()) -> None:
         self._due: dict[int, Agent] = {}
         self._cond = threading.Condition()
         self._stop = False
+        self._stopped = threading.Event()
+        self._faults = FaultInjector(faults) if faults else None
+        self._batch_warned = False
         self._thread = threading.Thread(target=self._run, name="control", daemon=True)
 
     def start(self) -> None:
@@ -118,10 +206,16 @@ class ControlThread:
             self._cond.notify()
 
     def stop(self) -> None:
+        self._stopped.set()
         with self._cond:
             self._stop = True
             self._cond.notify()
         self._thread.join(timeout=5.0)
+
+    def _law(self, steps: list[PendingStep]) -> list:
+        if self._faults is not None:
+            self._faults.check_law(steps)
+        return step_commands(steps)
 
     def _run(self) -> None:
         while True:
@@ -131,6 +225,10 @@ class ControlThread:
                 if self._stop:
                     return
                 due, self._due = self._due, {}
+            if self._faults is not None and self._faults.stalls(due.values()):
+                log.warning("control: injected fault control-stall: the control thread blocks until the process stops")
+                self._stopped.wait()
+                return
             pending: list[PendingStep] = []
             for agent in due.values():
                 try:
@@ -140,18 +238,27 @@ class ControlThread:
                     continue
                 if step is not None:
                     pending.append(step)
+            # An agent whose law raised in its last step runs alone (until it steps
+            # well again), so one agent's fault costs the others nothing.  A law that
+            # fails gives no command: that agent's step sends zero (see send_setpoint).
             lawful = [p for p in pending if p.wants_law]
-            try:
-                cmds = dict(zip(map(id, lawful), step_commands(lawful)))
-            except Exception:
-                # one agent's bad input must not stop the others: one at a time
-                log.exception("control: batched law failed; stepping agents one by one")
-                cmds = {}
-                for p in lawful:
-                    try:
-                        cmds[id(p)] = step_commands([p])[0]
-                    except Exception:
-                        log.exception("agent %d: control law failed", p.agent.sysid)
+            alone = [p for p in lawful if p.agent.law_failing]
+            batch = [p for p in lawful if not p.agent.law_failing]
+            cmds: dict[int, object] = {}
+            if batch:
+                try:
+                    cmds.update(zip(map(id, batch), self._law(batch)))
+                except Exception:
+                    # one agent's bad input must not stop the others: one at a time
+                    if not self._batch_warned:
+                        self._batch_warned = True
+                        log.warning("control: batched law failed; stepping its agents one by one (logged once)")
+                    alone = lawful
+            for p in alone:
+                try:
+                    cmds[id(p)] = self._law([p])[0]
+                except Exception as err:
+                    p.agent.law_failed(err)
             # every setpoint first, then the states: publishing is off the latency path
             for p in pending:
                 try:
@@ -290,7 +397,7 @@ class AgentRunner:
         self._declared.append(session.declare_subscriber(keys.plan_any, self._on_plan_sample))
         self._declared.append(session.declare_subscriber(keys.swarm_command, self._on_command_sample))
 
-        control = ControlThread()
+        control = ControlThread(s.faults)
         control.start()
         plans = ParsedPlans()
         # MAVSDK instances shared by up to links_per_hub links each; every link keeps its

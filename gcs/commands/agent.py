@@ -31,12 +31,21 @@ def command() -> None:
 @click.option("--rate", type=float, default=20.0, show_default=True, help="Setpoint rate [Hz].")
 @click.option("--stale-after", type=float, default=0.5, show_default=True,
               help="A neighbour state older than this [s] is a stationary obstacle.")
+@click.option("--fault-hold-after", type=float, default=0.5, show_default=True,
+              help="Fail-safe: a fault (law raised, control thread stalled, stale or non-finite inputs) gets "
+                   "zero velocity at once and, lasting longer than this [s], a hold.")
 @click.option("--stats", type=click.Path(dir_okay=False, path_type=Path), default=None,
               help="Write per-agent setpoint statistics (JSON) here on exit.")
-def run(sysid, sysids, base_port, connect, listen, zenoh_config, prefix, rate, stale_after, stats) -> None:
+@click.option("--fault", "faults", multiple=True, metavar="KIND:AFTER_S[:SYSID]",
+              help="Testing aid: inject a fault AFTER_S seconds after the agent enters phase flying, in vehicle "
+                   "SYSID only (default: every agent of this process); repeatable.  KIND law-raise: that agent's "
+                   "law raises from then on; control-stall: the control thread blocks for good (every agent of "
+                   "the process stalls) while MAVSDK and the asyncio loop stay alive.  E.g. --fault law-raise:3:2.")
+def run(sysid, sysids, base_port, connect, listen, zenoh_config, prefix, rate, stale_after, fault_hold_after, stats,
+        faults) -> None:
     """Run agents until interrupted (SIGINT/SIGTERM)."""
     from columba.gcs.agent.agent import AgentConfig
-    from columba.gcs.agent.runner import RunnerSettings, exit_hard, main, parse_sysids
+    from columba.gcs.agent.runner import RunnerSettings, exit_hard, main, parse_fault, parse_sysids
 
     if (sysid is None) == (sysids is None):
         raise click.UsageError("give exactly one of --sysid N or --sysids A-B")
@@ -44,10 +53,21 @@ def run(sysid, sysids, base_port, connect, listen, zenoh_config, prefix, rate, s
         ids = parse_sysids(str(sysid) if sysid is not None else sysids)
     except ValueError as err:
         raise click.BadParameter(str(err)) from None
-    if not rate > 0:
-        raise click.BadParameter("--rate must be positive")
+    try:
+        specs = tuple(parse_fault(f) for f in faults)
+    except ValueError as err:
+        raise click.BadParameter(str(err), param_hint="--fault") from None
+    for spec in specs:
+        if spec.sysid is not None and spec.sysid not in ids:
+            raise click.BadParameter(f"fault: SYSID {spec.sysid} is not a vehicle of this process", param_hint="--fault")
+    try:
+        config = AgentConfig(rate_hz=rate, stale_after_s=stale_after, fault_hold_after_s=fault_hold_after)
+    except ValueError as err:
+        name = str(err).split(":", 1)[0]
+        hint = {"rate_hz": "--rate", "stale_after_s": "--stale-after", "fault_hold_after_s": "--fault-hold-after"}
+        raise click.BadParameter(str(err), param_hint=hint.get(name)) from None
     settings = RunnerSettings(
         sysids=ids, base_port=base_port, connect=tuple(connect), listen=tuple(listen), prefix=prefix,
-        agent=AgentConfig(rate_hz=rate, stale_after_s=stale_after), stats_path=stats, zenoh_config=zenoh_config,
+        agent=config, stats_path=stats, zenoh_config=zenoh_config, faults=specs,
     )
     exit_hard(main(settings))

@@ -6,7 +6,10 @@ setpoint is compared with the law (``pigeon_command``) of the view the rules pre
 own telemetry older than ``own_timeout_s`` gives a zero command; a neighbour that falls
 silent (stale state or agent gone) is avoided at its coast points and dropped as a
 leader; a loop that steps late gets the degraded (more cautious) parameters; ``ready``
-waits for the live agents' vehicles to be in offboard, or ``go_timeout_s``.
+waits for the live agents' vehicles to be in offboard, or ``go_timeout_s``.  The
+fail-safe: a faulty step (the law raised, stale or non-finite inputs or command) sends
+zero at once; a control thread that stops stepping gets zero from the watchdog after
+``stall_periods``; a fault lasting longer than ``fault_hold_after_s`` holds.
 """
 
 from __future__ import annotations
@@ -21,7 +24,7 @@ import pytest
 from columba.gcs.agent.agent import Agent, AgentConfig, Heard
 from columba.gcs.agent.link import Telemetry
 from columba.gcs.clock import ManualClock
-from columba.gcs.protocol import FLAG_FINISHED, FLAG_OFFBOARD, AgentState, SwarmCommand, SwarmPlan, VehiclePlan
+from columba.gcs.protocol import FLAG_FINISHED, FLAG_HOLDING, FLAG_OFFBOARD, AgentState, SwarmCommand, SwarmPlan, VehiclePlan
 from columba.planner.swarm.control import DEFAULTS, ControlParams, pigeon_command
 from columba.planner.swarm.neighbours import coast_points, degraded
 from columba.planner.tube import Tube
@@ -37,6 +40,7 @@ class FakeLink:
 
     def __init__(self) -> None:
         self.setpoints: list[tuple[tuple[float, float], float]] = []
+        self.holds = 0
 
     def on_telemetry(self, callback: Callable[[Telemetry], None] | None) -> None:
         self.callback = callback
@@ -59,7 +63,8 @@ class FakeLink:
     def send_velocity(self, v_xy: tuple[float, float], climb_m_s: float = 0.0) -> None:
         self.setpoints.append((v_xy, climb_m_s))
 
-    async def hold(self) -> None: ...
+    async def hold(self) -> None:
+        self.holds += 1
 
     async def land(self) -> None: ...
 
@@ -298,3 +303,179 @@ def test_ready_waits_for_the_live_agents_in_offboard_or_go_timeout() -> None:
             await asyncio.gather(run, return_exceptions=True)
 
     asyncio.run(scenario())
+
+
+# ---------------------------------------------------------------------- the fail-safe
+ZERO = ((0.0, 0.0), 0.0)
+HOLD_AFTER = CONFIG.fault_hold_after_s
+
+
+async def _running(rig: Rig) -> asyncio.Task:
+    """The agent's lifecycle running (the fail-safe's hold command is a task on its loop)."""
+    run = asyncio.create_task(rig.agent.run(watchdog=False))
+    await asyncio.sleep(0)  # run() takes the loop and the link
+    return run
+
+
+async def _stop(run: asyncio.Task) -> None:
+    run.cancel()
+    await asyncio.gather(run, return_exceptions=True)
+
+
+def test_a_law_that_raises_sends_zero_at_once_and_holds_only_if_it_lasts(monkeypatch) -> None:
+    """One step whose law raises sends zero velocity and zero climb in that very step
+    (published as such), and the next good step flies on: no hold.  A law that keeps
+    raising holds after fault_hold_after_s: phase holding, error says why, the state
+    published as FLAG_HOLDING, Action.hold sent once, nothing else sent."""
+    import columba.gcs.agent.agent as agent_mod
+
+    real = agent_mod.step_commands
+    broken = {"on": False}
+
+    def law(steps):
+        if broken["on"]:
+            raise RuntimeError("boom")
+        return real(steps)
+
+    monkeypatch.setattr(agent_mod, "step_commands", law)
+
+    async def scenario() -> None:
+        rig = Rig([VehiclePlan(sysid=1, level=0, leaders=[], start_xy=(2.0, 0.0))])
+        run = await _running(rig)
+        try:
+            p, v = (2.0, 0.0), (1.0, 0.0)
+
+            def step() -> None:
+                rig.clock.advance(PERIOD)
+                rig.telemetry(p, v, altitude_m=ALTITUDE - 0.5)
+                rig.agent.watchdog_tick()
+
+            step()
+            assert np.linalg.norm(rig.last) > 0.5
+            broken["on"] = True
+            step()
+            assert rig.link.setpoints[-1] == ZERO and rig.published[-1].v_cmd == (0.0, 0.0)
+            broken["on"] = False
+            step()  # a glitch of one step: flying on
+            assert np.linalg.norm(rig.last) > 0.5 and rig.agent.phase == "flying"
+
+            broken["on"] = True
+            t0 = rig.clock.monotonic() + PERIOD
+            while rig.agent.phase == "flying":
+                step()
+                assert rig.link.setpoints[-1] == ZERO, "a faulty step flew"
+                assert rig.clock.monotonic() - t0 <= HOLD_AFTER + 1.5 * PERIOD, "no hold"
+            assert rig.clock.monotonic() - t0 > HOLD_AFTER
+            assert rig.agent.phase == "holding" and "control law raised: RuntimeError: boom" in rig.agent.error
+            assert rig.published[-1].flags & FLAG_HOLDING and not rig.published[-1].flags & FLAG_OFFBOARD
+            await _until(lambda: rig.link.holds == 1)
+            n = len(rig.link.setpoints)
+            step()
+            assert len(rig.link.setpoints) == n  # out of offboard: nothing more sent
+        finally:
+            await _stop(run)
+
+    asyncio.run(scenario())
+
+
+def test_a_stalled_control_thread_gets_zero_from_the_watchdog_then_hold() -> None:
+    """The control thread stops stepping (its steps are requested, never run): the
+    watchdog sends zero velocity once more than stall_periods control periods have
+    passed since the last step, on every tick while it lasts, publishes the own state
+    with a zero command in its place, and holds after fault_hold_after_s more.  A stall
+    that ends sooner does not hold."""
+
+    async def scenario() -> None:
+        rig = Rig([VehiclePlan(sysid=1, level=0, leaders=[], start_xy=(2.0, 0.0))])
+        agent = rig.agent
+        run = await _running(rig)
+        try:
+            rig.telemetry((2.0, 0.0), (1.0, 0.0))
+            assert np.linalg.norm(rig.last) > 0.5
+            last_step = rig.clock.monotonic()
+
+            def stall_for(seconds: float) -> None:
+                agent.stepper = lambda _a: None  # requested, never run
+                end = rig.clock.monotonic() + seconds
+                while rig.clock.monotonic() < end - 1e-9:
+                    rig.clock.advance(PERIOD / 2)
+                    n = len(rig.link.setpoints)
+                    rig.telemetry((2.0, 0.0), (1.0, 0.0))
+                    agent.watchdog_tick()
+                    since = rig.clock.monotonic() - last_step
+                    if since <= CONFIG.stall_periods * PERIOD + 1e-9:
+                        assert len(rig.link.setpoints) == n, f"zero sent {since:.3f} s after the last step"
+                    elif agent.phase == "flying":
+                        assert rig.link.setpoints[n:] == [ZERO], f"{since:.3f} s after the last step"
+                        assert rig.published[-1].v_cmd == (0.0, 0.0)
+                agent.stepper = None
+
+            stall_for(3 * PERIOD)  # shorter than the hold: the next step flies again
+            assert rig.link.setpoints[-1] == ZERO
+            rig.clock.advance(PERIOD)
+            rig.telemetry((2.0, 0.0), (1.0, 0.0))
+            agent.watchdog_tick()
+            assert agent.phase == "flying" and np.linalg.norm(rig.last) > 0.5
+            last_step = rig.clock.monotonic()
+
+            stall_for(CONFIG.stall_periods * PERIOD + HOLD_AFTER + PERIOD)
+            assert agent.phase == "holding" and "control thread stalled" in agent.error
+            assert rig.published[-1].flags & FLAG_HOLDING  # published by the watchdog
+            await _until(lambda: rig.link.holds == 1)
+        finally:
+            await _stop(run)
+
+    asyncio.run(scenario())
+
+
+def test_stale_or_non_finite_inputs_send_zero_and_nothing_non_finite_is_sent_or_heard(monkeypatch) -> None:
+    """A NaN in the own telemetry or in the law's command: zero velocity, and no state
+    with a NaN published; a neighbour's state with a NaN is not heard at all; the link
+    refuses a non-finite setpoint.  Own telemetry that stays stale holds."""
+    import columba.gcs.agent.agent as agent_mod
+    from columba.gcs.agent.link import VehicleLink
+
+    rig = Rig([VehiclePlan(sysid=1, level=0, leaders=[], start_xy=(2.0, 0.0)),
+               VehiclePlan(sysid=2, level=0, leaders=[], start_xy=(6.0, 0.0))])
+    rig.telemetry((2.0, np.nan), (1.0, 0.0))
+    assert rig.link.setpoints[-1] == ZERO and not rig.published
+    rig.clock.advance(PERIOD)
+    real = agent_mod.step_commands
+    monkeypatch.setattr(agent_mod, "step_commands", lambda steps: [np.array([np.nan, 1.0])] * len(steps))
+    rig.telemetry((2.0, 0.0), (1.0, 0.0))
+    assert rig.link.setpoints[-1] == ZERO and rig.published[-1].v_cmd == (0.0, 0.0)
+    monkeypatch.setattr(agent_mod, "step_commands", real)
+    rig.clock.advance(PERIOD)
+    rig.telemetry((2.0, 0.0), (1.0, 0.0))
+    assert np.linalg.norm(rig.last) > 0.5  # one bad command: no hold
+
+    rig.hear(2, (6.0, 0.0), (0.0, 0.0), (0.0, 0.0))
+    stamp = rig.heard.stamp[2]
+    rig.clock.advance(0.01)
+    rig.hear(2, (np.inf, 0.0), (0.0, 0.0), (0.0, 0.0))
+    assert rig.heard.stamp[2] == stamp and np.all(np.isfinite(rig.heard.xi[2]))
+
+    with pytest.raises(ValueError, match="non-finite"):
+        VehicleLink(1).send_velocity((np.nan, 0.0), 0.0)
+
+    # own telemetry stops: zero from own_timeout_s on, hold once that lasted fault_hold_after_s
+    last_sample = rig.clock.monotonic()
+    while rig.agent.phase == "flying":
+        rig.clock.advance(PERIOD / 2)
+        rig.agent.watchdog_tick()
+        age = rig.clock.monotonic() - last_sample
+        assert age <= CONFIG.own_timeout_s + HOLD_AFTER + 2 * PERIOD, "no hold"
+    assert age > CONFIG.own_timeout_s + HOLD_AFTER - 1e-9
+    assert rig.link.setpoints[-1] == ZERO and "own telemetry older than own_timeout_s" in rig.agent.error
+
+
+def test_fault_options_parse_and_bad_ones_name_the_field() -> None:
+    from columba.gcs.agent.runner import FaultSpec, parse_fault
+
+    assert parse_fault("law-raise:3") == FaultSpec("law-raise", 3.0, None)
+    assert parse_fault("control-stall:2.5:4") == FaultSpec("control-stall", 2.5, 4)
+    for bad in ("law-raise", "melt:1", "law-raise:x", "law-raise:-1", "law-raise:1:0", "law-raise:1:a", "a:1:2:3"):
+        with pytest.raises(ValueError, match="fault"):
+            parse_fault(bad)
+    with pytest.raises(ValueError, match="fault_hold_after_s"):
+        AgentConfig(fault_hold_after_s=0.0)
