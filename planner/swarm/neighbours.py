@@ -11,7 +11,15 @@ conservative rules that turn that into points to avoid (:func:`heard_view`):
   to rest -- its last state carried forward with the vehicle model on its last command
   for as long as a vehicle that lost its agent flies on (``coast_s``), then braking
   (:func:`coast_points`);
-* never heard: standing at its plan start.
+* never heard: standing at its plan start;
+* landed (its own state says so, or the ground station's telemetry of a silent vehicle
+  does: :meth:`HeardTable.observe`): no obstacle at flight altitude, and no leader;
+* standing still in the tube (a fresh state out of offboard at walking pace, or a silent
+  vehicle come to rest): also in ``stationary``, which the law steps around
+  (:mod:`columba.planner.swarm.detour`).
+
+The ground station's view is used only for vehicles whose own agent is silent: it never
+overrides what a live agent says about itself.
 
 :func:`degraded` gives the law's parameters for a loop that runs late.  Pure numpy: the
 times (``now``, the senders' stamps) come in as arguments, in one time base [s].
@@ -37,6 +45,9 @@ FloatArray = NDArray[np.float64]
 IdArray = NDArray[np.intp]
 
 MAX_SYSID = 255
+SEEN_FRESH_S = 1.0  # the ground station's word on a silent vehicle is used this long [s]
+STANDING_M_S = 0.3  # a vehicle out of offboard slower than this stands still [m/s]
+REST_AFTER_S = 1.0  # a silent vehicle is at rest this long after its coast ends [s] (4 / l at l = 4)
 
 
 class HeardTable:
@@ -59,6 +70,11 @@ class HeardTable:
         self.offboard = np.zeros(n, dtype=bool)  # flying the agent's commands
         self.finished = np.zeros(n, dtype=bool)  # past the finishing line
         self.alive = np.zeros(n, dtype=bool)  # its agent is up
+        self.landed = np.zeros(n, dtype=bool)  # its agent says it landed
+        # the ground station's telemetry of vehicles whose agents are silent
+        self.seen_p: FloatArray = np.zeros((n, 2))  # position [m; plane]
+        self.seen_landed = np.zeros(n, dtype=bool)
+        self.seen_stamp: FloatArray = np.full(n, -np.inf)  # the ground station's time [s]
 
     def record(
         self,
@@ -72,6 +88,7 @@ class HeardTable:
         along: float = 0.0,
         offboard: bool = False,
         finished: bool = False,
+        landed: bool = False,
     ) -> None:
         """Store one state, unless ``sysid`` is out of range or it is older than the
         stored one (reordered in transit)."""
@@ -84,7 +101,18 @@ class HeardTable:
         self.along[sysid] = along
         self.offboard[sysid] = offboard
         self.finished[sysid] = finished
+        self.landed[sysid] = landed
         self.stamp[sysid] = stamp
+
+    def observe(self, sysid: int, stamp: float, *, p: ArrayLike, landed: bool) -> None:
+        """The ground station's word on a vehicle whose agent it lost: where its
+        telemetry puts it and whether it is on the ground (``stamp``: the station's
+        time [s], the same time base as the states')."""
+        if not 1 <= sysid <= self.max_sysid or stamp < self.seen_stamp[sysid]:
+            return
+        self.seen_p[sysid] = p
+        self.seen_landed[sysid] = landed
+        self.seen_stamp[sysid] = stamp
 
     def set_alive(self, sysid: int, alive: bool) -> None:
         if 1 <= sysid <= self.max_sysid:
@@ -103,8 +131,9 @@ class HeardView:
     xi_now: FloatArray  # row by row as the plan's ids: fresh, filtered position carried forward by the state's age [m]
     points: FloatArray  # obstacle points [m; (P, 2)]: one per vehicle, two more if silent
     point_ids: IdArray  # (P,) the sysid each point stands for
-    lost: frozenset[int]  # vehicles not fresh (stale, gone or never heard)
+    lost: frozenset[int]  # vehicles not fresh (stale, gone or never heard) or landed
     max_fresh_age_s: float = 0.0  # age of the oldest fresh state [s]
+    stationary: FloatArray = dataclasses.field(default_factory=lambda: np.zeros((0, 2)))  # [m; (S, 2)]
 
 
 def heard_view(
@@ -132,21 +161,39 @@ def heard_view(
     age = np.clip(now - stamp, 0.0, stale_after_s)
     rate = np.where(table.offboard[ids][:, None], table.v_cmd[ids], table.v[ids])
     xi_now = table.xi[ids] + rate * np.where(fresh, age, 0.0)[:, None]
+    silent = ever & ~fresh
+    seen = silent & (now - table.seen_stamp[ids] <= SEEN_FRESH_S)
+    landed = (fresh & table.landed[ids]) | (seen & table.seen_landed[ids])
     points = np.where(fresh[:, None], xi_now, starts)
     point_ids = ids
-    silent = ever & ~fresh
+    slow = np.linalg.norm(table.v[ids], axis=1) < STANDING_M_S
+    standing = fresh & ~table.offboard[ids] & slow & ~table.finished[ids] & ~landed
+    stationary = [xi_now[standing]]
     if np.any(silent):
         s_ids = ids[silent]
-        now_pt, soon, far = coast_points(table.p[s_ids], table.v[s_ids], table.v_cmd[s_ids], now - stamp[silent],
-                                         gain_l, coast_s)
+        s_age = now - stamp[silent]
+        now_pt, soon, far = coast_points(table.p[s_ids], table.v[s_ids], table.v_cmd[s_ids], s_age, gain_l, coast_s)
         points = points.copy()
         points[silent] = now_pt
-        points = np.vstack([points, soon, far])
-        point_ids = np.concatenate([ids, s_ids, s_ids])
+        extra = [soon, far]
+        extra_ids = [s_ids, s_ids]
+        s_seen = seen[silent] & ~landed[silent]
+        if np.any(s_seen):  # where the ground station's telemetry has it, too
+            extra.append(table.seen_p[s_ids[s_seen]])
+            extra_ids.append(s_ids[s_seen])
+        points = np.vstack([points, *extra])
+        point_ids = np.concatenate([ids, *extra_ids])
+        at_rest = (s_age > coast_s + REST_AFTER_S) & ~landed[silent]
+        stationary.append(far[at_rest])
+        stationary.append(table.seen_p[s_ids[s_seen & at_rest]])
+    if np.any(landed):  # on the ground: nothing to avoid at flight altitude
+        keep = ~np.isin(point_ids, ids[landed])
+        points, point_ids = points[keep], point_ids[keep]
     return HeardView(
         xi_now=xi_now, points=points, point_ids=point_ids,
-        lost=frozenset(int(j) for j in ids[~fresh]),
+        lost=frozenset(int(j) for j in ids[~fresh | landed]),
         max_fresh_age_s=float(age[fresh].max()) if np.any(fresh) else 0.0,
+        stationary=np.vstack(stationary),
     )
 
 

@@ -162,3 +162,49 @@ def test_a_late_loop_is_never_less_cautious_than_planned(seed: int) -> None:
         assert q.v_max * q.dt <= DEFAULTS.v_max * DEFAULTS.dt + 1e-12
         assert {f: getattr(q, f) for f in ("k1", "k3", "r_s", "gain_l", "filter_gamma")} == \
             {f: getattr(DEFAULTS, f) for f in ("k1", "k3", "r_s", "gain_l", "filter_gamma")}
+
+
+# ---------------------------------------------------------------- landed, standing, the ground station's word
+def _row(xi, v=(0.0, 0.0), **kw):
+    return {"xi": xi, "v": v, "p": xi, "v_cmd": v, **kw}
+
+
+def test_a_vehicle_whose_agent_says_it_landed_is_no_obstacle_and_no_leader() -> None:
+    t = _table(v1=_row((1.0, 0.0)), v2=_row((3.0, 0.0), offboard=False))
+    t.landed[2] = True
+    view = _view(t, [1, 2], [(0, 0), (0, 0)], T0 + 0.05)
+    assert 2 not in view.point_ids.tolist() and 1 in view.point_ids.tolist()
+    assert 2 in view.lost  # followers re-attach: nobody follows a vehicle on the ground
+    assert len(view.stationary) == 0
+
+
+def test_a_silent_vehicle_the_ground_station_sees_landed_is_dropped_and_one_it_sees_in_the_air_is_kept_there() -> None:
+    t = _table(v1=_row((1.0, 0.0)), v2=_row((3.0, 0.0)), v3=_row((6.0, 0.0)))
+    now = T0 + 10.0  # 2 and 3 silent for 10 s (1 too, but that does not matter here)
+    t.observe(2, now - 0.2, p=(3.1, 0.0), landed=True)
+    t.observe(3, now - 0.2, p=(6.4, 0.2), landed=False)
+    view = _view(t, [1, 2, 3], [(0, 0)] * 3, now)
+    ids = view.point_ids.tolist()
+    assert 2 not in ids
+    pts3 = view.points[view.point_ids == 3]
+    assert np.any(np.all(np.isclose(pts3, (6.4, 0.2)), axis=1))  # the telemetry position among its points
+    assert np.any(np.all(np.isclose(view.stationary, (6.4, 0.2)), axis=1))  # at rest long since: stepped around
+    # a stale word from the station is not used: the conservative rest point stays
+    t2 = _table(v2=_row((3.0, 0.0)))
+    t2.observe(2, now - 5.0, p=(3.1, 0.0), landed=True)
+    assert 2 in _view(t2, [2], [(0, 0)], now).point_ids.tolist()
+
+
+def test_the_ground_station_never_overrides_a_live_agent() -> None:
+    t = _table(v2=_row((3.0, 0.0)))
+    t.observe(2, T0, p=(9.0, 9.0), landed=True)
+    view = _view(t, [2], [(0, 0)], T0 + 0.05)
+    assert view.point_ids.tolist() == [2] and np.allclose(view.points[0], (3.0, 0.0))
+    assert 2 not in view.lost
+
+
+def test_a_fresh_vehicle_holding_out_of_offboard_stands_still_for_the_law() -> None:
+    t = _table(v1=_row((1.0, 0.0), v=(2.0, 0.0)), v2=_row((3.0, 0.0), offboard=False),
+               v3=_row((5.0, 0.0), v=(1.0, 0.0), offboard=False))
+    view = _view(t, [1, 2, 3], [(0, 0)] * 3, T0 + 0.05)
+    assert np.allclose(view.stationary, [(3.0, 0.0)])  # 1 flies (offboard), 3 still moves
