@@ -28,6 +28,7 @@ from typing import TYPE_CHECKING, Any, Literal
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from columba.planner.mission.geometry import Obstacles
 from columba.planner.mission.schema import FormationSpec
 from columba.planner.swarm.control import ControlParams, leader_edges, pigeon_commands
 from columba.planner.swarm.dynamics import filtered_position, step
@@ -126,6 +127,7 @@ def simulate(
     physics_dt: float | None = None,
     time_limit_s: float | None = None,
     record: bool = True,
+    obstacles: Obstacles | None = None,
 ) -> SimResult:
     """Simulate one passage.  Every argument left out comes from ``mission`` (or, with
     no mission, from Columba's defaults: 10 vehicles, automatic hierarchy, grid
@@ -143,8 +145,12 @@ def simulate(
             one); None = the paper's model exactly.
         physics_dt: largest physics / metrics step [s] (default min(dt, 10 ms)).
         record: keep trajectories (False for benchmarks: only metrics and series).
+        obstacles: what the disc-to-obstacle metrics measure against (default: the
+            mission's environment; none without a mission).
     """
     if mission is not None:
+        if obstacles is None:
+            obstacles = Obstacles.from_environment(mission.environment)
         tube = mission_tube(mission) if tube is None else tube
         count = mission.swarm.count if count is None and ids is None else count
         params = ControlParams.from_spec(mission.controller) if params is None else params
@@ -188,7 +194,7 @@ def simulate(
     edges = leader_edges(hierarchy, ids_t)
     l = params.gain_l
 
-    recorder = PassageRecorder(tube, ids_t, params.r_p, params.v_max, p.copy())
+    recorder = PassageRecorder(tube, ids_t, params.r_p, params.v_max, p.copy(), obstacles)
     history: deque[tuple[FloatArray, FloatArray]] = deque(maxlen=max(delay, own_delay) + 1)
     times: list[float] = []
     pos: list[FloatArray] = []
