@@ -93,6 +93,11 @@ class Keys:
         return f"{self.prefix}/alive/agent/*"
 
     @property
+    def fleet(self) -> str:
+        """The ground station's telemetry of vehicles whose agents it lost (:class:`FleetReport`)."""
+        return f"{self.prefix}/fleet/lost"
+
+    @property
     def gcs_alive(self) -> str:
         return f"{self.prefix}/alive/gcs"
 
@@ -237,6 +242,28 @@ class UploadReply(_Msg):
 # differencing consecutive states is too noisy (telemetry at 30 Hz, states at 20 Hz).
 _STATE = struct.Struct("<HHd9f")
 STATE_SIZE = _STATE.size
+
+class SeenVehicle(_Msg):
+    """One vehicle as the ground station's MAVLink monitor sees it."""
+
+    sysid: int = Field(ge=1, le=MAX_SYSID)
+    xy: tuple[float, float]  # position [m; mission plane]
+    altitude_m: float
+    landed: bool  # on the ground: disarmed, or below LANDED_ALTITUDE_M
+
+
+class FleetReport(_Msg):
+    """Published by the daemon a few times a second while a mission flies: the vehicles
+    whose agents it lost, as their own telemetry has them.  The agents use it only for
+    vehicles whose agents they do not hear either (a landed one is then no obstacle;
+    one in the air is where its telemetry says)."""
+
+    mission_id: str
+    stamp: float  # the daemon's wall time [Unix s]
+    vehicles: list[SeenVehicle] = Field(default_factory=list, max_length=MAX_SYSID)
+
+
+LANDED_ALTITUDE_M = 0.3  # below this height above its local origin a vehicle is on the ground [m]
 
 FLAG_FINISHED = 1
 FLAG_OFFBOARD = 2

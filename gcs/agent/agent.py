@@ -93,6 +93,7 @@ from columba.gcs.protocol import (
     FLAG_LANDED,
     FLAG_OFFBOARD,
     AgentState,
+    FleetReport,
     SwarmCommand,
     SwarmPlan,
 )
@@ -125,7 +126,14 @@ class Heard(HeardTable):
         self.record(
             state.sysid, state.stamp, xi=state.xi, v=state.v, p=state.p, v_cmd=state.v_cmd, along=state.along,
             offboard=bool(state.flags & FLAG_OFFBOARD), finished=state.finished,
+            landed=bool(state.flags & FLAG_LANDED),
         )
+
+    def record_fleet(self, report: FleetReport) -> None:
+        """The ground station's telemetry of the vehicles whose agents it lost (used only
+        for vehicles this process does not hear either: ``neighbours.heard_view``)."""
+        for seen in report.vehicles:
+            self.observe(seen.sysid, report.stamp, p=seen.xy, landed=seen.landed)
 
     def __init__(self, *args, **kwargs) -> None:
         super().__init__(*args, **kwargs)
@@ -913,6 +921,7 @@ def step_commands(steps: list[PendingStep]) -> list[np.ndarray]:
             leader_owner=np.array(owner, dtype=np.intp), leaders_xi=view.xi_now[lead_rows],
             leaders_v=agent.heard.v[lead_ids],
             finished=np.array([steps[k].agent.finished for k in rows]),
+            stationary_xi=view.stationary,
         )
         for r, k in enumerate(rows):
             out[k] = cmds[r]

@@ -53,7 +53,7 @@ from pathlib import Path
 from columba.gcs.agent.agent import Agent, AgentConfig, Heard, ParsedPlans, PendingStep, step_commands
 from columba.gcs.agent.link import DEFAULT_BASE_PORT, MavsdkHub, VehicleLink, quiet_mavsdk_logs
 from columba.gcs.clock import SYSTEM_CLOCK, Clock
-from columba.gcs.protocol import DEFAULT_PREFIX, MAX_SYSID, Keys, SwarmCommand, SwarmPlan
+from columba.gcs.protocol import DEFAULT_PREFIX, MAX_SYSID, FleetReport, Keys, SwarmCommand, SwarmPlan
 from columba.gcs.zenoh_session import DEFAULT_ENDPOINT, ZenohSettings, open_session
 
 log = logging.getLogger(__name__)
@@ -327,6 +327,14 @@ class AgentRunner:
             return
         self._loop.call_soon_threadsafe(self._apply_command, cmd)
 
+    def _on_fleet_sample(self, sample) -> None:
+        try:
+            report = FleetReport.model_validate_json(sample.payload.to_bytes())
+        except Exception as err:
+            log.warning("ignoring an invalid fleet report: %s", err)
+            return
+        self.heard.record_fleet(report)
+
     def _on_liveliness(self, sample) -> None:
         import zenoh
 
@@ -396,6 +404,7 @@ class AgentRunner:
         self._declared.append(session.liveliness().declare_subscriber(keys.agent_alive_any, self._on_liveliness, history=True))
         self._declared.append(session.declare_subscriber(keys.plan_any, self._on_plan_sample))
         self._declared.append(session.declare_subscriber(keys.swarm_command, self._on_command_sample))
+        self._declared.append(session.declare_subscriber(keys.fleet, self._on_fleet_sample))
 
         control = ControlThread(s.faults)
         control.start()

@@ -52,16 +52,29 @@ from columba.gcs.daemon.config import GcsConfig
 from columba.gcs.daemon.monitor import MavlinkListener, SafetyMonitor
 from columba.gcs.daemon.phases import FINAL, IN_FLIGHT, CommandRefused
 from columba.gcs.daemon.presence import Presence
-from columba.gcs.daemon.status import idle_report, mission_report
+from columba.gcs.daemon.status import ARMED, idle_report, mission_report
 from columba.gcs.daemon.store import MissionRecord, Store
 from columba.gcs.daemon.tlog import TlogRecorder
 from columba.gcs.daemon.verdict import FlightTimer, Verdict, time_limit_s
-from columba.gcs.protocol import AgentState, CommandRequest, Keys, SwarmCommand, SwarmPlan, UploadReply
+from columba.gcs.protocol import (
+    LANDED_ALTITUDE_M,
+    AgentState,
+    CommandRequest,
+    FleetReport,
+    Keys,
+    SeenVehicle,
+    SwarmCommand,
+    SwarmPlan,
+    UploadReply,
+)
 from columba.gcs.zenoh_session import open_session
 from columba.planner.mission.schema import Mission, MissionError
 from columba.planner.tube import Tube
 
 log = logging.getLogger(__name__)
+
+
+FLEET_RATE_HZ = 5.0  # FleetReport publications while vehicles are lost
 
 
 @dataclass
@@ -109,6 +122,7 @@ class GcsDaemon:
         self._presence = Presence(config.lost_timeout_s)
         self._heartbeat: dict[int, tuple[int, int]] = {}  # sysid -> (base_mode, custom_mode)
         self._last_persist = -float("inf")  # [monotonic s]
+        self._last_fleet = -float("inf")  # [monotonic s]
         self.bad_states = 0
 
     # ================================================================ lifecycle
@@ -536,6 +550,9 @@ class GcsDaemon:
                 failure["reason"] = self._presence.lost_reason(failure["sysid"], now)
                 log.warning("vehicle %d lost during mission %s: %s", failure["sysid"], active.id, failure["reason"])
                 self._fail(active, failure)
+            if lost_now and now - self._last_fleet >= 1.0 / FLEET_RATE_HZ:
+                self._last_fleet = now
+                self._publish_fleet(active, lost_now, wall)
             for failure in verdict.monitor_failure(conflicts=m.conflicts, tube_exits=m.tube_exits, t=wall):
                 self._fail(active, failure)
             if active.phase == "flying":
@@ -550,6 +567,28 @@ class GcsDaemon:
             if now - self._last_persist >= 1.0 / self.config.persist_rate_hz and active.phase in IN_FLIGHT:
                 self._last_persist = now
                 self.store.save_metrics(active.id, self._snapshot(active), now=wall)
+
+    def _publish_fleet(self, active: _Active, lost: set[int], wall: float) -> None:
+        """The lost vehicles as their telemetry has them, for the agents (:class:`FleetReport`):
+        a landed one is then no obstacle to them, one in the air is where it really is."""
+        seen = []
+        for sysid in sorted(lost):
+            track = active.monitor.progress(sysid)
+            if track["xy"] is None or wall - active.monitor.telemetry_stamp(sysid) > 1.0:
+                continue  # no recent telemetry: the agents keep their conservative guess
+            heartbeat = self._heartbeat.get(sysid)
+            disarmed = heartbeat is not None and not heartbeat[0] & ARMED
+            landed = disarmed or track["altitude_m"] < LANDED_ALTITUDE_M
+            seen.append(SeenVehicle(sysid=sysid, xy=tuple(track["xy"]), altitude_m=track["altitude_m"], landed=landed))
+        if seen and self._session is not None:
+            import zenoh
+
+            report = FleetReport(mission_id=active.id, stamp=wall, vehicles=seen)
+            try:  # periodic and superseded by the next: never block the monitor tick on it
+                self._session.put(self.keys.fleet, report.model_dump_json(),
+                                  congestion_control=zenoh.CongestionControl.DROP)
+            except Exception:
+                log.debug("fleet report not published", exc_info=True)
 
     def _fail(self, active: _Active, failure: dict[str, Any]) -> None:
         if active.verdict.record(failure) and active.phase in ("flying", "holding"):
