@@ -14,9 +14,11 @@ Two pieces, one per concern:
   is judged by, so the monitor's numbers, a simulated run and a replay of the tlogs
   agree.  Its definitions: ``min_separation_m`` (smallest distance between two
   vehicles), ``conflicts`` (pairs coming closer than ``2 r_p``, once per approach),
-  ``min_boundary_clearance_m`` and ``tube_exits`` (the tube keeping of the vehicles
-  that have not passed the finishing line), and the latched pass of each vehicle.
-  What the monitor adds:
+  ``min_boundary_clearance_m`` and ``tube_exits`` (the tube keeping of the vehicles'
+  centres until they pass the finishing line), the same for their discs of radius
+  ``r_p`` (``min_disc_boundary_clearance_m``, ``disc_exits``), the discs against the
+  mission's obstacles (``min_disc_obstacle_gap_m``, ``obstacle_contacts``), and the
+  latched pass of each vehicle.  What the monitor adds:
 
   - separation in 3-D: in flight every vehicle is at the mission altitude, so this is
     the paper's planar distance; a vehicle that landed (e.g. after an offboard-loss
@@ -27,7 +29,13 @@ Two pieces, one per concern:
   - the active window: metrics accumulate only while the monitor is ``active`` (the
     daemon activates it at the start command), so vehicles parked in the start
     formation are not judged; progress along the tube is tracked throughout;
-  - an events list (every tube exit and conflict), a snapshot and :meth:`restore`.
+  - a sample with a NaN or infinite number is dropped and counted (``dropped_samples``);
+  - a vehicle whose telemetry had a gap of more than ``MAX_GAP_S`` and that is first
+    seen again past the finishing line (a restarted daemon, a link that came back) is
+    latched passed but not judged there: the crossing was not seen (see
+    :mod:`columba.planner.swarm.metrics`);
+  - an events list (every tube exit, disc exit, obstacle contact and conflict), a
+    :meth:`snapshot` with every count and approach state, and :meth:`restore`.
 
 * :class:`MavlinkListener`: a UDP socket and a thread; cuts each datagram into frames
   with the simulator's splitter (:func:`columba.gcs.mavlink.codec.split_frames`), hands
@@ -50,6 +58,7 @@ import numpy as np
 
 from columba.gcs.daemon.tlog import TlogRecorder
 from columba.planner.mission.frames import ned_to_plane
+from columba.planner.mission.geometry import Obstacles
 from columba.planner.swarm.metrics import PassageMetrics
 from columba.planner.tube import Tube
 
@@ -57,6 +66,7 @@ log = logging.getLogger(__name__)
 
 MAX_EVENTS = 200  # events kept for the status reply; counters keep counting past it
 MAX_EXTRAPOLATION_S = 0.1  # older samples are judged where they were last seen
+MAX_GAP_S = 0.5  # a vehicle unseen this long that reappears past the finishing line: crossing not seen
 
 
 @dataclass
@@ -84,15 +94,17 @@ class SafetyMonitor:
     evaluation instant, the events and the snapshot.
     """
 
-    def __init__(self, tube: Tube, *, r_p: float, sysids: Iterable[int]) -> None:
+    def __init__(self, tube: Tube, *, r_p: float, sysids: Iterable[int], obstacles: Obstacles | None = None) -> None:
         self.tube = tube
         self.r_p = float(r_p)
         self.conflict_distance_m = 2.0 * self.r_p
+        self.obstacles = obstacles
         self.tracks: dict[int, VehicleTrack] = {int(i): VehicleTrack(int(i)) for i in sysids}
-        self.passage = PassageMetrics(tube, tuple(self.tracks), self.r_p)
+        self.passage = PassageMetrics(tube, tuple(self.tracks), self.r_p, obstacles, max_gap_s=MAX_GAP_S)
         self._row = {sysid: k for k, sysid in enumerate(self.tracks)}
         self.active = False
         self.samples = 0
+        self.dropped_samples = 0  # telemetry with NaN / infinite numbers
         self.events: list[dict[str, Any]] = []
         # latest raw NED sample per vehicle since the last evaluate
         self._ned: dict[int, tuple[float, float, float, float, float, float]] = {}
@@ -118,6 +130,14 @@ class SafetyMonitor:
     @property
     def tube_exits(self) -> int:
         return len(self.passage.exited)
+
+    @property
+    def obstacle_contacts(self) -> int:
+        return self.passage.obstacle_contacts
+
+    @property
+    def disc_exits(self) -> int:
+        return self.passage.disc_exits
 
     # ------------------------------------------------------------------ input
     def observe(
@@ -146,6 +166,13 @@ class SafetyMonitor:
         pending, self._ned = self._ned, {}
         ids = list(pending)
         rows = np.array([pending[i] for i in ids], dtype=float)
+        good = np.isfinite(rows).all(axis=1)
+        if not good.all():  # dropped, not fatal: the track keeps its last good sample
+            self.dropped_samples += int(np.count_nonzero(~good))
+            ids = [i for i, ok in zip(ids, good.tolist()) if ok]
+            rows = rows[good]
+            if not ids:
+                return
         xy = ned_to_plane(rows[:, 1:3])
         v_xy = ned_to_plane(rows[:, 4:6])
         for k, sysid in enumerate(ids):
@@ -171,13 +198,14 @@ class SafetyMonitor:
             tracks = [t for t in self.tracks.values() if t.known]
             if not tracks:
                 return
-            age = np.clip(now_s - np.array([t.stamp_s for t in tracks]), 0.0, MAX_EXTRAPOLATION_S)
+            stamps = np.array([t.stamp_s for t in tracks])
+            age = np.clip(now_s - stamps, 0.0, MAX_EXTRAPOLATION_S)
             pts = np.array([t.xy for t in tracks]) + np.array([t.v_xy for t in tracks]) * age[:, None]
             step = None
             if self.active:
                 rows = np.array([self._row[t.sysid] for t in tracks], dtype=np.intp)
                 pts3 = np.column_stack([pts, [t.altitude_m for t in tracks]])
-                step = self.passage.observe(now_s, pts, rows=rows, points=pts3)
+                step = self.passage.observe(now_s, pts, rows=rows, points=pts3, stamps=stamps)
                 proj = step.projection
             else:
                 proj = self.tube.project(pts)
@@ -192,6 +220,16 @@ class SafetyMonitor:
                 track = self.tracks[ids[row]]
                 self._event("tube_exit", now_s, sysid=track.sysid, along_m=round(track.along_m, 3),
                             boundary_distance_m=round(track.boundary_distance_m, 3))
+            for row in step.disc_exits.tolist():
+                track = self.tracks[ids[row]]
+                self._event("disc_exit", now_s, sysid=track.sysid, along_m=round(track.along_m, 3),
+                            disc_clearance_m=round(track.boundary_distance_m - self.r_p, 3))
+            if step.contacts:
+                where = {int(r): k for k, r in enumerate(rows.tolist())}
+                for row, obstacle in step.contacts:
+                    gap = float(self.obstacles.distances_each(pts[where[row]])[0, obstacle]) - self.r_p  # type: ignore[union-attr]
+                    self._event("obstacle_contact", now_s, sysid=ids[row], obstacle=obstacle + 1,
+                                what=self.obstacles.describe(obstacle), gap_m=round(gap, 3))  # type: ignore[union-attr]
             for pair in sorted((min(ids[a], ids[b]), max(ids[a], ids[b])) for a, b in step.conflicts):
                 a, b = self.tracks[pair[0]], self.tracks[pair[1]]
                 d = math.dist((*a.xy, a.altitude_m), (*b.xy, b.altitude_m))  # as measured
@@ -244,24 +282,48 @@ class SafetyMonitor:
     def metrics(self) -> dict[str, Any]:
         """The metrics so far (JSON-ready; ``None`` where nothing was measured yet)."""
         with self._lock:
-            m = self.passage
-            return {
-                "min_separation_m": _finite_or_none(m.min_separation_m),
-                "conflicts": m.conflicts,
-                "conflict_distance_m": self.conflict_distance_m,
-                "min_boundary_clearance_m": _finite_or_none(m.min_boundary_clearance_m),
-                "tube_exits": len(m.exited),
-                "finished": int(m.passed.sum()),
-                "count": len(self.tracks),
-                "samples": self.samples,
-                "events": list(self.events),
-                "finished_sysids": sorted(i for i in self.tracks if self._passed(i)),
-                "exited_sysids": sorted(m.exited),
-            }
+            return self._metrics()
+
+    def _metrics(self) -> dict[str, Any]:
+        m = self.passage
+        return {
+            "min_separation_m": _finite_or_none(m.min_separation_m),
+            "conflicts": m.conflicts,
+            "conflict_distance_m": self.conflict_distance_m,
+            "min_boundary_clearance_m": _finite_or_none(m.min_boundary_clearance_m),
+            "tube_exits": len(m.exited),
+            "min_disc_boundary_clearance_m": _finite_or_none(m.min_disc_boundary_clearance_m),
+            "disc_exits": m.disc_exits,
+            "min_disc_obstacle_gap_m": _finite_or_none(m.min_disc_obstacle_gap_m),
+            "obstacle_contacts": m.obstacle_contacts,
+            "finished": int(m.passed.sum()),
+            "count": len(self.tracks),
+            "samples": self.samples,
+            "dropped_samples": self.dropped_samples,
+            "events": list(self.events),
+            "finished_sysids": sorted(i for i in self.tracks if self._passed(i)),
+            "exited_sysids": sorted(m.exited),
+            "disc_exited_sysids": sorted(m.disc_exited),
+            "contact_sysids": sorted(m.contact_vehicles),
+        }
+
+    def snapshot(self) -> dict[str, Any]:
+        """:meth:`metrics` plus the passage's full state (``passage``): what the daemon
+        stores so that a restart continues without counting anything twice or judging
+        what it did not see."""
+        with self._lock:
+            return {**self._metrics(), "passage": self.passage.snapshot()}
 
     def restore(self, metrics: dict[str, Any]) -> None:
-        """Continue from a snapshot (a daemon restarted mid-mission)."""
+        """Continue from a :meth:`snapshot` (a daemon restarted mid-mission); an older
+        snapshot without ``passage`` restores the counts it has."""
         with self._lock:
+            self.samples = int(metrics.get("samples", 0))
+            self.dropped_samples = int(metrics.get("dropped_samples", 0))
+            self.events = list(metrics.get("events", []))[:MAX_EVENTS]
+            if isinstance(metrics.get("passage"), dict):
+                self.passage.restore(metrics["passage"])
+                return
             m = self.passage
             if metrics.get("min_separation_m") is not None:
                 m.min_separation_m = float(metrics["min_separation_m"])
@@ -269,8 +331,6 @@ class SafetyMonitor:
                 m.min_boundary_clearance_m = float(metrics["min_boundary_clearance_m"])
             m.conflicts = int(metrics.get("conflicts", 0))
             m.exited = {int(i) for i in metrics.get("exited_sysids", [])}
-            self.samples = int(metrics.get("samples", 0))
-            self.events = list(metrics.get("events", []))[:MAX_EVENTS]
             for sysid in metrics.get("finished_sysids", []):
                 if sysid in self.tracks:
                     m.passed[self._row[sysid]] = True  # when is not in the snapshot
