@@ -98,10 +98,20 @@ class FailurePolicy(_Section):
     The verdict is given when every vehicle still up is past the finishing line (or the
     time limit runs out); the numbers are always reported.  ``abort_on_failure`` also
     commands ``abort`` (hold, then land) as soon as a failure is seen.
+
+    ``obstacle_contact`` (a vehicle's disc of radius ``r_p`` touching an obstacle) fails
+    the mission by default: it is a collision.  ``disc_exit`` (the disc, not the centre,
+    partly outside the tube) is logged and reported but does not fail it by default:
+    where the tube's wall is an obstacle's surface the disc crossing it is also an
+    obstacle contact, which fails it; where the radius is capped (``tube.max_radius_m``)
+    there is free space beyond the wall, and the breach is of a margin, not of safety.
+    Set it true to hold the swarm to the tube with the vehicles' whole bodies.
     """
 
     conflict: bool = True  # two vehicles closer than 2 r_p (their discs touch)
-    tube_exit: bool = True
+    tube_exit: bool = True  # a vehicle's centre outside the tube
+    obstacle_contact: bool = True  # a vehicle's disc touching an obstacle
+    disc_exit: bool = False  # a vehicle's disc partly outside the tube (see above)
     lost_vehicle: bool = True
     abort_on_failure: bool = False
 
@@ -119,6 +129,8 @@ class GcsConfig(_Section):
     lost_timeout_s: float = Field(default=2.0, gt=0, le=60)
     mission_timeout_s: float | None = Field(default=None, gt=0)  # default: from the plan
     takeoff_allowance_s: float = Field(default=30.0, ge=0)  # added to the plan's time limit
+    # no vehicle gained 0.2 m along the tube for this long: the mission ends ("stalled", with the reason)
+    stall_timeout_s: float = Field(default=15.0, gt=0, le=3600)
     land_on_completion: bool = True
     failure: FailurePolicy = Field(default_factory=FailurePolicy)
 

@@ -52,6 +52,7 @@ from columba.gcs.daemon.config import GcsConfig
 from columba.gcs.daemon.monitor import MavlinkListener, SafetyMonitor
 from columba.gcs.daemon.phases import FINAL, IN_FLIGHT, CommandRefused
 from columba.gcs.daemon.presence import Presence
+from columba.gcs.daemon.stall import StallWatch, explain
 from columba.gcs.daemon.status import ARMED, idle_report, mission_report
 from columba.gcs.daemon.store import MissionRecord, Store
 from columba.gcs.daemon.tlog import TlogRecorder
@@ -69,12 +70,15 @@ from columba.gcs.protocol import (
 )
 from columba.gcs.zenoh_session import open_session
 from columba.planner.mission.schema import Mission, MissionError
+from columba.planner.swarm.control import ControlParams
 from columba.planner.tube import Tube
 
 log = logging.getLogger(__name__)
 
 
 FLEET_RATE_HZ = 5.0  # FleetReport publications while vehicles are lost
+STALL_CHECK_PERIOD_S = 0.5  # how often the progress of the swarm is looked at
+PX4_HOLD_MODE = 0x03040000  # HEARTBEAT.custom_mode of PX4's AUTO.LOITER (hold)
 
 
 @dataclass
@@ -87,6 +91,8 @@ class _Active:
     monitor: SafetyMonitor
     verdict: Verdict
     timer: FlightTimer
+    stall: StallWatch
+    params: ControlParams
 
     @property
     def id(self) -> str:
@@ -123,6 +129,7 @@ class GcsDaemon:
         self._heartbeat: dict[int, tuple[int, int]] = {}  # sysid -> (base_mode, custom_mode)
         self._last_persist = -float("inf")  # [monotonic s]
         self._last_fleet = -float("inf")  # [monotonic s]
+        self._last_stall_check = -float("inf")  # [monotonic s]
         self.bad_states = 0
 
     # ================================================================ lifecycle
@@ -269,7 +276,8 @@ class GcsDaemon:
             monitor.restore(metrics)
         verdict = Verdict(self.config.failure, sysids, time_limit_s(self.config, plan.controller),
                           failures=metrics.get("failures", []), lost=metrics.get("lost_sysids", []))
-        return _Active(record=record, plan=plan, tube=tube, monitor=monitor, verdict=verdict, timer=FlightTimer())
+        return _Active(record=record, plan=plan, tube=tube, monitor=monitor, verdict=verdict, timer=FlightTimer(),
+                       stall=StallWatch(self.config.stall_timeout_s), params=plan.controller.to_params())
 
     # ================================================================ upload
     def _on_upload(self, query: Any) -> None:
@@ -555,6 +563,15 @@ class GcsDaemon:
                 self._publish_fleet(active, lost_now, wall)
             for failure in verdict.monitor_failure(conflicts=m.conflicts, tube_exits=m.tube_exits, t=wall):
                 self._fail(active, failure)
+            if active.phase == "flying" and now - self._last_stall_check >= STALL_CHECK_PERIOD_S:
+                self._last_stall_check = now
+                stalled = self._stalled(active, lost_now, now)
+                if stalled is not None:
+                    log.warning("mission %s: %s; ending it (the swarm lands)", active.id, stalled["reason"])
+                    self._fail(active, stalled)
+                    self._finish(active, wall)
+                    if not self.config.land_on_completion:
+                        self._issue("hold", active.id)  # a stated safe state either way
             if active.phase == "flying":
                 flying = verdict.flying()
                 passed = bool(flying) and m.finished(flying)
@@ -567,6 +584,29 @@ class GcsDaemon:
             if now - self._last_persist >= 1.0 / self.config.persist_rate_hz and active.phase in IN_FLIGHT:
                 self._last_persist = now
                 self.store.save_metrics(active.id, self._snapshot(active), now=wall)
+
+    def _stalled(self, active: _Active, lost: set[int], now: float) -> dict[str, Any] | None:
+        """A ``stalled`` failure if the swarm made no progress for ``stall_timeout_s``
+        (:mod:`columba.gcs.daemon.stall`), with the reason; None while it moves."""
+        m = active.monitor
+        progress = {i: m.progress(i) for i in active.sysids}
+        moving = [i for i in active.verdict.flying() if not progress[i]["finished"]]
+        active.stall.observe(now, {i: progress[i]["along_m"] for i in active.sysids}, moving)
+        if not moving or not active.stall.stalled(now):
+            return None
+        standing = {}
+        for i in active.sysids:
+            track = progress[i]
+            if track["xy"] is None or track["finished"] or (track["altitude_m"] or 0.0) < LANDED_ALTITUDE_M:
+                continue
+            heartbeat = self._heartbeat.get(i)
+            holding = heartbeat is not None and heartbeat[1] == PX4_HOLD_MODE
+            if i in lost or holding:
+                standing[i] = tuple(track["xy"])
+        stalled_s = active.stall.stalled_for_s(now)
+        reason = explain(active.tube, active.params, standing, moving, stalled_s)
+        return active.verdict.failure("stalled", self._clock.wall(), counts=True, reason=reason,
+                                      standing=sorted(standing), waiting=moving)
 
     def _publish_fleet(self, active: _Active, lost: set[int], wall: float) -> None:
         """The lost vehicles as their telemetry has them, for the agents (:class:`FleetReport`):
