@@ -3,8 +3,9 @@ count, and when a flying mission ends ``completed`` or ``failed`` (pure: times a
 passed in).
 
 Failures: a vehicle lost (:mod:`columba.gcs.daemon.presence`), a new conflict (two
-vehicles closer than ``2 r_p``) or tube exit counted by the safety monitor, every
-vehicle lost, and the time limit.  Each is logged with whether it counts (the
+vehicles closer than ``2 r_p``), tube exit, obstacle contact (a vehicle's disc touching
+an obstacle) or disc exit (its disc partly outside the tube) counted by the safety
+monitor, every vehicle lost, and the time limit.  Each is logged with whether it counts (the
 :class:`~columba.gcs.daemon.config.FailurePolicy`; the last two always count).  A flying
 mission ends when every vehicle not lost is past the finishing line, when every vehicle
 is lost, or when its flight time (holds excluded) exceeds the limit: ``failed`` if any
@@ -111,12 +112,17 @@ class Verdict:
                 self.lost.discard(sysid)
         return new
 
-    def monitor_failure(self, *, conflicts: int, tube_exits: int, t: float) -> list[dict[str, Any]]:
-        """A ``conflict`` / ``tube_exit`` failure when the monitor's count grew past the
-        logged ones (``count``: the monitor's total then)."""
+    def monitor_failure(self, *, conflicts: int, tube_exits: int, t: float, obstacle_contacts: int = 0,
+                        disc_exits: int = 0) -> list[dict[str, Any]]:
+        """A ``conflict`` / ``tube_exit`` / ``obstacle_contact`` / ``disc_exit`` failure
+        when the monitor's count grew past the logged ones (``count``: the monitor's
+        total then)."""
         new = []
-        for kind, count, counts in (("conflict", conflicts, self.policy.conflict),
-                                    ("tube_exit", tube_exits, self.policy.tube_exit)):
+        p = self.policy
+        for kind, count, counts in (("conflict", conflicts, p.conflict),
+                                    ("tube_exit", tube_exits, p.tube_exit),
+                                    ("obstacle_contact", obstacle_contacts, p.obstacle_contact),
+                                    ("disc_exit", disc_exits, p.disc_exit)):
             if count > sum(1 for f in self.failures if f["kind"] == kind):
                 new.append(self.failure(kind, t, count=count, counts=counts))
         return new
@@ -168,6 +174,10 @@ class Verdict:
             "conflict_distance_m": metrics["conflict_distance_m"],
             "min_boundary_clearance_m": metrics["min_boundary_clearance_m"],
             "tube_exits": metrics["tube_exits"],
+            "min_disc_boundary_clearance_m": metrics.get("min_disc_boundary_clearance_m"),
+            "disc_exits": metrics.get("disc_exits", 0),
+            "min_disc_obstacle_gap_m": metrics.get("min_disc_obstacle_gap_m"),
+            "obstacle_contacts": metrics.get("obstacle_contacts", 0),
             "finished": metrics["finished"],
             "count": metrics["count"],
             "lost_vehicles": sorted(self.lost),

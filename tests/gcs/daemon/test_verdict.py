@@ -161,3 +161,32 @@ def test_a_snapshot_restores_the_failure_log_and_the_lost_set() -> None:
     snap = v.snapshot({"conflicts": 0})
     again = Verdict(FailurePolicy(), [1, 2, 3], 60.0, failures=snap["failures"], lost=snap["lost_sysids"])
     assert again.failures == v.failures and again.lost == {2} and again.outcome == "failed"
+
+
+# ---------------------------------------------------------------------- discs
+def test_an_obstacle_contact_fails_the_mission_by_default_and_a_disc_exit_is_only_reported() -> None:
+    v = verdict()
+    for f in v.monitor_failure(conflicts=0, tube_exits=0, obstacle_contacts=1, disc_exits=1, t=T):
+        v.record(f)
+    assert [(f["kind"], f["count"], f["counts"]) for f in v.failures] == [
+        ("obstacle_contact", 1, True), ("disc_exit", 1, False)]
+    assert v.ending(passed=True, passed_at=T, flown_s=1.0, t=T).reason == "passed"
+    assert v.outcome == "failed"  # every vehicle passed, but one touched an obstacle
+    result = v.result({**METRICS, "obstacle_contacts": 1, "min_disc_obstacle_gap_m": -0.039, "disc_exits": 1,
+                       "min_disc_boundary_clearance_m": -0.04}, completed=False, started_at=T - 5.0, now=T)
+    assert (result["obstacle_contacts"], result["min_disc_obstacle_gap_m"]) == (1, -0.039)
+    assert (result["disc_exits"], result["min_disc_boundary_clearance_m"]) == (1, -0.04)
+    assert [f["kind"] for f in result["failures"]] == ["obstacle_contact"]
+
+
+def test_the_disc_policies_are_configurable_like_conflicts(tmp_path) -> None:
+    path = tmp_path / "gcs.toml"
+    path.write_text("[failure]\nobstacle_contact = false\ndisc_exit = true\n")
+    policy = load_config(path).failure
+    assert (policy.obstacle_contact, policy.disc_exit, policy.conflict) == (False, True, True)
+    v = verdict(policy)
+    for f in v.monitor_failure(conflicts=0, tube_exits=0, obstacle_contacts=1, disc_exits=1, t=T):
+        v.record(f)
+    assert [(f["kind"], f["counts"]) for f in v.failures] == [("obstacle_contact", False), ("disc_exit", True)]
+    assert v.outcome == "failed"
+    assert v.monitor_failure(conflicts=0, tube_exits=0, obstacle_contacts=1, disc_exits=1, t=T) == []
