@@ -33,6 +33,8 @@ def command() -> None:
 @click.option("--mavlink-bind", help="Address to bind the MAVLink port (default 127.0.0.1).")
 @click.option("--tlog-dir", type=click.Path(path_type=Path), help="Where .tlog files go (default DATA_DIR/tlogs).")
 @click.option("--lost-timeout", "lost_timeout_s", type=float, help="Seconds of silence before a vehicle is lost.")
+@click.option("--stall-timeout", "stall_timeout_s", type=float,
+              help="Seconds without progress along the tube before the mission ends as stalled (default 15).")
 @invalid_input_exits_2
 def serve(
     config_file: Path | None,
@@ -46,6 +48,7 @@ def serve(
     mavlink_bind: str | None,
     tlog_dir: Path | None,
     lost_timeout_s: float | None,
+    stall_timeout_s: float | None,
 ) -> None:
     """Serve missions over Zenoh and monitor the swarm's MAVLink telemetry."""
     from columba.gcs.daemon.config import load_config
@@ -56,6 +59,7 @@ def serve(
         "prefix": prefix,
         "tlog_dir": str(tlog_dir) if tlog_dir else None,
         "lost_timeout_s": lost_timeout_s,
+        "stall_timeout_s": stall_timeout_s,
         "zenoh": {
             "mode": zenoh_mode,
             "listen": list(zenoh_listen) or None,
