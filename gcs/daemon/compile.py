@@ -13,10 +13,13 @@ from __future__ import annotations
 import math
 import re
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from columba.gcs.protocol import MAX_SYSID, ControllerMessage, SwarmPlan, TubeMessage, VehiclePlan
 from columba.planner.mission.schema import Mission, MissionError
+
+if TYPE_CHECKING:  # pragma: no cover
+    from columba.planner.mission.geometry import Obstacles
 
 _FIELD_PREFIX = re.compile(r"^([A-Za-z_][A-Za-z0-9_]*(?:\.[A-Za-z0-9_\[\]]+)*):? (.*)$")
 
@@ -50,6 +53,15 @@ def read_mission(text: str, source: str) -> Mission:
         raise
     except ValueError as err:
         raise as_mission_error(err, source) from None
+
+
+def mission_obstacles(text: str, source: str = "<mission>") -> "Obstacles":
+    """The obstacles of a stored mission's text (schema only: it was checked on upload),
+    for the safety monitor's disc-to-obstacle figures."""
+    from columba.planner.mission.geometry import Obstacles
+    from columba.planner.mission.schema import loads_mission
+
+    return Obstacles.from_environment(loads_mission(text, source).environment)
 
 
 def compile_mission(mission: Mission, source: str, *, issued_at: float) -> Compiled:

@@ -47,7 +47,7 @@ from pydantic import ValidationError
 
 from columba.gcs.clock import SYSTEM_CLOCK, Clock
 from columba.gcs.daemon import phases
-from columba.gcs.daemon.compile import compile_mission, read_mission
+from columba.gcs.daemon.compile import compile_mission, mission_obstacles, read_mission
 from columba.gcs.daemon.config import GcsConfig
 from columba.gcs.daemon.monitor import MavlinkListener, SafetyMonitor
 from columba.gcs.daemon.phases import FINAL, IN_FLIGHT, CommandRefused
@@ -270,7 +270,8 @@ class GcsDaemon:
         """The tracking state of a plan; ``metrics``: a stored snapshot to continue from."""
         tube = plan.tube.to_tube()
         sysids = [v.sysid for v in plan.vehicles]
-        monitor = SafetyMonitor(tube, r_p=plan.controller.r_p, sysids=sysids)
+        monitor = SafetyMonitor(tube, r_p=plan.controller.r_p, sysids=sysids,
+                                obstacles=mission_obstacles(record.toml, record.id))
         metrics = metrics or {}
         if metrics:
             monitor.restore(metrics)
@@ -561,7 +562,8 @@ class GcsDaemon:
             if lost_now and now - self._last_fleet >= 1.0 / FLEET_RATE_HZ:
                 self._last_fleet = now
                 self._publish_fleet(active, lost_now, wall)
-            for failure in verdict.monitor_failure(conflicts=m.conflicts, tube_exits=m.tube_exits, t=wall):
+            for failure in verdict.monitor_failure(conflicts=m.conflicts, tube_exits=m.tube_exits, t=wall,
+                                                   obstacle_contacts=m.obstacle_contacts, disc_exits=m.disc_exits):
                 self._fail(active, failure)
             if active.phase == "flying" and now - self._last_stall_check >= STALL_CHECK_PERIOD_S:
                 self._last_stall_check = now
@@ -651,7 +653,7 @@ class GcsDaemon:
                                      started_at=active.record.started_at, now=wall, passed_at=passed_at)
 
     def _snapshot(self, active: _Active) -> dict[str, Any]:
-        return active.verdict.snapshot(active.monitor.metrics())
+        return active.verdict.snapshot(active.monitor.snapshot())  # the passage's state too: a restart goes on
 
     # ================================================================ status
     def _on_status(self, query: Any) -> None:
