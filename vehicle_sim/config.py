@@ -15,6 +15,7 @@ import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Literal
 
 # PX4 SITL's default home (Zurich), so clients that show a map see something familiar.
 DEFAULT_ORIGIN = (47.397742, 8.545594, 488.0)
@@ -35,8 +36,122 @@ DEFAULT_RATES_HZ: Mapping[str, float] = {
 }
 
 
+MAX_LINK_DELAY_MS = 60_000.0  # longest link delay (and jitter) one can ask for
+
+
 class ConfigError(ValueError):
-    """An invalid simulator setting; the message names the field."""
+    """An invalid simulator setting; the message names the field.
+
+    ``field`` and ``reason``, when given, are the two halves of the message, so a caller
+    (the CLI) can name the field its own way (``--loss`` for ``loss``)."""
+
+    def __init__(self, message: str, field: str | None = None) -> None:
+        super().__init__(f"{field}: {message}" if field else message)
+        self.field = field
+        self.reason = message
+
+
+@dataclass(frozen=True)
+class Impairment:
+    """What one direction of one vehicle's link does to its datagrams (all off by default).
+
+    ``loss``: the mean fraction of datagrams lost.  Independent (each datagram lost with
+    probability ``loss``) unless ``loss_burst`` is given: then a two-state Gilbert-Elliott
+    chain whose bad state loses everything and good state nothing, stepped once per
+    datagram, with mean sojourn in the bad state ``loss_burst`` datagrams (the mean burst
+    length) and stationary bad-state probability ``loss``.  ``delay_ms`` + jitter: each
+    datagram is held ``max(0, delay + J)`` [ms], J uniform on [-jitter_ms, +jitter_ms]
+    (``jitter_distribution="uniform"``) or normal with standard deviation jitter_ms
+    (``"normal"``); jitter reorders datagrams as it does on a real link.  ``duplicate``:
+    the fraction of datagrams delivered twice (the copy with its own delay).
+    """
+
+    loss: float = 0.0
+    loss_burst: float | None = None  # mean burst length [datagrams], >= 1
+    delay_ms: float = 0.0
+    jitter_ms: float = 0.0
+    jitter_distribution: Literal["uniform", "normal"] = "uniform"
+    duplicate: float = 0.0
+
+    def __post_init__(self) -> None:
+        for name in ("loss", "duplicate"):
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float)) and 0.0 <= value <= 1.0):
+                raise ConfigError(f"must be a fraction in [0, 1], got {value!r}", field=name)
+        for name in ("delay_ms", "jitter_ms"):
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float)) and math.isfinite(value) and 0.0 <= value <= MAX_LINK_DELAY_MS):
+                raise ConfigError(f"must be between 0 and {MAX_LINK_DELAY_MS:g} ms, got {value!r}", field=name)
+        if self.jitter_distribution not in ("uniform", "normal"):
+            raise ConfigError(f"must be uniform or normal, got {self.jitter_distribution!r}",
+                              field="jitter_distribution")
+        burst = self.loss_burst
+        if burst is not None:
+            if not (isinstance(burst, (int, float)) and math.isfinite(burst) and burst >= 1.0):
+                raise ConfigError(f"must be a mean burst length >= 1 datagram, got {burst!r}", field="loss_burst")
+            if not 0.0 < self.loss < 1.0:
+                raise ConfigError(f"needs a mean loss strictly between 0 and 1 (loss is {self.loss!r})",
+                                  field="loss_burst")
+            if self.loss / (1.0 - self.loss) > burst:
+                # the good -> bad probability loss / (burst (1 - loss)) would exceed 1
+                raise ConfigError(
+                    f"a mean loss of {self.loss:g} needs a mean burst of at least "
+                    f"{self.loss / (1.0 - self.loss):.3g} datagrams, got {burst:g}", field="loss_burst")
+
+    @property
+    def active(self) -> bool:
+        return bool(self.loss or self.delay_ms or self.jitter_ms or self.duplicate)
+
+
+NO_IMPAIRMENT = Impairment()
+
+
+@dataclass(frozen=True)
+class LinkImpairment:
+    """One vehicle's link: ``up`` is vehicle -> ground (telemetry, acks, replies), ``down``
+    ground -> vehicle (setpoints, commands).  Each direction has its own random stream."""
+
+    up: Impairment = NO_IMPAIRMENT
+    down: Impairment = NO_IMPAIRMENT
+
+    @classmethod
+    def of(cls, impairment: Impairment, direction: Literal["both", "up", "down"] = "both") -> LinkImpairment:
+        """``impairment`` on one direction or both."""
+        if direction not in ("both", "up", "down"):
+            raise ConfigError(f"must be both, up or down, got {direction!r}", field="direction")
+        return cls(up=impairment if direction != "down" else NO_IMPAIRMENT,
+                   down=impairment if direction != "up" else NO_IMPAIRMENT)
+
+    @property
+    def active(self) -> bool:
+        return self.up.active or self.down.active
+
+
+NO_LINK_IMPAIRMENT = LinkImpairment()
+
+
+@dataclass(frozen=True)
+class Blackout:
+    """Vehicle ``sysid``'s link is dead both ways from ``start_s`` for ``duration_s`` [s].
+
+    ``since="offboard"``: ``start_s`` counts from the moment the vehicle first entered
+    offboard (a window that never opens if it never does); ``"boot"``: from the
+    simulator's start (:meth:`SimServer.open`).  Nothing enters or leaves the link in the
+    window: datagrams still held by a delay when it opens are lost too.
+    """
+
+    sysid: int
+    start_s: float
+    duration_s: float
+    since: Literal["offboard", "boot"] = "offboard"
+
+    def __post_init__(self) -> None:
+        if not (isinstance(self.start_s, (int, float)) and math.isfinite(self.start_s) and self.start_s >= 0):
+            raise ConfigError(f"start must be >= 0 s, got {self.start_s!r}", field="blackout")
+        if not (isinstance(self.duration_s, (int, float)) and math.isfinite(self.duration_s) and self.duration_s > 0):
+            raise ConfigError(f"duration must be > 0 s, got {self.duration_s!r}", field="blackout")
+        if self.since not in ("offboard", "boot"):
+            raise ConfigError(f"since must be offboard or boot, got {self.since!r}", field="blackout")
 
 
 @dataclass(frozen=True)
@@ -100,6 +215,11 @@ class SimConfig:
     # a client that talked to a vehicle keeps receiving its telemetry this long
     peer_timeout_s: float = 5.0
     setpoint_log_capacity: int = 200_000
+    # link impairments (see Impairment): every vehicle's, per-vehicle overrides, blackouts
+    link: LinkImpairment = NO_LINK_IMPAIRMENT
+    vehicle_links: Mapping[int, LinkImpairment] = field(default_factory=dict)
+    blackouts: tuple[Blackout, ...] = ()
+    link_seed: int = 0  # the same seed, config and traffic give the same losses
 
     def __post_init__(self) -> None:
         if not (1 <= self.count <= 255):
@@ -144,7 +264,10 @@ class SimConfig:
                 raise ConfigError(f"rates_hz.{name}: not a streamed message ({', '.join(DEFAULT_RATES_HZ)})")
             if not (math.isfinite(rate) and rate >= 0):
                 raise ConfigError(f"rates_hz.{name}: must be >= 0 Hz (0 = off), got {rate!r}")
-        for sysid in [*self.vehicle_limits, *self.vehicle_signing_keys]:
+        if not (isinstance(self.link_seed, int) and self.link_seed >= 0):
+            raise ConfigError(f"link_seed: must be an integer >= 0, got {self.link_seed!r}")
+        for sysid in [*self.vehicle_limits, *self.vehicle_signing_keys, *self.vehicle_links,
+                      *(b.sysid for b in self.blackouts)]:
             if not (1 <= sysid <= self.count):
                 raise ConfigError(f"vehicle {sysid}: no such vehicle (count is {self.count})")
         for key in [self.signing_key, *self.vehicle_signing_keys.values()]:
@@ -156,6 +279,12 @@ class SimConfig:
 
     def limits_of(self, sysid: int) -> VehicleLimits:
         return self.vehicle_limits.get(sysid, self.limits)
+
+    def link_of(self, sysid: int) -> LinkImpairment:
+        return self.vehicle_links.get(sysid, self.link)
+
+    def blackouts_of(self, sysid: int) -> tuple[Blackout, ...]:
+        return tuple(b for b in self.blackouts if b.sysid == sysid)
 
     def signing_key_of(self, sysid: int) -> bytes | None:
         return self.vehicle_signing_keys.get(sysid, self.signing_key)

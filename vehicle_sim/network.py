@@ -4,14 +4,25 @@ Each vehicle owns one non-blocking UDP socket.  It sends its stream to fixed
 destinations (the offboard client's port, the ground station's port) and to every
 peer that has recently sent it a valid MAVLink frame; replies (COMMAND_ACK, requested
 messages) go to the source address of the request, as PX4 does.
+
+A vehicle whose link is impaired (:mod:`columba.vehicle_sim.impairment`) has an
+``ImpairedLink`` on its endpoint; datagrams its link delays wait in the network's delay
+line (:meth:`Network.hold`), one heap for every endpoint, whose earliest due time bounds
+the selector's timeout, so they leave (or are processed) on time without a thread.
 """
 
 from __future__ import annotations
 
 import errno
+import heapq
+import itertools
 import selectors
 import socket
 from collections.abc import Iterable, Iterator
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from columba.vehicle_sim.impairment import ImpairedLink
 
 Address = tuple[str, int]
 
@@ -37,6 +48,7 @@ class UdpEndpoint:
         self.destinations: tuple[Address, ...] = tuple(dict.fromkeys(destinations))
         self.peers: dict[Address, float] = {}  # address -> last time a valid frame came from it
         self._targets: tuple[Address, ...] = self.destinations
+        self.link: ImpairedLink | None = None  # None: a perfect link
 
     def note_peer(self, address: Address, now: float) -> None:
         if address not in self.peers and address not in self.destinations:
@@ -87,10 +99,16 @@ class UdpEndpoint:
         self.sock.close()
 
 
+# (due time [s], sequence, endpoint, incoming?, datagram, addresses: destinations or the source)
+Held = tuple[float, int, UdpEndpoint, bool, bytes, tuple[Address, ...]]
+
+
 class Network:
-    """All endpoints behind one selector, plus a wake-up pipe for a clean stop."""
+    """All endpoints behind one selector, a wake-up pipe for a clean stop, and the delay line."""
 
     def __init__(self) -> None:
+        self._held: list[Held] = []  # a heap on (due, sequence): equal delays keep their order
+        self._sequence = itertools.count()
         self.selector = selectors.DefaultSelector()
         self.endpoints: list[UdpEndpoint] = []
         self._wake_r, self._wake_w = socket.socketpair()
@@ -114,6 +132,29 @@ class Network:
             else:
                 ready.append(key.data)
         return ready
+
+    def hold(self, due_s: float, endpoint: UdpEndpoint, incoming: bool, data: bytes,
+             addresses: tuple[Address, ...]) -> None:
+        """Keep a datagram until ``due_s``: one to send to ``addresses``, or one received
+        from ``addresses[0]`` (``incoming``) to process then."""
+        heapq.heappush(self._held, (due_s, next(self._sequence), endpoint, incoming, data, addresses))
+
+    @property
+    def next_due_s(self) -> float | None:
+        """When the earliest held datagram is due (None: nothing held)."""
+        return self._held[0][0] if self._held else None
+
+    def pop_due(self, now: float) -> list[Held]:
+        """The held datagrams due at ``now``, earliest first."""
+        held = self._held
+        out = []
+        while held and held[0][0] <= now:
+            out.append(heapq.heappop(held))
+        return out
+
+    @property
+    def held_count(self) -> int:
+        return len(self._held)
 
     def wake(self) -> None:
         try:

@@ -12,6 +12,12 @@ vehicles' state machines at ``supervisor_rate_hz`` and sends whatever telemetry 
 (a per-vehicle, per-message schedule held in numpy arrays).  Nothing a peer sends can
 stop the loop: every frame is split, CRC-checked, signature-checked and dispatched
 defensively, and every oddity is counted (:meth:`SimServer.counters`).
+
+A vehicle with an impaired link (``SimConfig.link``, ``vehicle_links``, ``blackouts``)
+has its datagrams passed through :class:`~columba.vehicle_sim.impairment.ImpairedLink`
+both ways: what it loses is never sent or never processed, what it delays waits in the
+network's delay line, which this loop serves between physics ticks (its earliest due
+time bounds the selector timeout).  What the links did is in :meth:`SimServer.link_stats`.
 """
 
 from __future__ import annotations
@@ -35,6 +41,7 @@ from columba.gcs.mavlink.modes import MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, FlightM
 from columba.gcs.mavlink.signing import SignatureVerifier, Signer, Verdict
 from columba.vehicle_sim.config import DEFAULT_RATES_HZ, SimConfig, default_grid_ned
 from columba.vehicle_sim.fleet import Fleet
+from columba.vehicle_sim.impairment import DIRECTIONS, DOWN, UP, DirectionCounters, ImpairedLink
 from columba.vehicle_sim.network import Address, Network, UdpEndpoint
 from columba.vehicle_sim.telemetry import Snapshot, TelemetryBuilder
 from columba.vehicle_sim.vehicle import (
@@ -111,6 +118,7 @@ class SimServer:
         self._keys = signers
         self.verifiers: list[SignatureVerifier | None] = [None] * n
         self.link_counters = [LinkCounters() for _ in range(n)]
+        self.links: list[ImpairedLink | None] = [None] * n  # impaired links (kept after close, for stats)
         self.snapshot = Snapshot()
         self.network: Network | None = None
         self._lock = threading.RLock()
@@ -166,6 +174,11 @@ class SimServer:
         self.network = net
         now = self.clock()
         self.boot_time_s = self.telemetry.boot_time_s = now
+        for ep in net.endpoints:
+            sysid = ep.index + 1
+            link, blackouts = cfg.link_of(sysid), cfg.blackouts_of(sysid)
+            if link.active or blackouts:
+                ep.link = self.links[ep.index] = ImpairedLink(sysid, link, blackouts, cfg.link_seed, now)
         # spread each stream's phase over its interval, so 250 heartbeats do not leave at once
         rng = np.random.default_rng(12345)
         phase = rng.random(self.interval_s.shape)
@@ -264,6 +277,19 @@ class SimServer:
             out["loop_overruns"] = self.loop_overruns
             return out
 
+    def link_stats(self, sysid: int | None = None) -> dict[str, dict[str, int]]:
+        """What the link impairments did, ``{"up": {...}, "down": {...}}`` with keys
+        dropped, dropped_blackout, duplicated, delayed (datagrams): one vehicle's, or
+        summed over the fleet.  All zero for a perfect link."""
+        with self._lock:
+            links = self.links if sysid is None else self.links[sysid - 1:sysid]
+            total = (DirectionCounters(), DirectionCounters())
+            for link in links:
+                if link is not None:
+                    for d in (UP, DOWN):
+                        total[d].add(link.counters[d])
+            return {name: total[d].as_dict() for d, name in enumerate(DIRECTIONS)}
+
     def setpoint_times(self, sysid: int) -> list[float]:
         """Arrival times [s, this server's monotonic clock] of accepted setpoints."""
         with self._lock:
@@ -293,12 +319,14 @@ class SimServer:
                     "setpoint_to_telemetry_s": _summary(list(self.latencies_s[i])),
                     "counters": self.link_counters[i].as_dict(),
                     "tx_by_message": {name: int(self.tx_by_message[i, j]) for j, name in enumerate(STREAMS)},
+                    "link": self.link_stats(v.sysid),
                 }
             return {
                 "count": self.config.count,
                 "uptime_s": self.clock() - self.boot_time_s,
                 "cpu_s": self.cpu_seconds,
                 "counters": self.counters(),
+                "link": self.link_stats(),
                 "vehicles": per_vehicle,
             }
 
@@ -338,13 +366,22 @@ class SimServer:
         self._running = True
         try:
             while not self._stop.is_set():
-                ready = net.poll(physics_t + dt - self.clock())
+                deadline = physics_t + dt
+                held_due = net.next_due_s
+                if held_due is not None and held_due < deadline:
+                    deadline = held_due
+                ready = net.poll(deadline - self.clock())
                 with self._lock:
                     if ready:
                         now = self.clock()
                         for ep in ready:
                             for data, address in ep.receive(1):  # see UdpEndpoint.receive
-                                self._on_datagram(ep, data, address, now)
+                                if ep.link is None:
+                                    self._on_datagram(ep, data, address, now)
+                                else:
+                                    self._on_impaired_datagram(ep, ep.link, data, address, now)
+                    if held_due is not None or net.next_due_s is not None:
+                        self._release_held(self.clock())
                     now = self.clock()
                     if now < physics_t + dt:
                         continue
@@ -402,6 +439,9 @@ class SimServer:
             # like PX4, a mode or arming change goes out now, not at the next 1 Hz beat
             # (MAVSDK gives up on offboard if the heartbeat is slow to show it)
             self._status_seen[i] = status
+            link = self.links[i]
+            if link is not None and v.mode is FlightMode.OFFBOARD:
+                link.note_offboard(now)  # blackouts counted from offboard entry start now
             self.due_s[i, self._hb_col] = min(self.due_s[i, self._hb_col], now)
             self.due_s[i, self._ess_col] = min(self.due_s[i, self._ess_col], now)
 
@@ -421,7 +461,7 @@ class SimServer:
                 self.handler_errors += 1
                 log.exception("vehicle %d: cannot build %s", i + 1, STREAMS[m])
                 continue
-            self._broadcast(endpoints[i], frame)
+            self._broadcast(endpoints[i], frame, now)
             if m == lpn:
                 t = self._pending_setpoint[i]
                 if t == t:  # not NaN
@@ -432,24 +472,64 @@ class SimServer:
         # never burst to catch up: a late message moves the schedule
         self.due_s[rows, cols] = np.where(due < now, now + self.interval_s[rows, cols], due)
 
-    def _broadcast(self, ep: UdpEndpoint, frame: bytes) -> None:
-        c = self.link_counters[ep.index]
-        c.tx_messages += 1
-        for address in ep.targets:
-            if ep.send(frame, address):
-                c.tx_datagrams += 1
-                c.tx_bytes += len(frame)
-            else:
-                c.tx_errors += 1
+    def _broadcast(self, ep: UdpEndpoint, frame: bytes, now: float) -> None:
+        self.link_counters[ep.index].tx_messages += 1
+        if ep.link is None:
+            for address in ep.targets:
+                self._send(ep, frame, address)
+        else:
+            self._send_impaired(ep, ep.link, frame, ep.targets, now)
 
-    def _reply(self, ep: UdpEndpoint, frame: bytes, address: Address) -> None:
+    def _reply(self, ep: UdpEndpoint, frame: bytes, address: Address, now: float) -> None:
+        self.link_counters[ep.index].tx_messages += 1
+        if ep.link is None:
+            self._send(ep, frame, address)
+        else:
+            self._send_impaired(ep, ep.link, frame, (address,), now)
+
+    def _send(self, ep: UdpEndpoint, frame: bytes, address: Address) -> None:
         c = self.link_counters[ep.index]
-        c.tx_messages += 1
         if ep.send(frame, address):
             c.tx_datagrams += 1
             c.tx_bytes += len(frame)
         else:
             c.tx_errors += 1
+
+    def _send_impaired(self, ep: UdpEndpoint, link: ImpairedLink, frame: bytes,
+                       addresses: tuple[Address, ...], now: float) -> None:
+        """One transmission to ``addresses``: lost, sent now, or held, as the link says."""
+        if not addresses:
+            return
+        for delay in link.admit(UP, now, len(addresses)):
+            if delay > 0.0:
+                assert self.network is not None
+                self.network.hold(now + delay, ep, False, frame, addresses)
+            else:
+                for address in addresses:
+                    self._send(ep, frame, address)
+
+    def _on_impaired_datagram(self, ep: UdpEndpoint, link: ImpairedLink, data: bytes, address: Address,
+                              now: float) -> None:
+        """A datagram arrived on an impaired link: lost, processed now, or held."""
+        for delay in link.admit(DOWN, now):
+            if delay > 0.0:
+                assert self.network is not None
+                self.network.hold(now + delay, ep, True, data, (address,))
+            else:
+                self._on_datagram(ep, data, address, now)
+
+    def _release_held(self, now: float) -> None:
+        """Send, or process, the held datagrams now due (unless a blackout has begun)."""
+        assert self.network is not None
+        for _, _, ep, incoming, data, addresses in self.network.pop_due(now):
+            link = ep.link
+            assert link is not None
+            if incoming:
+                if link.deliverable(DOWN, now):
+                    self._on_datagram(ep, data, addresses[0], now)
+            elif link.deliverable(UP, now, len(addresses)):
+                for address in addresses:
+                    self._send(ep, data, address)
 
     # ---- input ---------------------------------------------------------------------------
 
@@ -522,17 +602,18 @@ class SimServer:
                     z = z + self.config.origin[2]
                 params = [msg.param1, msg.param2, msg.param3, msg.param4, msg.x / 1e7, msg.y / 1e7, z]
             result, follow_up = self._command(i, msg.command, params, now)
-            self._reply(ep, self.telemetry.command_ack(i, msg.command, int(result), raw.sysid, raw.compid), address)
+            self._reply(ep, self.telemetry.command_ack(i, msg.command, int(result), raw.sysid, raw.compid), address,
+                        now)
             if follow_up is not None:
-                self._reply(ep, follow_up, address)
+                self._reply(ep, follow_up, address, now)
         elif kind == "TIMESYNC":
             if msg.tc1 == 0:
-                self._reply(ep, self.telemetry.timesync(i, int(self.wall_clock() * 1e9), msg.ts1), address)
+                self._reply(ep, self.telemetry.timesync(i, int(self.wall_clock() * 1e9), msg.ts1), address, now)
         elif kind == "PARAM_REQUEST_LIST":
             if msg.target_system in (0, sysid):
                 params = self._params(i)
                 for index, (name, value) in enumerate(params):
-                    self._reply(ep, self.telemetry.param_value(i, name, value, index, len(params)), address)
+                    self._reply(ep, self.telemetry.param_value(i, name, value, index, len(params)), address, now)
         elif kind == "PARAM_REQUEST_READ" or kind == "PARAM_SET":
             if msg.target_system in (0, sysid):
                 if kind == "PARAM_SET":
@@ -544,10 +625,11 @@ class SimServer:
                     index = names.index(msg.param_id) if msg.param_id in names else -1
                 if index >= 0:
                     name, value = params[index]
-                    self._reply(ep, self.telemetry.param_value(i, name, value, index, len(params)), address)
+                    self._reply(ep, self.telemetry.param_value(i, name, value, index, len(params)), address, now)
         elif kind == "MISSION_REQUEST_LIST":
             if msg.target_system in (0, sysid):
-                self._reply(ep, self.telemetry.mission_count(i, raw.sysid, raw.compid, msg.mission_type), address)
+                self._reply(ep, self.telemetry.mission_count(i, raw.sysid, raw.compid, msg.mission_type),
+                            address, now)
         elif kind != "HEARTBEAT":
             c.rx_ignored += 1
 

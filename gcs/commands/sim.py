@@ -4,6 +4,10 @@ Vehicle i is MAVLink system i, component 1; it streams to ``--target-host``:(bas
 + i - 1) (MAVSDK: ``udpin://127.0.0.1:14540`` for vehicle 1) and to the GCS port, and
 answers whoever talks to it.  One line on stdout when ready; SIGINT/SIGTERM stop it
 cleanly; SIGUSR1 (and exit) writes ``--stats-file``.
+
+Link impairments (``--loss``, ``--loss-burst``, ``--delay-ms``, ``--jitter-ms``,
+``--duplicate``, ``--blackout``) are applied by the simulator itself, per vehicle and per
+direction: see :mod:`columba.vehicle_sim.impairment`.
 """
 
 from __future__ import annotations
@@ -76,6 +80,103 @@ def _parse_vehicle_keys(values: tuple[str, ...]) -> dict[int, bytes]:
     return out
 
 
+def _parse_sysids(text: str, count: int) -> tuple[int, ...]:
+    """``--impair-sysids``: ``1-20``, ``3,5`` or both (``1-4,9``), each within 1..count."""
+    from columba.vehicle_sim.config import ConfigError
+
+    out: set[int] = set()
+    for part in text.split(","):
+        first, dash, last = part.strip().partition("-")
+        try:
+            lo = int(first)
+            hi = int(last) if dash else lo
+        except ValueError:
+            raise ConfigError(f"--impair-sysids: expected system ids like 1-20 or 3,5, got {text!r}") from None
+        if lo > hi:
+            raise ConfigError(f"--impair-sysids: empty range {part.strip()!r}")
+        if lo < 1 or hi > count:
+            raise ConfigError(f"--impair-sysids: {part.strip()} is not within the vehicles 1-{count}")
+        out.update(range(lo, hi + 1))
+    return tuple(sorted(out))
+
+
+def _parse_blackout(text: str, count: int) -> object:
+    """``--blackout SYSID@START+DURATION`` [s] from offboard entry, or ``SYSID@boot:START+DURATION``
+    from the simulator's start."""
+    from columba.vehicle_sim.config import Blackout, ConfigError
+
+    expected = f"--blackout: expected SYSID@START_S+DURATION_S (or SYSID@boot:START_S+DURATION_S), got {text!r}"
+    sysid_text, at, window = text.partition("@")
+    since = "offboard"
+    if window.startswith("boot:"):
+        since, window = "boot", window[len("boot:"):]
+    start_text, plus, duration_text = window.partition("+")
+    try:
+        sysid, start, duration = int(sysid_text), float(start_text), float(duration_text)
+    except ValueError:
+        raise ConfigError(expected) from None
+    if not (at and plus):
+        raise ConfigError(expected)
+    if not 1 <= sysid <= count:
+        raise ConfigError(f"--blackout {text}: no vehicle {sysid} (vehicles 1-{count})")
+    try:
+        return Blackout(sysid, start, duration, since)  # type: ignore[arg-type]
+    except ConfigError as err:
+        raise ConfigError(f"--blackout {text}: {err.reason}") from None
+
+
+def _link_options(count: int, loss: float, loss_burst: float | None, delay_ms: float, jitter_ms: float,
+                  jitter_dist: str, duplicate: float, direction: str, sysids_text: str | None,
+                  blackouts: tuple[str, ...], seed: int) -> dict[str, object]:
+    """The link-impairment fields of SimConfig from the options; errors name the option."""
+    from columba.vehicle_sim.config import NO_LINK_IMPAIRMENT, ConfigError, Impairment, LinkImpairment
+
+    if loss_burst is not None and not loss:
+        raise ConfigError("--loss-burst: is the mean burst length of --loss, which is not given")
+    try:
+        impairment = Impairment(loss=loss, loss_burst=loss_burst, delay_ms=delay_ms, jitter_ms=jitter_ms,
+                                jitter_distribution=jitter_dist, duplicate=duplicate)  # type: ignore[arg-type]
+    except ConfigError as err:
+        option = "--jitter-dist" if err.field == "jitter_distribution" else "--" + (err.field or "").replace("_", "-")
+        raise ConfigError(err.reason, field=option) from None
+    if seed < 0:
+        raise ConfigError(f"--link-seed: must be >= 0, got {seed}")
+    link = LinkImpairment.of(impairment, direction)  # type: ignore[arg-type]
+    if sysids_text is None:
+        every, per_vehicle = link, {}
+    else:
+        if not link.active:
+            raise ConfigError(
+                "--impair-sysids: nothing to impair (give --loss, --delay-ms, --jitter-ms or --duplicate)")
+        every, per_vehicle = NO_LINK_IMPAIRMENT, {s: link for s in _parse_sysids(sysids_text, count)}
+    return {"link": every, "vehicle_links": per_vehicle,
+            "blackouts": tuple(_parse_blackout(b, count) for b in blackouts), "link_seed": seed}
+
+
+def _link_summary(config: object) -> str:
+    """``; link ...`` for the ready line (empty for perfect links)."""
+    from columba.vehicle_sim.config import SimConfig
+
+    assert isinstance(config, SimConfig)
+    impaired = [s for s in range(1, config.count + 1) if config.link_of(s).active]
+    parts = []
+    if impaired:
+        link = config.link_of(impaired[0])
+        imp = link.up if link.up.active else link.down
+        what = []
+        if imp.loss:
+            what.append(f"loss {imp.loss:g}" + (f" in bursts of {imp.loss_burst:g}" if imp.loss_burst else ""))
+        if imp.delay_ms or imp.jitter_ms:
+            what.append(f"delay {imp.delay_ms:g}+-{imp.jitter_ms:g} ms")
+        if imp.duplicate:
+            what.append(f"duplicate {imp.duplicate:g}")
+        direction = "both ways" if link.up.active and link.down.active else ("up" if link.up.active else "down")
+        parts.append(f"{', '.join(what)} {direction} on {len(impaired)} vehicle{'s' if len(impaired) != 1 else ''}")
+    if config.blackouts:
+        parts.append(f"{len(config.blackouts)} blackout{'s' if len(config.blackouts) != 1 else ''}")
+    return f"; impaired links: {'; '.join(parts)} (seed {config.link_seed})" if parts else ""
+
+
 def _optional_seconds(value: float) -> float | None:
     return None if value < 0 else value
 
@@ -137,6 +238,26 @@ def command() -> None:
 @click.option("--physics-rate", type=float, default=100.0, show_default=True, help="Physics steps per second.")
 @click.option("--stats-file", type=click.Path(dir_okay=False, path_type=Path), default=None,
               help="Write per-vehicle statistics (setpoint arrival times, counters) here on SIGUSR1 and at exit.")
+@click.option("--loss", type=float, default=0.0, show_default=True, metavar="FRACTION",
+              help="Link impairment: mean fraction of datagrams lost (independently, unless --loss-burst).")
+@click.option("--loss-burst", type=float, default=None, metavar="MEAN_BURST_LEN",
+              help="With --loss: bursty loss (Gilbert-Elliott) with this mean burst length [datagrams].")
+@click.option("--delay-ms", type=float, default=0.0, show_default=True, metavar="MS", help="Link delay [ms].")
+@click.option("--jitter-ms", type=float, default=0.0, show_default=True, metavar="MS",
+              help="Delay jitter [ms]: uniform on +-MS (or normal, sigma MS, with --jitter-dist normal); reorders.")
+@click.option("--jitter-dist", type=click.Choice(["uniform", "normal"]), default="uniform", show_default=True,
+              help="Distribution of the jitter.")
+@click.option("--duplicate", type=float, default=0.0, show_default=True, metavar="FRACTION",
+              help="Fraction of datagrams delivered twice.")
+@click.option("--blackout", "blackouts", multiple=True, metavar="SYSID@START_S+DURATION_S",
+              help="Vehicle SYSID's link dead both ways for DURATION_S from START_S after it entered offboard "
+                   "(SYSID@boot:START_S+DURATION_S: after the simulator started); repeatable.")
+@click.option("--impair-direction", type=click.Choice(["both", "up", "down"]), default="both", show_default=True,
+              help="Impair up (vehicle -> ground: telemetry, acks), down (setpoints, commands) or both.")
+@click.option("--impair-sysids", default=None, metavar="LIST",
+              help="Impair only these vehicles, e.g. 1-20 or 3,5 [default: all].")
+@click.option("--link-seed", type=int, default=0, show_default=True, metavar="N",
+              help="Seed of the impairments' random streams (same seed, same losses).")
 @invalid_input_exits_2
 def spawn(
     count: int | None, base_port: int, gcs_port: int, mission_path: Path | None, plan_path: Path | None,
@@ -145,7 +266,9 @@ def spawn(
     failsafe_land_delay: float, disarm_after_land: float, disarm_preflight: float, v_max: float, a_max: float,
     gain_l: float, spacing: float, signing_key: Path | None, vehicle_keys: tuple[str, ...],
     vehicle_limits: tuple[str, ...], rates: tuple[str, ...], physics_rate: float,
-    stats_file: Path | None,
+    stats_file: Path | None, loss: float, loss_burst: float | None, delay_ms: float, jitter_ms: float,
+    jitter_dist: str, duplicate: float, blackouts: tuple[str, ...], impair_direction: str,
+    impair_sysids: str | None, link_seed: int,
 ) -> None:
     """Spawn N simulated multicopters (MAVLink 2, PX4 conventions) and run until signalled."""
     from columba.vehicle_sim.config import (
@@ -183,8 +306,11 @@ def spawn(
             except ValueError as err:
                 raise MissionError(str(err), source=str(mission_path)) from err
         limits = VehicleLimits(v_max_m_s=v_max, a_max_m_s2=a_max or None, gain_l=gain_l)
+        count = 1 if count is None else count
+        link_fields = _link_options(count, loss, loss_burst, delay_ms, jitter_ms, jitter_dist, duplicate,
+                                    impair_direction, impair_sysids, blackouts, link_seed)
         config = SimConfig(
-            count=1 if count is None else count,
+            count=count,
             base_port=base_port,
             gcs_port=gcs_port or None,
             target_host=target_host,
@@ -204,6 +330,7 @@ def spawn(
             rates_hz=_parse_rates(rates),
             physics_rate_hz=physics_rate,
             signing_key=None if signing_key is None else load_signing_key(signing_key),
+            **link_fields,  # type: ignore[arg-type]
         )
     except ConfigError as err:
         print(f"columba: error: {err}", file=sys.stderr)
@@ -236,7 +363,7 @@ def spawn(
              else f"{first[0]}, ephemeral ports (vehicle 1: {first[1]})")
     print(
         f"columba sim: {n} vehicle{'s' if n != 1 else ''} ready: sysid 1-{n} -> {target_host}:"
-        f"{base_port}-{base_port + n - 1}{gcs}; sockets on {local}{signed}",
+        f"{base_port}-{base_port + n - 1}{gcs}; sockets on {local}{signed}{_link_summary(config)}",
         flush=True,
     )
     try:
