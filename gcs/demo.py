@@ -70,6 +70,10 @@ RESULT_ROWS = (
     ("conflicts", "conflicts (< 2 r_p)"),
     ("min_boundary_clearance_m", "min boundary clearance [m]"),
     ("tube_exits", "tube exits"),
+    ("min_disc_boundary_clearance_m", "min disc-wall clearance [m]"),
+    ("disc_exits", "disc exits"),
+    ("min_disc_obstacle_gap_m", "min disc-obstacle gap [m]"),
+    ("obstacle_contacts", "obstacle contacts"),
 )
 
 
@@ -95,13 +99,15 @@ def result_table(result: dict[str, Any], flown: dict[str, Any] | None = None, r_
     lines = ["  ".join(cell.ljust(w) for cell, w in zip(r, widths)).rstrip() for r in rows]
     lines.insert(1, "  ".join("-" * w for w in widths))
     if r_p is not None:
-        lines.append(f"(vehicle radius r_p = {r_p:g} m; a conflict is two centres closer than 2 r_p = {2 * r_p:g} m)")
+        lines.append(f"(vehicle radius r_p = {r_p:g} m; a conflict is two centres closer than 2 r_p = {2 * r_p:g} m;"
+                     " the disc rows measure each vehicle as a disc of radius r_p)")
     return "\n".join(lines)
 
 
 def passed(result: dict[str, Any] | None) -> bool:
-    """The demo's success criterion: completed, no conflict, no tube exit."""
-    return bool(result) and bool(result.get("completed")) and result.get("conflicts") == 0 and result.get("tube_exits") == 0
+    """The demo's success criterion: completed, no conflict, no tube exit, no obstacle contact."""
+    return (bool(result) and bool(result.get("completed")) and result.get("conflicts") == 0
+            and result.get("tube_exits") == 0 and not result.get("obstacle_contacts"))
 
 
 def write_figures(out_dir: Path, mission, plan, tracks, *, t0: float, t1: float | None) -> tuple[list[Path], dict[str, Any] | None]:
@@ -132,7 +138,9 @@ def write_figures(out_dir: Path, mission, plan, tracks, *, t0: float, t1: float 
         from columba.gcs.daemon.flight_log import flown_passage
         from columba.gcs.figures.swarm import write_swarm_figures
 
-        result = flown_passage(plan, tracks, t0=t0, t1=t1)
+        from columba.planner.mission.geometry import Obstacles
+
+        result = flown_passage(plan, tracks, t0=t0, t1=t1, obstacles=Obstacles.from_environment(mission.environment))
         paths += write_swarm_figures(result, fig_dir, mission)
         flown_metrics = result.metrics
     return paths, flown_metrics

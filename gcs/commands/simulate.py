@@ -6,8 +6,10 @@ parameters; unset ones take Columba's defaults) or the ``flocking`` baseline.  P
 short summary, or with ``--json`` one JSON object with at least ``controller``, ``n``,
 ``completed``, ``pass_through_time_s``, ``lower_bound_time_s``, ``min_separation_m``,
 ``conflicts`` (pair-events closer than 2 r_p), ``conflicts_rp`` (closer than r_p),
-``min_boundary_clearance_m`` and ``tube_exits``.  ``--plot-dir DIR`` writes PNGs like
-the paper's Figures 6-9.
+``min_boundary_clearance_m``, ``tube_exits`` and the disc figures (the vehicle as a disc
+of radius r_p): ``min_disc_obstacle_gap_m``, ``obstacle_contacts``,
+``min_disc_boundary_clearance_m`` and ``disc_exits`` (:mod:`columba.planner.swarm.metrics`).
+``--plot-dir DIR`` writes PNGs like the paper's Figures 6-9.
 
 Exit status: 0 simulated (whatever the metrics say); 1 the tube could not be planned;
 2 invalid input (one line on stderr naming the file or option and the field).
@@ -37,7 +39,7 @@ def _parse_int(text: str | None, option: str) -> int | None:
         raise MissionError(f"must be an integer, got {text!r}", source="columba simulate", field=option) from None
 
 
-def _parse_latency(text: str | None) -> float:
+def _parse_latency(text: str | None, option: str = "--latency-ms") -> float:
     if text is None:
         return 0.0
     try:
@@ -46,7 +48,7 @@ def _parse_latency(text: str | None) -> float:
         value = -1.0
     if not (value >= 0.0 and value < 10_000):
         raise MissionError(f"must be a number of milliseconds >= 0, got {text!r}",
-                           source="columba simulate", field="--latency-ms")
+                           source="columba simulate", field=option)
     return value / 1000.0
 
 
@@ -57,6 +59,7 @@ def main(
     seed: int | None = None,
     plot_dir: str | Path | None = None,
     latency_s: float = 0.0,
+    own_latency_s: float = 0.0,
 ) -> dict[str, Any]:
     """Load, validate and simulate a mission; returns the ``--json`` object.
 
@@ -71,13 +74,13 @@ def main(
     mission = load_mission(mission_path)
     try:
         result = simulate(mission, controller=controller, seed=seed, latency_s=latency_s,  # type: ignore[arg-type]
-                          record=plot_dir is not None)
+                          own_latency_s=own_latency_s, record=plot_dir is not None)
     except ValueError as err:
         if isinstance(err, MissionError):
             raise
         raise MissionError(str(err).removeprefix("swarm.formation: "), source=str(mission_path),
                            field="swarm.formation" if "fit" in str(err) else "controller") from None
-    out = {"mission": mission.id, **result.to_dict()}
+    out = {"mission": mission.id, **result.to_dict(), "own_latency_s": own_latency_s}
     if plot_dir is not None:
         from columba.gcs.figures.swarm import write_swarm_figures
 
@@ -101,6 +104,11 @@ def summary(r: dict[str, Any]) -> str:
         f"(r_p {r['r_p_m']:g} m, 2 r_p {2 * r['r_p_m']:g} m); conflicts < 2 r_p: {r['conflicts']}, "
         f"< r_p: {r['conflicts_rp']}",
         f"  min boundary clearance {_fmt(r['min_boundary_clearance_m'], 'm')}; tube exits: {r['tube_exits']}",
+        f"  discs (r_p): min clearance to the tube wall {_fmt(r['min_disc_boundary_clearance_m'], 'm')}, "
+        f"disc exits: {r['disc_exits']}; min gap to an obstacle {_fmt(r['min_disc_obstacle_gap_m'], 'm')}"
+        + (f" (obstacle {r['min_disc_obstacle']}, vehicle {r['min_disc_obstacle_vehicle']})"
+           if r.get("min_disc_obstacle") else "")
+        + f", obstacle contacts: {r['obstacle_contacts']}",
     ]
     for p in r.get("plots", []):
         lines.append(f"  figure: {p}")
@@ -114,16 +122,19 @@ def summary(r: dict[str, Any]) -> str:
 @click.option("--seed", "seed", default=None, metavar="N", help="Start-jitter seed (default: the mission's).")
 @click.option("--latency-ms", "latency_ms", default=None, metavar="MS",
               help="Age of the neighbour states the pigeon agents use (default 0).")
+@click.option("--own-latency-ms", "own_latency_ms", default=None, metavar="MS",
+              help="Age of each agent's own state, used as it is (telemetry delay; default 0).")
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON object instead of a summary.")
 @click.option("--plot-dir", "plot_dir", default=None, metavar="DIR",
               help="Write PNGs like the paper's Figures 6-9 into DIR.")
 @invalid_input_exits_2
 def command(mission: str, controller: str | None, seed: str | None, latency_ms: str | None,
-            as_json: bool, plot_dir: str | None) -> None:
+            own_latency_ms: str | None, as_json: bool, plot_dir: str | None) -> None:
     """Simulate MISSION's swarm passing through its virtual tube."""
     with planning_failure_exits_1(mission):
         result = main(mission, controller=controller, seed=_parse_int(seed, "--seed"),
-                      plot_dir=plot_dir, latency_s=_parse_latency(latency_ms))
+                      plot_dir=plot_dir, latency_s=_parse_latency(latency_ms),
+                      own_latency_s=_parse_latency(own_latency_ms, "--own-latency-ms"))
     if as_json:
         click.echo(json.dumps(result))
     else:

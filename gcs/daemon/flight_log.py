@@ -43,12 +43,15 @@ def read_tlogs(directory: str | Path) -> dict[int, FloatArray]:
     return {sysid: np.array(sorted(rows)) for sysid, rows in out.items() if rows}
 
 
-def flown_passage(plan, tracks: dict[int, FloatArray], *, t0: float, t1: float | None = None, dt: float = 0.05):
+def flown_passage(plan, tracks: dict[int, FloatArray], *, t0: float, t1: float | None = None, dt: float = 0.05,
+                  obstacles=None):
     """The flown passage between Unix times ``t0`` and ``t1`` as a ``SimResult``.
 
     ``plan`` is the :class:`~columba.gcs.protocol.SwarmPlan` that was flown.  Vehicles are
     sampled by linear interpolation every ``dt`` [s] (the telemetry rate is 20-30 Hz);
-    the metrics come from :class:`~columba.planner.swarm.metrics.PassageRecorder` on those samples.
+    the metrics come from :class:`~columba.planner.swarm.metrics.PassageRecorder` on those samples
+    (``obstacles``: the mission's :class:`~columba.planner.mission.geometry.Obstacles`, for the
+    disc-to-obstacle figures).
     """
     from columba.planner.swarm.hierarchy import Hierarchy
     from columba.planner.swarm.metrics import PassageRecorder
@@ -73,7 +76,8 @@ def flown_passage(plan, tracks: dict[int, FloatArray], *, t0: float, t1: float |
     tube = plan.tube.to_tube()
     params = plan.controller.to_params()
     hierarchy = Hierarchy.from_leaders({vp.sysid: tuple(vp.leaders) for vp in plan.vehicles if vp.sysid in ids})
-    rec = PassageRecorder(tube=tube, ids=ids, r_p=params.r_p, v_max=params.v_max, start=pos[0])
+    rec = PassageRecorder(tube=tube, ids=ids, r_p=params.r_p, v_max=params.v_max, start=pos[0],
+                          obstacles=obstacles)
     rel = times - start
     series = np.array([rec.observe(float(t), pos[k]) for k, t in enumerate(rel)])
     return SimResult(

@@ -9,6 +9,11 @@ conflicts/exits) and ``failures``.  Each of ``vehicles`` (one per planned vehicl
 ``telemetry_age_s``, ``armed`` / ``custom_mode`` (latest HEARTBEAT), from the monitor
 ``xy`` [m], ``altitude_m``, ``along_m``, ``progress`` (0..1), ``boundary_distance_m``,
 ``finished``, and ``agent`` (what the agent reports, not used for safety, or None).
+``monitor`` is :meth:`columba.gcs.daemon.monitor.SafetyMonitor.metrics` without the events:
+``min_separation_m``, ``conflicts``, ``min_boundary_clearance_m``, ``tube_exits``, the disc
+figures ``min_disc_boundary_clearance_m``, ``disc_exits``, ``min_disc_obstacle_gap_m``,
+``obstacle_contacts`` (and who: ``disc_exited_sysids``, ``contact_sysids``),
+``dropped_samples`` and the counts; ``result`` (once the verdict is given) repeats them.
 """
 
 from __future__ import annotations
