@@ -120,8 +120,9 @@ def _fmt(x: float | None, digits: int = 2) -> str:
 def comparison() -> None:
     print("## 3. Pigeon vs flocking on the paper scenarios\n")
     print("| scenario | controller | done | pass-through [s] | lower bound [s] | ratio | min sep [m] "
-          "| conflicts < 2 r_p | < r_p | min boundary [m] | exits |")
-    print("|---|---|---|---:|---:|---:|---:|---:|---:|---:|---:|")
+          "| conflicts < 2 r_p | < r_p | min boundary [m] | exits | min disc-wall [m] | disc exits "
+          "| min disc-obstacle [m] | contacts |")
+    print("|---|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
     fig6 = load_mission(ROOT / "configs" / "paper_fig6.toml")
     sine = load_mission(ROOT / "configs" / "sine_tube.toml")
     table2 = load_mission(ROOT / "configs" / "paper_table2.toml")
@@ -139,14 +140,20 @@ def comparison() -> None:
         ("paper_table2 (PIO tube): defaults", "pigeon", dict(mission=table2, tube=t2_tube)),
         ("paper_table2 (PIO tube): defaults", "flocking", dict(mission=table2, tube=t2_tube, controller="flocking")),
         ("paper_table2: defaults, 50 ms old states", "pigeon", dict(mission=table2, tube=t2_tube, latency_s=0.05)),
+        ("paper_table2: defaults, 100 ms old states", "pigeon", dict(mission=table2, tube=t2_tube, latency_s=0.1)),
+        ("paper_table2: defaults, 100 ms old, own 50 ms", "pigeon",
+         dict(mission=table2, tube=t2_tube, latency_s=0.1, own_latency_s=0.05)),
     ]
     for label, controller, kw in runs:
         m = simulate(record=False, **kw).metrics
         print(f"| {label} | {controller} | {'yes' if m['completed'] else 'NO'} | {_fmt(m['pass_through_time_s'])} "
               f"| {_fmt(m['lower_bound_time_s'])} | {_fmt(m['ratio_to_lower_bound'])} | {_fmt(m['min_separation_m'], 3)} "
-              f"| {m['conflicts']} | {m['conflicts_rp']} | {_fmt(m['min_boundary_clearance_m'], 3)} | {m['tube_exits']} |")
+              f"| {m['conflicts']} | {m['conflicts_rp']} | {_fmt(m['min_boundary_clearance_m'], 3)} | {m['tube_exits']} "
+              f"| {_fmt(m['min_disc_boundary_clearance_m'], 3)} | {m['disc_exits']} "
+              f"| {_fmt(m['min_disc_obstacle_gap_m'], 3)} | {m['obstacle_contacts']} |")
     print()
-    print("r_p = 0.25 m: discs touch at 2 r_p = 0.5 m; the paper's own criterion is r_p. "
+    print("r_p = 0.25 m: discs touch at 2 r_p = 0.5 m; the paper's own criterion is r_p. The disc columns "
+          "measure each vehicle as a disc of radius r_p (its clearance to the tube wall, to the obstacles). "
           "Lower bound: max(last vehicle's straight-line distance / v_max, narrowest-section packing bound).\n")
 
 
@@ -155,24 +162,26 @@ def sweep(count: int) -> None:
     from test_safety_montecarlo import random_case  # the test's own generator
 
     print(f"## 4. Safety sweep of Columba's defaults: {count} random cases per latency\n")
-    print("| latency [ms] | cases | completed | with a conflict < 2 r_p | with an exit | worst min sep [m] "
-          "| worst min boundary [m] | median ratio to lower bound | wall [s] |")
-    print("|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
+    print("| latency [ms] | cases | completed | with a conflict < 2 r_p | with an exit | with a disc exit "
+          "| worst min sep [m] | worst min boundary [m] | worst disc-wall [m] | median ratio to lower bound | wall [s] |")
+    print("|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
     cases = [random_case(seed) for seed in range(1000, 1000 + count)]
     for latency in (0.0, 0.05, 0.10):
         t0 = time.perf_counter()
-        done = conflict = exits = 0
+        done = conflict = exits = disc_exits = 0
         worst_sep, worst_bnd, ratios = np.inf, np.inf, []
         for tube, n, formation in cases:
             m = simulate(tube=tube, count=n, formation=formation, latency_s=latency, record=False).metrics
             done += m["completed"]
             conflict += m["conflicts"] > 0
             exits += m["tube_exits"] > 0
+            disc_exits += m["disc_exits"] > 0
             worst_sep = min(worst_sep, m["min_separation_m"])
             worst_bnd = min(worst_bnd, m["min_boundary_clearance_m"])
             if m["ratio_to_lower_bound"]:
                 ratios.append(m["ratio_to_lower_bound"])
-        print(f"| {latency * 1000:.0f} | {count} | {done} | {conflict} | {exits} | {worst_sep:.3f} | {worst_bnd:.3f} "
+        print(f"| {latency * 1000:.0f} | {count} | {done} | {conflict} | {exits} | {disc_exits} | {worst_sep:.3f} "
+              f"| {worst_bnd:.3f} | {worst_bnd - DEFAULTS.r_p:.3f} "
               f"| {np.median(ratios):.2f} | {time.perf_counter() - t0:.0f} |")
     print()
 

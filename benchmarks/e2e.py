@@ -14,7 +14,8 @@ flight, then abort and stop.  Measured, never asserted:
   handed over by MAVSDK -> the setpoint computed from it handed to MAVSDK);
 * CPU per vehicle: utime + stime of every process of the stack over the window
   (agents, simulator, daemon), divided by N, in % of one core;
-* safety: the daemon monitor's minimum separation, conflicts (< 2 r_p) and tube exits
+* safety: the daemon monitor's minimum separation, conflicts (< 2 r_p), tube exits, disc exits,
+  the smallest disc-to-obstacle gap and obstacle contacts
   up to the end of the window.
 
 With ``--profile DIR``: the CPU of every thread of every process over the window
@@ -242,6 +243,9 @@ def run_one(
         row["min_separation_m"] = mon.get("min_separation_m")
         row["conflicts"] = mon.get("conflicts")
         row["tube_exits"] = mon.get("tube_exits")
+        row["disc_exits"] = mon.get("disc_exits")
+        row["obstacle_contacts"] = mon.get("obstacle_contacts")
+        row["min_disc_obstacle_gap_m"] = mon.get("min_disc_obstacle_gap_m")
         row["lost"] = len(st.get("vehicles_lost", []))
         try:
             client.command("abort", reply.mission_id)
@@ -298,7 +302,8 @@ COLUMNS = [
     ("latency_p50_ms", "lat p50 [ms]"), ("latency_p99_ms", "lat p99 [ms]"),
     ("cpu_per_vehicle_pct", "CPU/veh [%core]"), ("cpu_agents_pct", "agents [%]"), ("cpu_sim_pct", "sim [%]"),
     ("cpu_gcs_pct", "gcs [%]"), ("min_separation_m", "min sep [m]"), ("conflicts", "conflicts"),
-    ("tube_exits", "exits"), ("lost", "lost"), ("load_1min", "load"),
+    ("tube_exits", "exits"), ("disc_exits", "disc exits"), ("min_disc_obstacle_gap_m", "disc-obstacle [m]"),
+    ("obstacle_contacts", "contacts"), ("lost", "lost"), ("load_1min", "load"),
 ]
 
 
