@@ -248,6 +248,7 @@ class SeenVehicle(_Msg):
 
     sysid: int = Field(ge=1, le=MAX_SYSID)
     xy: tuple[float, float]  # position [m; mission plane]
+    v_xy: tuple[float, float] = (0.0, 0.0)  # velocity [m/s; mission plane]
     altitude_m: float
     landed: bool  # on the ground: disarmed, or below LANDED_ALTITUDE_M
 

@@ -133,7 +133,7 @@ class Heard(HeardTable):
         """The ground station's telemetry of the vehicles whose agents it lost (used only
         for vehicles this process does not hear either: ``neighbours.heard_view``)."""
         for seen in report.vehicles:
-            self.observe(seen.sysid, report.stamp, p=seen.xy, landed=seen.landed)
+            self.observe(seen.sysid, report.stamp, p=seen.xy, v=seen.v_xy, landed=seen.landed)
 
     def __init__(self, *args, **kwargs) -> None:
         super().__init__(*args, **kwargs)

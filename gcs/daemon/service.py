@@ -621,7 +621,9 @@ class GcsDaemon:
             heartbeat = self._heartbeat.get(sysid)
             disarmed = heartbeat is not None and not heartbeat[0] & ARMED
             landed = disarmed or track["altitude_m"] < LANDED_ALTITUDE_M
-            seen.append(SeenVehicle(sysid=sysid, xy=tuple(track["xy"]), altitude_m=track["altitude_m"], landed=landed))
+            v_xy = active.monitor.tracks[sysid].v_xy
+            seen.append(SeenVehicle(sysid=sysid, xy=tuple(track["xy"]), v_xy=(round(v_xy[0], 3), round(v_xy[1], 3)),
+                                    altitude_m=track["altitude_m"], landed=landed))
         if seen and self._session is not None:
             import zenoh
 

@@ -14,6 +14,8 @@ conservative rules that turn that into points to avoid (:func:`heard_view`):
 * never heard: standing at its plan start;
 * landed (its own state says so, or the ground station's telemetry of a silent vehicle
   does: :meth:`HeardTable.observe`): no obstacle at flight altitude, and no leader;
+* silent but seen by the ground station (its own telemetry, at most ``SEEN_FRESH_S``
+  old): where that telemetry has it and its velocity takes it, instead of the guess;
 * standing still in the tube (a fresh state out of offboard at walking pace, or a silent
   vehicle come to rest): also in ``stationary``, which the law steps around
   (:mod:`columba.planner.swarm.detour`).
@@ -73,6 +75,7 @@ class HeardTable:
         self.landed = np.zeros(n, dtype=bool)  # its agent says it landed
         # the ground station's telemetry of vehicles whose agents are silent
         self.seen_p: FloatArray = np.zeros((n, 2))  # position [m; plane]
+        self.seen_v: FloatArray = np.zeros((n, 2))  # velocity [m/s; plane]
         self.seen_landed = np.zeros(n, dtype=bool)
         self.seen_stamp: FloatArray = np.full(n, -np.inf)  # the ground station's time [s]
 
@@ -104,13 +107,14 @@ class HeardTable:
         self.landed[sysid] = landed
         self.stamp[sysid] = stamp
 
-    def observe(self, sysid: int, stamp: float, *, p: ArrayLike, landed: bool) -> None:
+    def observe(self, sysid: int, stamp: float, *, p: ArrayLike, v: ArrayLike = (0.0, 0.0), landed: bool) -> None:
         """The ground station's word on a vehicle whose agent it lost: where its
         telemetry puts it and whether it is on the ground (``stamp``: the station's
         time [s], the same time base as the states')."""
         if not 1 <= sysid <= self.max_sysid or stamp < self.seen_stamp[sysid]:
             return
         self.seen_p[sysid] = p
+        self.seen_v[sysid] = v
         self.seen_landed[sysid] = landed
         self.seen_stamp[sysid] = stamp
 
@@ -173,19 +177,26 @@ def heard_view(
         s_ids = ids[silent]
         s_age = now - stamp[silent]
         now_pt, soon, far = coast_points(table.p[s_ids], table.v[s_ids], table.v_cmd[s_ids], s_age, gain_l, coast_s)
+        # Where the ground station's telemetry has it (at most SEEN_FRESH_S old), that
+        # measurement replaces the model's guess: the guess spreads the vehicle over its
+        # possible path, which in a narrow tube closes lanes a measured one leaves open.
+        # Still a path of points: where it is, and where its velocity takes it in 0.5 s.
+        s_seen = seen[silent] & ~landed[silent]
+        if np.any(s_seen):
+            q = s_ids[s_seen]
+            p_seen = table.seen_p[q] + table.seen_v[q] * (now - table.seen_stamp[q])[:, None]
+            now_pt[s_seen] = p_seen
+            soon[s_seen] = p_seen + 0.25 * table.seen_v[q]
+            far[s_seen] = p_seen + 0.5 * table.seen_v[q]
         points = points.copy()
         points[silent] = now_pt
-        extra = [soon, far]
-        extra_ids = [s_ids, s_ids]
-        s_seen = seen[silent] & ~landed[silent]
-        if np.any(s_seen):  # where the ground station's telemetry has it, too
-            extra.append(table.seen_p[s_ids[s_seen]])
-            extra_ids.append(s_ids[s_seen])
-        points = np.vstack([points, *extra])
-        point_ids = np.concatenate([ids, *extra_ids])
-        at_rest = (s_age > coast_s + REST_AFTER_S) & ~landed[silent]
-        stationary.append(far[at_rest])
-        stationary.append(table.seen_p[s_ids[s_seen & at_rest]])
+        points = np.vstack([points, soon, far])
+        point_ids = np.concatenate([ids, s_ids, s_ids])
+        at_rest = (s_age > coast_s + REST_AFTER_S) & ~s_seen
+        if np.any(s_seen):
+            at_rest[s_seen] = np.linalg.norm(table.seen_v[s_ids[s_seen]], axis=1) < STANDING_M_S
+        at_rest &= ~landed[silent]
+        stationary.append(now_pt[at_rest])
     if np.any(landed):  # on the ground: nothing to avoid at flight altitude
         keep = ~np.isin(point_ids, ids[landed])
         points, point_ids = points[keep], point_ids[keep]

@@ -187,8 +187,12 @@ def test_a_silent_vehicle_the_ground_station_sees_landed_is_dropped_and_one_it_s
     ids = view.point_ids.tolist()
     assert 2 not in ids
     pts3 = view.points[view.point_ids == 3]
-    assert np.any(np.all(np.isclose(pts3, (6.4, 0.2)), axis=1))  # the telemetry position among its points
-    assert np.any(np.all(np.isclose(view.stationary, (6.4, 0.2)), axis=1))  # at rest long since: stepped around
+    assert np.allclose(pts3, (6.4, 0.2))  # the measured position replaces the model's guess
+    assert np.any(np.all(np.isclose(view.stationary, (6.4, 0.2)), axis=1))  # standing still: stepped around
+    t.observe(3, now - 0.1, p=(6.4, 0.2), v=(1.0, 0.0), landed=False)  # moving: a path, not stationary
+    view = _view(t, [1, 2, 3], [(0, 0)] * 3, now)
+    assert np.allclose(view.points[view.point_ids == 3], [(6.5, 0.2), (6.75, 0.2), (7.0, 0.2)])
+    assert not np.any(np.linalg.norm(view.stationary - (6.5, 0.2), axis=1) < 1.0)
     # a stale word from the station is not used: the conservative rest point stays
     t2 = _table(v2=_row((3.0, 0.0)))
     t2.observe(2, now - 5.0, p=(3.1, 0.0), landed=True)
