@@ -18,6 +18,7 @@ import select
 import socket
 import sys
 import time
+from typing import Any
 
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
@@ -95,10 +96,11 @@ def _count_received(sock: socket.socket, until: float) -> int:
             pass
 
 
-def run(n: int, seconds: float, setpoints: bool) -> dict[str, float]:
+def run(n: int, seconds: float, setpoints: bool, **config: Any) -> dict[str, float]:
+    """One fleet size; ``config``: more SimConfig fields (e.g. ``link``, see sim_impairment.py)."""
     base = _free_base(n)
     sinks = _sinks(base, n + 1)  # n offboard ports + the GCS port
-    sim = SimServer(SimConfig(count=n, base_port=base, gcs_port=base + n, disarm_preflight_s=None))
+    sim = SimServer(SimConfig(count=n, base_port=base, gcs_port=base + n, disarm_preflight_s=None, **config))
     load = None
     try:
         sim.start()

@@ -74,6 +74,9 @@ CMD_REQUEST_AUTOPILOT_CAPABILITIES = 520
 _LATENCY_LOG = 10_000
 _MAX_CATCH_UP_S = 0.25  # longest single physics step after a stall (longer stalls lose time)
 _MAX_LOCAL_M = 100_000.0  # geodetic targets further than this from the origin are refused
+# held datagrams due within this of each other leave on one wake-up of the loop (250
+# vehicles' delayed telemetry would otherwise wake it ~15 000 times a second)
+_HOLD_SLACK_S = 0.001
 
 
 @dataclass(frozen=True)
@@ -368,8 +371,8 @@ class SimServer:
             while not self._stop.is_set():
                 deadline = physics_t + dt
                 held_due = net.next_due_s
-                if held_due is not None and held_due < deadline:
-                    deadline = held_due
+                if held_due is not None and held_due + _HOLD_SLACK_S < deadline:
+                    deadline = held_due + _HOLD_SLACK_S
                 ready = net.poll(deadline - self.clock())
                 with self._lock:
                     if ready:
