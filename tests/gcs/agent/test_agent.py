@@ -1,7 +1,8 @@
 """One agent process against real parts: the simulator in-process, a Zenoh router in the test.
 
-No daemon: the test's own router session plays the GCS side of the protocol (answers
-``plan/current`` and ``swarm/command`` queries, publishes the command), so what is tested
+No daemon: the test's own router session plays the GCS side of the protocol (``gcs_side``
+in conftest.py: answers ``plan/current`` and ``swarm/command`` queries, publishes the
+command), so what is tested
 is the agent alone -- MAVSDK lifecycle, setpoints reaching the vehicle, and the law fed
 only by what the agent hears.  The agent itself runs as ``python -m columba.gcs.cli agent run``
 (a real process, stopped in ``finally``).
@@ -19,8 +20,7 @@ import pytest
 
 from columba.gcs.agent.runner import parse_sysids
 from columba.gcs.harness import free_tcp_port, free_udp_block
-from columba.gcs.protocol import FLAG_OFFBOARD, AgentState, Keys, SwarmCommand, SwarmPlan, VehiclePlan
-from columba.gcs.zenoh_session import ZenohSettings, open_session
+from columba.gcs.protocol import FLAG_OFFBOARD, AgentState, SwarmPlan, VehiclePlan
 from columba.planner.mission.frames import ned_to_plane
 from columba.planner.swarm.control import DEFAULTS
 from columba.planner.tube import Tube
@@ -36,49 +36,8 @@ def test_parse_sysids() -> None:
             parse_sysids(bad)
 
 
-class _Gcs:
-    """The GCS side of the protocol, just enough: plan and command, queryable and published."""
-
-    def __init__(self, endpoint: str, plan: SwarmPlan) -> None:
-        self.keys = Keys()
-        self.session = open_session(ZenohSettings(mode="router", listen=[endpoint]))
-        self.plan = plan
-        self.command: SwarmCommand | None = None
-        self._decl = [
-            self.session.declare_queryable(self.keys.plan_current, self._answer_plan),
-            self.session.declare_queryable(self.keys.swarm_command, self._answer_command),
-        ]
-        self.states: dict[int, AgentState] = {}
-        self._decl.append(self.session.declare_subscriber(
-            self.keys.state_any, lambda s: self._on_state(AgentState.decode(s.payload.to_bytes()))))
-
-    def _on_state(self, st: AgentState) -> None:
-        self.states[st.sysid] = st
-
-    def _answer_plan(self, query) -> None:
-        query.reply(self.keys.plan_current, self.plan.model_dump_json())
-
-    def _answer_command(self, query) -> None:
-        if self.command is not None:
-            query.reply(self.keys.swarm_command, self.command.model_dump_json())
-        else:
-            query.reply_err("no command yet")
-
-    def issue(self, command: str, seq: int) -> None:
-        self.command = SwarmCommand(seq=seq, mission_id=self.plan.mission_id, command=command, issued_at=time.time())
-        self.session.put(self.keys.swarm_command, self.command.model_dump_json())
-
-    def put_state(self, st: AgentState) -> None:
-        self.session.put(self.keys.state(st.sysid), st.encode())
-
-    def close(self) -> None:
-        for d in self._decl:
-            d.undeclare()
-        self.session.close()
-
-
 @pytest.mark.timeout(120)
-def test_agent_flies_past_a_ghost_leader_standing_in_its_way(tmp_path: Path, wait_for) -> None:
+def test_agent_flies_past_a_ghost_leader_standing_in_its_way(tmp_path: Path, wait_for, gcs_side) -> None:
     """Vehicle 1's only leader, vehicle 2, was heard once, standing in the tube ahead of
     it, and then fell silent (no liveliness token, its state goes stale).  The agent
     must treat it as a stationary obstacle where it was last seen -- never closer than
@@ -97,7 +56,7 @@ def test_agent_flies_past_a_ghost_leader_standing_in_its_way(tmp_path: Path, wai
     base = free_udp_block(1)
     endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
     cfg = SimConfig(count=1, base_port=base, gcs_port=None, initial_positions_ned=positions_from_plane([start]))
-    gcs = _Gcs(endpoint, plan)
+    gcs = gcs_side(endpoint, plan)
     agent = None
     try:
         with SimServer(cfg) as sim:
@@ -137,4 +96,3 @@ def test_agent_flies_past_a_ghost_leader_standing_in_its_way(tmp_path: Path, wai
                 agent.wait(15)
             except subprocess.TimeoutExpired:
                 agent.kill()
-        gcs.close()
