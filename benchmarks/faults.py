@@ -107,7 +107,8 @@ class Row:
     sim_args: tuple[str, ...] = ()  # "{victim}" and "{after}" are filled in
     agent_args: tuple[str, ...] = ()
     fault: Callable[[int], Fault] | None = None  # victim -> the mid-flight action
-    victim: str | None = None  # "follower" | "leader": its agent gets a process of its own
+    victim: str | None = None  # "follower" | "leader"
+    own_process: bool = False  # the victim's agent in a process of its own (to signal it alone)
     router: bool = False
     needs: tuple[str, ...] = ()  # options the row needs: "sim --loss", "agent --fault"
 
@@ -122,8 +123,9 @@ ROWS: tuple[Row, ...] = (
     Row("blackout", "2 s link blackout, one vehicle", sim_args=("--blackout", "{victim}@{after}+2"),
         victim="follower", needs=("sim --blackout",)),
     Row("sigstop", "agent SIGSTOP (left stopped)", fault=_signal_victim(signal.SIGSTOP, "SIGSTOP"),
-        victim="follower"),
-    Row("agent-kill", "agent killed", fault=_signal_victim(signal.SIGKILL, "SIGKILL"), victim="follower"),
+        victim="follower", own_process=True),
+    Row("agent-kill", "agent killed", fault=_signal_victim(signal.SIGKILL, "SIGKILL"), victim="follower",
+        own_process=True),
     Row("law-raise", "law exception injected", agent_args=("--fault", "law-raise:{after}:{victim}"),
         victim="follower", needs=("agent --fault",)),
     Row("control-stall", "agent control loop stalled", agent_args=("--fault", "control-stall:{after}:{victim}"),
@@ -131,7 +133,7 @@ ROWS: tuple[Row, ...] = (
     Row("daemon-kill", "daemon kill -9 + restart", fault=_daemon_kill),
     Row("router-restart", "router restart", fault=_router_restart, router=True),
     Row("leader-lost", "leader lost (first level, SIGKILL)", fault=_signal_victim(signal.SIGKILL, "SIGKILL"),
-        victim="leader"),
+        victim="leader", own_process=True),
 )
 ROW_BY_KEY = {r.key: r for r in ROWS}
 
@@ -211,7 +213,7 @@ def run_row(row: Row, mission: Path, out_dir: Path, *, count: int, timeout_s: fl
         fill = {"victim": res.victim, "after": f"{FAULT_AFTER_S:g}"}
         stack.sim_args = (*(a.format(**fill) for a in row.sim_args), "--stats-file", str(stats_file))
         stack.agent_args = tuple(a.format(**fill) for a in row.agent_args)
-        if row.victim is not None:
+        if row.own_process and res.victim is not None:
             stack.agent_groups = [[res.victim], [i for i in range(1, count + 1) if i != res.victim]]
         stack.start_vehicles()
     except Exception as err:  # noqa: BLE001 -- the row reports it, the matrix goes on
@@ -228,6 +230,10 @@ def run_row(row: Row, mission: Path, out_dir: Path, *, count: int, timeout_s: fl
     return res
 
 
+def _short(text: str, limit: int = 70) -> str:
+    return text if len(text) <= limit else text[: limit - 3] + "..."
+
+
 def _ended(flight: FaultFlight) -> tuple[str, bool]:
     """The ``ended`` cell and whether it is an acceptable end (completed, or a safe state)."""
     if flight.error is not None and not flight.final:
@@ -240,7 +246,10 @@ def _ended(flight: FaultFlight) -> tuple[str, bool]:
     if not reasons:
         kinds: dict[str, list[Any]] = {}
         for f in result.get("failures") or flight.final.get("failures") or []:
-            kinds.setdefault(f.get("kind", "?"), []).append(f.get("sysid"))
+            kind = f.get("kind", "?")
+            if kind not in ("lost_vehicle", "conflict", "obstacle_contact") and f.get("reason"):
+                kind = f"{kind} ({_short(str(f['reason']))})"  # e.g. why it stalled
+            kinds.setdefault(kind, []).append(f.get("sysid"))
         reasons = ", ".join(f"{k} {','.join(str(s) for s in v if s is not None)}".strip() for k, v in kinds.items())
     safe_state = _first(result, "safe_state")
     if result.get("completed"):
