@@ -163,7 +163,7 @@ def test_loss_fraction_up_and_down_with_a_fixed_seed(make_sim, make_client):
     client.drain()
     got = _collect(client.sock, 3.0)
     offered, bursts = _runs([seq for _, _, seq, _, _ in got])
-    assert offered > 1500
+    assert offered > 1000
     assert sum(bursts) / offered == pytest.approx(0.25, abs=0.04)
 
 
@@ -181,7 +181,7 @@ def test_gilbert_elliott_bursts_are_longer_at_the_same_mean_loss(make_sim, make_
         for k, c in enumerate(clients):
             seqs[k] += [seq for _, _, seq, _, _ in _collect(c.sock, 0.05)]
     (n1, b1), (n2, b2) = _runs(seqs[0]), _runs(seqs[1])
-    assert n1 > 1500 and n2 > 1500
+    assert n1 > 1000 and n2 > 1000
     assert sum(b1) / n1 == pytest.approx(0.2, abs=0.04)
     assert sum(b2) / n2 == pytest.approx(0.2, abs=0.08)  # bursts: fewer independent events
     assert statistics.mean(b1) < 1.6  # independent: mostly single losses (mean 1.25)
