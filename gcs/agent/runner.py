@@ -406,6 +406,10 @@ class AgentRunner:
         self._declared.append(session.declare_subscriber(keys.swarm_command, self._on_command_sample))
         self._declared.append(session.declare_subscriber(keys.fleet, self._on_fleet_sample))
 
+        for spec in s.faults:
+            mine = "every agent here" if spec.sysid is None else \
+                f"agent {spec.sysid}" if spec.sysid in s.sysids else f"vehicle {spec.sysid}: not flown here, none"
+            log.warning("fault injection (a testing aid): %s %.2f s after flying, %s", spec.kind, spec.after_s, mine)
         control = ControlThread(s.faults)
         control.start()
         plans = ParsedPlans()

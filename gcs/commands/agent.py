@@ -38,7 +38,8 @@ def command() -> None:
               help="Write per-agent setpoint statistics (JSON) here on exit.")
 @click.option("--fault", "faults", multiple=True, metavar="KIND:AFTER_S[:SYSID]",
               help="Testing aid: inject a fault AFTER_S seconds after the agent enters phase flying, in vehicle "
-                   "SYSID only (default: every agent of this process); repeatable.  KIND law-raise: that agent's "
+                   "SYSID only (default: every agent of this process; a SYSID this process does not fly: none "
+                   "here, so one option can be given to every agent process); repeatable.  KIND law-raise: that agent's "
                    "law raises from then on; control-stall: the control thread blocks for good (every agent of "
                    "the process stalls) while MAVSDK and the asyncio loop stay alive.  E.g. --fault law-raise:3:2.")
 def run(sysid, sysids, base_port, connect, listen, zenoh_config, prefix, rate, stale_after, fault_hold_after, stats,
@@ -57,9 +58,6 @@ def run(sysid, sysids, base_port, connect, listen, zenoh_config, prefix, rate, s
         specs = tuple(parse_fault(f) for f in faults)
     except ValueError as err:
         raise click.BadParameter(str(err), param_hint="--fault") from None
-    for spec in specs:
-        if spec.sysid is not None and spec.sysid not in ids:
-            raise click.BadParameter(f"fault: SYSID {spec.sysid} is not a vehicle of this process", param_hint="--fault")
     try:
         config = AgentConfig(rate_hz=rate, stale_after_s=stale_after, fault_hold_after_s=fault_hold_after)
     except ValueError as err:
