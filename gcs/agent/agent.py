@@ -47,7 +47,9 @@ So, in offboard:
   one bad step brakes, it does not ground the vehicle) holds: phase ``holding``,
   ``error`` says why, logged once, published as ``FLAG_HOLDING`` (the others see a
   stationary obstacle), then the vehicle leaves offboard with ``Action.hold``.  A new
-  ``start`` command resumes.
+  ``start`` command resumes;
+* a vehicle that left offboard by itself (its failsafe fired while the process was
+  stopped, a pilot took over) is not claimed as flown: phase ``holding``, ``error``.
 
 A process that dies or is stopped (SIGKILL, SIGSTOP) takes MAVSDK with it: nothing is
 sent any more and the autopilot's own offboard-loss failsafe (COM_OF_LOSS_T, 1 s by
@@ -161,6 +163,8 @@ class Link(Protocol):
     async def request_telemetry_rate(self, rate_hz: float) -> bool: ...
 
     def in_air(self) -> bool: ...
+
+    def flight_mode(self) -> str: ...
 
     async def wait_armable(self) -> None: ...
 
@@ -357,6 +361,8 @@ class Agent:
         self._stalled_since: float | None = None  # the supervisor sees the control thread stalled
         self._law_error: str = ""  # the law's latest exception, for the fault's reason
         self._loop: asyncio.AbstractEventLoop | None = None
+        self._mode_checked = -math.inf  # when the vehicle's flight mode was last looked at
+        self._left_offboard_since: float | None = None  # the vehicle seen out of offboard since
 
     # ------------------------------------------------------------------ inputs
     def set_plan(self, plan: SwarmPlan) -> None:
@@ -692,6 +698,7 @@ class Agent:
         # starts afresh (a resumed flight after a fail-safe hold).
         self._fault = None
         self._stalled_since = None
+        self._left_offboard_since = None
         self._stepped_mono = self.clock.monotonic()
         self.phase = "ready"
         self._ready_since = self.clock.monotonic()
@@ -789,6 +796,11 @@ class Agent:
                 self._publish_latest()
         if not offboard:
             return
+        if now - self._mode_checked >= self.MODE_CHECK_S:
+            self._mode_checked = now
+            self._check_vehicle_mode(now)
+            if self.phase not in ("ready", "flying"):
+                return
         fault = self._fault
         if self._stalled_since is not None:
             reason, since = f"control thread stalled (no step since {now - self._stepped_mono:.2f} s)", \
@@ -799,6 +811,38 @@ class Agent:
             return
         if now - since > self.config.fault_hold_after_s:
             self._fail_safe_hold(reason, now - since)
+
+    MODE_CHECK_S = 0.5  # how often the supervisor looks at the vehicle's flight mode [s]
+
+    def _check_vehicle_mode(self, now: float) -> None:
+        """The vehicle out of offboard for over a second while the agent flies it (its
+        own failsafe fired while this process was stopped, or a pilot took over): the
+        agent says so (phase ``holding``, ``error``) rather than claim to fly it."""
+        try:
+            mode = self.link.flight_mode()
+        except Exception:  # no telemetry plugin (closing): nothing to compare
+            return
+        if mode == "OFFBOARD":
+            self._left_offboard_since = None
+            return
+        if self._left_offboard_since is None:
+            self._left_offboard_since = now
+            return
+        if now - self._left_offboard_since < 2 * self.MODE_CHECK_S:
+            return
+        self.phase = "holding"
+        self.flying_since = None
+        self.error = f"the vehicle left offboard by itself (mode {mode})"
+        log.error("agent %d: the vehicle left offboard by itself (mode %s): not flying it any more", self.sysid, mode)
+        self._publish_latest()
+        self._cancel_lifecycle()
+
+    def _cancel_lifecycle(self) -> None:
+        """Cancel the running command (e.g. a start waiting to go: it must not set
+        "flying" again after the fail-safe took the vehicle)."""
+        task = self._task
+        if task is not None and not task.done():  # the watchdog runs this, never the task itself
+            task.cancel()
 
     def _send_zero(self) -> None:
         try:
@@ -832,9 +876,7 @@ class Agent:
         loop = self._loop
         if loop is None:  # not running (a bare test): nobody to command the hold
             return
-        task = self._task
-        if task is not None and not task.done():
-            task.cancel()  # e.g. a start waiting to go: it must not set "flying" again
+        self._cancel_lifecycle()
         self._task = loop.create_task(self._fail_safe_hold_command())
 
     async def _fail_safe_hold_command(self) -> None:

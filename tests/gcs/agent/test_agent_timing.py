@@ -41,6 +41,7 @@ class FakeLink:
     def __init__(self) -> None:
         self.setpoints: list[tuple[tuple[float, float], float]] = []
         self.holds = 0
+        self.mode = "OFFBOARD"
 
     def on_telemetry(self, callback: Callable[[Telemetry], None] | None) -> None:
         self.callback = callback
@@ -50,6 +51,9 @@ class FakeLink:
 
     def in_air(self) -> bool:
         return True
+
+    def flight_mode(self) -> str:
+        return self.mode
 
     async def wait_armable(self) -> None: ...
 
@@ -479,3 +483,21 @@ def test_fault_options_parse_and_bad_ones_name_the_field() -> None:
             parse_fault(bad)
     with pytest.raises(ValueError, match="fault_hold_after_s"):
         AgentConfig(fault_hold_after_s=0.0)
+
+
+def test_a_vehicle_that_left_offboard_by_itself_is_not_claimed_as_flown() -> None:
+    """Its failsafe fired while the agent's process was stopped: once the vehicle has
+    reported another mode for a second, the agent is holding and says why."""
+    rig = Rig([VehiclePlan(sysid=1, level=0, leaders=[], start_xy=(2.0, 0.0))])
+    rig.link.mode = "HOLD"
+    for _ in range(int(0.9 / PERIOD)):
+        rig.clock.advance(PERIOD)
+        rig.telemetry((2.0, 0.0), (1.0, 0.0))
+        rig.agent.watchdog_tick()
+    assert rig.agent.phase == "flying"  # a mode change in transit is not a verdict
+    for _ in range(int(0.7 / PERIOD)):
+        rig.clock.advance(PERIOD)
+        rig.telemetry((2.0, 0.0), (1.0, 0.0))
+        rig.agent.watchdog_tick()
+    assert rig.agent.phase == "holding" and "left offboard by itself (mode HOLD)" in rig.agent.error
+    assert rig.published[-1].flags & FLAG_HOLDING and rig.link.holds == 0
