@@ -100,7 +100,6 @@ from typing import TYPE_CHECKING, Any, Literal
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from columba.planner.swarm.detour import detour_terms
 from columba.planner.tube import Projection, Tube
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -271,6 +270,7 @@ def _law(
     follow: FloatArray, src: FloatArray, src_id: NDArray[np.int64], tube: Tube, params: ControlParams,
     stationary: FloatArray | None = None,
 ) -> FloatArray:
+    from columba.planner.swarm.detour import detour_terms
     from columba.planner.swarm.kernels import agent_commands
 
     if stationary is not None and len(stationary):
