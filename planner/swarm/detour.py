@@ -29,14 +29,24 @@ Pure numpy; vectorised over agents x stationary points (a handful of those at mo
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, NamedTuple
+from typing import TYPE_CHECKING, NamedTuple, Protocol
 
 import numpy as np
 from numpy.typing import NDArray
 
 if TYPE_CHECKING:  # pragma: no cover
-    from columba.planner.swarm.control import ControlParams
     from columba.planner.tube import Projection, Tube
+
+
+class ControlParams(Protocol):
+    """What this module reads of :class:`columba.planner.swarm.control.ControlParams`
+    (which calls it: a protocol, not an import, keeps the two free of a cycle)."""
+
+    r_s: float
+    r_c: float
+    r_d: float
+    v_max: float
+    wall_offset_m: float
 
 FloatArray = NDArray[np.float64]
 
