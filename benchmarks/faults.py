@@ -106,6 +106,7 @@ class Row:
     label: str
     sim_args: tuple[str, ...] = ()  # "{victim}" and "{after}" are filled in
     agent_args: tuple[str, ...] = ()
+    victim_agent_args: tuple[str, ...] = ()  # for the victim's agent process only
     fault: Callable[[int], Fault] | None = None  # victim -> the mid-flight action
     victim: str | None = None  # "follower" | "leader"
     own_process: bool = False  # the victim's agent in a process of its own (to signal it alone)
@@ -128,8 +129,9 @@ ROWS: tuple[Row, ...] = (
         own_process=True),
     Row("law-raise", "law exception injected", agent_args=("--fault", "law-raise:{after}:{victim}"),
         victim="follower", needs=("agent --fault",)),
-    Row("control-stall", "agent control loop stalled", agent_args=("--fault", "control-stall:{after}:{victim}"),
-        victim="follower", needs=("agent --fault",)),
+    Row("control-stall", "agent control loop stalled (own process)",
+        victim_agent_args=("--fault", "control-stall:{after}"), victim="follower", own_process=True,
+        needs=("agent --fault",)),
     Row("daemon-kill", "daemon kill -9 + restart", fault=_daemon_kill),
     Row("router-restart", "router restart", fault=_router_restart, router=True),
     Row("leader-lost", "leader lost (first level, SIGKILL)", fault=_signal_victim(signal.SIGKILL, "SIGKILL"),
@@ -213,6 +215,8 @@ def run_row(row: Row, mission: Path, out_dir: Path, *, count: int, timeout_s: fl
         fill = {"victim": res.victim, "after": f"{FAULT_AFTER_S:g}"}
         stack.sim_args = (*(a.format(**fill) for a in row.sim_args), "--stats-file", str(stats_file))
         stack.agent_args = tuple(a.format(**fill) for a in row.agent_args)
+        if row.victim_agent_args and res.victim is not None:
+            stack.agent_args_for = {res.victim: tuple(a.format(**fill) for a in row.victim_agent_args)}
         if row.own_process and res.victim is not None:
             stack.agent_groups = [[res.victim], [i for i in range(1, count + 1) if i != res.victim]]
         stack.start_vehicles()
@@ -228,6 +232,17 @@ def run_row(row: Row, mission: Path, out_dir: Path, *, count: int, timeout_s: fl
     res.wall_s = time.monotonic() - t0
     res.table = summarise(res)
     return res
+
+
+def id_ranges(ids: list[int]) -> str:
+    """``[1, 2, 3, 5]`` -> ``"1-3,5"``."""
+    out: list[str] = []
+    for i in sorted(set(ids)):
+        if out and out[-1].split("-")[-1] == str(i - 1):
+            out[-1] = f"{out[-1].split('-')[0]}-{i}"
+        else:
+            out.append(str(i))
+    return ",".join(out)
 
 
 def _short(text: str, limit: int = 70) -> str:
@@ -248,9 +263,9 @@ def _ended(flight: FaultFlight) -> tuple[str, bool]:
         for f in result.get("failures") or flight.final.get("failures") or []:
             kind = f.get("kind", "?")
             if kind not in ("lost_vehicle", "conflict", "obstacle_contact") and f.get("reason"):
-                kind = f"{kind} ({_short(str(f['reason']))})"  # e.g. why it stalled
+                kind = f"{kind} ({_short(str(f['reason']).split(':')[0])})"  # e.g. why it stalled, in short
             kinds.setdefault(kind, []).append(f.get("sysid"))
-        reasons = ", ".join(f"{k} {','.join(str(s) for s in v if s is not None)}".strip() for k, v in kinds.items())
+        reasons = ", ".join(f"{k} {id_ranges([s for s in v if s is not None])}".strip() for k, v in kinds.items())
     safe_state = _first(result, "safe_state")
     if result.get("completed"):
         text = f"completed ({rest})" if rest else "completed"
@@ -325,7 +340,7 @@ def _cell(key: str, value: Any) -> str:
     if isinstance(value, bool):
         return "yes" if value else "no"
     if isinstance(value, list):
-        return ",".join(str(v) for v in value) if value else "-"
+        return id_ranges(value) if value else "-"
     if isinstance(value, float):
         return f"{value:.2f}" if key == "pass_through_s" else f"{value:.3f}"
     return str(value)

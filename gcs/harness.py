@@ -164,6 +164,8 @@ class LoopbackStack:
     sim_args: Sequence[str] = ()
     daemon_args: Sequence[str] = ()
     agent_args: Sequence[str] = ()
+    # more options for the agent process flying a given sysid (e.g. a fault to inject there)
+    agent_args_for: dict[int, Sequence[str]] = field(default_factory=dict)
     python: str = sys.executable
     # The simulator stands in for autopilots that run on their own hardware, in real
     # time; on loopback it shares the cores with the stack, and starved it integrates
@@ -278,9 +280,10 @@ class LoopbackStack:
 
     def agent_command(self, group: Sequence[int]) -> list[str]:
         ids = ",".join(str(i) for i in sorted(group))
+        extra = [a for sysid in sorted(group) for a in self.agent_args_for.get(sysid, ())]
         return self._cli(
             "agent", "run", "--sysids", ids, "--base-port", str(self.base_port), "--zenoh", self.endpoint,
-            *self.agent_args, nice=self.yield_to_sim,
+            *self.agent_args, *extra, nice=self.yield_to_sim,
         )
 
     def start_agents(self) -> list[_Proc]:
