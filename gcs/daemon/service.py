@@ -78,6 +78,8 @@ log = logging.getLogger(__name__)
 
 FLEET_RATE_HZ = 5.0  # FleetReport publications while vehicles are lost
 STALL_CHECK_PERIOD_S = 0.5  # how often the progress of the swarm is looked at
+LINK_CHECK_PERIOD_S = 0.25  # how often a client daemon asks its session for a router
+REPUBLISH_PERIOD_S = 1.0  # the latest swarm command is published again this often
 PX4_HOLD_MODE = 0x03040000  # HEARTBEAT.custom_mode of PX4's AUTO.LOITER (hold)
 
 
@@ -130,6 +132,12 @@ class GcsDaemon:
         self._last_persist = -float("inf")  # [monotonic s]
         self._last_fleet = -float("inf")  # [monotonic s]
         self._last_stall_check = -float("inf")  # [monotonic s]
+        self._last_link_check = -float("inf")  # [monotonic s]
+        self._last_republish = -float("inf")  # [monotonic s]
+        # A client of a separate router hears nobody while that router is away: presence
+        # is judged only once its session has had a router for lost_timeout_s
+        self._needs_router = config.zenoh.resolved_mode == "client"
+        self._router_since: float | None = None if self._needs_router else -float("inf")
         self.bad_states = 0
 
     # ================================================================ lifecycle
@@ -463,12 +471,19 @@ class GcsDaemon:
         return seq
 
     # ================================================================ publishing
-    def _put(self, key: str, payload: str) -> None:
+    def _put(self, key: str, payload: str, *, block: bool = True) -> None:
+        """Publish; ``block=False`` for what is said again soon (never stalls the tick)."""
         import zenoh
 
         if self._session is None:
             return  # recovered before the session opened; start() re-announces
-        self._session.put(key, payload, congestion_control=zenoh.CongestionControl.BLOCK)
+        if block:
+            self._session.put(key, payload, congestion_control=zenoh.CongestionControl.BLOCK)
+            return
+        try:
+            self._session.put(key, payload, congestion_control=zenoh.CongestionControl.DROP)
+        except Exception:
+            log.debug("publication on %s dropped", key, exc_info=True)
 
     def _publish_plan(self, plan: SwarmPlan) -> None:
         self._put(self.keys.plan_version(plan.mission_id, plan.version), plan.model_dump_json())
@@ -553,7 +568,15 @@ class GcsDaemon:
             if active.phase not in IN_FLIGHT:
                 return
             verdict, m = active.verdict, active.monitor
-            lost_now = {i for i in active.sysids if self._presence.lost(i, now)}
+            if self._presence_trusted(now):
+                lost_now = {i for i in active.sysids if self._presence.lost(i, now)}
+            else:  # our own link is down: silence says nothing about the agents
+                lost_now = set(verdict.lost)
+            if self._last_command is not None and now - self._last_republish >= REPUBLISH_PERIOD_S:
+                # a command published while a router was away is lost for good: say it again
+                # (agents obey each sequence number once)
+                self._last_republish = now
+                self._put(self.keys.swarm_command, self._last_command.model_dump_json(), block=False)
             up = {i for i in active.sysids if self._presence.up(i)}
             for failure in verdict.presence(lost_now, up, wall):
                 failure["reason"] = self._presence.lost_reason(failure["sysid"], now)
@@ -586,6 +609,25 @@ class GcsDaemon:
             if now - self._last_persist >= 1.0 / self.config.persist_rate_hz and active.phase in IN_FLIGHT:
                 self._last_persist = now
                 self.store.save_metrics(active.id, self._snapshot(active), now=wall)
+
+    def _presence_trusted(self, now: float) -> bool:
+        """Whether the agents' silence means anything: always for a router or a peer; for
+        a client, once its session has had a router for ``lost_timeout_s``."""
+        if not self._needs_router:
+            return True
+        if now - self._last_link_check >= LINK_CHECK_PERIOD_S and self._session is not None:
+            self._last_link_check = now
+            try:
+                up = bool(self._session.info.routers_zid())
+            except Exception:
+                up = False
+            if not up and self._router_since is not None:
+                log.warning("no Zenoh router: vehicle presence is not judged until one is back")
+                self._router_since = None
+            elif up and self._router_since is None:
+                log.info("Zenoh router reached")
+                self._router_since = now
+        return self._router_since is not None and now - self._router_since > self.config.lost_timeout_s
 
     def _stalled(self, active: _Active, lost: set[int], now: float) -> dict[str, Any] | None:
         """A ``stalled`` failure if the swarm made no progress for ``stall_timeout_s``
@@ -624,15 +666,9 @@ class GcsDaemon:
             v_xy = active.monitor.tracks[sysid].v_xy
             seen.append(SeenVehicle(sysid=sysid, xy=tuple(track["xy"]), v_xy=(round(v_xy[0], 3), round(v_xy[1], 3)),
                                     altitude_m=track["altitude_m"], landed=landed))
-        if seen and self._session is not None:
-            import zenoh
-
+        if seen:  # periodic and superseded by the next: never block the monitor tick on it
             report = FleetReport(mission_id=active.id, stamp=wall, vehicles=seen)
-            try:  # periodic and superseded by the next: never block the monitor tick on it
-                self._session.put(self.keys.fleet, report.model_dump_json(),
-                                  congestion_control=zenoh.CongestionControl.DROP)
-            except Exception:
-                log.debug("fleet report not published", exc_info=True)
+            self._put(self.keys.fleet, report.model_dump_json(), block=False)
 
     def _fail(self, active: _Active, failure: dict[str, Any]) -> None:
         if active.verdict.record(failure) and active.phase in ("flying", "holding"):

@@ -319,8 +319,17 @@ def test_commands_are_acknowledged_logged_and_published_in_sequence(gcs: Gcs, cl
         assert not refused["ok"] and "landing" in refused["error"]
         abort = client.command("abort")  # safety commands are never refused
         assert abort["ok"] and abort["phase"] == "aborted"
-        assert wait_for(lambda: len(got.items) == 5)
-        published = [SwarmCommand.model_validate_json(b) for b in got.items]
+        # the latest command is published again every second (a router may have missed
+        # it): each sequence number once, in order, is what the agents obey
+        def distinct() -> list[SwarmCommand]:
+            seen: dict[int, SwarmCommand] = {}
+            for b in list(got.items):
+                c = SwarmCommand.model_validate_json(b)
+                seen.setdefault(c.seq, c)
+            return list(seen.values())
+
+        assert wait_for(lambda: len(distinct()) == 5)
+        published = distinct()
     finally:
         got.close()
         watcher.close()
