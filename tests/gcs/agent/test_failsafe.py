@@ -15,6 +15,7 @@ POSITION_TARGET_LOCAL_NED streamed at 50 Hz: the setpoint each vehicle follows).
 * Process faults: vehicle 1's agent is SIGSTOPped, vehicle 2's SIGKILLed.  MAVSDK stops
   with them, so nothing can send zero: the vehicle flies its last setpoint until its
   own offboard-loss failsafe holds it, COM_OF_LOSS_T (1 s) after the last setpoint.
+  Resumed (SIGCONT), the stopped agent finds its vehicle holding and says so.
 """
 
 from __future__ import annotations
@@ -32,7 +33,7 @@ import numpy as np
 import pytest
 
 from columba.gcs.harness import free_tcp_port, free_udp_block, free_udp_port
-from columba.gcs.protocol import FLAG_HOLDING, SwarmPlan, VehiclePlan
+from columba.gcs.protocol import FLAG_HOLDING, FLAG_OFFBOARD, SwarmPlan, VehiclePlan
 from columba.planner.swarm.control import DEFAULTS
 from columba.planner.tube import Tube
 
@@ -250,5 +251,15 @@ def test_a_stopped_or_killed_agent_process_leaves_it_to_the_vehicle_failsafe(tmp
             top, flown = _at_rest_and_stays(watch, i, t_hold + 1.0)
             assert top < 0.15 and flown < 0.2, f"vehicle {i}: {top:.2f} m/s, flew {flown:.2f} m after the hold"
             assert watch.mode(i) == HOLD_MODE
+
+        # The stopped agent resumes: it finds its vehicle holding and says so (it does not
+        # go on publishing "in offboard"), and the vehicle stays where it is.
+        rig.procs["agent1"].send_signal(signal.SIGCONT)
+        t_cont = time.time()
+        rig.wait(lambda: rig.gcs.states[1].stamp > t_cont and rig.gcs.states[1].flags & FLAG_HOLDING, 5,
+                 "the resumed agent publishing FLAG_HOLDING")
+        assert not rig.gcs.states[1].flags & FLAG_OFFBOARD
+        assert "left offboard by itself (mode HOLD)" in rig.log("agent1")
+        assert watch.mode(1) == HOLD_MODE and _at_rest_and_stays(watch, 1, t_cont)[1] < 0.2
     finally:
         rig.close()
