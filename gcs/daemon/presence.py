@@ -31,19 +31,28 @@ class Presence:
     readers see whole.
     """
 
+    #: a withdrawn token counts only once it has stayed withdrawn this long [s]: when a
+    #: router goes away every token is withdrawn at once, before anybody can tell that
+    #: it is the router, not the agents, that went (the daemon checks its own link)
+    TOKEN_GRACE_S = 0.5
+
     def __init__(self, lost_timeout_s: float) -> None:
         if not (math.isfinite(lost_timeout_s) and lost_timeout_s > 0):
             raise ValueError(f"lost_timeout_s must be a positive number, got {lost_timeout_s!r}")
         self.lost_timeout_s = float(lost_timeout_s)
         self._token: dict[int, bool] = {}
+        self._withdrawn_at: dict[int, float] = {}  # [monotonic s]
         self._state: dict[int, tuple[AgentState, float]] = {}
         self._telemetry: dict[int, float] = {}  # heard at [monotonic s]
         self._frame_stamp: dict[int, float] = {}  # the listener's last stamp, as last seen
 
     # ------------------------------------------------------------------ input
-    def token(self, sysid: int, up: bool) -> None:
-        """The agent's liveliness token appeared (``up``) or went away."""
+    def token(self, sysid: int, up: bool, at: float | None = None) -> None:
+        """The agent's liveliness token appeared (``up``) or went away (at ``at``; None:
+        long enough ago to count at once)."""
         self._token[sysid] = up
+        if not up:
+            self._withdrawn_at[sysid] = -math.inf if at is None else at
 
     def state(self, state: AgentState, at: float) -> None:
         """An agent state arrived at ``at``."""
@@ -72,7 +81,7 @@ class Presence:
 
     def lost_reason(self, sysid: int, now: float) -> str | None:
         """Why ``sysid`` is lost now (None: it is not), for the log and the status."""
-        if self._token.get(sysid) is False:
+        if self._token.get(sysid) is False and now - self._withdrawn_at.get(sysid, -math.inf) >= self.TOKEN_GRACE_S:
             return "agent gone (its liveliness token was withdrawn)"
         state = self._state.get(sysid)
         telemetry = self._telemetry.get(sysid)

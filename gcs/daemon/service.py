@@ -78,7 +78,7 @@ log = logging.getLogger(__name__)
 
 FLEET_RATE_HZ = 5.0  # FleetReport publications while vehicles are lost
 STALL_CHECK_PERIOD_S = 0.5  # how often the progress of the swarm is looked at
-LINK_CHECK_PERIOD_S = 0.25  # how often a client daemon asks its session for a router
+LINK_CHECK_PERIOD_S = 0.05  # how often a client daemon asks its session for a router (every tick)
 REPUBLISH_PERIOD_S = 1.0  # the latest swarm command is published again this often
 PX4_HOLD_MODE = 0x03040000  # HEARTBEAT.custom_mode of PX4's AUTO.LOITER (hold)
 
@@ -515,7 +515,7 @@ class GcsDaemon:
         except ValueError:
             return
         up = sample.kind == self._sample_kind_put
-        self._presence.token(sysid, up)
+        self._presence.token(sysid, up, at=self._clock.monotonic())
         log.info("agent %d %s", sysid, "up" if up else "gone")
 
     def _on_state(self, sample: Any) -> None:
@@ -561,6 +561,11 @@ class GcsDaemon:
             self._presence.telemetry_seen(dict(self._listener.last_seen), now)
         wall = self._clock.wall()
         with self._lock:
+            if self._last_command is not None and now - self._last_republish >= REPUBLISH_PERIOD_S:
+                # a command published while a router was away is lost for good: say it again
+                # (agents obey each sequence number once)
+                self._last_republish = now
+                self._put(self.keys.swarm_command, self._last_command.model_dump_json(), block=False)
             active = self._active
             if active is None:
                 return
@@ -572,11 +577,6 @@ class GcsDaemon:
                 lost_now = {i for i in active.sysids if self._presence.lost(i, now)}
             else:  # our own link is down: silence says nothing about the agents
                 lost_now = set(verdict.lost)
-            if self._last_command is not None and now - self._last_republish >= REPUBLISH_PERIOD_S:
-                # a command published while a router was away is lost for good: say it again
-                # (agents obey each sequence number once)
-                self._last_republish = now
-                self._put(self.keys.swarm_command, self._last_command.model_dump_json(), block=False)
             up = {i for i in active.sysids if self._presence.up(i)}
             for failure in verdict.presence(lost_now, up, wall):
                 failure["reason"] = self._presence.lost_reason(failure["sysid"], now)

@@ -89,3 +89,16 @@ def test_the_last_state_is_kept_for_the_report(clock: ManualClock) -> None:
 def test_the_timeout_must_be_positive() -> None:
     with pytest.raises(ValueError, match="lost_timeout_s"):
         Presence(0.0)
+
+
+def test_a_withdrawn_token_counts_after_a_grace_that_lets_the_daemon_see_its_router_went(clock: ManualClock) -> None:
+    """When a router goes, every token is withdrawn at once: the daemon gets half a
+    second to notice that its own link went, before it believes every agent did."""
+    p = Presence(TIMEOUT_S)
+    p.token(1, True)
+    p.state(state(1), clock.monotonic())
+    p.token(1, False, at=clock.monotonic())
+    clock.advance(Presence.TOKEN_GRACE_S - 0.01)
+    assert not p.lost(1, clock.monotonic())
+    clock.advance(0.02)
+    assert p.lost(1, clock.monotonic()) and p.lost_reason(1, clock.monotonic()).startswith("agent gone")
