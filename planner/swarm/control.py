@@ -51,9 +51,19 @@ Two choices the paper leaves open, made explicit as parameters:
     below ``(1 - gamma) g`` in one period if each agent's approach speed towards the
     other is at most ``gamma g / (2 dt)``; likewise the wall gap ``d - wall_offset_m``
     with ``gamma d / dt`` towards the wall (first order in the wall's curvature), and the
-    start terminal's cross-section.
+    start terminal's cross-section.  The wall gap shrinks by moving out and, where the
+    tube narrows, by moving on: its constraint is on ``(side n - dr/ds t) . u``, so a
+    vehicle carried into a narrowing moves inwards as it advances (or waits) instead of
+    being squeezed against the wall.  Why ``xi`` is what must keep off the wall: for a
+    straight wall and the disc's clearance ``h`` of the centre ``p = xi - v / l``,
+    ``dh/dt + l h = l (xi's clearance - r_p)``, so while ``xi`` keeps ``r_p`` from the wall
+    the disc cannot leave the tube (``wall_offset_m`` > ``r_p`` covers curvature).
     Neighbour gaps are reduced by ``v_max * latency_margin_s`` (the neighbour may have
-    moved that far since its state was sent).  Each agent projects its command onto
+    moved that far since its state was sent).  Towards a neighbour clearly behind it
+    along the tube (``(xi_i - xi_j) . t > 0.1 |xi_ij|``) an agent measures the gap from
+    ``2 r_p`` instead of ``2 r_s``: the one behind still keeps ``2 r_s`` (and their
+    shares add up to at most ``gamma g``), so a start pack denser than ``2 r_s``
+    (Table 2's) lets its front merge into a narrowing instead of jamming.  Each agent projects its command onto
     these half-planes in turn (``filter_iterations`` cyclic sweeps, which find a good
     direction), then shrinks what is still infeasible towards zero by exactly enough
     (for a bound ``b >= 0`` violated by ``u``, any scale ``<= b / (n.u)`` satisfies it),
@@ -201,7 +211,7 @@ class ControlParams:
             gamma=self.filter_gamma if self.filter_gamma is not None else -1.0,
             iterations=int(self.filter_iterations), latency=self.latency_margin_s, wall_offset=self.wall_offset_m,
             exit_distance=self.exit_distance_m, range=self.neighbour_range_m,
-            gap_barrier=self.barrier == "gap", priority=self.saturation == "priority",
+            gap_barrier=self.barrier == "gap", priority=self.saturation == "priority", r_p=self.r_p,
         )
 
     # ------------------------------------------------------------ exchange
@@ -265,6 +275,12 @@ DEFAULTS = ControlParams(
 
 
 # ---------------------------------------------------------------- the kernel's inputs
+@functools.lru_cache(maxsize=16)
+def _radius_slope(tube: Tube) -> FloatArray:
+    """dr/ds at every centre-line sample (the safety filter's narrowing term)."""
+    return np.gradient(tube.radius, tube.s)
+
+
 def _law(
     xi: FloatArray, agent_id: NDArray[np.int64], proj: Projection, done: NDArray[np.bool_],
     follow: FloatArray, src: FloatArray, src_id: NDArray[np.int64], tube: Tube, params: ControlParams,
@@ -277,9 +293,10 @@ def _law(
         side = detour_terms(xi, proj, done, stationary, tube, params)
     else:
         side = np.zeros_like(xi)
+    slope = np.interp(proj.s, tube.s, _radius_slope(tube))
     return agent_commands(
         np.ascontiguousarray(xi), agent_id, proj.along, proj.tangent, proj.normal, proj.lateral, proj.radius,
-        np.ascontiguousarray(done), np.ascontiguousarray(follow), side, np.ascontiguousarray(src, dtype=float),
+        np.ascontiguousarray(done), np.ascontiguousarray(follow), np.ascontiguousarray(slope), side, np.ascontiguousarray(src, dtype=float),
         np.ascontiguousarray(src_id, dtype=np.int64), np.ascontiguousarray(tube.tangent[0]), tube.length,
         params.kernel_params,
     )

@@ -47,6 +47,7 @@ class LawParams(NamedTuple):
     range: float  # neighbour range [m]
     gap_barrier: bool
     priority: bool
+    r_p: float  # physical radius [m]: the filter's pair offset towards a neighbour that yields
 
 # --------------------------------------------------------------------------- law
 
@@ -162,6 +163,7 @@ def agent_commands(
     radius: np.ndarray,  # (N,) [m]
     done: np.ndarray,  # (N,) bool: past the finishing line
     follow: np.ndarray,  # (N, 2) leader-follower term, already capped (0 when done) [m/s]
+    slope: np.ndarray,  # (N,) dr/ds of the tube's radius at each agent's foot [-]
     side_step: np.ndarray,  # (N, 2) detour around stationary vehicles (planner.swarm.detour) [m/s]
     src: np.ndarray,  # (M, 2) points the agents avoid [m]
     src_id: np.ndarray,  # (M,) int64 owner of each point (-1: nobody's)
@@ -242,7 +244,14 @@ def agent_commands(
                     mut_x += pm * rx * inv
                     mut_y += pm * ry * inv
                     if gamma > 0.0:
-                        bound = gamma * max(dist - 2.0 * r_s - v_max * latency, 0.0) / (2.0 * dt)
+                        # a neighbour clearly behind along the tube yields (it keeps 2 r_s
+                        # from this one); this agent may come as close as the discs plus
+                        # the latency margin allow, so a pack denser than 2 r_s merges
+                        # into a narrowing front first instead of jamming
+                        off = 2.0 * r_s
+                        if rx * tangent[i, 0] + ry * tangent[i, 1] > 0.1 * dist:
+                            off = 2.0 * lp.r_p
+                        bound = gamma * max(dist - off - v_max * latency, 0.0) / (2.0 * dt)
                         if bound < v_max:  # the others can never bind within v_max
                             cu[nk, 0] = -rx * inv  # towards the neighbour
                             cu[nk, 1] = -ry * inv
@@ -279,10 +288,15 @@ def agent_commands(
             if active:
                 for side in (1.0, -1.0):  # +1: left wall (outward = +normal), -1: right wall
                     gap = radius[i] - side * lateral[i] - wall_offset
-                    bound = gamma * max(gap, 0.0) / dt
+                    # the gap shrinks by moving out (normal) and, where the tube narrows,
+                    # by moving on (dr/ds along the tangent): d gap/dt = -(side n - r' t).u
+                    wnx = side * normal[i, 0] - slope[i] * tangent[i, 0]
+                    wny = side * normal[i, 1] - slope[i] * tangent[i, 1]
+                    wnorm = math.sqrt(wnx * wnx + wny * wny)
+                    bound = gamma * max(gap, 0.0) / dt / wnorm
                     if bound < v_max:
-                        cu[nk, 0] = side * normal[i, 0]
-                        cu[nk, 1] = side * normal[i, 1]
+                        cu[nk, 0] = wnx / wnorm
+                        cu[nk, 1] = wny / wnorm
                         cb[nk] = bound
                         ckey[nk] = 8.0 + 2.0 * bound / v_max
                         nk += 1

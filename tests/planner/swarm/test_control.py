@@ -164,8 +164,10 @@ def test_priority_saturation_never_lets_neighbours_push_into_the_wall() -> None:
 @settings(max_examples=60, deadline=None)
 @given(st.integers(0, 100_000))
 def test_safety_filter_keeps_every_gap_from_closing_faster_than_gamma(seed: int) -> None:
-    """With the filter, one held command shrinks no pair gap (|xi_ij| - 2 r_s) and no wall
-    gap below (1 - gamma) of its value (pairs: both agents' commands applied)."""
+    """With the filter, one held command shrinks no pair gap and no wall gap below
+    (1 - gamma) of its value (pairs: both agents' commands applied).  A pair's gap is
+    |xi_ij| - 2 r_p (the agent ahead may close on one clearly behind it down to the
+    discs), and |xi_ij| - 2 r_s too while neither is clearly behind the other."""
     rng = np.random.default_rng(seed)
     t = straight(1.2)
     p = dataclasses.replace(DEFAULTS, latency_margin_s=0.0)
@@ -177,10 +179,15 @@ def test_safety_filter_keeps_every_gap_from_closing_faster_than_gamma(seed: int)
     v = rng.normal(scale=2.0, size=(n, 2))
     cmd = pigeon_commands(xi, v, t, p, Hierarchy.auto(range(1, n + 1)))
     nxt = xi + p.dt * cmd
-    d0 = np.linalg.norm(xi[:, None] - xi[None], axis=2) - 2 * p.r_s
-    d1 = np.linalg.norm(nxt[:, None] - nxt[None], axis=2) - 2 * p.r_s
     iu = np.triu_indices(n, 1)
-    assert np.all(d1[iu] >= (1 - p.filter_gamma) * d0[iu] - 1e-9)
+    rel = xi[:, None] - xi[None]
+    dist0 = np.linalg.norm(rel, axis=2)
+    dist1 = np.linalg.norm(nxt[:, None] - nxt[None], axis=2)
+    for offset, pairs in ((2 * p.r_p, np.ones((n, n), dtype=bool)),
+                          (2 * p.r_s, np.abs(rel[..., 0]) <= 0.1 * dist0)):  # the tube runs along x
+        d0, d1 = dist0 - offset, dist1 - offset
+        sel = pairs[iu]
+        assert np.all(d1[iu][sel] >= (1 - p.filter_gamma) * d0[iu][sel] - 1e-9)
     w0 = t.project(xi).boundary_distance - p.wall_offset_m
     w1 = t.project(nxt).boundary_distance - p.wall_offset_m
     assert np.all(w1 >= (1 - p.filter_gamma) * np.minimum(w0, 10) - 1e-9)
