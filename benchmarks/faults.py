@@ -32,7 +32,7 @@ Pending, not yet rows: the outsider faults of the security issue (forged vehicle
 and swarm commands on Zenoh, garbage to the monitor's MAVLink port, bad uploads).
 
 Rows run one at a time (the machine's cores are shared); with Table 2 (20 vehicles) a
-full run takes about 20 minutes.  Measured, never asserted here: ``tests/e2e/test_faults.py``
+full run takes 12-15 minutes.  Measured, never asserted here: ``tests/e2e/test_faults.py``
 asserts the faster rows.
 """
 
