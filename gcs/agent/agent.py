@@ -44,7 +44,9 @@ So, in offboard:
   replaces what MAVSDK re-sends), again on every tick while it lasts, and publishes the
   own state in its place;
 * a fault that lasts longer than ``fault_hold_after_s`` (stepping well again clears it:
-  one bad step brakes, it does not ground the vehicle) holds: phase ``holding``,
+  one bad step brakes, it does not ground the vehicle; a stall counts from the last
+  completed step, so a loop that is late but still steps -- an overloaded machine --
+  gets zero between its late steps and is not held) holds: phase ``holding``,
   ``error`` says why, logged once, published as ``FLAG_HOLDING`` (the others see a
   stationary obstacle), then the vehicle leaves offboard with ``Action.hold``.  A new
   ``start`` command resumes;
@@ -361,6 +363,9 @@ class Agent:
         self._stalled_since: float | None = None  # the supervisor sees the control thread stalled
         self._law_error: str = ""  # the law's latest exception, for the fault's reason
         self._loop: asyncio.AbstractEventLoop | None = None
+        self._logged_kinds: set[str] = set()
+        self.stall_episodes = 0  # times the supervisor saw the control thread stalled (in offboard)
+        self.fault_episodes = 0  # faulty-step episodes (law raised, stale or invalid inputs or command)
         self._mode_checked = -math.inf  # when the vehicle's flight mode was last looked at
         self._left_offboard_since: float | None = None  # the vehicle seen out of offboard since
 
@@ -544,12 +549,27 @@ class Agent:
         fault = self._fault
         if reason is None:
             if fault is not None:
-                log.info("agent %d: stepping well again after %.2f s (%s)", self.sysid, now - fault.since, fault.reason)
+                self._log_episode("fault-end", logging.INFO, "agent %d: stepping well again after %.2f s (%s)",
+                                  self.sysid, now - fault.since, fault.reason)
                 self._fault = None
         elif fault is None:
             self._fault = Fault(reason, now)
-            log.warning("agent %d: %s: zero velocity; hold if it lasts %g s",
-                        self.sysid, reason, self.config.fault_hold_after_s)
+            self.fault_episodes += 1
+            self._log_episode(reason.split(":")[0].split("(")[0], logging.WARNING,
+                              "agent %d: %s: zero velocity; hold if it lasts %g s",
+                              self.sysid, reason, self.config.fault_hold_after_s)
+
+    def _log_episode(self, kind: str, level: int, msg: str, *args: object) -> None:
+        """Log the first episode of each kind at ``level``, later ones at debug (an
+        overloaded machine has many short ones; counted in ``stall_episodes`` and
+        ``fault_episodes``)."""
+        if kind in self._logged_kinds:
+            level = logging.DEBUG
+        else:
+            self._logged_kinds.add(kind)
+            if level > logging.INFO:
+                msg += " (later episodes of this kind: debug only)"
+        log.log(level, msg, *args)
 
     def publish_state(self, pending: PendingStep) -> None:
         """Publish the step's own state, with the command just sent."""
@@ -780,16 +800,17 @@ class Agent:
         if not stalled:
             if self._stalled_since is not None:
                 if offboard:
-                    log.info("agent %d: the control thread steps again after %.2f s",
-                             self.sysid, now - self._stalled_since)
+                    self._log_episode("stall-end", logging.INFO, "agent %d: the control thread steps again after "
+                                      "%.2f s", self.sysid, now - self._stalled_since)
                 self._stalled_since = None
         else:
             if self._stalled_since is None:
                 self._stalled_since = now
                 if offboard:
-                    log.warning("agent %d: no control step for %.2f s (control thread stalled): zero velocity; "
-                                "hold if it lasts %g s", self.sysid, now - self._stepped_mono,
-                                self.config.fault_hold_after_s)
+                    self.stall_episodes += 1
+                    self._log_episode("stall", logging.WARNING, "agent %d: no control step for %.2f s (control "
+                                      "thread stalled): zero velocity; hold if no step comes for %g s more",
+                                      self.sysid, now - self._stepped_mono, self.config.fault_hold_after_s)
             if offboard:
                 self._send_zero()
             if now - self._published_mono >= period:
@@ -802,9 +823,11 @@ class Agent:
             if self.phase not in ("ready", "flying"):
                 return
         fault = self._fault
-        if self._stalled_since is not None:
-            reason, since = f"control thread stalled (no step since {now - self._stepped_mono:.2f} s)", \
-                self._stalled_since
+        if stalled:
+            # from the last completed step: a loop that is late but still steps (an
+            # overloaded machine) gets zero between its steps, and is not held
+            reason = f"control thread stalled (no step for {now - self._stepped_mono:.2f} s)"
+            since = self._stepped_mono + self.config.stall_periods * period
         elif fault is not None:
             reason, since = fault.reason, fault.since
         else:

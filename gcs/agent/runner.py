@@ -483,7 +483,8 @@ class AgentRunner:
         if path is None:
             return
         data = {
-            str(i): {"setpoints": a.stats.setpoints, "latency_s": a.stats.latency_s, "phase": a.phase}
+            str(i): {"setpoints": a.stats.setpoints, "latency_s": a.stats.latency_s, "phase": a.phase,
+                     "stall_episodes": a.stall_episodes, "fault_episodes": a.fault_episodes, "error": a.error}
             for i, a in self.agents.items()
         }
         Path(path).write_text(json.dumps({"elapsed_s": self.clock.monotonic() - self.started_mono, "agents": data}))

@@ -501,3 +501,28 @@ def test_a_vehicle_that_left_offboard_by_itself_is_not_claimed_as_flown() -> Non
         rig.agent.watchdog_tick()
     assert rig.agent.phase == "holding" and "left offboard by itself (mode HOLD)" in rig.agent.error
     assert rig.published[-1].flags & FLAG_HOLDING and rig.link.holds == 0
+
+
+def test_a_late_but_stepping_loop_gets_zero_between_its_steps_and_is_not_held() -> None:
+    """An overloaded machine: the control thread completes a step only every 150 ms
+    (3 periods) for 1.5 s, and the watchdog looks only just before each step.  Between its steps the watchdog sends zero (the last command
+    is older than stall_periods), but the loop is not stalled, so the vehicle is never
+    held: each late step flies again."""
+    rig = Rig([VehiclePlan(sysid=1, level=0, leaders=[], start_xy=(2.0, 0.0))])
+    agent = rig.agent
+    stepping = agent.stepper
+    agent.stepper = lambda _a: None  # requested, run only by the test below
+    zeros = flown = 0
+    for _ in range(10):
+        # the watchdog, starved too, runs only just before each step: every time it
+        # looks, the last step is 125 ms old
+        rig.clock.advance(3 * PERIOD)
+        n = len(rig.link.setpoints)
+        agent.watchdog_tick()
+        zeros += rig.link.setpoints[n:] == [ZERO]
+        agent.stepper = stepping
+        rig.telemetry((2.0, 0.0), (1.0, 0.0))
+        agent.stepper = lambda _a: None
+        flown += np.linalg.norm(rig.last) > 0.5
+    assert agent.phase == "flying" and agent.error is None
+    assert flown == 10 and zeros == 10
