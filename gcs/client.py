@@ -21,6 +21,8 @@ from columba.gcs.zenoh_session import DEFAULT_ENDPOINT, ZenohSettings, open_sess
 from columba.planner.mission.schema import MissionError
 
 TERMINAL_PHASES = frozenset({"completed", "failed", "aborted", "landing"})
+#: Files larger than this are not even read: no daemon's [upload] max_bytes is meant to be this large.
+MAX_UPLOAD_BYTES = 256 << 20
 
 
 class GcsError(RuntimeError):
@@ -96,17 +98,24 @@ class GcsClient:
         Returns the daemon's :class:`UploadReply` (``ok=False`` with ``error`` and
         ``field`` for an invalid mission).  An unreadable file raises :class:`MissionError`.
         """
-        if isinstance(mission, Path) or ("\n" not in mission and Path(mission).is_file()):
+        payload: str | bytes
+        if isinstance(mission, Path) or ("\n" not in mission and len(mission) < 4096 and Path(mission).is_file()):
             path = Path(mission)
             try:
-                text = path.read_text(encoding="utf-8")
+                if path.stat().st_size > MAX_UPLOAD_BYTES:
+                    raise MissionError(f"{path.stat().st_size} bytes: too large to upload "
+                                       f"(more than {MAX_UPLOAD_BYTES} bytes)", source=str(path))
+                with path.open("rb") as f:  # bounded even for a pipe
+                    payload = f.read(MAX_UPLOAD_BYTES + 1)
             except OSError as err:
-                raise MissionError(f"cannot read: {err.strerror}", source=str(path)) from None
+                raise MissionError(f"cannot read: {err.strerror or err}", source=str(path)) from None
             source = source or str(mission)
         else:
-            text = str(mission)
+            payload = str(mission)
+        # The bytes go as they are: the daemon checks their size, encoding and counts
+        # against its own [upload] limits and names the one a mission breaks.
         opts = {"start": start, "source": source or "<upload>"}
-        raw = self._query(self.keys.upload, payload=text, attachment=json.dumps(opts), timeout_s=timeout_s)
+        raw = self._query(self.keys.upload, payload=payload, attachment=json.dumps(opts), timeout_s=timeout_s)
         return UploadReply.model_validate_json(raw)
 
     def status(self, *, timeout_s: float = 5.0) -> dict[str, Any]:

@@ -1,4 +1,8 @@
-"""Turning known errors into the CLI's one-line message and exit status 2."""
+"""Turning known errors into the CLI's one-line message and exit status 2 (bad input) or 1.
+
+Nothing a command does ends in a traceback: :func:`no_traceback` turns running out of
+memory and any unexpected exception into one line and exit 1.
+"""
 
 from __future__ import annotations
 
@@ -40,4 +44,28 @@ def planning_failure_exits_1(mission: str) -> Iterator[None]:
         yield
     except (PlanningError, TubeFitError) as err:
         print(f"columba: error: {mission}: planning failed: {err}", file=sys.stderr)
+        sys.exit(EXIT_FAILED)
+
+
+@contextlib.contextmanager
+def no_traceback(what: str) -> Iterator[None]:
+    """Out of memory, or any exception no handler knew: one stderr line, exit 1.
+
+    Invalid input (:class:`MissionError`) passes through to :func:`invalid_input_exits_2`;
+    click's own exits pass through too.
+    """
+    import click
+
+    try:
+        yield
+    except (MissionError, click.exceptions.Exit, click.exceptions.Abort, click.ClickException):
+        raise
+    except MemoryError:
+        print(f"columba: error: {what}: out of memory (the mission is too large for this machine)",
+              file=sys.stderr)
+        sys.exit(EXIT_FAILED)
+    except Exception as err:  # a bug: say what, not where
+        text = " ".join(str(err).split())[:300]
+        print(f"columba: error: {what}: internal error: {type(err).__name__}" + (f": {text}" if text else ""),
+              file=sys.stderr)
         sys.exit(EXIT_FAILED)

@@ -6,8 +6,10 @@ Prints a short human summary, or with ``--json`` one JSON object with ``planner`
 (``centerline``, ``radius``, ``length_m``, ``min_radius_m``).  ``--plot FILE`` writes a
 PNG like the paper's Figure 14.
 
-Exit status: 0 planned; 1 the planner failed on a valid mission; 2 invalid input
-(one line on stderr naming the file or option and the field).
+Exit status: 0 planned; 1 the planner failed on a valid mission (or ran out of
+memory: one line, never a traceback); 2 invalid input (one line on stderr naming the
+file or option and the field, or the upload limit it breaks:
+:class:`~columba.planner.mission.schema.UploadLimits`).
 """
 
 from __future__ import annotations
@@ -20,7 +22,7 @@ from typing import Any
 
 import click
 
-from columba.gcs.errors import invalid_input_exits_2, planning_failure_exits_1
+from columba.gcs.errors import invalid_input_exits_2, no_traceback, planning_failure_exits_1
 from columba.planner.mission.loading import load_mission
 from columba.planner.mission.schema import MissionError
 
@@ -125,7 +127,7 @@ class _OneLineUsageErrors(click.Command):
 @invalid_input_exits_2
 def command(mission: str, planner: str | None, seed: str | None, as_json: bool, plot: str | None) -> None:
     """Plan MISSION's virtual tube and compare it with the exact shortest path."""
-    with planning_failure_exits_1(mission):
+    with no_traceback(mission), planning_failure_exits_1(mission):
         result = main(mission, planner=planner, seed=_parse_seed(seed), plot=plot)
     if as_json:
         click.echo(json.dumps(result))

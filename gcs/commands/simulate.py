@@ -23,7 +23,7 @@ from typing import Any
 
 import click
 
-from columba.gcs.errors import invalid_input_exits_2, planning_failure_exits_1
+from columba.gcs.errors import invalid_input_exits_2, no_traceback, planning_failure_exits_1
 from columba.planner.mission.loading import load_mission
 from columba.planner.mission.schema import MissionError
 
@@ -131,7 +131,7 @@ def summary(r: dict[str, Any]) -> str:
 def command(mission: str, controller: str | None, seed: str | None, latency_ms: str | None,
             own_latency_ms: str | None, as_json: bool, plot_dir: str | None) -> None:
     """Simulate MISSION's swarm passing through its virtual tube."""
-    with planning_failure_exits_1(mission):
+    with no_traceback(mission), planning_failure_exits_1(mission):
         result = main(mission, controller=controller, seed=_parse_int(seed, "--seed"),
                       plot_dir=plot_dir, latency_s=_parse_latency(latency_ms),
                       own_latency_s=_parse_latency(own_latency_ms, "--own-latency-ms"))

@@ -20,6 +20,7 @@ from columba.planner.mission.schema import Mission, MissionError
 
 if TYPE_CHECKING:  # pragma: no cover
     from columba.planner.mission.geometry import Obstacles
+    from columba.planner.mission.schema import UploadLimits
 
 _FIELD_PREFIX = re.compile(r"^([A-Za-z_][A-Za-z0-9_]*(?:\.[A-Za-z0-9_\[\]]+)*):? (.*)$")
 
@@ -43,12 +44,14 @@ def as_mission_error(err: Exception, source: str) -> MissionError:
     return MissionError(text, source=source)
 
 
-def read_mission(text: str, source: str) -> Mission:
-    """Parse and validate a mission: its schema, then its geometry."""
+def read_mission(text: str, source: str, limits: "UploadLimits | None" = None) -> Mission:
+    """Parse and validate a mission: its size and counts (``limits``, default
+    :data:`~columba.planner.mission.schema.DEFAULT_LIMITS`), its schema, then its geometry."""
     from columba.planner.mission.loading import loads_checked_mission
+    from columba.planner.mission.schema import DEFAULT_LIMITS
 
     try:
-        return loads_checked_mission(text, source)
+        return loads_checked_mission(text, source, limits or DEFAULT_LIMITS)
     except MissionError:
         raise
     except ValueError as err:

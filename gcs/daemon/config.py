@@ -21,6 +21,10 @@ Example (``configs/gcs.toml``)::
     [mavlink]
     port = 14550
     bind = "127.0.0.1"
+
+    [upload]            # the defaults
+    max_bytes = 1048576
+    max_obstacles = 2000
 """
 
 from __future__ import annotations
@@ -33,7 +37,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_valida
 
 from columba.gcs.protocol import DEFAULT_PREFIX
 from columba.gcs.zenoh_session import DEFAULT_ENDPOINT, ZenohSettings
-from columba.planner.mission.schema import MissionError
+from columba.planner.mission.schema import MissionError, UploadLimits
 
 
 class ConfigError(MissionError):
@@ -133,6 +137,8 @@ class GcsConfig(_Section):
     stall_timeout_s: float = Field(default=15.0, gt=0, le=3600)
     land_on_completion: bool = True
     failure: FailurePolicy = Field(default_factory=FailurePolicy)
+    # what an upload may weigh, checked before parsing and planning (UploadLimits)
+    upload: UploadLimits = Field(default_factory=UploadLimits)
 
     @property
     def resolved_tlog_dir(self) -> Path:

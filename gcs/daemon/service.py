@@ -69,7 +69,7 @@ from columba.gcs.protocol import (
     UploadReply,
 )
 from columba.gcs.zenoh_session import open_session
-from columba.planner.mission.schema import Mission, MissionError
+from columba.planner.mission.schema import Mission, MissionError, decode_mission_bytes
 from columba.planner.swarm.control import ControlParams
 from columba.planner.tube import Tube
 
@@ -308,13 +308,13 @@ class GcsDaemon:
             except ValueError as err:
                 reply = UploadReply(ok=False, error=f"upload options: {err}", field="attachment")
             else:
-                try:
-                    text = payload.decode("utf-8")
-                except UnicodeDecodeError:
-                    reply = UploadReply(ok=False, error="mission is not UTF-8 text", field="")
+                source = str(opts.get("source") or "<upload>")[:256]
+                try:  # size and encoding before anything reads the text (config [upload])
+                    text = decode_mission_bytes(payload, source, self.config.upload)
+                except MissionError as err:
+                    reply = UploadReply(ok=False, error=str(err), field=err.field or None)
                 else:
-                    reply = self.upload(text, start=bool(opts.get("start", False)),
-                                        source=str(opts.get("source") or "<upload>"))
+                    reply = self.upload(text, start=bool(opts.get("start", False)), source=source)
         except Exception as err:  # a bug must still answer the client, not hang it
             log.exception("upload failed")
             reply = UploadReply(ok=False, error=f"internal error: {err}")
@@ -327,7 +327,7 @@ class GcsDaemon:
         """Validate, plan, store and publish a mission (also callable in-process)."""
         t0 = self._clock.monotonic()
         try:
-            mission = read_mission(text, source)
+            mission = read_mission(text, source, self.config.upload)
         except MissionError as err:
             return UploadReply(ok=False, error=str(err), field=err.field or None)
         sha = hashlib.sha256(text.encode("utf-8")).hexdigest()

@@ -130,7 +130,7 @@ class SineTube(_Model):
     radius_mean_m: Positive = 2.0
     radius_amplitude_m: NonNegative = 0.4
     radius_wavelength_m: Positive = 15.0
-    samples: int = Field(default=400, ge=10)
+    samples: int = Field(default=400, ge=10, le=100_000)
 
     @model_validator(mode="after")
     def _radius_positive(self) -> "SineTube":
@@ -302,10 +302,132 @@ def parse_mission(data: dict[str, Any], source: str = "<mission>") -> Mission:
     return mission
 
 
-def loads_mission(text: str, source: str = "<mission>") -> Mission:
-    """Parse mission TOML text (schema only; see :func:`load_mission` for geometry)."""
+class UploadLimits(_Model):
+    """How much a mission may weigh, checked before it is parsed and before it is planned.
+
+    A mission comes from a file or from anyone on the network who can reach the GCS
+    daemon, so its size is bounded before any work scales with it: ``max_bytes`` and
+    UTF-8 decodability on the raw bytes, ``max_string_chars`` on the text and every string
+    value, the counts right after TOML parsing (before the schema builds objects and
+    before any geometry or planning).  Every refusal is a :class:`MissionError` naming the
+    limit and the value, e.g. ``big.toml: environment.obstacles: 100004 obstacles (discs and
+    polygons), over the limit max_obstacles = 2000``.  The CLI uses the defaults; the daemon takes them
+    from its config's ``[upload]`` section.  (Vehicles: at most ``MAX_SYSID - 1``, the
+    MAVLink system ids, checked by the daemon's compile.)
+    """
+
+    max_bytes: int = Field(default=1 << 20, ge=1)  # the mission text, UTF-8 encoded
+    max_string_chars: int = Field(default=4096, ge=1)  # any one string value (name, id, ...)
+    max_obstacles: int = Field(default=2000, ge=0)  # discs plus polygons
+    max_polygon_vertices: int = Field(default=256, ge=3)  # per polygon
+    max_total_vertices: int = Field(default=20_000, ge=3)  # over all polygons
+    max_tube_points: int = Field(default=20_000, ge=2)  # tube.given centre-line points
+    max_evaluations: int = Field(default=2_000_000, ge=10)  # planner budget (population x iterations)
+
+
+#: The limits every command uses (and the daemon's default ``[upload]`` section).
+DEFAULT_LIMITS = UploadLimits()
+
+
+def _over(what: str, limits: UploadLimits, name: str, source: str, field: str = "") -> MissionError:
+    return MissionError(f"{what}, over the limit {name} = {getattr(limits, name)}", source=source, field=field)
+
+
+def decode_mission_bytes(data: bytes, source: str = "<mission>",
+                         limits: UploadLimits | None = DEFAULT_LIMITS) -> str:
+    """Mission bytes as text: at most ``limits.max_bytes``, and UTF-8 (else :class:`MissionError`)."""
+    if limits is not None and len(data) > limits.max_bytes:
+        raise _over(f"{len(data)} bytes", limits, "max_bytes", source)
+    try:
+        return data.decode("utf-8")
+    except UnicodeDecodeError as err:
+        raise MissionError(
+            f"not UTF-8 text (byte 0x{data[err.start]:02x} at offset {err.start}): a mission is a TOML text file",
+            source=source,
+        ) from None
+
+
+def _long_string(value: Any, limit: int, path: str = "") -> tuple[str, int] | None:
+    """The first string (or key) longer than ``limit`` in parsed TOML: (field, length)."""
+    if isinstance(value, str):
+        return (path, len(value)) if len(value) > limit else None
+    if isinstance(value, dict):
+        for key, item in value.items():
+            sub = f"{path}.{key}" if path else str(key)
+            if len(key) > limit:
+                return (sub[:80] + "...", len(key))
+            found = _long_string(item, limit, sub)
+            if found:
+                return found
+    if isinstance(value, list):
+        for i, item in enumerate(value):
+            found = _long_string(item, limit, f"{path}[{i}]")
+            if found:
+                return found
+    return None
+
+
+def check_limits(data: dict[str, Any], limits: UploadLimits, source: str = "<mission>") -> None:
+    """The count limits on parsed TOML, before the schema builds anything from it."""
+    found = _long_string(data, limits.max_string_chars)
+    if found:
+        raise _over(f"a string of {found[1]} characters", limits, "max_string_chars", source, found[0])
+    env = data.get("environment")
+    env = env if isinstance(env, dict) else {}
+    discs, polys = env.get("obstacles", []), env.get("polygons", [])
+    discs = discs if isinstance(discs, list) else []
+    polys = polys if isinstance(polys, list) else []
+    if len(discs) + len(polys) > limits.max_obstacles:
+        n = len(discs) + len(polys)
+        raise _over(f"{n} obstacles (discs and polygons)", limits, "max_obstacles", source,
+                    "environment.obstacles" if len(discs) >= len(polys) else "environment.polygons")
+    total = 0
+    for i, poly in enumerate(polys):
+        vertices = poly.get("vertices", []) if isinstance(poly, dict) else []
+        n = len(vertices) if isinstance(vertices, list) else 0
+        if n > limits.max_polygon_vertices:
+            raise _over(f"{n} vertices", limits, "max_polygon_vertices", source,
+                        f"environment.polygons[{i}].vertices")
+        total += n
+    if total > limits.max_total_vertices:
+        raise _over(f"{total} polygon vertices in all", limits, "max_total_vertices", source,
+                    "environment.polygons")
+    tube = data.get("tube")
+    given = tube.get("given") if isinstance(tube, dict) else None
+    for key in ("centerline", "radius"):
+        items = given.get(key) if isinstance(given, dict) else None
+        if isinstance(items, list) and len(items) > limits.max_tube_points:
+            raise _over(f"{len(items)} points", limits, "max_tube_points", source, f"tube.given.{key}")
+    planner = data.get("planner")
+    planner = planner if isinstance(planner, dict) else {}
+    budget = planner.get("evaluations")
+    if not isinstance(budget, int):
+        pop, its = planner.get("population", 30), planner.get("iterations", 200)
+        budget = pop * its if isinstance(pop, int) and isinstance(its, int) else 0
+    if budget > limits.max_evaluations:
+        raise _over(f"a budget of {budget} evaluations", limits, "max_evaluations", source,
+                    "planner.evaluations" if "evaluations" in planner else "planner.iterations")
+
+
+def loads_mission(text: str, source: str = "<mission>", limits: UploadLimits | None = None) -> Mission:
+    """Parse mission TOML text (schema only; see :func:`load_mission` for geometry).
+
+    With ``limits`` the text's size is checked before parsing and the counts right after
+    (:class:`UploadLimits`); without, nothing is limited (text already checked once).
+    """
+    if limits is not None:
+        size = len(text) if 4 * len(text) <= limits.max_bytes else len(text.encode("utf-8", "surrogatepass"))
+        if size > limits.max_bytes:
+            raise _over(f"{size} bytes", limits, "max_bytes", source)
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as err:
-        raise MissionError(f"not valid TOML: {err}", source=source) from None
-    return parse_mission(data, source)
+        raise MissionError(f"not valid TOML: {' '.join(str(err).split())}", source=source) from None
+    except RecursionError:
+        raise MissionError("not a mission: arrays or tables nested too deeply", source=source) from None
+    try:
+        if limits is not None:
+            check_limits(data, limits, source)
+        return parse_mission(data, source)
+    except RecursionError:
+        raise MissionError("not a mission: arrays or tables nested too deeply", source=source) from None
