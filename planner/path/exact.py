@@ -38,6 +38,9 @@ FloatArray = NDArray[np.float64]
 
 #: Clearance tolerance [m] when accepting graph edges (floating point on tangencies).
 CLEARANCE_TOL_M = 1e-7
+#: Elements (points or segments x obstacles) of one vectorised clearance query: bounds
+#: the temporaries (~8 MiB each) however many obstacles and candidate segments there are.
+_CHUNK_ELEMENTS = 1 << 20
 #: Arc check sampling [rad] and arc polyline step [rad].
 _ARC_CHECK_STEP_RAD = np.deg2rad(1.0)
 _ARC_POLY_STEP_RAD = np.deg2rad(3.0)
@@ -87,10 +90,18 @@ def _point_tangents(p: FloatArray, q: FloatArray, r: FloatArray) -> tuple[FloatA
     return ang, dist
 
 
-def _bitangents(q: FloatArray, r: FloatArray) -> tuple[NDArray[np.intp], NDArray[np.intp], FloatArray, FloatArray]:
-    """All common tangents between circle pairs: (i, j, angle on i, angle on j)."""
+def _bitangents(
+    q: FloatArray, r: FloatArray, rows: NDArray[np.intp] | None = None
+) -> tuple[NDArray[np.intp], NDArray[np.intp], FloatArray, FloatArray]:
+    """Common tangents between circle pairs (i < j, i in ``rows``, default all):
+    (i, j, angle on i, angle on j)."""
     m = q.shape[0]
-    ii, jj = np.triu_indices(m, k=1)
+    if rows is None:
+        ii, jj = np.triu_indices(m, k=1)
+    else:
+        ii, jj = np.meshgrid(np.asarray(rows, dtype=np.intp), np.arange(m, dtype=np.intp), indexing="ij")
+        upper = jj > ii
+        ii, jj = ii[upper], jj[upper]
     d = q[jj] - q[ii]
     dist = np.linalg.norm(d, axis=1)
     phi = np.arctan2(d[:, 1], d[:, 0])
@@ -120,6 +131,33 @@ def _on_circle(q: FloatArray, r: FloatArray, k: NDArray[np.intp], ang: FloatArra
     return q[k] + r[k, None] * np.column_stack([np.cos(ang), np.sin(ang)])
 
 
+def _subset(obstacles: Obstacles, discs: NDArray[np.bool_], polys: NDArray[np.bool_]) -> Obstacles:
+    return Obstacles(obstacles.centers[discs], obstacles.radii[discs],
+                     tuple(p for p, keep in zip(obstacles.polygons, polys) if keep))
+
+
+def _may_reach(obstacles: Obstacles, s: FloatArray, g: FloatArray, length_m: float,
+               clearance_m: float) -> tuple[NDArray[np.bool_], NDArray[np.bool_]]:
+    """Which discs and polygons, grown by the clearance, may reach into the ellipse of
+    paths from ``s`` to ``g`` no longer than ``length_m`` (``|p - s| + |p - g| <= L``).
+
+    Conservative: an obstacle inside a disc (q, rho) grown by ``c`` is left out only if
+    ``|q - s| + |q - g| - 2 (rho + c) > L``, which no point of the grown disc can beat.
+    """
+    margin = length_m + 1e-6
+
+    def reach(q: FloatArray, rho: FloatArray) -> NDArray[np.bool_]:
+        foci = np.linalg.norm(q - s, axis=1) + np.linalg.norm(q - g, axis=1)
+        return foci - 2.0 * (rho + clearance_m) <= margin
+
+    discs = reach(obstacles.centers, obstacles.radii)
+    if not obstacles.polygons:
+        return discs, np.zeros(0, dtype=bool)
+    mid = np.array([p.mean(axis=0) for p in obstacles.polygons])
+    rho = np.array([np.linalg.norm(p - m, axis=1).max() for p, m in zip(obstacles.polygons, mid)])
+    return discs, reach(mid, rho)
+
+
 def shortest_path(
     obstacles: Obstacles,
     start: tuple[float, float] | FloatArray,
@@ -131,6 +169,18 @@ def shortest_path(
 
     The path stays inside ``bounds`` when given.  Raises :class:`NoRouteError` when no
     such path exists (or when start or goal themselves lack the clearance).
+
+    Only obstacles that can matter enter the tangent graph.  Every point ``p`` of a path
+    of length ``L`` from ``s`` to ``g`` has ``|p - s| + |p - g| <= L``: the path lies in
+    that ellipse.  So the graph is built on the obstacles whose grown shapes reach into
+    the ellipse of a length bound ``L`` (first 1.5 times the straight distance).  If the
+    shortest path among them is no longer than ``L`` (its circumscribed polyline
+    included), it avoids every obstacle left out too, and since leaving obstacles out
+    can only shorten the shortest path, it is the shortest path among all of them.  If
+    it is longer, the bound grows (to that path's length when the path turns out to
+    avoid the others, else doubles) and the graph is rebuilt; at worst every obstacle
+    is in.  "No route" among a subset means no route at all.  Obstacles far from the
+    route (the issue's 100,000 away from it) cost one vectorised distance each.
     """
     s = np.asarray(start, dtype=float)
     g = np.asarray(goal, dtype=float)
@@ -143,6 +193,70 @@ def shortest_path(
     if obstacles.count == 0 or obstacles.segment_clearance(s, g) >= c - tol:
         return ExactPath(float(np.linalg.norm(g - s)), direct, c)
 
+    bound = 1.5 * float(np.linalg.norm(g - s))
+    while True:
+        discs, polys = _may_reach(obstacles, s, g, bound, c)
+        if discs.all() and polys.all():
+            return _tangent_graph_path(obstacles, s, g, c, bounds)
+        path = _tangent_graph_path(_subset(obstacles, discs, polys), s, g, c, bounds)
+        longest = max(path.length_m, path.polyline_length_m)
+        if longest <= bound:
+            return path
+        # Does it avoid the obstacles left out?  Only those in its own ellipse can touch it.
+        d2, p2 = _may_reach(obstacles, s, g, longest, c)
+        others = _subset(obstacles, d2 & ~discs, p2 & ~polys)
+        clear = others.count == 0 or _path_clearance(others, path.points) >= c - tol
+        bound = longest * (1.0 + 1e-3) if clear else max(2.0 * bound, longest)
+
+
+def _path_clearance(obstacles: Obstacles, points: FloatArray) -> float:
+    """:meth:`Obstacles.path_clearance` in chunks of obstacles, so memory stays small."""
+    step = max(1, _CHUNK_ELEMENTS // max(1, points.shape[0]))
+    nd = obstacles.radii.shape[0]
+    worst = np.inf
+    for k in range(0, nd, step):
+        part = Obstacles(obstacles.centers[k:k + step], obstacles.radii[k:k + step])
+        worst = min(worst, part.path_clearance(points))
+    if obstacles.polygons:
+        worst = min(worst, Obstacles(np.empty((0, 2)), np.empty(0), obstacles.polygons).path_clearance(points))
+    return float(worst)
+
+
+def _min_distance(obstacles: Obstacles, points: FloatArray) -> float:
+    """``obstacles.distance(points).min()`` in chunks of obstacles."""
+    nd = obstacles.radii.shape[0]
+    step = max(1, _CHUNK_ELEMENTS // max(1, points.shape[0]))
+    worst = np.inf
+    for k in range(0, nd, step):
+        part = Obstacles(obstacles.centers[k:k + step], obstacles.radii[k:k + step])
+        worst = min(worst, float(part.distance(points).min()))
+    if obstacles.polygons:
+        polys = Obstacles(np.empty((0, 2)), np.empty(0), obstacles.polygons)
+        worst = min(worst, float(polys.distance(points).min()))
+    return worst
+
+
+def _segment_clearance(obstacles: Obstacles, a: FloatArray, b: FloatArray) -> FloatArray:
+    """:meth:`Obstacles.segment_clearance` over segments in chunks (memory ~ chunk x obstacles)."""
+    step = max(1, _CHUNK_ELEMENTS // max(1, obstacles.count + len(obstacles._edge_a)))  # type: ignore[attr-defined]
+    out = np.empty(a.shape[0])
+    for k in range(0, a.shape[0], step):
+        out[k:k + step] = obstacles.segment_clearance(a[k:k + step], b[k:k + step])
+    return out
+
+
+def _tangent_graph_path(
+    obstacles: Obstacles,
+    s: FloatArray,
+    g: FloatArray,
+    c: float,
+    bounds: tuple[float, float, float, float] | None,
+) -> ExactPath:
+    """The tangent graph + Dijkstra on ``obstacles`` (see the module docstring)."""
+    tol = CLEARANCE_TOL_M
+    direct = np.stack([s, g])
+    if obstacles.count == 0 or obstacles.segment_clearance(s, g) >= c - tol:
+        return ExactPath(float(np.linalg.norm(g - s)), direct, c)
     q, r = _circles(obstacles, c)
     m = q.shape[0]
     # --- nodes: 0 = start, 1 = goal, then tangent points (circle id, angle)
@@ -162,31 +276,36 @@ def shortest_path(
         node_xy.append(_on_circle(q, r, k, ang))
         return idx
 
+    def visible(pa: FloatArray, pb: FloatArray) -> NDArray[np.bool_]:
+        """Segments with continuous clearance (and inside bounds)."""
+        ok = np.ones(pa.shape[0], dtype=bool)
+        if bounds is not None:
+            ok &= in_bounds(pa, bounds) & in_bounds(pb, bounds)
+        ok[ok] = _segment_clearance(obstacles, pa[ok], pb[ok]) >= c - tol
+        return ok
+
+    # Candidate segments are checked as they are made and only visible ones become
+    # nodes and edges: memory follows the visible graph, not all m^2 circle pairs.
     for end_node, p in ((0, s), (1, g)):
         ang, _ = _point_tangents(p, q, r)
         for col in range(2):
-            ok = np.isfinite(ang[:, col])
-            k = np.nonzero(ok)[0]
-            idx = add_nodes(k, ang[ok, col])
+            k = np.nonzero(np.isfinite(ang[:, col]))[0]
+            keep = visible(np.broadcast_to(p, (k.shape[0], 2)), _on_circle(q, r, k, ang[k, col]))
+            idx = add_nodes(k[keep], ang[k[keep], col])
             seg_a.append(np.full(idx.shape[0], end_node))
             seg_b.append(idx)
-    bi, bj, ai, aj = _bitangents(q, r)
-    ni = add_nodes(bi, ai)
-    nj = add_nodes(bj, aj)
-    seg_a.append(ni)
-    seg_b.append(nj)
+    rows = max(1, _CHUNK_ELEMENTS // (4 * max(1, m)))
+    for i0 in range(0, m - 1, rows):
+        bi, bj, ai, aj = _bitangents(q, r, np.arange(i0, min(m, i0 + rows)))
+        keep = visible(_on_circle(q, r, bi, ai), _on_circle(q, r, bj, aj))
+        seg_a.append(add_nodes(bi[keep], ai[keep]))
+        seg_b.append(add_nodes(bj[keep], aj[keep]))
 
     circle_of = np.concatenate(node_circle)
     angle_of = np.concatenate(node_angle)
     xy = np.concatenate(node_xy)
-    ea = np.concatenate(seg_a)
-    eb = np.concatenate(seg_b)
-
-    # --- keep segments with continuous clearance (and inside bounds)
-    ok = obstacles.segment_clearance(xy[ea], xy[eb]) >= c - tol
-    if bounds is not None:
-        ok &= in_bounds(xy[ea], bounds) & in_bounds(xy[eb], bounds)
-    ea, eb = ea[ok], eb[ok]
+    ea = np.concatenate(seg_a).astype(np.intp)
+    eb = np.concatenate(seg_b).astype(np.intp)
     w = np.linalg.norm(xy[eb] - xy[ea], axis=1)
 
     # --- arcs between angularly consecutive nodes on each circle
@@ -196,11 +315,14 @@ def shortest_path(
     arc_info: dict[tuple[int, int], tuple[int, float, float]] = {}
     used = np.zeros(count, dtype=bool)
     used[ea] = used[eb] = True
-    for k in range(m):
-        nodes = np.nonzero((circle_of == k) & used)[0]
-        if nodes.shape[0] < 2:
+    used &= circle_of >= 0
+    on = np.nonzero(used)[0]
+    on = on[np.lexsort((angle_of[on], circle_of[on]))]  # by circle, then by angle
+    cuts = np.nonzero(np.diff(circle_of[on]))[0] + 1
+    for order in np.split(on, cuts):
+        if order.shape[0] < 2:
             continue
-        order = nodes[np.argsort(angle_of[nodes])]
+        k = int(circle_of[order[0]])
         th = angle_of[order]
         nxt = np.roll(order, -1)
         dth = np.mod(np.roll(th, -1) - th, 2 * np.pi)
@@ -213,7 +335,7 @@ def shortest_path(
             steps = max(2, int(np.ceil(dt / _ARC_CHECK_STEP_RAD)) + 1)
             tt = t0 + np.linspace(0.0, dt, steps)
             pts = q[k] + r[k] * np.column_stack([np.cos(tt), np.sin(tt)])
-            if obstacles.distance(pts).min() < c - tol:
+            if _min_distance(obstacles, pts) < c - tol:
                 continue
             if bounds is not None and not in_bounds(pts, bounds).all():
                 continue

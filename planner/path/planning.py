@@ -85,6 +85,34 @@ class PlanResult:
         }
 
 
+#: How far beyond ``tube.max_radius_m`` from the path an obstacle can still shape the tube:
+#: the generating curve leaves the path by less than its corner length (0.3 m) and the
+#: radius is capped at ``max_radius_m``, so obstacles farther away never enter the fit.
+TUBE_REACH_M = 1.0
+
+
+def near_path(obstacles: Obstacles, path: FloatArray, reach_m: float) -> Obstacles:
+    """The obstacles within ``reach_m`` of the polyline ``path`` (all of them, the same
+    object, when none is farther): what fitting a tube around it needs to look at."""
+    if obstacles.count == 0:
+        return obstacles
+    p = np.asarray(path, dtype=float)
+    step = max(1, (1 << 20) // max(1, p.shape[0]))
+    nd = obstacles.radii.shape[0]
+    near_d = np.zeros(nd, dtype=bool)
+    for k in range(0, nd, step):
+        part = Obstacles(obstacles.centers[k:k + step], obstacles.radii[k:k + step])
+        near_d[k:k + step] = part.segment_clearances_each(p[:-1], p[1:]).min(axis=0) <= reach_m
+    near_p = np.ones(len(obstacles.polygons), dtype=bool)
+    if obstacles.polygons:
+        polys = Obstacles(np.empty((0, 2)), np.empty(0), obstacles.polygons)
+        near_p = polys.segment_clearances_each(p[:-1], p[1:]).min(axis=0) <= reach_m
+    if near_d.all() and near_p.all():
+        return obstacles
+    return Obstacles(obstacles.centers[near_d], obstacles.radii[near_d],
+                     tuple(q for q, keep in zip(obstacles.polygons, near_p) if keep))
+
+
 def pio_params(spec: PlannerSpec) -> PIOParams:
     """PIO settings from a mission's planner section."""
     nc1 = spec.nc1 if spec.nc1 is not None else max(1, (3 * spec.iterations) // 4)
@@ -179,7 +207,7 @@ def plan_mission(mission: Mission, *, algorithm: str | None = None, seed: int | 
             f"planner {algo} found no collision-free path keeping {tube_spec.min_radius_m:g} m "
             f"within {evaluations} evaluations (try more evaluations or --planner exact)"
         )
-    obstacles = Obstacles.from_environment(mission.environment)
+    obstacles = near_path(Obstacles.from_environment(mission.environment), path, tube_spec.max_radius_m + TUBE_REACH_M)
     tube = fit_tube(
         path,
         obstacles,
