@@ -367,6 +367,8 @@ class Agent:
         self.stall_episodes = 0  # times the supervisor saw the control thread stalled (in offboard)
         self.fault_episodes = 0  # faulty-step episodes (law raised, stale or invalid inputs or command)
         self._mode_checked = -math.inf  # when the vehicle's flight mode was last looked at
+        self._supervised_mono = clock.monotonic()  # the supervisor's latest tick
+        self._resumed_mono = -math.inf  # when the process last ran again after being stopped
         self._left_offboard_since: float | None = None  # the vehicle seen out of offboard since
 
     # ------------------------------------------------------------------ inputs
@@ -797,6 +799,18 @@ class Agent:
         period = self._period
         stalled = now - self._stepped_mono > self.config.stall_periods * period
         offboard = self.phase in ("ready", "flying")
+        frozen_s = now - self._supervised_mono
+        self._supervised_mono = now
+        if frozen_s > self.config.fault_hold_after_s:
+            # the supervisor itself did not run: the whole process was stopped (SIGSTOP,
+            # a paused machine), not just its control thread.  Look at the vehicle
+            # first (its own failsafe has likely taken it) and give the control thread
+            # a fair chance to step again before calling it stalled.
+            self._resumed_mono = now
+            self._mode_checked = -math.inf
+            if offboard and self._last_sample is not None:
+                self._log_episode("frozen", logging.WARNING, "agent %d: this process did not run for %.2f s "
+                                  "(stopped?)", self.sysid, frozen_s)
         if not stalled:
             if self._stalled_since is not None:
                 if offboard:
@@ -827,7 +841,7 @@ class Agent:
             # from the last completed step: a loop that is late but still steps (an
             # overloaded machine) gets zero between its steps, and is not held
             reason = f"control thread stalled (no step for {now - self._stepped_mono:.2f} s)"
-            since = self._stepped_mono + self.config.stall_periods * period
+            since = max(self._stepped_mono + self.config.stall_periods * period, self._resumed_mono)
         elif fault is not None:
             reason, since = fault.reason, fault.since
         else:
