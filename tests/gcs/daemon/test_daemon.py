@@ -276,9 +276,14 @@ def test_invalid_upload_never_disturbs_a_flying_mission(gcs: Gcs, client: GcsCli
         # A publication after the refusals: once it has arrived, anything the daemon
         # published before it (on the same link, in order) has arrived too.
         fence = client.command("hold")
-        assert wait_for(lambda: len(commands.items) == 1)
+
+        def seqs() -> set[int]:
+            return {SwarmCommand.model_validate_json(b).seq for b in list(commands.items)}
+
+        assert wait_for(lambda: fence["seq"] in seqs())
         assert plans.items == []
-        assert [SwarmCommand.model_validate_json(b).seq for b in commands.items] == [fence["seq"]]
+        # nothing new but the fence (the latest command is also said again every second)
+        assert seqs() - {before["command"]["seq"]} == {fence["seq"]}
     finally:
         plans.close()
         commands.close()
@@ -325,7 +330,8 @@ def test_commands_are_acknowledged_logged_and_published_in_sequence(gcs: Gcs, cl
             seen: dict[int, SwarmCommand] = {}
             for b in list(got.items):
                 c = SwarmCommand.model_validate_json(b)
-                seen.setdefault(c.seq, c)
+                if c.seq >= seqs[0]:  # not the upload's 'idle', said again too
+                    seen.setdefault(c.seq, c)
             return list(seen.values())
 
         assert wait_for(lambda: len(distinct()) == 5)
