@@ -82,14 +82,14 @@ import asyncio
 import logging
 import math
 import threading
-from collections.abc import Callable
+from collections.abc import Awaitable, Callable
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Protocol
 
 import numpy as np
 from numpy.typing import NDArray
 
-from columba.gcs.agent.link import Telemetry
+from columba.gcs.agent.link import LinkError, Telemetry
 from columba.gcs.clock import SYSTEM_CLOCK, Clock
 from columba.gcs.protocol import (
     FLAG_FINISHED,
@@ -130,7 +130,7 @@ class Heard(HeardTable):
         self.record(
             state.sysid, state.stamp, xi=state.xi, v=state.v, p=state.p, v_cmd=state.v_cmd, along=state.along,
             offboard=bool(state.flags & FLAG_OFFBOARD), finished=state.finished,
-            landed=bool(state.flags & FLAG_LANDED),
+            landed=bool(state.flags & FLAG_LANDED), holding=bool(state.flags & FLAG_HOLDING),
         )
 
     def record_fleet(self, report: FleetReport) -> None:
@@ -199,6 +199,8 @@ class AgentConfig:
     climb_max_m_s: float = 1.0
     altitude_tolerance_m: float = 0.3  # "at altitude" before going
     go_timeout_s: float = 20.0  # stop waiting for the others after this long in offboard
+    lifecycle_attempts: int = 6  # each start/hold/land step is tried this often (lossy links)
+    lifecycle_retry_s: float = 0.5  # pause between two attempts
     connect_timeout_s: float = 60.0
     # Fail-safe (see the module docstring).  No control step completed for this many
     # control periods: the control thread is stalled, the watchdog sends zero velocity.
@@ -681,15 +683,15 @@ class Agent:
     async def _do(self, command: str) -> None:
         try:
             if command == "start":
-                await self._start()
+                await self._retrying("start", self._start)
             elif command == "hold":
-                await self._hold()
+                await self._retrying("hold", self._hold)
             elif command == "land":
-                await self._land()
+                await self._retrying("land", self._land)
             elif command == "abort":
-                await self._hold()
+                await self._retrying("hold", self._hold)
                 await asyncio.sleep(1.0)
-                await self._land()
+                await self._retrying("land", self._land)
         except asyncio.CancelledError:
             raise
         except Exception as err:  # LinkError, MAVSDK errors: reported, the agent stays up
@@ -697,6 +699,29 @@ class Agent:
             log.error("agent %d: %s failed: %s", self.sysid, command, err)
             if command == "start" and self.phase == "starting":
                 self.phase = "failed"
+
+    async def _retrying(self, what: str, step: Callable[[], Awaitable[None]]) -> None:
+        """Run a lifecycle step until it succeeds, ``lifecycle_attempts`` times at most.
+
+        On a lossy link MAVSDK's own retransmissions of a COMMAND_LONG can all be lost
+        (at 20 % loss each way, about one action in twenty times out): a vehicle that
+        never took off stalls the swarm, one whose land timed out stays in the air.
+        Every step skips what is already done (armed, in the air, in offboard), so
+        running it again is safe; a newer command cancels the retries.
+        """
+        attempts = self.config.lifecycle_attempts
+        for attempt in range(1, attempts + 1):
+            try:
+                await step()
+                return
+            except asyncio.CancelledError:
+                raise
+            except Exception as err:
+                if attempt == attempts:
+                    raise
+                log.warning("agent %d: %s failed (%s); trying again (%d of %d)", self.sysid, what, err,
+                            attempt + 1, attempts)
+                await asyncio.sleep(self.config.lifecycle_retry_s)
 
     async def _start(self) -> None:
         while self._flight is None:
@@ -763,6 +788,8 @@ class Agent:
         await self.link.land()
         if await self.link.wait_landed():
             self.phase = "landed"
+        else:
+            raise LinkError(f"vehicle {self.sysid} still in the air 30 s after land")
 
     async def _watchdog(self) -> None:
         while True:

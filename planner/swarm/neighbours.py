@@ -14,6 +14,8 @@ conservative rules that turn that into points to avoid (:func:`heard_view`):
 * never heard: standing at its plan start;
 * landed (its own state says so, or the ground station's telemetry of a silent vehicle
   does: :meth:`HeardTable.observe`): no obstacle at flight altitude, and no leader;
+* holding (its own state says so: a fail-safe or an operator's hold): an obstacle, and
+  no leader (its followers re-attach instead of waiting behind it);
 * silent but seen by the ground station (its own telemetry, at most ``SEEN_FRESH_S``
   old): where that telemetry has it and its velocity takes it, instead of the guess;
 * standing still in the tube (a fresh state out of offboard at walking pace, or a silent
@@ -73,6 +75,7 @@ class HeardTable:
         self.finished = np.zeros(n, dtype=bool)  # past the finishing line
         self.alive = np.zeros(n, dtype=bool)  # its agent is up
         self.landed = np.zeros(n, dtype=bool)  # its agent says it landed
+        self.holding = np.zeros(n, dtype=bool)  # its agent says it holds (no longer flies the tube)
         # the ground station's telemetry of vehicles whose agents are silent
         self.seen_p: FloatArray = np.zeros((n, 2))  # position [m; plane]
         self.seen_v: FloatArray = np.zeros((n, 2))  # velocity [m/s; plane]
@@ -92,6 +95,7 @@ class HeardTable:
         offboard: bool = False,
         finished: bool = False,
         landed: bool = False,
+        holding: bool = False,
     ) -> None:
         """Store one state, unless ``sysid`` is out of range or it is older than the
         stored one (reordered in transit)."""
@@ -105,6 +109,7 @@ class HeardTable:
         self.offboard[sysid] = offboard
         self.finished[sysid] = finished
         self.landed[sysid] = landed
+        self.holding[sysid] = holding
         self.stamp[sysid] = stamp
 
     def observe(self, sysid: int, stamp: float, *, p: ArrayLike, v: ArrayLike = (0.0, 0.0), landed: bool) -> None:
@@ -202,7 +207,7 @@ def heard_view(
         points, point_ids = points[keep], point_ids[keep]
     return HeardView(
         xi_now=xi_now, points=points, point_ids=point_ids,
-        lost=frozenset(int(j) for j in ids[~fresh | landed]),
+        lost=frozenset(int(j) for j in ids[~fresh | landed | (fresh & table.holding[ids])]),
         max_fresh_age_s=float(age[fresh].max()) if np.any(fresh) else 0.0,
         stationary=np.vstack(stationary),
     )

@@ -212,3 +212,12 @@ def test_a_fresh_vehicle_holding_out_of_offboard_stands_still_for_the_law() -> N
                v3=_row((5.0, 0.0), v=(1.0, 0.0), offboard=False))
     view = _view(t, [1, 2, 3], [(0, 0)] * 3, T0 + 0.05)
     assert np.allclose(view.stationary, [(3.0, 0.0)])  # 1 flies (offboard), 3 still moves
+
+
+def test_a_vehicle_holding_by_its_own_word_is_an_obstacle_but_no_leader() -> None:
+    t = HeardTable()
+    t.record(2, T0, xi=(3.0, 0.0), v=(0.0, 0.0), p=(3.0, 0.0), v_cmd=(0.0, 0.0), offboard=False, holding=True)
+    t.set_alive(2, True)
+    view = _view(t, [2], [(0, 0)], T0 + 0.05)
+    assert 2 in view.lost and view.point_ids.tolist() == [2]
+    assert np.allclose(view.stationary, [(3.0, 0.0)])
