@@ -82,6 +82,8 @@ import asyncio
 import logging
 import math
 import threading
+import time
+from collections import deque
 from collections.abc import Awaitable, Callable
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Protocol
@@ -201,6 +203,8 @@ class AgentConfig:
     go_timeout_s: float = 20.0  # stop waiting for the others after this long in offboard
     lifecycle_attempts: int = 6  # each start/hold/land step is tried this often (lossy links)
     lifecycle_retry_s: float = 0.5  # pause between two attempts
+    rtt_period_s: float = 1.0  # how often the vehicle link's round trip is measured (0: never)
+    max_rtt_s: float = 0.5  # a longer measured round trip counts as this long
     connect_timeout_s: float = 60.0
     # Fail-safe (see the module docstring).  No control step completed for this many
     # control periods: the control thread is stalled, the watchdog sends zero velocity.
@@ -344,6 +348,11 @@ class Agent:
         self._last_send_mono = 0.0
         self._hold_s = self._period  # how long a command is held: smoothed step interval [s]
         self._sent = np.zeros(2)  # the horizontal command last sent [m/s; plane]
+        # every command sent recently, (monotonic s, vx, vy): the own state is carried
+        # forward on them across the link's round trip (see begin_step)
+        self._sent_log: deque[tuple[float, float, float]] = deque(maxlen=64)
+        self._rtt_samples: deque[float] = deque(maxlen=7)
+        self.rtt_s = 0.0  # the link's measured round trip (median of the last few) [s]
         self._due_mono = 0.0  # when the next setpoint is due
         self._telemetry_period = self._period  # smoothed telemetry inter-arrival [s]
         self._last_arrival_mono = 0.0
@@ -479,11 +488,54 @@ class Agent:
         if flight is not None and valid:
             self._track_progress(p, flight)
         wants_law = fresh and self.phase == "flying" and flight is not None
-        # Under the vehicle model xi' = v_c exactly, so the own filtered position now is
-        # the sample's carried forward on the command sent since (the sample's age is
-        # the telemetry-to-setpoint latency, which grows when the process is loaded).
-        xi_now = xi + self._sent * (now_mono - sample.received_mono)
-        return PendingStep(self, sample, flight, xi_now, v, p, fresh, wants_law, max(self._hold_s, self._period))
+        # Under the vehicle model xi' = v_c exactly.  The sample left the vehicle half a
+        # round trip before it arrived, and the command computed now acts half a round
+        # trip from now: the law's xi is the vehicle's when this command takes effect,
+        # the sample's carried forward on every command in effect in between -- those
+        # sent from one round trip before the sample arrived until now (a Smith
+        # predictor; with a local link it is the sample carried over its age in this
+        # process, which grows when the process is loaded).  Published: xi now, i.e.
+        # without the last half round trip.
+        rtt = self.rtt_s
+        arrived = sample.received_mono
+        xi_now = xi + self._carried(arrived - rtt, now_mono)
+        xi_pub = xi + self._carried(arrived - rtt, now_mono - 0.5 * rtt) if rtt > 0 else xi_now
+        return PendingStep(self, sample, flight, xi_now, v, p, fresh, wants_law, max(self._hold_s, self._period),
+                           xi_pub=xi_pub)
+
+    def _carried(self, since: float, until: float) -> np.ndarray:
+        """How far the commands in effect between ``since`` and ``until`` [monotonic s]
+        move ``xi`` [m; plane]: each sent command holds until the next."""
+        out = np.zeros(2)
+        if until <= since:
+            return out
+        log_ = self._sent_log
+        end = until
+        for t, vx, vy in reversed(log_):
+            start = max(t, since)
+            if end > start:
+                out[0] += vx * (end - start)
+                out[1] += vy * (end - start)
+            end = min(end, t)
+            if t <= since:
+                break
+        return out
+
+    def note_round_trip(self, rtt_s: float) -> None:
+        """One measured round trip of the vehicle link [s] (an acknowledged command)."""
+        if math.isfinite(rtt_s) and rtt_s >= 0.0:
+            self._rtt_samples.append(min(rtt_s, self.config.max_rtt_s))
+            self.rtt_s = float(np.median(self._rtt_samples))
+
+    async def _measure_round_trip(self) -> None:
+        """Every ``rtt_period_s``: time an acknowledged command (the telemetry rate
+        request, which changes nothing), as PX4 acknowledges it.  The median of the last
+        few ignores one inflated by a lost packet's retransmission."""
+        while True:
+            await asyncio.sleep(self.config.rtt_period_s)
+            t0 = time.monotonic()
+            if await self.link.request_telemetry_rate(self.config.rate_hz):
+                self.note_round_trip(time.monotonic() - t0)
 
     def finish_step(self, pending: PendingStep, v_cmd: np.ndarray | None) -> None:
         """Second half: send the setpoint (in offboard) and publish the own state."""
@@ -517,6 +569,10 @@ class Agent:
         elif self._fault is not None:
             self._fault = None  # out of offboard: nothing to fail safe
         self._sent = sent
+        if self._sent_log and self._sent_log[-1][1:] == (float(sent[0]), float(sent[1])):
+            pass  # the same command again: the entry in effect goes on
+        else:
+            self._sent_log.append((now, float(sent[0]), float(sent[1])))
         self._stepped_mono = now
 
     def _step_fault(self, pending: PendingStep, v_cmd: np.ndarray | None) -> str | None:
@@ -578,7 +634,8 @@ class Agent:
     def publish_state(self, pending: PendingStep) -> None:
         """Publish the step's own state, with the command just sent."""
         if pending.valid:
-            self._publish_state(pending.xi, pending.v, pending.p, self._along, self._sent)
+            xi = pending.xi if pending.xi_pub is None else pending.xi_pub
+            self._publish_state(xi, pending.v, pending.p, self._along, self._sent)
 
     def _track_progress(self, p: np.ndarray, flight: Flight) -> None:
         """Arc length of the *vehicle* along the tube, and the finished latch.
@@ -654,8 +711,11 @@ class Agent:
         """
         self._loop = asyncio.get_running_loop()
         self.link.on_telemetry(self.on_telemetry)
-        await self.link.request_telemetry_rate(self.config.rate_hz)
+        t0 = time.monotonic()
+        if await self.link.request_telemetry_rate(self.config.rate_hz):
+            self.note_round_trip(time.monotonic() - t0)
         watchdog_task = asyncio.create_task(self._watchdog()) if watchdog else None
+        rtt_task = asyncio.create_task(self._measure_round_trip()) if self.config.rtt_period_s > 0 else None
         try:
             while True:
                 cmd = await self._commands.get()
@@ -677,6 +737,8 @@ class Agent:
         finally:
             if watchdog_task is not None:
                 watchdog_task.cancel()
+            if rtt_task is not None:
+                rtt_task.cancel()
             if self._task is not None:
                 self._task.cancel()
 
@@ -968,6 +1030,7 @@ class PendingStep:
     fresh: bool  # own telemetry recent enough (and finite) to fly on
     wants_law: bool  # flying on fresh telemetry: the law is due
     hold_s: float = 0.05  # how long this command will be held (the measured step interval) [s]
+    xi_pub: np.ndarray | None = None  # own filtered position now, for the published state [m; plane]
 
     @property
     def valid(self) -> bool:
