@@ -12,7 +12,10 @@ instead of taking the machine down.  Two layouts, both around the paper's Table 
 * ``far``: the four discs plus ``n`` discs of radius 0.1 m in a band 17-57 m away from
   the route (the issue's "100,000 obstacles away from the route");
 * ``field``: the four discs plus ``n`` discs of radius 0.1 m spread uniformly (0.02 per
-  square metre, so the field grows with ``n``) all around the route, a few near it.
+  square metre, so the field grows with ``n``) all around the route, a few near it;
+* ``across``: the same field, but the route crosses all of it (from 1 m inside its
+  left edge to 1 m inside its right edge): most obstacles are near the route and enter
+  the tangent graph -- the worst case, where only the graph's own economy helps.
 
 Prints a table: layout, n, wall time [s], peak RSS [MiB], the RSS before the call
 [MiB], and the path length [m] (the same in every row of a layout if the planner is
@@ -37,9 +40,16 @@ START, GOAL, CLEARANCE_M = (1.0, 3.0), (8.0, 3.0), 0.4
 FIELD_DENSITY_PER_M2 = 0.02
 
 
-def layout(kind: str, n: int, seed: int = 1) -> tuple[np.ndarray, np.ndarray, tuple[float, float, float, float]]:
-    """(centres (n + 4, 2), radii, bounds) of one benchmark case."""
+def layout(kind: str, n: int, seed: int = 1) -> tuple[np.ndarray, np.ndarray, tuple[float, float, float, float],
+                                                    tuple[float, float], tuple[float, float]]:
+    """(centres, radii, bounds, start, goal) of one benchmark case."""
     rng = np.random.default_rng(seed)
+    if kind == "across":
+        half = 0.5 * np.sqrt(n / FIELD_DENSITY_PER_M2)
+        start, goal = (-half + 1.0, 0.0), (half - 1.0, 0.0)
+        c = rng.uniform(-half, half, (n, 2))
+        c = c[(np.linalg.norm(c - start, axis=1) > 1.0) & (np.linalg.norm(c - goal, axis=1) > 1.0)]
+        return c, np.full(c.shape[0], 0.1), (-half, half, -half, half), start, goal
     if kind == "far":
         extra = np.column_stack([rng.uniform(-40.0, 50.0, n), rng.uniform(20.0, 60.0, n)])
         bounds = (-40.0, 50.0, -10.0, 60.0)
@@ -54,7 +64,7 @@ def layout(kind: str, n: int, seed: int = 1) -> tuple[np.ndarray, np.ndarray, tu
         raise ValueError(kind)
     centres = np.vstack([np.array(TABLE2_CENTRES), extra])
     radii = np.concatenate([TABLE2_RADII, np.full(extra.shape[0], 0.1)])
-    return centres, radii, bounds
+    return centres, radii, bounds, START, GOAL
 
 
 def run_one(kind: str, n: int) -> dict[str, object]:
@@ -62,12 +72,12 @@ def run_one(kind: str, n: int) -> dict[str, object]:
     from columba.planner.mission.geometry import Obstacles
     from columba.planner.path.exact import shortest_path
 
-    centres, radii, bounds = layout(kind, n)
+    centres, radii, bounds, start, goal = layout(kind, n)
     obstacles = Obstacles.discs(centres, radii)
     before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
     t0 = time.perf_counter()
     try:
-        path = shortest_path(obstacles, START, GOAL, CLEARANCE_M, bounds)
+        path = shortest_path(obstacles, start, goal, CLEARANCE_M, bounds)
         outcome = f"{path.length_m:.4f} m"
     except MemoryError:
         outcome = "MemoryError"
@@ -79,7 +89,7 @@ def run_one(kind: str, n: int) -> dict[str, object]:
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--counts", type=int, nargs="+", default=[100, 1000, 10_000, 100_000])
-    ap.add_argument("--layouts", nargs="+", default=["far", "field"], choices=["far", "field"])
+    ap.add_argument("--layouts", nargs="+", default=["far", "field", "across"], choices=["far", "field", "across"])
     ap.add_argument("--mem-cap-gib", type=float, default=8.0, help="address-space cap of each run")
     ap.add_argument("--timeout-s", type=float, default=600.0)
     ap.add_argument("--one", nargs=2, metavar=("LAYOUT", "N"), help=argparse.SUPPRESS)
@@ -93,7 +103,8 @@ def main() -> int:
     def limit() -> None:
         resource.setrlimit(resource.RLIMIT_AS, (cap, cap))
 
-    print(f"exact planner, Table 2 route at {CLEARANCE_M} m clearance; each run capped at {args.mem_cap_gib:g} GiB")
+    print(f"exact planner at {CLEARANCE_M} m clearance (Table 2 route but 'across'); "
+          f"each run capped at {args.mem_cap_gib:g} GiB and {args.timeout_s:g} s")
     print(f"{'layout':<6} {'n':>7} {'time_s':>8} {'peak_MiB':>9} {'base_MiB':>9}  result")
     for kind in args.layouts:
         for n in args.counts:
