@@ -159,6 +159,9 @@ class Heard(HeardTable):
         self.record_state(state)
 
 
+RESUMABLE_MODES = frozenset({"HOLD", "TAKEOFF"})  # a vehicle leaving offboard to these may be flown again
+
+
 class Link(Protocol):
     """What an agent uses of its vehicle's link (:class:`~columba.gcs.agent.link.VehicleLink`)."""
 
@@ -203,6 +206,8 @@ class AgentConfig:
     go_timeout_s: float = 20.0  # stop waiting for the others after this long in offboard
     lifecycle_attempts: int = 6  # each start/hold/land step is tried this often (lossy links)
     lifecycle_retry_s: float = 0.5  # pause between two attempts
+    resume_limit: int = 3  # times per flight an agent flies on after a hold from the link
+    resume_after_s: float = 1.0  # own telemetry fresh this long before it does
     rtt_period_s: float = 1.0  # how often the vehicle link's round trip is measured (0: never)
     max_rtt_s: float = 0.5  # a longer measured round trip counts as this long
     connect_timeout_s: float = 60.0
@@ -351,8 +356,13 @@ class Agent:
         # every command sent recently, (monotonic s, vx, vy): the own state is carried
         # forward on them across the link's round trip (see begin_step)
         self._sent_log: deque[tuple[float, float, float]] = deque(maxlen=64)
-        self._rtt_samples: deque[float] = deque(maxlen=7)
-        self.rtt_s = 0.0  # the link's measured round trip (median of the last few) [s]
+        self._rtt_samples: deque[float] = deque(maxlen=9)
+        self.command: str | None = None  # the swarm command being obeyed
+        # a hold the agent may come back from by itself (see _maybe_resume)
+        self._resumable = False
+        self._resume_ok_since: float | None = None
+        self.resumes = 0
+        self.rtt_s = 0.0  # the link's measured round trip (lower quartile of the last few) [s]
         self._due_mono = 0.0  # when the next setpoint is due
         self._telemetry_period = self._period  # smoothed telemetry inter-arrival [s]
         self._last_arrival_mono = 0.0
@@ -394,6 +404,7 @@ class Agent:
             return
         if current is not None and current.plan.mission_id != plan.mission_id:
             self.finished = False
+            self.resumes = 0
             if self.phase in ("landed", "failed"):
                 self.phase = "idle"
         self._flight = Flight.from_plan(plan, self.sysid, self._plans)
@@ -525,12 +536,15 @@ class Agent:
         """One measured round trip of the vehicle link [s] (an acknowledged command)."""
         if math.isfinite(rtt_s) and rtt_s >= 0.0:
             self._rtt_samples.append(min(rtt_s, self.config.max_rtt_s))
-            self.rtt_s = float(np.median(self._rtt_samples))
+            # the lower quartile: a command whose packet was lost is acknowledged only
+            # after MAVSDK's retransmission (half a second later); at 20 % loss each way
+            # over a third of the samples are such, a median would often be one of them
+            self.rtt_s = float(np.quantile(self._rtt_samples, 0.25, method="lower"))
 
     async def _measure_round_trip(self) -> None:
         """Every ``rtt_period_s``: time an acknowledged command (the telemetry rate
         request, which changes nothing), as PX4 acknowledges it.  The median of the last
-        few ignores one inflated by a lost packet's retransmission."""
+        few ignores those inflated by a lost packet's retransmission."""
         while True:
             await asyncio.sleep(self.config.rtt_period_s)
             t0 = time.monotonic()
@@ -733,6 +747,7 @@ class Agent:
                         await self._task
                     except (asyncio.CancelledError, Exception):
                         pass
+                self.command = cmd.command
                 self._task = asyncio.create_task(self._do(cmd.command))
         finally:
             if watchdog_task is not None:
@@ -840,11 +855,13 @@ class Agent:
         return bool(np.all(ready[alive]))
 
     async def _hold(self) -> None:
+        self._resumable = False
         self.phase = "holding"
         self.flying_since = None
         await self.link.hold()
 
     async def _land(self) -> None:
+        self._resumable = False
         self.phase = "landing"
         self.flying_since = None
         await self.link.land()
@@ -919,6 +936,8 @@ class Agent:
             if now - self._published_mono >= period:
                 self._publish_latest()
         if not offboard:
+            if self.phase == "holding" and self._resumable:
+                self._maybe_resume(now)
             return
         if now - self._mode_checked >= self.MODE_CHECK_S:
             self._mode_checked = now
@@ -958,10 +977,42 @@ class Agent:
             return
         self.phase = "holding"
         self.flying_since = None
+        self._resumable = mode in RESUMABLE_MODES
+        self._resume_ok_since = None
         self.error = f"the vehicle left offboard by itself (mode {mode})"
         log.error("agent %d: the vehicle left offboard by itself (mode %s): not flying it any more", self.sysid, mode)
         self._publish_latest()
         self._cancel_lifecycle()
+
+    def _maybe_resume(self, now: float) -> None:
+        """Fly on after a hold that came from the link, not from a bug or a person.
+
+        Resumable: the agent's fail-safe hold for stale own telemetry (a link blackout),
+        or the vehicle itself leaving offboard to ``HOLD`` (its offboard-loss failsafe)
+        or ``TAKEOFF`` (a take-off command duplicated by a lossy link).  Not resumable:
+        the law raising, a stalled control thread, the operator's hold or land, and a
+        vehicle switched to a pilot's mode.  Once the swarm command is still ``start``
+        and the own telemetry has been fresh for ``resume_after_s``, the agent starts
+        again (arm, take-off and offboard are skipped where done), at most
+        ``resume_limit`` times per flight; the others meanwhile treat it as an obstacle
+        standing still, and it rejoins as any vehicle that comes into offboard.
+        """
+        sample = self._last_sample
+        fresh = sample is not None and now - sample.received_mono <= self.config.own_timeout_s
+        if self.command != "start" or self.resumes >= self.config.resume_limit or self.finished or not fresh:
+            self._resume_ok_since = None
+            return
+        if self._resume_ok_since is None:
+            self._resume_ok_since = now
+            return
+        if now - self._resume_ok_since < self.config.resume_after_s or self._loop is None:
+            return
+        self.resumes += 1
+        self._resumable = False
+        log.warning("agent %d: resuming the flight after a hold from the link (%s); %d of %d", self.sysid,
+                    self.error, self.resumes, self.config.resume_limit)
+        self._cancel_lifecycle()
+        self._task = self._loop.create_task(self._do("start"))
 
     def _cancel_lifecycle(self) -> None:
         """Cancel the running command (e.g. a start waiting to go: it must not set
@@ -994,6 +1045,8 @@ class Agent:
         replaces it)."""
         self.phase = "holding"
         self.flying_since = None
+        self._resumable = reason.startswith("own telemetry")  # a link that dropped out; not a bug
+        self._resume_ok_since = None
         self.error = f"fail-safe hold: {reason}"
         log.error("agent %d: FAIL-SAFE HOLD: %s for %.2f s (> fault_hold_after_s %g s); zero velocity sent, "
                   "leaving offboard to hold", self.sysid, reason, lasted_s, self.config.fault_hold_after_s)
