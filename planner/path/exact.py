@@ -25,12 +25,14 @@ excess below ``R * step**2 / 24`` per radian of arc.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import dijkstra
+from scipy.spatial import cKDTree
 
 from columba.planner.mission.geometry import Obstacles, in_bounds, path_length
 
@@ -41,6 +43,8 @@ CLEARANCE_TOL_M = 1e-7
 #: Elements (points or segments x obstacles) of one vectorised clearance query: bounds
 #: the temporaries (~8 MiB each) however many obstacles and candidate segments there are.
 _CHUNK_ELEMENTS = 1 << 20
+#: Segments checked together against the obstacles near their common bounding box.
+_GROUP_SEGMENTS = 256
 #: Arc check sampling [rad] and arc polyline step [rad].
 _ARC_CHECK_STEP_RAD = np.deg2rad(1.0)
 _ARC_POLY_STEP_RAD = np.deg2rad(3.0)
@@ -222,26 +226,74 @@ def _path_clearance(obstacles: Obstacles, points: FloatArray) -> float:
     return float(worst)
 
 
-def _min_distance(obstacles: Obstacles, points: FloatArray) -> float:
-    """``obstacles.distance(points).min()`` in chunks of obstacles."""
-    nd = obstacles.radii.shape[0]
-    step = max(1, _CHUNK_ELEMENTS // max(1, points.shape[0]))
-    worst = np.inf
-    for k in range(0, nd, step):
-        part = Obstacles(obstacles.centers[k:k + step], obstacles.radii[k:k + step])
-        worst = min(worst, float(part.distance(points).min()))
-    if obstacles.polygons:
-        polys = Obstacles(np.empty((0, 2)), np.empty(0), obstacles.polygons)
-        worst = min(worst, float(polys.distance(points).min()))
-    return worst
-
-
-def _segment_clearance(obstacles: Obstacles, a: FloatArray, b: FloatArray) -> FloatArray:
-    """:meth:`Obstacles.segment_clearance` over segments in chunks (memory ~ chunk x obstacles)."""
+def _distance(obstacles: Obstacles, points: FloatArray) -> FloatArray:
+    """``obstacles.distance(points)`` in chunks of points (memory ~ chunk x obstacles)."""
     step = max(1, _CHUNK_ELEMENTS // max(1, obstacles.count + len(obstacles._edge_a)))  # type: ignore[attr-defined]
-    out = np.empty(a.shape[0])
-    for k in range(0, a.shape[0], step):
-        out[k:k + step] = obstacles.segment_clearance(a[k:k + step], b[k:k + step])
+    out = np.empty(points.shape[0])
+    for k in range(0, points.shape[0], step):
+        out[k:k + step] = obstacles.distance(points[k:k + step])
+    return out
+
+
+def _neighbours(obstacles: Obstacles, q: FloatArray, r: FloatArray, c: float) -> Callable[[int], Obstacles]:
+    """``near(k)``: the obstacles that can come within ``c`` of circle k (centre q[k],
+    radius r[k]): a disc (o, ro) only if ``|q - o| < r + ro + c``, a polygon only if its
+    bounding disc does.  Nothing farther can veto an arc of that circle."""
+    centres, radii = obstacles.centers, obstacles.radii
+    tree = cKDTree(centres) if centres.shape[0] else None
+    reach = (radii.max() if radii.shape[0] else 0.0) + c + 1e-9
+    polys = obstacles.polygons
+    mid = np.array([p.mean(axis=0) for p in polys]).reshape(-1, 2)
+    rho = np.array([np.linalg.norm(p - m, axis=1).max() for p, m in zip(polys, mid)])
+
+    def near(k: int) -> Obstacles:
+        idx = np.asarray(tree.query_ball_point(q[k], r[k] + reach), dtype=np.intp) if tree is not None else \
+            np.empty(0, dtype=np.intp)
+        if idx.shape[0]:
+            idx = idx[np.linalg.norm(centres[idx] - q[k], axis=1) < r[k] + radii[idx] + c + 1e-9]
+        keep = np.linalg.norm(mid - q[k], axis=1) < r[k] + rho + c + 1e-9 if polys else np.zeros(0, dtype=bool)
+        return Obstacles(centres[idx], radii[idx], tuple(p for p, kp in zip(polys, keep) if kp))
+
+    return near
+
+
+def _segments_clear(obstacles: Obstacles, a: FloatArray, b: FloatArray, clearance: float) -> NDArray[np.bool_]:
+    """``obstacles.segment_clearance(a, b) >= clearance``, by groups of nearby segments.
+
+    Segments are sorted by size and place and checked in groups of
+    :data:`_GROUP_SEGMENTS`, each against only the obstacles that can come within
+    ``clearance`` of the group's bounding box (a disc (o, ro) only if o is within
+    ``ro + clearance`` of it, a polygon only if its bounding disc is): the others cannot
+    make a segment of the group fail.  Memory is one group times its obstacles.
+    """
+    n = a.shape[0]
+    out = np.ones(n, dtype=bool)
+    if n == 0 or obstacles.count == 0:
+        return out
+    lo, hi = np.minimum(a, b), np.maximum(a, b)
+    size = np.maximum(hi - lo, 1e-3).max(axis=1)
+    level = np.floor(np.log2(size)).astype(np.int64)
+    cell = np.floor((lo + hi) / 2.0 / (2.0 ** level)[:, None]).astype(np.int64)
+    order = np.lexsort((cell[:, 1], cell[:, 0], level))
+    centres, reach = obstacles.centers, obstacles.radii + clearance
+    polys = obstacles.polygons
+    mid = np.array([p.mean(axis=0) for p in polys]).reshape(-1, 2)
+    rho = np.array([np.linalg.norm(p - m, axis=1).max() for p, m in zip(polys, mid)]) + clearance
+    for g0 in range(0, n, _GROUP_SEGMENTS):
+        idx = order[g0:g0 + _GROUP_SEGMENTS]
+        x0, y0 = lo[idx].min(axis=0)
+        x1, y1 = hi[idx].max(axis=0)
+        d_in = ((centres[:, 0] > x0 - reach) & (centres[:, 0] < x1 + reach)
+                & (centres[:, 1] > y0 - reach) & (centres[:, 1] < y1 + reach))
+        p_in = ((mid[:, 0] > x0 - rho) & (mid[:, 0] < x1 + rho) & (mid[:, 1] > y0 - rho) & (mid[:, 1] < y1 + rho)
+                if polys else np.zeros(0, dtype=bool))
+        if not d_in.any() and not p_in.any():
+            continue
+        near = Obstacles(centres[d_in], obstacles.radii[d_in], tuple(p for p, k in zip(polys, p_in) if k))
+        step = max(1, _CHUNK_ELEMENTS // max(1, near.count + len(near._edge_a)))  # type: ignore[attr-defined]
+        for k in range(0, idx.shape[0], step):
+            part = idx[k:k + step]
+            out[part] = near.segment_clearance(a[part], b[part]) >= clearance
     return out
 
 
@@ -281,7 +333,7 @@ def _tangent_graph_path(
         ok = np.ones(pa.shape[0], dtype=bool)
         if bounds is not None:
             ok &= in_bounds(pa, bounds) & in_bounds(pb, bounds)
-        ok[ok] = _segment_clearance(obstacles, pa[ok], pb[ok]) >= c - tol
+        ok[ok] = _segments_clear(obstacles, pa[ok], pb[ok], c - tol)
         return ok
 
     # Candidate segments are checked as they are made and only visible ones become
@@ -319,6 +371,7 @@ def _tangent_graph_path(
     on = np.nonzero(used)[0]
     on = on[np.lexsort((angle_of[on], circle_of[on]))]  # by circle, then by angle
     cuts = np.nonzero(np.diff(circle_of[on]))[0] + 1
+    near_circle = _neighbours(obstacles, q, r, c)
     for order in np.split(on, cuts):
         if order.shape[0] < 2:
             continue
@@ -326,21 +379,32 @@ def _tangent_graph_path(
         th = angle_of[order]
         nxt = np.roll(order, -1)
         dth = np.mod(np.roll(th, -1) - th, 2 * np.pi)
-        for n0, n1, t0, dt in zip(order, nxt, th, dth):
-            if dt <= 1e-12:
+        # Every arc of this circle sampled at once, checked against the obstacles that
+        # can come within c of the circle at all (the others cannot veto an arc).
+        real = dth > 1e-12
+        steps = np.maximum(2, np.ceil(dth / _ARC_CHECK_STEP_RAD).astype(np.intp) + 1)[real]
+        ok = np.ones(order.shape[0], dtype=bool)
+        if steps.shape[0]:
+            first = np.concatenate([[0], np.cumsum(steps)[:-1]])
+            arc = np.repeat(np.arange(steps.shape[0]), steps)
+            frac = (np.arange(arc.shape[0]) - first[arc]) / (steps[arc] - 1)
+            tt = th[real][arc] + frac * dth[real][arc]
+            pts = q[k] + r[k] * np.column_stack([np.cos(tt), np.sin(tt)])
+            good = np.ones(pts.shape[0], dtype=bool)
+            near = near_circle(k)
+            if near.count:
+                good &= _distance(near, pts) >= c - tol
+            if bounds is not None:
+                good &= in_bounds(pts, bounds)
+            ok[real] = np.logical_and.reduceat(good, first)
+        for n0, n1, t0, dt, keep, zero in zip(order, nxt, th, dth, ok, ~real):
+            if zero:
                 # Coincident tangent points: a free connection.
                 arc_a.append(int(n0)), arc_b.append(int(n1)), arc_w.append(0.0)
                 arc_info[(int(n0), int(n1))] = (k, float(t0), 0.0)
-                continue
-            steps = max(2, int(np.ceil(dt / _ARC_CHECK_STEP_RAD)) + 1)
-            tt = t0 + np.linspace(0.0, dt, steps)
-            pts = q[k] + r[k] * np.column_stack([np.cos(tt), np.sin(tt)])
-            if _min_distance(obstacles, pts) < c - tol:
-                continue
-            if bounds is not None and not in_bounds(pts, bounds).all():
-                continue
-            arc_a.append(int(n0)), arc_b.append(int(n1)), arc_w.append(float(r[k] * dt))
-            arc_info[(int(n0), int(n1))] = (k, float(t0), float(dt))
+            elif keep:
+                arc_a.append(int(n0)), arc_b.append(int(n1)), arc_w.append(float(r[k] * dt))
+                arc_info[(int(n0), int(n1))] = (k, float(t0), float(dt))
 
     rows = np.concatenate([ea, eb, np.array(arc_a, dtype=np.intp), np.array(arc_b, dtype=np.intp)])
     cols = np.concatenate([eb, ea, np.array(arc_b, dtype=np.intp), np.array(arc_a, dtype=np.intp)])
