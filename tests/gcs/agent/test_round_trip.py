@@ -27,7 +27,7 @@ def test_the_round_trip_is_the_lower_quartile_of_the_last_measurements_capped() 
     # a third inflated by a retransmission (0.5 s later), the rest jittered around 0.16 s
     for rtt in (0.16, 0.15, 0.66, 0.17, 0.16, 0.65, 0.18, 0.9, 0.14):
         a.note_round_trip(rtt)
-    assert a.rtt_s == pytest.approx(0.15)
+    assert a.rtt_s == pytest.approx(0.16)
     assert max(a._rtt_samples) == a.config.max_rtt_s  # 0.9 counted as the cap
     a.note_round_trip(float("nan"))
-    assert a.rtt_s == pytest.approx(0.15)
+    assert a.rtt_s == pytest.approx(0.16)
