@@ -6,8 +6,8 @@
 Each row is one :func:`columba.planner.path.exact.shortest_path` call in a fresh
 subprocess (so peak RSS is that call's, plus the interpreter's), under an address-space
 cap (``RLIMIT_AS``) so that a planner that asks for too much fails with MemoryError
-instead of taking the machine down.  Two layouts, both around the paper's Table 2 route
-((1, 3) -> (8, 3), clearance 0.4 m, its four discs block the straight line):
+instead of taking the machine down.  Three layouts at 0.4 m clearance, the first two
+around the paper's Table 2 route ((1, 3) -> (8, 3); its four discs block the line):
 
 * ``far``: the four discs plus ``n`` discs of radius 0.1 m in a band 17-57 m away from
   the route (the issue's "100,000 obstacles away from the route");
