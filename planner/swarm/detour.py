@@ -52,6 +52,7 @@ FloatArray = NDArray[np.float64]
 
 DETOUR_GAIN = 2.0  # lateral speed per m of lateral error [1/s]
 REACH_M = 2.0  # how far ahead along the tube a stationary vehicle is stepped around [m]
+VORTEX_SPEED = 0.5  # circling speed about a stationary vehicle close ahead, as a fraction of v_max
 
 
 def passing_offset_m(params: ControlParams) -> float:
@@ -138,4 +139,17 @@ def detour_terms(
         target = sp.lateral[k] + side * 0.5 * (pair + width[side])
         speed = float(np.clip(DETOUR_GAIN * (target - proj.lateral[i]), -0.5 * params.v_max, 0.5 * params.v_max))
         out[i] = speed * proj.normal[i]
+        # Around the obstacle rather than towards its lane: a vehicle close behind it
+        # that must reach the other side cannot move sideways (that approaches the
+        # obstacle, which the safety filter forbids at a small gap), but it can circle
+        # it at constant distance: the tangent of the circle about the obstacle that
+        # turns towards the chosen side (and, once beside it, forwards).
+        r = xi[i] - st[k]
+        dist = float(np.hypot(r[0], r[1]))
+        reach = pair + params.r_c
+        if ds[i, k] > 0.0 and 0.0 < dist < reach:
+            rx, ry = r / dist
+            circ = np.array([ry, -rx]) if side > 0 else np.array([-ry, rx])  # (-90 deg) or (+90 deg) turn
+            fade = min(1.0, 2.0 * (reach - dist) / params.r_c)
+            out[i] += VORTEX_SPEED * params.v_max * fade * circ
     return out
