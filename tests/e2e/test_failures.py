@@ -1,4 +1,6 @@
-"""Losing parts mid-flight: an agent process killed, the GCS daemon killed and restarted."""
+"""Losing the GCS daemon mid-flight: killed and restarted, its verdict what the tlogs show.
+
+(Agents frozen or killed mid-flight: ``test_lost_vehicles.py``.)"""
 
 from __future__ import annotations
 
@@ -14,104 +16,6 @@ from columba.gcs.daemon.monitor import MAX_GAP_S
 from columba.planner.swarm.metrics import PassageMetrics
 
 pytestmark = pytest.mark.timeout(240)
-
-HOLD_MODE = 0x03040000  # PX4 AUTO.LOITER (main 4, sub 3)
-
-
-def _entry(status, sysid):
-    return next(v for v in status["vehicles"] if v["sysid"] == sysid)
-
-
-def test_killed_agent_vehicle_holds_others_keep_clear_and_the_daemon_reports_it_lost(stack, e2e) -> None:
-    victim = 4  # a first-level leader in Table 1: its followers 7 and 10 must re-attach
-    groups = [[victim], [i for i in range(1, 11) if i != victim]]
-    s = stack("sine_tube.toml", agent_groups=groups, sim_args=("--failsafe-land-delay", "-1"))
-    client, plan = e2e.fly(s)
-    e2e.wait_for(lambda: e2e.progress_of(client.status()) > 0.15, 90, what="flying a bit")
-
-    s.procs[s.group_name([victim])].kill()
-    killed = time.time()
-    e2e.wait_for(lambda: victim in client.status().get("vehicles_lost", []), 10, poll_s=0.1,
-                 what=f"vehicle {victim} reported lost")
-    assert time.time() - killed <= 3.0  # the issue's bound on detection
-
-    # Its vehicle holds (offboard-loss failsafe) and brakes to rest where it was.
-    e2e.wait_for(lambda: _entry(client.status(), victim)["custom_mode"] == HOLD_MODE, 5, what="failsafe hold")
-    last: dict[str, np.ndarray] = {}
-
-    def at_rest() -> bool:  # the monitor's position of it changes by < 1 cm between polls
-        xy = np.array(_entry(client.status(), victim)["xy"])
-        prev, last["xy"] = last.get("xy"), xy
-        return prev is not None and float(np.linalg.norm(xy - prev)) < 0.01
-
-    e2e.wait_for(at_rest, 10, what=f"vehicle {victim} at rest")
-    rested = time.time()
-    status = client.status()
-    held = _entry(status, victim)
-    held_at, held_along = np.array(held["xy"]), held["along_m"]
-    behind = {v["sysid"] for v in status["vehicles"] if v["sysid"] != victim and v["along_m"] < held_along}
-    ahead = {v["sysid"] for v in status["vehicles"] if v["sysid"] != victim} - behind
-    assert ahead, f"no vehicle ahead of the held vehicle at {held_along} m: {status['vehicles']}"
-
-    # The others keep going: every vehicle ahead of it flies on past the finishing line,
-    # while it stays held.  (Those behind may queue behind it; not stalling them is #12.)
-    def ahead_finished() -> bool:
-        st = client.status()
-        e = _entry(st, victim)
-        assert e["custom_mode"] == HOLD_MODE and e["armed"], e
-        assert np.linalg.norm(np.array(e["xy"]) - held_at) < 0.3, (e["xy"], held_at)
-        return all(v["finished"] for v in st["vehicles"] if v["sysid"] in ahead)
-
-    e2e.wait_for(ahead_finished, 90, what=f"{sorted(ahead)}, ahead of the held vehicle {victim}, past the finish")
-    s.stop()
-
-    # From the vehicles' own telemetry: after the kill nobody came within 2 r_p of it.
-    tracks = read_tlogs(s.tlog_dir)
-    r_p = plan.controller.r_p
-    v = tracks[victim]
-    others = [sysid for sysid in tracks if sysid != victim]
-    assert sorted(others) == sorted(x.sysid for x in plan.vehicles if x.sysid != victim)
-    for sysid in others:
-        tr = tracks[sysid]
-        sel = tr[:, 0] >= killed
-        assert sel.any(), f"no telemetry of vehicle {sysid} after the kill"
-        t = tr[sel, 0]
-        vx = np.interp(t, v[:, 0], v[:, 1])
-        vy = np.interp(t, v[:, 0], v[:, 2])
-        closest = float(np.hypot(tr[sel, 1] - vx, tr[sel, 2] - vy).min())
-        assert closest > 2 * r_p, (sysid, closest)
-    # ... and it stayed where it came to rest until the end.
-    after = v[:, 0] >= rested
-    assert after.any() and np.hypot(*(v[after, 1:3] - held_at).T).max() < 0.3
-
-
-def _replay(plan, tracks: dict[int, np.ndarray], t0: float, t1: float) -> PassageMetrics:
-    """The passage the .tlogs show, judged like the monitor judges telemetry: every 50 ms,
-    each vehicle at its samples (interpolated between two within 0.2 s, else carried on
-    its velocity for up to 0.1 s), and not at all where its telemetry has a gap (the
-    daemon was down: nothing recorded), with the monitor's gap rule at the line."""
-    tube = plan.tube.to_tube()
-    ids = tuple(sorted(v.sysid for v in plan.vehicles))
-    m = PassageMetrics(tube, ids, plan.controller.r_p, max_gap_s=MAX_GAP_S)
-    for t in np.arange(t0, t1, 0.05):
-        rows, xy, stamps = [], [], []
-        for row, sysid in enumerate(ids):
-            tr = tracks[sysid]
-            k = int(np.searchsorted(tr[:, 0], t))
-            if 0 < k < len(tr) and t - tr[k - 1, 0] <= 0.2 and tr[k, 0] - t <= 0.2:
-                u = (t - tr[k - 1, 0]) / max(tr[k, 0] - tr[k - 1, 0], 1e-9)
-                pos = tr[k - 1, 1:3] + u * (tr[k, 1:3] - tr[k - 1, 1:3])
-            elif k > 0 and t - tr[k - 1, 0] <= 0.1:
-                pos = tr[k - 1, 1:3] + tr[k - 1, 4:6] * (t - tr[k - 1, 0])
-            else:
-                continue
-            rows.append(row)
-            xy.append(pos)
-            stamps.append(tr[k - 1, 0] if k > 0 else tr[0, 0])
-        if rows:
-            m.observe(float(t), np.array(xy), rows=np.array(rows), stamps=np.array(stamps))
-    return m
-
 
 def test_daemon_killed_and_restarted_mid_flight_the_verdict_is_what_the_tlogs_show(stack, e2e) -> None:
     """Killed (no clean shutdown) as the first vehicles near the finishing line, down while

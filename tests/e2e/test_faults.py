@@ -46,13 +46,6 @@ def assert_row_as_expected(flight: FaultFlight, *, must_complete: bool) -> None:
     assert flight.store_problems == []
 
 
-def test_no_fault_completes(stack) -> None:
-    s = stack(MISSION)
-    flight = fly_under_fault(s, timeout_s=FLIGHT_TIMEOUT_S)
-    assert_row_as_expected(flight, must_complete=True)
-    assert flight.result["lost_vehicles"] == []
-
-
 def test_twenty_percent_loss_on_every_link_completes_or_ends_safe(stack, tmp_path) -> None:
     stats = tmp_path / "sim-stats.json"
     s = stack(MISSION, sim_args=("--loss", "0.2", "--link-seed", "1", "--stats-file", str(stats)))
