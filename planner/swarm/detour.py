@@ -76,13 +76,18 @@ class Room(NamedTuple):
         return max(self.left_m, self.right_m) >= self.need_m
 
 
+PASS_MARGIN_M = 0.2  # what the flown stack needs beyond the offline model [m]
+
+
 def lane_width_m(params: ControlParams) -> float:
     """How wide a side must be to pass in [m]: the safety discs' diameter ``2 r_s`` plus
-    the wall barrier's band ``r_d``.  Narrower lanes squeeze the passing ``xi`` between
+    the wall barrier's band ``r_d``, plus ``PASS_MARGIN_M`` (the loopback stack, with its
+    telemetry and state latencies, did not pass a lane of 2 r_s + r_d + 0.02 m that the
+    offline model passes).  Narrower lanes squeeze the passing ``xi`` between
     the pair barrier and the wall barrier, both stiff there, and a command held for a
     control period chatters between them without progress (measured on the sine tube:
     a lane of 2 r_s + 0.43 m was not passed in 120 s, one of 2 r_s + 0.66 m was)."""
-    return passing_offset_m(params) + params.r_d
+    return passing_offset_m(params) + params.r_d + PASS_MARGIN_M
 
 
 def _widths(lateral: FloatArray, radius: FloatArray, params: ControlParams) -> tuple[FloatArray, FloatArray]:

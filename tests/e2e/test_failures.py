@@ -17,6 +17,34 @@ from columba.planner.swarm.metrics import PassageMetrics
 
 pytestmark = pytest.mark.timeout(240)
 
+def _replay(plan, tracks: dict[int, np.ndarray], t0: float, t1: float) -> PassageMetrics:
+    """The passage the .tlogs show, judged like the monitor judges telemetry: every 50 ms,
+    each vehicle at its samples (interpolated between two within 0.2 s, else carried on
+    its velocity for up to 0.1 s), and not at all where its telemetry has a gap (the
+    daemon was down: nothing recorded), with the monitor's gap rule at the line."""
+    tube = plan.tube.to_tube()
+    ids = tuple(sorted(v.sysid for v in plan.vehicles))
+    m = PassageMetrics(tube, ids, plan.controller.r_p, max_gap_s=MAX_GAP_S)
+    for t in np.arange(t0, t1, 0.05):
+        rows, xy, stamps = [], [], []
+        for row, sysid in enumerate(ids):
+            tr = tracks[sysid]
+            k = int(np.searchsorted(tr[:, 0], t))
+            if 0 < k < len(tr) and t - tr[k - 1, 0] <= 0.2 and tr[k, 0] - t <= 0.2:
+                u = (t - tr[k - 1, 0]) / max(tr[k, 0] - tr[k - 1, 0], 1e-9)
+                pos = tr[k - 1, 1:3] + u * (tr[k, 1:3] - tr[k - 1, 1:3])
+            elif k > 0 and t - tr[k - 1, 0] <= 0.1:
+                pos = tr[k - 1, 1:3] + tr[k - 1, 4:6] * (t - tr[k - 1, 0])
+            else:
+                continue
+            rows.append(row)
+            xy.append(pos)
+            stamps.append(tr[k - 1, 0] if k > 0 else tr[0, 0])
+        if rows:
+            m.observe(float(t), np.array(xy), rows=np.array(rows), stamps=np.array(stamps))
+    return m
+
+
 def test_daemon_killed_and_restarted_mid_flight_the_verdict_is_what_the_tlogs_show(stack, e2e) -> None:
     """Killed (no clean shutdown) as the first vehicles near the finishing line, down while
     they cross it and fly on into the run-out, restarted on the same data directory: the

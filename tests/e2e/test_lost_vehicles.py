@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from columba.gcs.daemon.flight_log import read_tlogs
+from columba.planner.swarm.detour import passage_room
 
 pytestmark = pytest.mark.timeout(240)
 
@@ -58,13 +59,25 @@ def test_the_swarm_gets_past_a_vehicle_whose_agent_froze_or_died(stack, e2e, fau
     if fault == "sigstop":  # its token lives on for the Zenoh lease: the states stopping is what told
         assert entry["lost_reason"].startswith("agent silent"), entry
 
-    # Every other vehicle, from ahead of it and from behind, passes the finishing line.
+    # Every other vehicle, from ahead of it and from behind, passes the finishing line --
+    # unless it holds in the air where the tube leaves no lane beside it: then the
+    # mission ends 'stalled' with that reason (the sine tube is about 3.2 m wide, a
+    # vehicle held near its centre line leaves two lanes of about 1.3 m, just under the
+    # 1.5 m needed).
     status = client.wait(plan.mission_id, timeout_s=150)
     result = status["result"]
-    assert result["finished"] == len(plan.vehicles) - 1, status
     assert result["lost_vehicles"] == [victim]
     assert result["conflicts"] == 0
-    assert not any(f["kind"] in ("stalled", "time_limit") for f in result["failures"]), result["failures"]
+    kinds = [f["kind"] for f in result["failures"]]
+    assert "time_limit" not in kinds, result["failures"]
+    held = _entry(client.status(), victim)
+    room = passage_room(plan.tube.to_tube(), np.array([held["xy"]]), plan.controller.to_params())[0]
+    if fault == "sigstop" or room.passable:  # landed (no obstacle), or a lane beside it
+        assert result["finished"] == len(plan.vehicles) - 1, (room, result)
+        assert "stalled" not in kinds, result["failures"]
+    else:
+        stalled = next(f for f in result["failures"] if f["kind"] == "stalled")
+        assert f"vehicle {victim} stands in the tube" in stalled["reason"] and "too narrow" in stalled["reason"]
     s.stop()
 
     tracks = read_tlogs(s.tlog_dir)
@@ -115,8 +128,6 @@ def test_where_the_tube_is_too_narrow_to_pass_the_mission_ends_stalled_with_the_
     assert "time_limit" not in kinds, result
     assert result["conflicts"] == 0, result
     held = _entry(client.status(), victim)
-    from columba.planner.swarm.detour import passage_room
-
     room = passage_room(plan.tube.to_tube(), np.array([held["xy"]]), plan.controller.to_params())[0]
     if room.passable:  # held off-centre, leaving a lane: then everybody must get past
         assert result["finished"] == len(plan.vehicles) - 1, (room, result)
