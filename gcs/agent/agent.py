@@ -987,10 +987,11 @@ class Agent:
     def _maybe_resume(self, now: float) -> None:
         """Fly on after a hold that came from the link, not from a bug or a person.
 
-        Resumable: the agent's fail-safe hold for stale own telemetry (a link blackout),
-        or the vehicle itself leaving offboard to ``HOLD`` (its offboard-loss failsafe)
+        Resumable: the agent's fail-safe hold for stale own telemetry (a link blackout)
+        or for a stalled control thread that steps again (the whole process paused on a
+        loaded machine), or the vehicle itself leaving offboard to ``HOLD`` (its offboard-loss failsafe)
         or ``TAKEOFF`` (a take-off command duplicated by a lossy link).  Not resumable:
-        the law raising, a stalled control thread, the operator's hold or land, and a
+        the law raising, a control thread that stays stalled, the operator's hold or land, and a
         vehicle switched to a pilot's mode.  Once the swarm command is still ``start``
         and the own telemetry has been fresh for ``resume_after_s``, the agent starts
         again (arm, take-off and offboard are skipped where done), at most
@@ -999,7 +1000,9 @@ class Agent:
         """
         sample = self._last_sample
         fresh = sample is not None and now - sample.received_mono <= self.config.own_timeout_s
-        if self.command != "start" or self.resumes >= self.config.resume_limit or self.finished or not fresh:
+        stepping = now - self._stepped_mono <= self.config.stall_periods * self._period  # the control thread is back
+        if (self.command != "start" or self.resumes >= self.config.resume_limit or self.finished or not fresh
+                or not stepping):
             self._resume_ok_since = None
             return
         if self._resume_ok_since is None:
@@ -1045,7 +1048,8 @@ class Agent:
         replaces it)."""
         self.phase = "holding"
         self.flying_since = None
-        self._resumable = reason.startswith("own telemetry")  # a link that dropped out; not a bug
+        # a link that dropped out, or the whole process paused (a loaded machine): not a bug
+        self._resumable = reason.startswith(("own telemetry", "control thread stalled"))
         self._resume_ok_since = None
         self.error = f"fail-safe hold: {reason}"
         log.error("agent %d: FAIL-SAFE HOLD: %s for %.2f s (> fault_hold_after_s %g s); zero velocity sent, "
