@@ -57,6 +57,7 @@ from columba.gcs.daemon.status import ARMED, idle_report, mission_report
 from columba.gcs.daemon.store import MissionRecord, Store
 from columba.gcs.daemon.tlog import TlogRecorder
 from columba.gcs.daemon.verdict import FlightTimer, Verdict, time_limit_s
+from columba.gcs.mavlink.modes import FlightMode
 from columba.gcs.protocol import (
     LANDED_ALTITUDE_M,
     AgentState,
@@ -80,7 +81,6 @@ FLEET_RATE_HZ = 5.0  # FleetReport publications while vehicles are lost
 STALL_CHECK_PERIOD_S = 0.5  # how often the progress of the swarm is looked at
 LINK_CHECK_PERIOD_S = 0.05  # how often a client daemon asks its session for a router (every tick)
 REPUBLISH_PERIOD_S = 1.0  # the latest swarm command is published again this often
-PX4_HOLD_MODE = 0x03040000  # HEARTBEAT.custom_mode of PX4's AUTO.LOITER (hold)
 
 
 @dataclass
@@ -644,7 +644,7 @@ class GcsDaemon:
             if track["xy"] is None or track["finished"] or (track["altitude_m"] or 0.0) < LANDED_ALTITUDE_M:
                 continue
             heartbeat = self._heartbeat.get(i)
-            holding = heartbeat is not None and heartbeat[1] == PX4_HOLD_MODE
+            holding = heartbeat is not None and heartbeat[1] == FlightMode.HOLD.custom_mode
             if i in lost or holding:
                 standing[i] = tuple(track["xy"])
         stalled_s = active.stall.stalled_for_s(now)
