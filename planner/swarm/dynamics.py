@@ -4,6 +4,9 @@
     v' = -l (v - v_c)          l > 0 [1/s], per vehicle
 
 ``v_c`` is first limited to the vehicle's speed ``v_max`` [m/s]; an optional
+``disturbance`` velocity ``w`` [m/s] (the wind of :mod:`columba.planner.swarm.field`) is
+then added to it, so the vehicle tracks ``v_c + w`` (``v' = -l (v - v_c - w)``: it flies
+``v_c`` relative to the air); an optional
 acceleration limit ``a_max`` [m/s^2] clamps the change of velocity per step.  Without
 the acceleration limit the step is the exact solution of the linear ODE over ``dt``
 (so any ``dt`` is stable); with it, the velocity change is clipped to ``a_max * dt``
@@ -39,6 +42,7 @@ def step(
     v_max: ArrayLike,
     dt: float | ArrayLike,
     a_max: ArrayLike | None = None,
+    disturbance: ArrayLike | None = None,
 ) -> tuple[FloatArray, FloatArray]:
     """Advance ``(N, d)`` positions [m] and velocities [m/s] by ``dt`` [s].
 
@@ -49,6 +53,8 @@ def step(
         gain_l: velocity-tracking gain ``l`` [1/s]; scalar or (N,).
         v_max: speed limit [m/s]; scalar or (N,).  Applied to the command.
         a_max: optional acceleration limit [m/s^2]; scalar or (N,).
+        disturbance: optional disturbance velocity ``w`` [m/s; (N, d) or (d,)], added to
+            the limited command (wind: not limited by the vehicle's speed).
 
     Returns:
         New ``(position, velocity)``.
@@ -59,6 +65,8 @@ def step(
     l = np.broadcast_to(np.asarray(gain_l, dtype=float), (n,))[:, None]
     vmax = np.broadcast_to(np.asarray(v_max, dtype=float), (n,))
     vc = limit_norm(command, vmax)
+    if disturbance is not None:
+        vc = vc + np.asarray(disturbance, dtype=float)
     decay = np.exp(-l * dt)
     if a_max is None:
         v_new = vc + (v - vc) * decay

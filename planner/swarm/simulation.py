@@ -15,6 +15,17 @@ own state fresh but the other vehicles' states (neighbours and leaders) as they 
 the distributed agent with timestamped states -- extrapolated by their velocity over
 that age unless ``extrapolate=False``.
 
+``field`` (:class:`columba.planner.swarm.field.FieldSpec`) flies the swarm in a field
+day's conditions, the same models as ``columba sim spawn``: the physics moves the true
+state under the wind (a disturbance velocity in the vehicle model) with each vehicle's
+own gain and speed limit (the spread); the controller sees the *measured* state (noise
+and bias, ``xi = p_meas + v_meas / l`` with the nominal ``l``, as an agent computes it),
+measured every physics step.  A vehicle in a dropout keeps its last measurement, carried
+forward on the commands it sent since (``xi' = v_c``, as an agent carries its own
+sample), for itself and for the others; one whose measurement is older than
+``own_timeout_s`` (0.15 s, the agent's) is commanded zero, as the agent does without
+fresh telemetry.  The metrics judge the true positions.
+
 Pure: no clocks, no printing; the same inputs give the same result.
 """
 
@@ -32,6 +43,7 @@ from columba.planner.mission.geometry import Obstacles
 from columba.planner.mission.schema import FormationSpec
 from columba.planner.swarm.control import ControlParams, leader_edges, pigeon_commands
 from columba.planner.swarm.dynamics import filtered_position, step
+from columba.planner.swarm.field import CALM, Field, FieldSpec
 from columba.planner.swarm.flocking import FlockingParams, flocking_commands
 from columba.planner.swarm.formation import start_positions
 from columba.planner.swarm.hierarchy import Hierarchy
@@ -69,6 +81,7 @@ class SimResult:
     flocking: FlockingParams | None
     seed: int | None
     latency_s: float
+    field: FieldSpec
     times_s: FloatArray
     positions: FloatArray
     velocities: FloatArray
@@ -92,6 +105,7 @@ class SimResult:
             **self.metrics,
             "seed": self.seed,
             "latency_s": self.latency_s,
+            "field": self.field.to_dict() if self.field.active else None,
             "control_period_s": self.params.dt,
             "tube_length_m": self.tube.length,
             "tube_min_radius_m": self.tube.min_radius,
@@ -128,6 +142,8 @@ def simulate(
     time_limit_s: float | None = None,
     record: bool = True,
     obstacles: Obstacles | None = None,
+    field: FieldSpec | None = None,
+    own_timeout_s: float = 0.15,
 ) -> SimResult:
     """Simulate one passage.  Every argument left out comes from ``mission`` (or, with
     no mission, from Columba's defaults: 10 vehicles, automatic hierarchy, grid
@@ -147,6 +163,10 @@ def simulate(
         record: keep trajectories (False for benchmarks: only metrics and series).
         obstacles: what the disc-to-obstacle metrics measure against (default: the
             mission's environment; none without a mission).
+        field: sensor noise, dropouts, wind and vehicle spread (see the module
+            docstring); None = calm, the paper's perfect conditions.
+        own_timeout_s: with ``field``: a vehicle whose own measurement is older than
+            this (a dropout) is commanded zero.
     """
     if mission is not None:
         if obstacles is None:
@@ -193,6 +213,31 @@ def simulate(
     own_delay = int(round(own_latency_s / h)) if own_latency_s > 0 else 0
     edges = leader_edges(hierarchy, ids_t)
     l = params.gain_l
+    field = CALM if field is None else field
+    world = Field(field, ids_t, frame="xy") if field.active else None
+    # the vehicles' own gain and speed limit (the controller keeps the nominal ones)
+    l_true = l * world.gain_factor if world is not None else l
+    vmax_true = params.v_max * world.vmax_factor if world is not None else params.v_max
+    held_xi = held_v = held_p = None  # the latest measurement, carried forward in a dropout
+    age = np.zeros(n)  # [s] of each vehicle's measurement
+    cmd = np.zeros((n, 2))
+
+    def measured(dt_meas: float) -> tuple[FloatArray, FloatArray]:
+        """What the controllers know of every vehicle now: ``(xi, v)``."""
+        nonlocal held_xi, held_v, held_p
+        if world is None:
+            return filtered_position(p, v, l), v.copy()
+        pm, vm = world.measure(p, v, dt_meas)
+        xi_m = filtered_position(pm, vm, l)
+        if held_xi is None:
+            held_xi, held_v, held_p = xi_m, vm, pm
+            return held_xi.copy(), held_v.copy()
+        out = world.dropped
+        held_xi = np.where(out[:, None], held_xi + cmd * dt_meas, xi_m)
+        held_p = np.where(out[:, None], held_p + cmd * dt_meas, pm)
+        held_v = np.where(out[:, None], held_v, vm)
+        age[:] = np.where(out, age + dt_meas, 0.0)
+        return held_xi.copy(), held_v.copy()
 
     recorder = PassageRecorder(tube, ids_t, params.r_p, params.v_max, p.copy(), obstacles)
     history: deque[tuple[FloatArray, FloatArray]] = deque(maxlen=max(delay, own_delay) + 1)
@@ -212,7 +257,7 @@ def simulate(
     t = 0.0
     tick = 0
     sample(t)
-    history.append((filtered_position(p, v, l), v.copy()))
+    history.append(measured(0.0))
     while t < limit - 1e-9 and not recorder.completed:
         if record:
             times.append(t)
@@ -235,13 +280,21 @@ def simulate(
                 cmd = pigeon_commands(xi, v_own, tube, params, hierarchy, ids=ids_t, edges=edges)
         else:
             assert flocking is not None
-            cmd = flocking_commands(p, v, tube, flocking)
+            if world is None:
+                cmd = flocking_commands(p, v, tube, flocking)
+            else:
+                assert held_p is not None and held_v is not None
+                cmd = flocking_commands(held_p, held_v, tube, flocking)
+        if world is not None:
+            # an agent without fresh own telemetry commands zero
+            cmd = np.where((age > own_timeout_s + 1e-9)[:, None], 0.0, cmd)
         for _ in range(substeps):
-            p, v = step(p, v, cmd, l, params.v_max, h, a_max)
+            p, v = step(p, v, cmd, l_true, vmax_true, h, a_max,
+                        disturbance=None if world is None else world.wind(h))
             tick += 1
             t = tick * h
             sample(t)
-            history.append((filtered_position(p, v, l), v.copy()))
+            history.append(measured(h))
             if recorder.completed:
                 break
     if record:
@@ -258,6 +311,7 @@ def simulate(
         flocking=flocking if controller == "flocking" else None,
         seed=used_seed,
         latency_s=float(latency_s),
+        field=field,
         times_s=np.array(times),
         positions=np.array(pos) if record else empty,
         velocities=np.array(vel) if record else empty,
