@@ -17,6 +17,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Literal
 
+from columba.planner.swarm.field import CALM, FieldSpec
+
 # PX4 SITL's default home (Zurich), so clients that show a map see something familiar.
 DEFAULT_ORIGIN = (47.397742, 8.545594, 488.0)
 
@@ -220,6 +222,12 @@ class SimConfig:
     vehicle_links: Mapping[int, LinkImpairment] = field(default_factory=dict)
     blackouts: tuple[Blackout, ...] = ()
     link_seed: int = 0  # the same seed, config and traffic give the same losses
+    # ---- field conditions (issue 10 "sensors, wind and vehicles"; planner/swarm/field.py) --
+    # Sensor noise and dropouts of what each vehicle reports (LOCAL_POSITION_NED,
+    # GLOBAL_POSITION_INT, GPS_RAW_INT), wind and gusts acting on the physics, and the
+    # per-vehicle spread of gain_l and v_max; all seeded (conditions.seed).  CALM: all off.
+    conditions: FieldSpec = CALM
+    # ---- end field conditions -----------------------------------------------------
 
     def __post_init__(self) -> None:
         if not (1 <= self.count <= 255):
