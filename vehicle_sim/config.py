@@ -1,8 +1,10 @@
 """Simulator configuration: one frozen, validated description of a simulated fleet.
 
-Units are in the names.  Positions are local NED [m] about the shared origin (the
-mission plane's origin, see :mod:`columba.planner.mission.frames`); the geodetic ``origin`` only feeds
-GLOBAL_POSITION_INT and HOME_POSITION.  Defaults mirror PX4 parameters where one exists
+Units are in the names.  Positions (``initial_positions_ned``, the physics, ``vehicle_state``)
+are NED [m] in the simulator's world: the mission plane's frame about the geodetic
+``origin`` (the mission's anchor, see :mod:`columba.planner.mission.frames`).  What a
+vehicle *reports* in LOCAL_POSITION_NED, and what its local setpoints mean, is about its
+own EKF origin (the "EKF origins" block below), as on PX4.  Defaults mirror PX4 parameters where one exists
 (COM_OF_LOSS_T, MIS_TAKEOFF_ALT, MPC_* speeds, COM_DISARM_LAND, COM_DISARM_PRFLT).
 """
 
@@ -17,10 +19,12 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Literal
 
+from columba.planner.mission.frames import DEFAULT_ANCHOR, Geodetic
 from columba.planner.swarm.field import CALM, FieldSpec
 
-# PX4 SITL's default home (Zurich), so clients that show a map see something familiar.
-DEFAULT_ORIGIN = (47.397742, 8.545594, 488.0)
+# PX4 SITL's default home (Zurich), so clients that show a map see something familiar;
+# also a mission's default anchor (one constant, in planner/mission/frames.py).
+DEFAULT_ORIGIN = DEFAULT_ANCHOR.as_tuple()
 
 # message name -> default rate [Hz].  The lower the better for scale; these meet what
 # MAVSDK, QGroundControl and the agents need (LOCAL_POSITION_NED >= 30 Hz).
@@ -33,6 +37,7 @@ DEFAULT_RATES_HZ: Mapping[str, float] = {
     "ATTITUDE": 5.0,
     "POSITION_TARGET_LOCAL_NED": 2.0,
     "HOME_POSITION": 0.2,
+    "GPS_GLOBAL_ORIGIN": 0.1,  # PX4's configured rate (PX4 itself re-sends only on change or request)
     "GPS_RAW_INT": 1.0,
     "VFR_HUD": 1.0,
 }
@@ -222,6 +227,27 @@ class SimConfig:
     vehicle_links: Mapping[int, LinkImpairment] = field(default_factory=dict)
     blackouts: tuple[Blackout, ...] = ()
     link_seed: int = 0  # the same seed, config and traffic give the same losses
+    # --- geofence (helper F; vehicle_sim/fence.py) ---------------------------------
+    # GF_ACTION at boot: 0 none, 1 warning, 2 hold, 3 return, 5 land (4, terminate, is
+    # not simulated).  2 is PX4's own default since v1.13 (older releases: 1, warning):
+    # the fence is a last line of defence, so a breach stops the vehicle.
+    geofence_action: int = 2
+    # a breach is declared when the position is closer than this to leaving the fence
+    # [m]; 0 = PX4's rule (outside the fence); > 0 holds a vehicle before it crosses
+    geofence_margin_m: float = 0.0
+    # --- end geofence --------------------------------------------------------------
+    # ---- EKF origins (issue 10, "frames as PX4 has them") -------------------------
+    # Each vehicle's EKF origin (GPS_GLOBAL_ORIGIN; LOCAL_POSITION_NED and local setpoints
+    # are about it) is by default its own start position, as every PX4 SITL instance
+    # starts at (0, 0) of its own frame.  origin_offset_m moves each vehicle's origin
+    # from its start by a seeded random horizontal vector (direction uniform, length
+    # uniform in [origin_offset_m / 2, origin_offset_m]); vehicle_origins gives a vehicle
+    # its origin outright (lat [deg], lon [deg], alt AMSL [m]).  shared_origin: every
+    # vehicle's origin is ``origin`` (a motion-capture setup; the behaviour before).
+    shared_origin: bool = False
+    origin_offset_m: float = 0.0
+    origin_seed: int = 0
+    vehicle_origins: Mapping[int, tuple[float, float, float]] = field(default_factory=dict)
     # ---- field conditions (issue 10 "sensors, wind and vehicles"; planner/swarm/field.py) --
     # Sensor noise and dropouts of what each vehicle reports (LOCAL_POSITION_NED,
     # GLOBAL_POSITION_INT, GPS_RAW_INT), wind and gusts acting on the physics, and the
@@ -272,6 +298,11 @@ class SimConfig:
                 raise ConfigError(f"rates_hz.{name}: not a streamed message ({', '.join(DEFAULT_RATES_HZ)})")
             if not (math.isfinite(rate) and rate >= 0):
                 raise ConfigError(f"rates_hz.{name}: must be >= 0 Hz (0 = off), got {rate!r}")
+        if self.geofence_action not in (0, 1, 2, 3, 5):
+            raise ConfigError(f"geofence_action: must be 0, 1, 2, 3 or 5 (GF_ACTION), got {self.geofence_action!r}")
+        if not (isinstance(self.geofence_margin_m, (int, float)) and math.isfinite(self.geofence_margin_m)
+                and self.geofence_margin_m >= 0):
+            raise ConfigError(f"geofence_margin_m: must be >= 0 m, got {self.geofence_margin_m!r}")
         if not (isinstance(self.link_seed, int) and self.link_seed >= 0):
             raise ConfigError(f"link_seed: must be an integer >= 0, got {self.link_seed!r}")
         for sysid in [*self.vehicle_limits, *self.vehicle_signing_keys, *self.vehicle_links,
@@ -281,6 +312,46 @@ class SimConfig:
         for key in [self.signing_key, *self.vehicle_signing_keys.values()]:
             if key is not None and len(key) != 32:
                 raise ConfigError(f"signing key: must be 32 bytes, got {len(key)}")
+        self._check_origins()
+
+    # ---- EKF origins (issue 10) -------------------------------------------------------
+    def _check_origins(self) -> None:
+        m = self.origin_offset_m
+        if not (isinstance(m, (int, float)) and math.isfinite(m) and 0.0 <= m <= 10_000.0):
+            raise ConfigError(f"origin_offset_m: must be between 0 and 10000 m, got {m!r}")
+        if not (isinstance(self.origin_seed, int) and self.origin_seed >= 0):
+            raise ConfigError(f"origin_seed: must be an integer >= 0, got {self.origin_seed!r}")
+        if self.shared_origin and (m > 0.0 or self.vehicle_origins):
+            raise ConfigError("shared_origin: cannot be combined with origin_offset_m or vehicle_origins")
+        for sysid, value in self.vehicle_origins.items():
+            if not (isinstance(sysid, int) and 1 <= sysid <= self.count):
+                raise ConfigError(f"vehicle_origins: vehicle {sysid}: no such vehicle (count is {self.count})")
+            try:
+                Geodetic(*value)
+            except (TypeError, ValueError) as err:
+                raise ConfigError(f"vehicle_origins[{sysid}]: {err}") from None
+
+    def ekf_origins_ned(self, starts_ned: Sequence[Sequence[float]]) -> list[tuple[float, float, float]]:
+        """Each vehicle's EKF origin as a point of the world NED frame [m], given the
+        vehicles' start positions (see the EKF origins fields)."""
+        import random
+
+        from columba.planner.mission.frames import Projection
+
+        rng = random.Random(self.origin_seed)
+        world = Projection(Geodetic(*self.origin))
+        out = []
+        for i, start in enumerate(starts_ned):
+            sysid = i + 1
+            theta, frac = rng.uniform(0.0, 2.0 * math.pi), rng.uniform(0.5, 1.0)  # drawn for every vehicle
+            if sysid in self.vehicle_origins:
+                out.append(world.to_ned(*self.vehicle_origins[sysid]))
+            elif self.shared_origin:
+                out.append((0.0, 0.0, 0.0))
+            else:
+                r = frac * self.origin_offset_m
+                out.append((float(start[0]) + r * math.cos(theta), float(start[1]) + r * math.sin(theta), 0.0))
+        return out
 
     def rate_hz(self, message: str) -> float:
         return float(self.rates_hz.get(message, DEFAULT_RATES_HZ[message]))

@@ -577,8 +577,9 @@ class SimServer:
                 c.rx_wrong_target += 1
                 return
             try:
-                sp = parse_setpoint(
-                    msg.coordinate_frame, msg.type_mask, (msg.x, msg.y, msg.z), (msg.vx, msg.vy, msg.vz),
+                sp = parse_setpoint(  # positions are about the vehicle's EKF origin: to the world frame
+                    msg.coordinate_frame, msg.type_mask, self.telemetry.to_world(i, msg.x, msg.y, msg.z),
+                    (msg.vx, msg.vy, msg.vz),
                     (msg.afx, msg.afy, msg.afz), msg.yaw, msg.yaw_rate,
                 )
             except SetpointRejected as err:

@@ -3,8 +3,17 @@
 One :class:`TelemetryBuilder` serves the whole fleet.  It reads the fleet's state from a
 per-tick snapshot (plain Python lists, so hundreds of vehicles can be encoded without
 per-element numpy access) and the vehicles' state machines, and returns packed frames.
-NED is turned into geodetic coordinates here, from the configured origin, with the
-local tangent-plane approximation (metre-level exact over a few kilometres).
+Frames, as PX4 has them: the physics runs in the simulator's world NED frame (the
+mission plane's, about the configured geodetic ``origin``, the mission anchor); each
+vehicle's EKF has its own origin (``SimConfig.ekf_origins_ned``: by default its start
+position), reported in GPS_GLOBAL_ORIGIN and HOME_POSITION, and its LOCAL_POSITION_NED,
+POSITION_TARGET_LOCAL_NED and HOME_POSITION x/y/z are about that origin
+(:meth:`TelemetryBuilder.to_local`; incoming local setpoints go the other way,
+:meth:`TelemetryBuilder.to_world`).  GLOBAL_POSITION_INT and GPS_RAW_INT are the true
+geodetic position.  Geodetic coordinates come from PX4's own map projection
+(:class:`columba.planner.mission.frames.Projection`).  An EKF frame is the world frame
+shifted to its origin (the world is one tangent plane): within a kilometre this differs
+from PX4's per-origin projection by well under a millimetre.
 """
 
 from __future__ import annotations
@@ -14,10 +23,9 @@ from collections.abc import Callable, Sequence
 
 from columba.gcs.mavlink.codec import FrameEncoder, MessageCodec
 from columba.gcs.mavlink.modes import FlightMode
+from columba.planner.mission.frames import Geodetic, Projection
 from columba.vehicle_sim.fleet import Fleet
 from columba.vehicle_sim.vehicle import Vehicle
-
-EARTH_RADIUS_M = 6_378_137.0
 
 MAV_TYPE_QUADROTOR = 2
 MAV_AUTOPILOT_PX4 = 12
@@ -78,14 +86,18 @@ class TelemetryBuilder:
         self.vehicles = vehicles
         self.snap = snapshot
         self.lat0, self.lon0, self.alt0 = origin
-        self._m_per_deg_lat = math.radians(1.0) * EARTH_RADIUS_M
-        self._m_per_deg_lon = self._m_per_deg_lat * math.cos(math.radians(self.lat0))
+        self._world = Projection(Geodetic(*origin))
+        # each vehicle's EKF origin [m, world NED]; a vehicle's home is its start here
+        self.ekf_origin_ned: list[tuple[float, float, float]] = (
+            vehicles[0].config.ekf_origins_ned([v.home_ned for v in vehicles]) if vehicles else []
+        )
+        self.ekf_origin = [Geodetic(*self._world.to_geodetic(*o)) for o in self.ekf_origin_ned]
         self.boot_time_s = boot_time_s
         self.wall_clock = wall_clock
         self._spec = {name: codec.spec(name) for name in (
             "HEARTBEAT", "SYS_STATUS", "EXTENDED_SYS_STATE", "LOCAL_POSITION_NED", "GLOBAL_POSITION_INT",
             "ATTITUDE", "POSITION_TARGET_LOCAL_NED", "HOME_POSITION", "GPS_RAW_INT", "VFR_HUD",
-            "AUTOPILOT_VERSION", "COMMAND_ACK", "TIMESYNC", "PARAM_VALUE", "MISSION_COUNT",
+            "AUTOPILOT_VERSION", "COMMAND_ACK", "TIMESYNC", "PARAM_VALUE", "MISSION_COUNT", "GPS_GLOBAL_ORIGIN",
         )}
         self.builders: dict[str, Callable[[int, float], bytes]] = {
             "HEARTBEAT": self.heartbeat,
@@ -99,6 +111,7 @@ class TelemetryBuilder:
             "GPS_RAW_INT": self.gps_raw_int,
             "VFR_HUD": self.vfr_hud,
             "AUTOPILOT_VERSION": self.autopilot_version,
+            "GPS_GLOBAL_ORIGIN": self.gps_global_origin,
         }
 
     # ---- helpers -------------------------------------------------------------------
@@ -112,12 +125,24 @@ class TelemetryBuilder:
         return int((self.snap.time_s - self.boot_time_s) * 1000.0) & 0xFFFFFFFF
 
     def geodetic(self, north_m: float, east_m: float) -> tuple[float, float]:
-        """(lat, lon) [deg] of a local NED point."""
-        return self.lat0 + north_m / self._m_per_deg_lat, self.lon0 + east_m / self._m_per_deg_lon
+        """(lat, lon) [deg] of a world NED point."""
+        lat, lon, _ = self._world.to_geodetic(north_m, east_m)
+        return lat, lon
 
     def local(self, lat_deg: float, lon_deg: float) -> tuple[float, float]:
-        """(north, east) [m] of a geodetic point."""
-        return (lat_deg - self.lat0) * self._m_per_deg_lat, (lon_deg - self.lon0) * self._m_per_deg_lon
+        """(north, east) [m, world NED] of a geodetic point."""
+        north, east, _ = self._world.to_ned(lat_deg, lon_deg)
+        return north, east
+
+    def to_local(self, i: int, north_m: float, east_m: float, down_m: float) -> tuple[float, float, float]:
+        """A world NED point [m] in vehicle ``i``'s EKF frame (NaN stays NaN)."""
+        o = self.ekf_origin_ned[i]
+        return north_m - o[0], east_m - o[1], down_m - o[2]
+
+    def to_world(self, i: int, north_m: float, east_m: float, down_m: float) -> tuple[float, float, float]:
+        """A point [m] of vehicle ``i``'s EKF frame (a local setpoint) in world NED."""
+        o = self.ekf_origin_ned[i]
+        return north_m + o[0], east_m + o[1], down_m + o[2]
 
     # ---- messages ------------------------------------------------------------------
 
@@ -138,7 +163,10 @@ class TelemetryBuilder:
 
     def local_position_ned(self, i: int, now: float) -> bytes:
         p, v = self.snap.position[i], self.snap.velocity[i]
-        return self._pack("LOCAL_POSITION_NED", i, (self._boot_ms(now), p[0], p[1], p[2], v[0], v[1], v[2]))
+        o = self.ekf_origin_ned[i]
+        return self._pack("LOCAL_POSITION_NED", i, (
+            self._boot_ms(now), p[0] - o[0], p[1] - o[1], p[2] - o[2], v[0], v[1], v[2],
+        ))
 
     def global_position_int(self, i: int, now: float) -> bytes:
         p, v = self.snap.position[i], self.snap.velocity[i]
@@ -178,16 +206,22 @@ class TelemetryBuilder:
                 mask = 0x0DC0 | (0 if g.ne_position_m else 3) | (0 if g.down_position_m is not None else 4)
             yaw, yaw_rate = nan, nan
         return self._pack("POSITION_TARGET_LOCAL_NED", i, (
-            self._boot_ms(now), MAV_FRAME_LOCAL_NED, mask, *pos, *vel, 0.0, 0.0, 0.0, yaw, yaw_rate,
+            self._boot_ms(now), MAV_FRAME_LOCAL_NED, mask, *self.to_local(i, *pos), *vel, 0.0, 0.0, 0.0, yaw,
+            yaw_rate,
         ))
 
     def home_position(self, i: int, now: float) -> bytes:
         h = self.vehicles[i].home_ned
         lat, lon = self.geodetic(h[0], h[1])
         return self._pack("HOME_POSITION", i, (
-            int(round(lat * 1e7)), int(round(lon * 1e7)), int(round(self.alt0 * 1000.0)),
-            h[0], h[1], h[2], [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, int(self.wall_clock() * 1e6),
+            int(round(lat * 1e7)), int(round(lon * 1e7)), int(round((self.alt0 - h[2]) * 1000.0)),
+            *self.to_local(i, h[0], h[1], h[2]), [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, int(self.wall_clock() * 1e6),
         ))
+
+    def gps_global_origin(self, i: int, now: float) -> bytes:
+        """GPS_GLOBAL_ORIGIN (49): the vehicle's EKF origin (set at boot: time_usec 0)."""
+        lat, lon, alt = self.ekf_origin[i].to_mavlink()
+        return self._pack("GPS_GLOBAL_ORIGIN", i, (lat, lon, alt, 0))
 
     def gps_raw_int(self, i: int, now: float) -> bytes:
         p, v = self.snap.position[i], self.snap.velocity[i]

@@ -13,7 +13,7 @@ import time
 import pytest
 
 from columba.gcs.mavlink.modes import FlightMode, encode_custom_mode
-from columba.vehicle_sim.telemetry import EARTH_RADIUS_M
+from columba.planner.mission.frames import PX4_EARTH_RADIUS_M as EARTH_RADIUS_M
 
 pytestmark = pytest.mark.timeout(60)
 
