@@ -112,7 +112,7 @@ class SimServer:
         self.wall_clock = wall_clock
         n = config.count
         initial = config.initial_positions_ned or default_grid_ned(n, config.grid_spacing_m)
-        self.fleet = Fleet(initial, [config.limits_of(i + 1) for i in range(n)])
+        self.fleet = Fleet(initial, [config.limits_of(i + 1) for i in range(n)], config.conditions)
         self.vehicles = [Vehicle(i + 1, config, tuple(initial[i])) for i in range(n)]
         self._guidance_seen = [-1] * n
         self.codec = MessageCodec()
@@ -139,6 +139,8 @@ class SimServer:
         self.due_s = np.full((n, m), np.inf)
         self._stream_builders = [self.telemetry.builders[name] for name in STREAMS]
         self._lpn_col = STREAMS.index("LOCAL_POSITION_NED")
+        # not sent during a field dropout (config.conditions; vehicle_sim/fleet.py)
+        self._estimate_cols = frozenset(STREAMS.index(m) for m in ("LOCAL_POSITION_NED", "GLOBAL_POSITION_INT"))
         self._hb_col = STREAMS.index("HEARTBEAT")
         self._ess_col = STREAMS.index("EXTENDED_SYS_STATE")
         self._status_seen: list[tuple[object, ...] | None] = [None] * n
@@ -457,7 +459,10 @@ class SimServer:
         builders = self._stream_builders
         lpn = self._lpn_col
         endpoints = net.endpoints
+        dropped = self.fleet.position_dropped
         for i, m in zip(rows.tolist(), cols.tolist()):
+            if dropped[i] and m in self._estimate_cols:
+                continue  # the vehicle's position estimate is in a dropout
             try:
                 frame = builders[m](i, now)
             except Exception:  # a bug must cost one message, not the fleet
