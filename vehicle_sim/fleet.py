@@ -9,6 +9,14 @@ limits, tracked through the same first-order model in one dimension.  The ground
 down = 0; a pinned vehicle (disarmed, or on the ground with no climb demanded) sits on
 the ground and stays put.
 
+Field conditions (:mod:`columba.planner.swarm.field`, the models ``columba simulate``
+uses too): the wind is a disturbance velocity in the horizontal model, each vehicle's
+``gain_l`` and ``v_max`` carry its seeded spread, and what the vehicles *report*
+(:attr:`Fleet.measured_position_ned`, :attr:`Fleet.measured_velocity_ned`, read by the
+telemetry snapshot) is the true state measured with noise, every physics step;
+:attr:`Fleet.position_dropped` says whose estimate is in a dropout (the server then does
+not send it).  The vehicle state machines (landing detection, hold) use the true state.
+
 Attitude is derived for telemetry only: roll and pitch from the horizontal acceleration
 (a multicopter tilts to accelerate), yaw from the yaw setpoint or yaw rate.
 """
@@ -22,6 +30,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from columba.planner.swarm.dynamics import step
+from columba.planner.swarm.field import Field, FieldSpec
 from columba.vehicle_sim.config import VehicleLimits
 from columba.vehicle_sim.vehicle import Guidance
 
@@ -33,11 +42,16 @@ FloatArray = NDArray[np.float64]
 class Fleet:
     """State of ``N`` vehicles: ``position_ned`` [m] and ``velocity_ned`` [m/s], (N, 3)."""
 
-    def __init__(self, initial_ned: FloatArray | Sequence[Sequence[float]], limits: Sequence[VehicleLimits]) -> None:
+    def __init__(self, initial_ned: FloatArray | Sequence[Sequence[float]], limits: Sequence[VehicleLimits],
+                 conditions: FieldSpec | None = None, ids: Sequence[int] | None = None) -> None:
+        """``conditions``: the field (None or calm: perfect sensors, no wind, identical
+        vehicles); ``ids``: the vehicles' sysids (default 1..N), which seed their spread."""
         p = np.array(initial_ned, dtype=float).reshape(-1, 3)
         n = p.shape[0]
         if len(limits) != n:
             raise ValueError(f"{len(limits)} limits for {n} vehicles")
+        ids = tuple(range(1, n + 1)) if ids is None else tuple(ids)
+        self.field = Field(conditions, ids, frame="ne") if conditions is not None and conditions.active else None
         p[:, 2] = 0.0  # vehicles start landed
         self.n = n
         self.position_ned = p
@@ -49,6 +63,11 @@ class Fleet:
         self.pitch_rad = np.zeros(n)
         self.gain_l = np.array([lim.gain_l for lim in limits])
         self.v_max = np.array([lim.v_max_m_s for lim in limits])
+        if self.field is not None:  # each vehicle's own gain and speed limit
+            self.gain_l = self.gain_l * self.field.gain_factor
+            self.v_max = self.v_max * self.field.vmax_factor
+        self._measured: tuple[FloatArray, FloatArray] | None = None
+        self.position_dropped = np.zeros(n, dtype=bool)
         a_max = [lim.a_max_m_s2 for lim in limits]
         self.a_max = None if all(a is None for a in a_max) else np.array([math.inf if a is None else a for a in a_max])
         self.kp_ne = np.array([lim.position_gain for lim in limits])
@@ -68,6 +87,16 @@ class Fleet:
         self.yaw_target = np.zeros(n)
         self.yaw_rate_cmd = np.zeros(n)
         self.pinned = np.ones(n, dtype=bool)
+
+    @property
+    def measured_position_ned(self) -> FloatArray:
+        """What the vehicles' estimators report [m; (N, 3)]: the truth without a field."""
+        return self.position_ned if self._measured is None else self._measured[0]
+
+    @property
+    def measured_velocity_ned(self) -> FloatArray:
+        """[m/s; (N, 3)], as :attr:`measured_position_ned`."""
+        return self.velocity_ned if self._measured is None else self._measured[1]
 
     def set_guidance(self, i: int, g: Guidance) -> None:
         """Copy vehicle ``i``'s (0-based) guidance into the fleet's arrays."""
@@ -108,7 +137,8 @@ class Fleet:
         ne_cmd = self.ne_velocity_cmd + np.where(
             self.ne_pos_mode[:, None], self.kp_ne[:, None] * (self.ne_target - p[:, :2]), 0.0
         )
-        ne_p, ne_v = step(p[:, :2], v[:, :2], ne_cmd, self.gain_l, self.speed_limit, dt, self.a_max)
+        wind = None if self.field is None else self.field.wind(dt)
+        ne_p, ne_v = step(p[:, :2], v[:, :2], ne_cmd, self.gain_l, self.speed_limit, dt, self.a_max, wind)
         # altitude loop: a climb-rate command within the climb/descent limits
         d_cmd = self.down_velocity_cmd + np.where(self.down_pos_mode, self.kp_down * (self.down_target - p[:, 2]), 0.0)
         d_cmd = np.clip(d_cmd, -self.climb_limit, self.descent_limit)
@@ -128,6 +158,9 @@ class Fleet:
         self.accel_ned = (new_v - v) / dt
         self.position_ned = new_p
         self.velocity_ned = new_v
+        if self.field is not None:
+            self._measured = self.field.measure(new_p, new_v, dt)
+            self.position_dropped = self.field.dropped
         self._step_attitude(dt)
 
     def _step_attitude(self, dt: float) -> None:

@@ -60,8 +60,9 @@ class Snapshot:
 
     def refresh(self, fleet: Fleet, time_s: float) -> None:
         self.time_s = time_s
-        self.position = fleet.position_ned.tolist()
-        self.velocity = fleet.velocity_ned.tolist()
+        # what the estimators report: the truth with the field's noise (vehicle_sim/fleet.py)
+        self.position = fleet.measured_position_ned.tolist()
+        self.velocity = fleet.measured_velocity_ned.tolist()
         self.roll = fleet.roll_rad.tolist()
         self.pitch = fleet.pitch_rad.tolist()
         self.yaw = fleet.yaw_rad.tolist()
