@@ -209,6 +209,10 @@ class SwarmPlan(_Msg):
     tube: TubeMessage
     controller: ControllerMessage
     vehicles: list[VehiclePlan]
+    # the mission plane's geodetic origin (lat [deg], lon [deg], alt [m AMSL]); None: the
+    # documented default, columba.planner.mission.frames.DEFAULT_ANCHOR
+    anchor: tuple[Annotated[float, Field(gt=-90, lt=90)], Annotated[float, Field(ge=-180, le=180)],
+                  Annotated[float, Field(gt=-100_000, lt=100_000)]] | None = None
 
 
 class SwarmCommand(_Msg):

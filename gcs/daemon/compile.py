@@ -103,6 +103,7 @@ def compile_mission(mission: Mission, source: str, *, issued_at: float) -> Compi
     plan = SwarmPlan(
         mission_id=mission.id, version=1, issued_at=issued_at, altitude_m=mission.swarm.altitude_m,
         tube=TubeMessage.from_tube(tube), controller=ControllerMessage.from_params(params), vehicles=vehicles,
+        anchor=mission.environment.anchor.as_tuple(),
     )
 
     def num(name: str) -> float | None:

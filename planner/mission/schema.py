@@ -70,10 +70,33 @@ class PolygonObstacle(_Model):
     vertices: list[Point2] = Field(min_length=3)
 
 
+class Anchor(_Model):
+    """Where the mission plane's origin (0, 0) is on Earth: latitude, longitude [deg,
+    WGS84], altitude [m, AMSL]; the plane's x points east and y north there.  Default:
+    :data:`columba.planner.mission.frames.DEFAULT_ANCHOR` (PX4 SITL's home, which the
+    simulator also uses).  Each vehicle's telemetry reaches the plane through its own
+    EKF origin and this anchor (:class:`columba.planner.mission.frames.LocalFrame`)."""
+
+    lat_deg: Annotated[float, Field(gt=-90, lt=90, allow_inf_nan=False)]
+    lon_deg: Annotated[float, Field(ge=-180, le=180, allow_inf_nan=False)]
+    alt_m: Annotated[float, Field(gt=-100_000, lt=100_000, allow_inf_nan=False)] = 0.0
+
+    def as_tuple(self) -> tuple[float, float, float]:
+        return (self.lat_deg, self.lon_deg, self.alt_m)
+
+
+def _default_anchor() -> Anchor:
+    from columba.planner.mission.frames import DEFAULT_ANCHOR
+
+    return Anchor(lat_deg=DEFAULT_ANCHOR.lat_deg, lon_deg=DEFAULT_ANCHOR.lon_deg, alt_m=DEFAULT_ANCHOR.alt_m)
+
+
 class Environment(_Model):
-    """Rectangular workspace bounds [xmin, xmax, ymin, ymax] and obstacles."""
+    """Rectangular workspace bounds [xmin, xmax, ymin, ymax], obstacles, and the plane's
+    geodetic ``anchor`` (optional, see :class:`Anchor`)."""
 
     bounds: tuple[Finite, Finite, Finite, Finite]
+    anchor: Anchor = Field(default_factory=_default_anchor)
     obstacles: list[CircleObstacle] = Field(default_factory=list)
     polygons: list[PolygonObstacle] = Field(default_factory=list)
 
