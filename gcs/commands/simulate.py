@@ -11,6 +11,12 @@ of radius r_p): ``min_disc_obstacle_gap_m``, ``obstacle_contacts``,
 ``min_disc_boundary_clearance_m`` and ``disc_exits`` (:mod:`columba.planner.swarm.metrics`).
 ``--plot-dir DIR`` writes PNGs like the paper's Figures 6-9.
 
+Field conditions, the same options and models as ``columba sim spawn``
+(:mod:`columba.gcs.commands.field_options`, :mod:`columba.planner.swarm.field`):
+``--sensor``, ``--pos-noise``, ``--pos-bias``, ``--vel-noise``, ``--dropout``, ``--wind N,E``,
+``--gust``, ``--wind-rejection``, ``--gain-spread``, ``--vmax-spread``, ``--field-seed`` and
+the time constants.  The controller sees the measured state; the metrics judge the true one.
+
 Exit status: 0 simulated (whatever the metrics say); 1 the tube could not be planned;
 2 invalid input (one line on stderr naming the file or option and the field).
 """
@@ -23,9 +29,11 @@ from typing import Any
 
 import click
 
+from columba.gcs.commands.field_options import FieldOptionError, field_options, field_spec
 from columba.gcs.errors import invalid_input_exits_2, no_traceback, planning_failure_exits_1
 from columba.planner.mission.loading import load_mission
 from columba.planner.mission.schema import MissionError
+from columba.planner.swarm.field import FieldSpec
 
 CONTROLLERS = ("pigeon", "flocking")
 
@@ -60,8 +68,11 @@ def main(
     plot_dir: str | Path | None = None,
     latency_s: float = 0.0,
     own_latency_s: float = 0.0,
+    field: FieldSpec | None = None,
 ) -> dict[str, Any]:
     """Load, validate and simulate a mission; returns the ``--json`` object.
+
+    ``field``: sensor noise, dropouts, wind and vehicle spread (None: calm).
 
     Raises :class:`MissionError` for invalid input (including a swarm that does not fit
     in the tube's start terminal).
@@ -74,13 +85,15 @@ def main(
     mission = load_mission(mission_path)
     try:
         result = simulate(mission, controller=controller, seed=seed, latency_s=latency_s,  # type: ignore[arg-type]
-                          own_latency_s=own_latency_s, record=plot_dir is not None)
+                          own_latency_s=own_latency_s, record=plot_dir is not None, field=field)
     except ValueError as err:
         if isinstance(err, MissionError):
             raise
         raise MissionError(str(err).removeprefix("swarm.formation: "), source=str(mission_path),
                            field="swarm.formation" if "fit" in str(err) else "controller") from None
     out = {"mission": mission.id, **result.to_dict(), "own_latency_s": own_latency_s}
+    if result.field.active:
+        out["field_description"] = result.field.describe()
     if plot_dir is not None:
         from columba.gcs.figures.swarm import write_swarm_figures
 
@@ -103,6 +116,7 @@ def summary(r: dict[str, Any]) -> str:
         f"  min separation {_fmt(r['min_separation_m'], 'm')} at {_fmt(r['min_separation_time_s'], 's', 2)} "
         f"(r_p {r['r_p_m']:g} m, 2 r_p {2 * r['r_p_m']:g} m); conflicts < 2 r_p: {r['conflicts']}, "
         f"< r_p: {r['conflicts_rp']}",
+        *([f"  field: {r['field_description']}"] if r.get("field_description") else []),
         f"  min boundary clearance {_fmt(r['min_boundary_clearance_m'], 'm')}; tube exits: {r['tube_exits']}",
         f"  discs (r_p): min clearance to the tube wall {_fmt(r['min_disc_boundary_clearance_m'], 'm')}, "
         f"disc exits: {r['disc_exits']}; min gap to an obstacle {_fmt(r['min_disc_obstacle_gap_m'], 'm')}"
@@ -127,14 +141,19 @@ def summary(r: dict[str, Any]) -> str:
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON object instead of a summary.")
 @click.option("--plot-dir", "plot_dir", default=None, metavar="DIR",
               help="Write PNGs like the paper's Figures 6-9 into DIR.")
+@field_options
 @invalid_input_exits_2
 def command(mission: str, controller: str | None, seed: str | None, latency_ms: str | None,
-            own_latency_ms: str | None, as_json: bool, plot_dir: str | None) -> None:
+            own_latency_ms: str | None, as_json: bool, plot_dir: str | None, **field: str | None) -> None:
     """Simulate MISSION's swarm passing through its virtual tube."""
+    try:
+        spec = field_spec(field)
+    except FieldOptionError as err:
+        raise MissionError(err.reason, source="columba simulate", field=err.option) from None
     with no_traceback(mission), planning_failure_exits_1(mission):
         result = main(mission, controller=controller, seed=_parse_int(seed, "--seed"),
                       plot_dir=plot_dir, latency_s=_parse_latency(latency_ms),
-                      own_latency_s=_parse_latency(own_latency_ms, "--own-latency-ms"))
+                      own_latency_s=_parse_latency(own_latency_ms, "--own-latency-ms"), field=spec)
     if as_json:
         click.echo(json.dumps(result))
     else:
