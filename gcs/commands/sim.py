@@ -8,6 +8,10 @@ cleanly; SIGUSR1 (and exit) writes ``--stats-file``.
 Link impairments (``--loss``, ``--loss-burst``, ``--delay-ms``, ``--jitter-ms``,
 ``--duplicate``, ``--blackout``) are applied by the simulator itself, per vehicle and per
 direction: see :mod:`columba.vehicle_sim.impairment`.
+
+Field conditions (``--sensor``, ``--pos-noise``, ``--vel-noise``, ``--dropout``, ``--wind N,E``,
+``--gust``, ``--gain-spread``, ``--vmax-spread``, ``--field-seed``, ...; the same options and
+models as ``columba simulate``): see :mod:`columba.gcs.commands.field_options`.
 """
 
 from __future__ import annotations
@@ -19,6 +23,7 @@ from types import FrameType
 
 import click
 
+from columba.gcs.commands.field_options import field_options
 from columba.gcs.errors import EXIT_FAILED, EXIT_INVALID, invalid_input_exits_2
 
 
@@ -177,6 +182,25 @@ def _link_summary(config: object) -> str:
     return f"; impaired links: {'; '.join(parts)} (seed {config.link_seed})" if parts else ""
 
 
+# ---- field conditions (issue 10; planner/swarm/field.py, gcs/commands/field_options.py) ----
+def _field_conditions(options: dict[str, object]) -> object:
+    """SimConfig.conditions from the field options; ConfigError names the option."""
+    from columba.gcs.commands.field_options import FieldOptionError, field_spec
+    from columba.vehicle_sim.config import ConfigError
+
+    try:
+        return field_spec(options)
+    except FieldOptionError as err:
+        raise ConfigError(err.reason, field=err.option) from None
+
+
+def _field_summary(config: object) -> str:
+    """``; field ...`` for the ready line (empty when calm)."""
+    conditions = getattr(config, "conditions", None)
+    return f"; field: {conditions.describe()}" if conditions is not None and conditions.active else ""
+# ---- end field conditions ---------------------------------------------------------------
+
+
 def _optional_seconds(value: float) -> float | None:
     return None if value < 0 else value
 
@@ -258,6 +282,7 @@ def command() -> None:
               help="Impair only these vehicles, e.g. 1-20 or 3,5 [default: all].")
 @click.option("--link-seed", type=int, default=0, show_default=True, metavar="N",
               help="Seed of the impairments' random streams (same seed, same losses).")
+@field_options  # the field conditions: --sensor, --pos-noise, --wind N,E, --gust, ... (see the module docstring)
 @invalid_input_exits_2
 def spawn(
     count: int | None, base_port: int, gcs_port: int, mission_path: Path | None, plan_path: Path | None,
@@ -268,7 +293,7 @@ def spawn(
     vehicle_limits: tuple[str, ...], rates: tuple[str, ...], physics_rate: float,
     stats_file: Path | None, loss: float, loss_burst: float | None, delay_ms: float, jitter_ms: float,
     jitter_dist: str, duplicate: float, blackouts: tuple[str, ...], impair_direction: str,
-    impair_sysids: str | None, link_seed: int,
+    impair_sysids: str | None, link_seed: int, **field_opts: str | None,
 ) -> None:
     """Spawn N simulated multicopters (MAVLink 2, PX4 conventions) and run until signalled."""
     from columba.vehicle_sim.config import (
@@ -331,6 +356,7 @@ def spawn(
             physics_rate_hz=physics_rate,
             signing_key=None if signing_key is None else load_signing_key(signing_key),
             **link_fields,  # type: ignore[arg-type]
+            conditions=_field_conditions(field_opts),  # type: ignore[arg-type]
         )
     except ConfigError as err:
         print(f"columba: error: {err}", file=sys.stderr)
@@ -363,7 +389,7 @@ def spawn(
              else f"{first[0]}, ephemeral ports (vehicle 1: {first[1]})")
     print(
         f"columba sim: {n} vehicle{'s' if n != 1 else ''} ready: sysid 1-{n} -> {target_host}:"
-        f"{base_port}-{base_port + n - 1}{gcs}; sockets on {local}{signed}{_link_summary(config)}",
+        f"{base_port}-{base_port + n - 1}{gcs}; sockets on {local}{signed}{_link_summary(config)}{_field_summary(config)}",
         flush=True,
     )
     try:
