@@ -167,6 +167,8 @@ class Link(Protocol):
 
     def on_telemetry(self, callback: Callable[[Telemetry], None] | None) -> None: ...
 
+    def set_anchor(self, anchor: tuple[float, float, float] | None) -> None: ...
+
     async def request_telemetry_rate(self, rate_hz: float) -> bool: ...
 
     def in_air(self) -> bool: ...
@@ -408,6 +410,7 @@ class Agent:
             if self.phase in ("landed", "failed"):
                 self.phase = "idle"
         self._flight = Flight.from_plan(plan, self.sysid, self._plans)
+        self.link.set_anchor(plan.anchor)  # telemetry reaches the plane through it (link.py)
         self._lost = frozenset()
         self._hierarchy = self._flight.hierarchy
         log.info("agent %d: plan %s v%d", self.sysid, plan.mission_id, plan.version)

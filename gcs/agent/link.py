@@ -19,9 +19,16 @@ shared Zenoh session: each link still has its own UDP port (its own MAVSDK conne
 its own ``System`` and its own plugin instances, and MAVSDK sends what targets a system
 only on the connection that system was heard on.
 
-Frames are said once, here: MAVSDK speaks NED; :class:`Telemetry` hands the agent the
-plane (x = east, y = north) and the altitude up [m], and setpoints go back the same way,
-both through :mod:`columba.planner.mission.frames`.
+Frames are said once, here: MAVSDK speaks the vehicle's own local NED, about its EKF
+origin (PX4: its first GPS fix), not the mission plane's.  The link learns that origin
+from the vehicle (MAVSDK ``Telemetry.get_gps_global_origin``: MAV_CMD_REQUEST_MESSAGE for
+GPS_GLOBAL_ORIGIN, asked again every second until answered) and the plan's anchor from
+the agent (:meth:`VehicleLink.set_anchor`); :class:`Telemetry` hands the agent the plane
+(x = east, y = north) through that vehicle's
+:class:`~columba.planner.mission.frames.LocalFrame`, and the altitude up [m] above its
+origin.  Until both are known no sample reaches the agent and :meth:`VehicleLink.wait_armable`
+does not return (the vehicle is not armed; the log says why).  Velocity setpoints are the
+same in every NED frame; a position would go through :meth:`VehicleLink.to_local`.
 """
 
 from __future__ import annotations
@@ -35,7 +42,13 @@ from concurrent.futures import Executor
 from dataclasses import dataclass
 
 from columba.gcs.clock import SYSTEM_CLOCK, Clock
-from columba.planner.mission.frames import ned_scalars_to_plane, plane_scalars_to_ned
+from columba.planner.mission.frames import (
+    DEFAULT_ANCHOR,
+    Geodetic,
+    LocalFrame,
+    ned_scalars_to_plane,
+    plane_scalars_to_ned,
+)
 
 log = logging.getLogger(__name__)
 
@@ -66,9 +79,14 @@ class Telemetry:
         position_ned: tuple[float, float, float],
         velocity_ned: tuple[float, float, float],
         received_mono: float,
+        frame: LocalFrame | None = None,
     ) -> "Telemetry":
-        """From a NED position [m] and velocity [m/s] (north, east, down)."""
-        x, y, up = ned_scalars_to_plane(*position_ned)
+        """From a local NED position [m] and velocity [m/s] (north, east, down) of a
+        vehicle whose local frame is ``frame`` (None: the plane's own NED frame)."""
+        if frame is None:
+            x, y, up = ned_scalars_to_plane(*position_ned)
+        else:
+            x, y, up = frame.to_plane(*position_ned)
         vx, vy, climb = ned_scalars_to_plane(*velocity_ned)
         return cls((x, y), (vx, vy), up, climb, received_mono)
 
@@ -200,6 +218,13 @@ class VehicleLink:
         self._on_telemetry: Callable[[Telemetry], None] | None = None
         self._closed = False
         self.last: Telemetry | None = None
+        # frames (see the module docstring): the vehicle's EKF origin, the plan's anchor
+        self.origin: Geodetic | None = None
+        self._anchor: Geodetic | None = None
+        self.frame: LocalFrame | None = None
+        self.origin_error: str | None = "not asked yet"  # why the origin is not known (None once it is)
+        self.samples_unmapped = 0  # samples dropped while the frame was not known
+        self._origin_task: asyncio.Task[None] | None = None
 
     # ------------------------------------------------------------------ plumbing
     async def _call(self, fn: Callable, *args):
@@ -237,6 +262,75 @@ class VehicleLink:
         self._velocity_cls = VelocityNedYaw
         self._telemetry.subscribe_position_velocity_ned(self._on_position_velocity)
         log.info("vehicle %d: connected on %s", self.sysid, self.url)
+        self._origin_task = asyncio.get_running_loop().create_task(self._learn_origin())
+
+    # ------------------------------------------------------------------ frames
+    def set_anchor(self, anchor: Geodetic | tuple[float, float, float] | None) -> None:
+        """The mission plane's geodetic origin (a plan's ``anchor``; None: the default)."""
+        a = DEFAULT_ANCHOR if anchor is None else anchor if isinstance(anchor, Geodetic) else Geodetic(*anchor)
+        if a != self._anchor:
+            self._anchor = a
+            self._update_frame()
+
+    def set_origin(self, origin: Geodetic) -> None:
+        """The vehicle's EKF origin (from GPS_GLOBAL_ORIGIN)."""
+        if origin != self.origin:
+            if self.origin is not None:
+                log.warning("vehicle %d: EKF origin moved from %s to %s", self.sysid, self.origin, origin)
+            self.origin = origin
+            self.origin_error = None
+            self._update_frame()
+
+    def _update_frame(self) -> None:
+        if self.origin is not None and self._anchor is not None:
+            self.frame = LocalFrame(self.origin, self._anchor)
+            n, e = self.frame.offset_ned
+            log.info("vehicle %d: EKF origin %.7f, %.7f, %.2f m: %.2f m north, %.2f m east of the mission anchor",
+                     self.sysid, self.origin.lat_deg, self.origin.lon_deg, self.origin.alt_m, n, e)
+
+    @property
+    def frame_known(self) -> bool:
+        """Whether telemetry can be mapped into the plane (origin and anchor known)."""
+        return self.frame is not None
+
+    def to_local(self, p_xy: tuple[float, float], up_m: float = 0.0) -> tuple[float, float, float]:
+        """A plane point [m] and height [m, up] as this vehicle's local NED (for a position
+        setpoint).  Raises :class:`LinkError` while the origin is not known."""
+        frame = self.frame
+        if frame is None:
+            raise LinkError(f"vehicle {self.sysid}: EKF origin not known: no position can be sent")
+        return frame.from_plane(p_xy[0], p_xy[1], up_m)
+
+    async def _learn_origin(self, retry_s: float = 1.0) -> None:
+        """Ask the vehicle for GPS_GLOBAL_ORIGIN until it answers (PX4 sends it on its own
+        only when it changes), then once more every 10 s to notice a reset EKF."""
+        loop = asyncio.get_running_loop()
+        logged = False
+        while not self._closed:
+            done: asyncio.Future = loop.create_future()
+
+            def on_origin(result, origin, _ud, done=done) -> None:
+                loop.call_soon_threadsafe(lambda: done.done() or done.set_result((result, origin)))
+
+            try:
+                self._telemetry.get_gps_global_origin_async(on_origin)
+                result, origin = await asyncio.wait_for(done, timeout=5.0)
+                if result.name != "SUCCESS":
+                    raise LinkError(f"GPS_GLOBAL_ORIGIN request: {result.name}")
+                self.set_origin(Geodetic(float(origin.latitude_deg), float(origin.longitude_deg),
+                                         float(origin.altitude_m)))
+                await asyncio.sleep(10.0)
+                continue
+            except asyncio.CancelledError:
+                raise
+            except Exception as err:  # a timeout, no answer, an invalid origin (NaN: no GPS fix yet)
+                if self.origin is None:
+                    self.origin_error = f"no GPS_GLOBAL_ORIGIN from the vehicle ({err or type(err).__name__})"
+                    if not logged:
+                        log.warning("vehicle %d: EKF origin not known yet: %s; not arming until it is "
+                                    "(asking again every %.0f s)", self.sysid, self.origin_error, retry_s)
+                        logged = True
+            await asyncio.sleep(retry_s)
 
     async def request_telemetry_rate(self, rate_hz: float) -> bool:
         """Ask for LOCAL_POSITION_NED at ``rate_hz`` (SET_MESSAGE_INTERVAL); False if refused.
@@ -257,9 +351,13 @@ class VehicleLink:
 
     def _on_position_velocity(self, pv, _user_data) -> None:
         now = self._clock.monotonic()
+        frame = self.frame
+        if frame is None:  # local NED means nothing in the plane without the vehicle's origin
+            self.samples_unmapped += 1
+            return
         pos, vel = pv.position, pv.velocity
         sample = Telemetry.from_ned(
-            (pos.north_m, pos.east_m, pos.down_m), (vel.north_m_s, vel.east_m_s, vel.down_m_s), now
+            (pos.north_m, pos.east_m, pos.down_m), (vel.north_m_s, vel.east_m_s, vel.down_m_s), now, frame
         )
         self.last = sample
         callback = self._on_telemetry
@@ -287,10 +385,20 @@ class VehicleLink:
 
     # ------------------------------------------------------------------ lifecycle
     async def wait_armable(self, timeout_s: float = 30.0) -> None:
+        """Until the pre-arm checks pass and the vehicle's frame is known (an EKF origin:
+        without it the agent cannot tell where the vehicle is in the mission plane)."""
         deadline = time.monotonic() + timeout_s
-        while not self.is_armable():
+        logged = False
+        while not (self.frame_known and self.is_armable()):
             if time.monotonic() > deadline:
+                if not self.frame_known:
+                    raise LinkError(f"vehicle {self.sysid}: not arming: EKF origin not known after {timeout_s:.0f} s "
+                                    f"({self.origin_error or 'no mission anchor'})")
                 raise LinkError(f"vehicle {self.sysid}: not armable after {timeout_s:.0f} s (pre-arm checks)")
+            if not self.frame_known and not logged:
+                log.warning("vehicle %d: not arming until its EKF origin is known (%s)", self.sysid,
+                            self.origin_error or "no mission anchor")
+                logged = True
             await asyncio.sleep(0.1)
 
     async def arm(self) -> None:
@@ -368,6 +476,9 @@ class VehicleLink:
             return
         self._closed = True
         self._on_telemetry = None
+        if self._origin_task is not None:
+            self._origin_task.cancel()
+            self._origin_task = None
         # Plugins hold handles into the Mavsdk instance: release them first (the
         # binding does not track them, and freeing them afterwards corrupts the heap).
         for plugin in (self._telemetry, self._offboard, self._action):

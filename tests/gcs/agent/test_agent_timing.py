@@ -46,6 +46,8 @@ class FakeLink:
     def on_telemetry(self, callback: Callable[[Telemetry], None] | None) -> None:
         self.callback = callback
 
+    def set_anchor(self, anchor: tuple[float, float, float] | None) -> None: ...
+
     async def request_telemetry_rate(self, rate_hz: float) -> bool:
         return True
 
