@@ -92,7 +92,11 @@ class TelemetryBuilder:
         self.ekf_origin_ned: list[tuple[float, float, float]] = (
             vehicles[0].config.ekf_origins_ned([v.home_ned for v in vehicles]) if vehicles else []
         )
-        self.ekf_origin = [Geodetic(*self._world.to_geodetic(*o)) for o in self.ekf_origin_ned]
+        # as MAVLink carries them (degE7, mm), and the world point of exactly that origin,
+        # so a client mapping through GPS_GLOBAL_ORIGIN finds the true position
+        self.ekf_origin = [Geodetic.from_mavlink(*Geodetic(*self._world.to_geodetic(*o)).to_mavlink())
+                           for o in self.ekf_origin_ned]
+        self.ekf_origin_ned = [self._world.to_ned(*g.as_tuple()) for g in self.ekf_origin]
         self.boot_time_s = boot_time_s
         self.wall_clock = wall_clock
         self._spec = {name: codec.spec(name) for name in (
