@@ -159,8 +159,9 @@ class TelemetryBuilder:
         ))
 
     def sys_status(self, i: int, now: float) -> bytes:
+        present, enabled, health = self.vehicles[i].geofence_sensor_bits()  # see Vehicle.geofence_sensor_bits
         return self._pack("SYS_STATUS", i, (
-            _SENSORS, _SENSORS, _SENSORS, 150, 16_200, -1, 100, 0, 0, 0, 0, 0, 0, 0, 0, 0,
+            _SENSORS | present, _SENSORS | enabled, _SENSORS | health, 150, 16_200, -1, 100, 0, 0, 0, 0, 0, 0, 0, 0, 0,
         ))
 
     def extended_sys_state(self, i: int, now: float) -> bytes:

@@ -10,6 +10,14 @@ altitude and then holds (AUTO.LOITER); offboard is entered only while setpoints 
 (more than 2 Hz over the last second); losing the stream for COM_OF_LOSS_T brakes and
 holds, then lands after a configurable delay; after landing the vehicle disarms
 (COM_DISARM_LAND), and an armed vehicle that never takes off disarms (COM_DISARM_PRFLT).
+
+Geofence (:mod:`columba.vehicle_sim.fence`), as PX4's navigator and commander apply it:
+checked every 200 ms while GF_ACTION is not 0; a breach (the position's clearance to the
+fence below the margin) reported at once (SYS_STATUS geofence health bit, STATUSTEXT);
+its action -- 1 warning only, 2 hold where the breach was detected (PX4 repositions the
+loiter to that point), 3 return, 5 land -- taken on the breach's rising edge while armed
+and in the air, so a pilot (or client) may take over afterwards as in PX4; a new breach
+needs the vehicle back inside first.  Messages for the ground go to :attr:`Vehicle.outbox`.
 """
 
 from __future__ import annotations
@@ -20,6 +28,7 @@ import math
 from dataclasses import dataclass, replace
 
 from columba.gcs.mavlink.modes import FlightMode
+from columba.vehicle_sim import fence as gf
 from columba.vehicle_sim.config import SimConfig, VehicleLimits
 
 
@@ -59,6 +68,10 @@ _MAX_SPEED_M_S = 300.0
 _ALTITUDE_AIRBORNE_M = 0.1  # above this the vehicle has left the ground
 _ALTITUDE_TOUCHDOWN_M = 0.03
 _BRAKED_SPEED_M_S = 0.3  # hold latches its target once the vehicle has braked to this
+
+# MAV_SEVERITY of the STATUSTEXTs the vehicle sends
+SEVERITY_CRITICAL, SEVERITY_WARNING, SEVERITY_INFO = 2, 4, 6
+MAV_SYS_STATUS_GEOFENCE = 0x100000
 
 
 class SetpointRejected(ValueError):
@@ -198,6 +211,16 @@ class Vehicle:
         self._hold_latched = False
         self.guidance = Guidance(pinned=True)
         self.guidance_version = 0  # bumped on every change; the fleet copies on change
+        # geofence (GF_ACTION a parameter, the margin a configured value)
+        self.fence = gf.Geofence((), ())  # the areas enforced
+        self.fence_items: tuple[gf.FenceItem, ...] = ()  # what was uploaded (and is downloaded)
+        self.fence_action = config.geofence_action  # GF_ACTION
+        self.fence_margin_m = config.geofence_margin_m
+        self.fence_breached = False
+        self.fence_breaches = 0  # rising edges since boot
+        self._fence_next_check_t = -math.inf
+        # (severity, text) for STATUSTEXT, drained by the server
+        self.outbox: collections.deque[tuple[int, str]] = collections.deque(maxlen=32)
 
     # ---- facts for telemetry -------------------------------------------------------
 
@@ -209,6 +232,21 @@ class Vehicle:
         if self.mode is FlightMode.LAND:
             return LandedState.LANDING
         return LandedState.IN_AIR
+
+    def geofence_sensor_bits(self) -> tuple[int, int, int]:
+        """SYS_STATUS (present, enabled, health) bits of MAV_SYS_STATUS_GEOFENCE.
+
+        PX4's rule for every component (``fillOutComponent`` of its SYS_STATUS stream):
+        present if there is one, healthy unless in error, enabled if present and in use
+        or unhealthy.  So with no fence only the health bit is set, which is what keeps
+        MAVProxy from announcing "fence breach" at connect (it reads a clear health bit
+        as a breach).
+        """
+        bit = MAV_SYS_STATUS_GEOFENCE
+        present = bit if not self.fence.empty else 0
+        health = 0 if self.fence_breached else bit
+        enabled = bit if (present and self.fence_action != gf.GF_ACTION_NONE) or not health else 0
+        return present, enabled, health
 
     def offboard_available(self, now: float) -> bool:
         """Setpoints stream faster than 2 Hz: enough of them within the entry window."""
@@ -299,6 +337,32 @@ class Vehicle:
         self._set_guidance(self._goto_guidance((target_ned[0], target_ned[1]), min(target_ned[2], -0.5)))
         return MavResult.ACCEPTED
 
+    def load_fence(self, fence: gf.Geofence, position: Vec3) -> gf.Geofence:
+        """Enforce ``fence`` from now on, dropping the areas PX4 would drop (see the module
+        docstring of :mod:`columba.vehicle_sim.fence`); returns what is enforced."""
+        home = self.home_ned
+        kept = fence.without(lambda a: a.clearance_m(home[0], home[1]) > 0.0)
+        if len(kept.areas) < len(fence.areas):
+            self.outbox.append((SEVERITY_CRITICAL, "Geofence invalid, doesn't contain Home position"))
+        if self.fence_action != gf.GF_ACTION_NONE and not self.landed:
+            flying = kept.without(lambda a: a.clearance_m(position[0], position[1]) > 0.0)
+            if len(flying.areas) < len(kept.areas):
+                self.outbox.append((SEVERITY_CRITICAL, "Geofence invalid, doesn't contain current vehicle position"))
+            kept = flying
+        self.fence = kept
+        self.fence_breached = False
+        self._fence_next_check_t = -math.inf
+        return kept
+
+    def set_fence_action(self, action: int) -> bool:
+        """PARAM_SET GF_ACTION; False (value unchanged) for terminate or an unknown value."""
+        if action not in gf.GF_ACTIONS:
+            return False
+        self.fence_action = action
+        if action == gf.GF_ACTION_NONE:
+            self.fence_breached = False
+        return True
+
     def set_speed_cap(self, speed_m_s: float | None) -> MavResult:
         """DO_CHANGE_SPEED: cap the horizontal speed (never above the vehicle's v_max)."""
         if speed_m_s is not None and not (math.isfinite(speed_m_s) and speed_m_s > 0):
@@ -324,6 +388,8 @@ class Vehicle:
             self._t.landed_since = now
             if self.mode is FlightMode.LAND or self.mode is FlightMode.RTL:
                 self._enter_hold(FlightMode.LAND)  # stay in LAND, braked on the ground
+        if now >= self._fence_next_check_t:
+            self._check_fence(now, position)
         if not self.armed:
             if self.landed:
                 self._refresh_guidance()
@@ -368,6 +434,38 @@ class Vehicle:
         self._refresh_guidance()
 
     # ---- internals -----------------------------------------------------------------
+
+    def _check_fence(self, now: float, position: Vec3) -> None:
+        self._fence_next_check_t = now + gf.CHECK_INTERVAL_S
+        if self.fence_action == gf.GF_ACTION_NONE or self.fence.empty:
+            self.fence_breached = False
+            return
+        breached = self.fence.clearance_m(position[0], position[1]) < self.fence_margin_m
+        if breached and not self.fence_breached:
+            self.fence_breaches += 1
+            self._on_breach(position)
+        self.fence_breached = breached
+
+    def _on_breach(self, position: Vec3) -> None:
+        action = self.fence_action
+        acting = self.armed and not self.landed
+        name = {gf.GF_ACTION_WARNING: "warning", gf.GF_ACTION_HOLD: "hold", gf.GF_ACTION_RETURN: "return",
+                gf.GF_ACTION_LAND: "land"}[action]
+        if not acting or action == gf.GF_ACTION_WARNING:
+            self.outbox.append((SEVERITY_CRITICAL, "Geofence breached"))
+            return
+        self.outbox.append((SEVERITY_CRITICAL, f"Geofence breached, action: {name}"))
+        if action == gf.GF_ACTION_HOLD:
+            # PX4: a loiter repositioned to where the breach was detected, at that altitude
+            self.mode = FlightMode.HOLD
+            self._hold_latched = True
+            self._set_guidance(self._goto_guidance((position[0], position[1]), position[2]))
+        elif action == gf.GF_ACTION_RETURN:
+            self.mode = FlightMode.RTL
+            self.rtl_target_ne = (self.home_ned[0], self.home_ned[1])
+            self._set_guidance(self._goto_guidance(self.rtl_target_ne, position[2]))
+        elif action == gf.GF_ACTION_LAND:
+            self._enter_land()
 
     def _disarm(self) -> None:
         self.armed = False
