@@ -29,7 +29,7 @@ import socket
 import threading
 import time
 from collections import deque
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -39,6 +39,7 @@ import numpy as np
 from columba.gcs.mavlink.codec import FrameEncoder, LinkCounters, MessageCodec, RawFrame, split_frames
 from columba.gcs.mavlink.modes import MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, FlightMode, mode_from_px4
 from columba.gcs.mavlink.signing import SignatureVerifier, Signer, Verdict
+from columba.vehicle_sim import fence as gf
 from columba.vehicle_sim.config import DEFAULT_RATES_HZ, SimConfig, default_grid_ned
 from columba.vehicle_sim.fleet import Fleet
 from columba.vehicle_sim.impairment import DIRECTIONS, DOWN, UP, DirectionCounters, ImpairedLink
@@ -77,6 +78,28 @@ _MAX_LOCAL_M = 100_000.0  # geodetic targets further than this from the origin a
 # held datagrams due within this of each other leave on one wake-up of the loop (250
 # vehicles' delayed telemetry would otherwise wake it ~15 000 times a second)
 _HOLD_SLACK_S = 0.001
+
+# fence transfers, as PX4's mission manager (mavlink_mission.cpp) runs them
+FENCE_MAX_ITEMS = 256  # PX4's dataman fence capacity is board-dependent; this simulator's
+_FENCE_RETRY_S = 0.25  # an unanswered MISSION_REQUEST_INT is sent again after this
+_FENCE_TIMEOUT_S = 5.0  # a transfer silent this long is dropped
+_MISSION_MESSAGES = frozenset((
+    "MISSION_COUNT", "MISSION_ITEM_INT", "MISSION_ITEM", "MISSION_REQUEST_LIST", "MISSION_REQUEST_INT",
+    "MISSION_REQUEST", "MISSION_CLEAR_ALL", "MISSION_ACK",
+))
+
+
+@dataclass
+class _FenceUpload:
+    """A fence upload in progress to one vehicle, from one peer."""
+
+    address: Address
+    sysid: int  # the uploader's system and component (the targets of our requests)
+    compid: int
+    count: int
+    items: list[gf.FenceItem]
+    last_rx_s: float
+    last_request_s: float
 
 
 @dataclass(frozen=True)
@@ -147,6 +170,9 @@ class SimServer:
         self._pending_setpoint = [math.nan] * n
         self._last_rejection: list[str | None] = [None] * n
         self.latencies_s: list[deque[float]] = [deque(maxlen=_LATENCY_LOG) for _ in range(n)]
+        self._fence_uploads: list[_FenceUpload | None] = [None] * n
+        self._breaches_seen = [0] * n
+        self._sys_col = STREAMS.index("SYS_STATUS")
         self.tx_by_message = np.zeros((n, m), dtype=np.int64)
         self.cpu_seconds = 0.0  # CPU time of the loop thread
         self.loop_overruns = 0  # times the loop fell behind and integrated a longer step
@@ -436,6 +462,19 @@ class SimServer:
     def _sync_vehicle(self, i: int, now: float) -> None:
         """Copy changed guidance into the fleet; announce a changed status at once."""
         v = self.vehicles[i]
+        if v.outbox and self.network is not None:
+            ep = self.network.endpoints[i]
+            while v.outbox:
+                severity, text = v.outbox.popleft()
+                log.info("vehicle %d: %s", v.sysid, text)
+                self._broadcast(ep, self._pack(i, "STATUSTEXT", (severity, text[:50], 0, 0)), now)
+        if v.fence_breaches != self._breaches_seen[i]:
+            # a breach shows in SYS_STATUS (geofence health) at once, not at the next 1 Hz one
+            self._breaches_seen[i] = v.fence_breaches
+            self.due_s[i, self._sys_col] = min(self.due_s[i, self._sys_col], now)
+        upload = self._fence_uploads[i]
+        if upload is not None:
+            self._fence_upload_timers(i, upload, now)
         if v.guidance_version != self._guidance_seen[i]:
             self.fleet.set_guidance(i, v.guidance)
             self._guidance_seen[i] = v.guidance_version
@@ -635,12 +674,122 @@ class SimServer:
                 if index >= 0:
                     name, value = params[index]
                     self._reply(ep, self.telemetry.param_value(i, name, value, index, len(params)), address, now)
-        elif kind == "MISSION_REQUEST_LIST":
+        elif kind in _MISSION_MESSAGES:
             if msg.target_system in (0, sysid):
-                self._reply(ep, self.telemetry.mission_count(i, raw.sysid, raw.compid, msg.mission_type),
-                            address, now)
+                self._on_mission(ep, kind, msg, raw, address, now)
         elif kind != "HEARTBEAT":
             c.rx_ignored += 1
+
+    # ---- the fence (mission protocol, mission_type FENCE) --------------------------------
+
+    def _pack(self, i: int, name: str, values: tuple[Any, ...]) -> bytes:
+        enc = self.encoders[i]
+        return enc.encode(self.codec.spec(name), values, self.wall_clock() if enc.signer else 0.0)
+
+    def _mission_ack(self, i: int, sysid: int, compid: int, result: int, mission_type: int) -> bytes:
+        return self._pack(i, "MISSION_ACK", (sysid, compid, result, mission_type))
+
+    def _fence_request(self, i: int, upload: _FenceUpload, now: float) -> None:
+        assert self.network is not None
+        upload.last_request_s = now
+        frame = self._pack(i, "MISSION_REQUEST_INT",
+                           (upload.sysid, upload.compid, len(upload.items), gf.MAV_MISSION_TYPE_FENCE))
+        self._reply(self.network.endpoints[i], frame, upload.address, now)
+
+    def _fence_upload_timers(self, i: int, upload: _FenceUpload, now: float) -> None:
+        if now - upload.last_rx_s > _FENCE_TIMEOUT_S:
+            self._fence_uploads[i] = None
+            self.vehicles[i].outbox.append((2, "Operation timeout"))
+        elif now - upload.last_request_s > _FENCE_RETRY_S:
+            self._fence_request(i, upload, now)
+
+    def _on_mission(self, ep: UdpEndpoint, kind: str, msg: Any, raw: RawFrame, address: Address, now: float) -> None:
+        """The mission protocol: fences stored and served; other mission types have none."""
+        i = ep.index
+        v = self.vehicles[i]
+        mtype = getattr(msg, "mission_type", 0)
+        fence_type = mtype == gf.MAV_MISSION_TYPE_FENCE
+        if kind == "MISSION_REQUEST_LIST":
+            count = len(v.fence_items) if fence_type else 0
+            self._reply(ep, self._pack(i, "MISSION_COUNT", (raw.sysid, raw.compid, count, mtype)), address, now)
+        elif kind == "MISSION_CLEAR_ALL":
+            if fence_type or mtype == gf.MAV_MISSION_TYPE_ALL:
+                self._fence_uploads[i] = None
+                self._load_fence(i, ())
+            self._reply(ep, self._mission_ack(i, raw.sysid, raw.compid, gf.MISSION_ACCEPTED, mtype), address, now)
+        elif kind == "MISSION_COUNT":
+            if not fence_type:
+                self._reply(ep, self._mission_ack(i, raw.sysid, raw.compid, gf.MISSION_UNSUPPORTED, mtype),
+                            address, now)
+            elif msg.count > FENCE_MAX_ITEMS:
+                self._reply(ep, self._mission_ack(i, raw.sysid, raw.compid, gf.MISSION_NO_SPACE, mtype), address, now)
+            elif msg.count == 0:
+                self._fence_uploads[i] = None
+                self._load_fence(i, ())
+                self._reply(ep, self._mission_ack(i, raw.sysid, raw.compid, gf.MISSION_ACCEPTED, mtype), address, now)
+            else:
+                upload = _FenceUpload(address, raw.sysid, raw.compid, msg.count, [], now, now)
+                self._fence_uploads[i] = upload
+                self._fence_request(i, upload, now)
+        elif kind in ("MISSION_ITEM_INT", "MISSION_ITEM"):
+            upload = self._fence_uploads[i]
+            if not fence_type or upload is None or address != upload.address:
+                return  # PX4 ignores items outside a transfer
+            upload.last_rx_s = now
+            if msg.seq != len(upload.items):
+                return  # a duplicate or out of order: the pending request is re-sent by the timer
+            scale = 1e-7 if kind == "MISSION_ITEM_INT" else 1.0
+            upload.items.append(gf.FenceItem(
+                msg.seq, msg.frame, msg.command, msg.param1, msg.param2, msg.param3, msg.param4,
+                msg.x * scale, msg.y * scale, msg.z,
+            ))
+            if len(upload.items) < upload.count:
+                self._fence_request(i, upload, now)
+                return
+            self._fence_uploads[i] = None
+            result = self._load_fence(i, upload.items)
+            self._reply(ep, self._mission_ack(i, raw.sysid, raw.compid, result, mtype), address, now)
+        elif kind in ("MISSION_REQUEST_INT", "MISSION_REQUEST"):
+            items = v.fence_items if fence_type else ()
+            if not 0 <= msg.seq < len(items):
+                self._reply(ep, self._mission_ack(i, raw.sysid, raw.compid, gf.MISSION_INVALID_SEQUENCE, mtype),
+                            address, now)
+                return
+            it = items[msg.seq]
+            if kind == "MISSION_REQUEST_INT":
+                name, x, y = "MISSION_ITEM_INT", int(round(it.lat_deg * 1e7)), int(round(it.lon_deg * 1e7))
+            else:
+                name, x, y = "MISSION_ITEM", it.lat_deg, it.lon_deg
+            self._reply(ep, self._pack(i, name, (
+                raw.sysid, raw.compid, it.seq, it.frame, it.command, 0, 0, it.param1, it.param2, it.param3,
+                it.param4, x, y, it.alt_m, mtype,
+            )), address, now)
+        # MISSION_ACK: the end of a download; nothing to do
+
+    def _load_fence(self, i: int, items: Sequence[gf.FenceItem]) -> int:
+        """Store and enforce a fence on vehicle index ``i``; the MAV_MISSION_RESULT."""
+        v = self.vehicles[i]
+        try:
+            fence = gf.Geofence.build(items, self.telemetry.local)
+        except gf.FenceRejected as err:
+            log.info("vehicle %d: fence refused: %s", v.sysid, err)
+            return err.result
+        v.fence_items = tuple(fence.items)
+        kept = v.load_fence(fence, tuple(self.fleet.position_ned[i].tolist()))
+        log.info("vehicle %d: fence of %d items stored, %d areas enforced", v.sysid, len(items), len(kept.areas))
+        return gf.MISSION_ACCEPTED
+
+    def fence_items(self, sysid: int) -> tuple[gf.FenceItem, ...]:
+        """The fence items vehicle ``sysid`` stores (what a download returns)."""
+        with self._lock:
+            return self.vehicles[sysid - 1].fence_items
+
+    def fence_status(self, sysid: int) -> dict[str, Any]:
+        """Vehicle ``sysid``'s geofence: areas enforced, GF_ACTION, breached now, breaches so far."""
+        with self._lock:
+            v = self.vehicles[sysid - 1]
+            return {"items": len(v.fence_items), "areas": len(v.fence.areas), "action": v.fence_action,
+                    "margin_m": v.fence_margin_m, "breached": v.fence_breached, "breaches": v.fence_breaches}
 
     def _params(self, i: int) -> list[tuple[str, float]]:
         """The PX4 parameters the simulator reports (all REAL32)."""
@@ -657,6 +806,7 @@ class SimServer:
             ("MPC_TKO_SPEED", lim.takeoff_speed_m_s),
             ("COM_DISARM_LAND", -1.0 if cfg.disarm_after_land_s is None else cfg.disarm_after_land_s),
             ("COM_DISARM_PRFLT", -1.0 if cfg.disarm_preflight_s is None else cfg.disarm_preflight_s),
+            ("GF_ACTION", float(v.fence_action)),
         ]
 
     def _set_param(self, i: int, name: str, value: float) -> None:
@@ -669,6 +819,8 @@ class SimServer:
             v.takeoff_altitude_m = float(value)
         elif name == "COM_OF_LOSS_T" and 0.05 <= value <= 60.0:
             v.offboard_loss_timeout_s = float(value)
+        elif name == "GF_ACTION" and value == int(value):
+            v.set_fence_action(int(value))  # 4 (terminate) and unknown values: refused
 
     def _command(self, i: int, command: int, p: list[float], now: float) -> tuple[MavResult, bytes | None]:
         v = self.vehicles[i]
@@ -682,8 +834,12 @@ class SimServer:
             altitude = None
             if math.isfinite(p[6]):
                 altitude = p[6] - self.config.origin[2]  # param 7 is AMSL, as in PX4
-                if altitude <= 0.0:
-                    return MavResult.DENIED, None
+                if altitude < 0.1:
+                    # at or below the ground (MAVProxy's `takeoff 3` sends 3 m AMSL): PX4
+                    # raises it to MIS_TAKEOFF_ALT above home and says so (Takeoff::
+                    # set_takeoff_position); it does not refuse the command
+                    altitude = None
+                    v.outbox.append((2, f"Using minimum takeoff altitude: {v.takeoff_altitude_m:.2f} m"))
             return v.takeoff(altitude, now, pos), None
         if command == CMD_NAV_LAND:
             return v.set_mode(FlightMode.LAND, now, pos, vel), None
