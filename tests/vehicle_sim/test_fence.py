@@ -218,3 +218,45 @@ def test_vehicle_flown_across_the_fence_is_held_at_it(make_sim, make_client, wai
     assert unhealthy, "a breach clears SYS_STATUS's geofence health bit"
     if margin_m > 0.0:
         assert north_max < edge, "with a margin the vehicle never leaves the fence"
+
+
+# ---- the protocol, with MAVSDK's Geofence plugin -------------------------------------------
+
+
+@pytest.mark.timeout(60)
+def test_fence_round_trip_with_mavsdk_geofence_plugin(make_sim, free_ports):
+    from mavsdk import ComponentType, Configuration, ConnectionResult, Mavsdk
+    from mavsdk.plugins.geofence import Circle, FenceType, Geofence, GeofenceData, GeofenceResult, Point, Polygon
+
+    base = free_ports(1)
+    sim = make_sim(1, base_port=base)
+    drone = Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
+    try:
+        assert drone.add_any_connection(f"udpin://127.0.0.1:{base}") == ConnectionResult.SUCCESS
+        system = drone.first_autopilot(10.0)
+        assert system is not None, "MAVSDK saw no autopilot"
+        geofence = Geofence(system)
+        corners = [_latlon(sim, n, e) for n, e in [(-10.0, -10.0), (-10.0, 10.0), (10.0, 10.0), (10.0, -10.0)]]
+        hole = _latlon(sim, 5.0, 5.0)
+        data = GeofenceData([Polygon([Point(*c) for c in corners], FenceType.INCLUSION)],
+                            [Circle(Point(*hole), 2.0, FenceType.EXCLUSION)])
+        assert geofence.upload_geofence(data) == GeofenceResult.SUCCESS
+        assert sim.fence_status(1)["areas"] == 2
+        assert [(i.command, i.param1) for i in sim.fence_items(1)] == [(5001, 4.0)] * 4 + [(5004, 2.0)]
+
+        got = geofence.download_geofence()
+        assert len(got.polygons) == 1 and len(got.circles) == 1
+        assert got.polygons[0].fence_type == FenceType.INCLUSION
+        for p, (lat, lon) in zip(got.polygons[0].points, corners):
+            assert (p.latitude_deg, p.longitude_deg) == pytest.approx((lat, lon), abs=2e-7)  # degE7 on the wire
+        circle = got.circles[0]
+        assert circle.fence_type == FenceType.EXCLUSION and circle.radius == pytest.approx(2.0)
+        assert (circle.point.latitude_deg, circle.point.longitude_deg) == pytest.approx(hole, abs=2e-7)
+
+        assert geofence.clear_geofence() == GeofenceResult.SUCCESS
+        assert sim.fence_items(1) == () and sim.fence_status(1)["areas"] == 0
+        empty = geofence.download_geofence()
+        assert not empty.polygons and not empty.circles
+    finally:
+        geofence = None
+        drone.destroy()
