@@ -2,11 +2,23 @@
 
 The daemon never trusts what agents claim about safety.  It listens to the vehicles'
 own MAVLink stream on the GCS port (PX4 sends its GCS link to 14550), decodes frames
-with pymavlink, and from each ``LOCAL_POSITION_NED`` (north/east/down [m] in the
-mission's shared local frame) takes the vehicle's position in the paper's plane
-(:func:`columba.planner.mission.frames.ned_to_plane`).
+with pymavlink, and from each ``LOCAL_POSITION_NED`` (north/east/down [m] about *that
+vehicle's* EKF origin) takes the vehicle's position in the paper's plane through the
+vehicle's own GPS_GLOBAL_ORIGIN and the mission's anchor
+(:class:`columba.planner.mission.frames.LocalFrame`); a vehicle whose origin has not been
+heard yet is not judged (its samples wait, ``awaiting_origin`` in the metrics).
 
-Two pieces, one per concern:
+Three pieces, one per concern:
+
+* :class:`VehicleBook`: who may speak on the monitor port and where each one's frame is.
+  Admission (issue 11): only the system ids of the active plan, each pinned to the UDP
+  address it was first heard from (a frame with that sysid from anywhere else is dropped,
+  unless a MAVLink 2 signing key is configured and the frame is signed with it); nothing
+  else is recorded, judged or given a ``.tlog``; every drop is counted by reason
+  (``unknown_sysid``, ``wrong_address``, ``undecodable``).  Origins: the latest
+  GPS_GLOBAL_ORIGIN of each vehicle.  PX4 sends that message only when its origin
+  changes or when asked, so the listener asks (MAV_CMD_REQUEST_MESSAGE, once a second)
+  every admitted vehicle whose origin it does not know, at its pinned address.
 
 * :class:`SafetyMonitor` (no sockets, no clock): the latest position of every mission
   vehicle; :meth:`SafetyMonitor.evaluate` (called at the monitor rate) feeds them to
@@ -57,7 +69,7 @@ from typing import Any
 import numpy as np
 
 from columba.gcs.daemon.tlog import TlogRecorder
-from columba.planner.mission.frames import ned_to_plane
+from columba.planner.mission.frames import DEFAULT_ANCHOR, Geodetic, LocalFrame
 from columba.planner.mission.geometry import Obstacles
 from columba.planner.swarm.metrics import PassageMetrics
 from columba.planner.tube import Tube
@@ -67,6 +79,107 @@ log = logging.getLogger(__name__)
 MAX_EVENTS = 200  # events kept for the status reply; counters keep counting past it
 MAX_EXTRAPOLATION_S = 0.1  # older samples are judged where they were last seen
 MAX_GAP_S = 0.5  # a vehicle unseen this long that reappears past the finishing line: crossing not seen
+
+
+Address = tuple[str, int]
+DROP_REASONS = ("unknown_sysid", "wrong_address", "undecodable")
+
+
+class VehicleBook:
+    """Admission and EKF origins of the mission's vehicles (see the module docstring).
+
+    Thread-safe: the listener thread admits and pins, the monitor tick reads origins,
+    other parts of the daemon read :meth:`address_of` (to send to a vehicle).
+    """
+
+    def __init__(self, *, signing_key: bytes | None = None) -> None:
+        self._lock = threading.Lock()
+        self._admitted: frozenset[int] = frozenset()
+        self._pinned: dict[int, Address] = {}
+        self._origins: dict[int, Geodetic] = {}
+        self.signing_key = signing_key
+        self._verifier = None
+        if signing_key is not None:
+            from columba.gcs.mavlink.signing import SignatureVerifier
+
+            self._verifier = SignatureVerifier(signing_key, time.time())
+        self.dropped: dict[str, int] = dict.fromkeys(DROP_REASONS, 0)
+        self.dropped_sysids: set[int] = set()  # unknown sysids seen (bounded below)
+
+    def admit(self, sysids: Iterable[int]) -> None:
+        """The vehicles that may speak from now on (the active plan's); a sysid that
+        leaves the set loses its pinned address (idempotent, cheap when unchanged)."""
+        ids = frozenset(int(i) for i in sysids)
+        if ids == self._admitted:
+            return
+        with self._lock:
+            self._admitted = ids
+            for sysid in [i for i in self._pinned if i not in ids]:
+                del self._pinned[sysid]
+
+    @property
+    def admitted(self) -> frozenset[int]:
+        return self._admitted
+
+    def check(self, sysid: int, address: Address | None, frame: bytes) -> str | None:
+        """Why a CRC-valid frame from ``address`` claiming ``sysid`` is dropped, or None
+        (pinning the address on the first one)."""
+        if sysid not in self._admitted:
+            self._drop("unknown_sysid", sysid)
+            return "unknown_sysid"
+        if address is None:
+            return None
+        pinned = self._pinned.get(sysid)
+        if pinned is None:
+            with self._lock:
+                pinned = self._pinned.setdefault(sysid, address)
+            if pinned == address:
+                log.info("MAVLink monitor: vehicle %d pinned to %s:%d", sysid, *address)
+        if pinned == address:
+            return None
+        if self._verifier is not None:
+            from columba.gcs.mavlink.signing import Verdict
+
+            self._verifier.advance_clock(time.time())
+            if self._verifier.check(frame) is Verdict.OK:
+                return None
+        self._drop("wrong_address", sysid)
+        return "wrong_address"
+
+    def _drop(self, reason: str, sysid: int | None = None) -> None:
+        self.dropped[reason] += 1
+        if reason == "unknown_sysid" and sysid is not None and len(self.dropped_sysids) < 256:
+            self.dropped_sysids.add(sysid)
+
+    def undecodable(self, count: int = 1) -> None:
+        self.dropped["undecodable"] += count
+
+    def address_of(self, sysid: int) -> Address | None:
+        """The UDP address vehicle ``sysid`` was first heard from (None: not yet, or not
+        a vehicle of the active plan)."""
+        return self._pinned.get(sysid)
+
+    def set_origin(self, sysid: int, origin: Geodetic) -> None:
+        with self._lock:
+            old = self._origins.get(sysid)
+            self._origins[sysid] = origin
+        if old != origin:
+            log.info("MAVLink monitor: vehicle %d EKF origin %.7f, %.7f, %.2f m%s", sysid, origin.lat_deg,
+                     origin.lon_deg, origin.alt_m, "" if old is None else f" (was {old})")
+
+    def origin_of(self, sysid: int) -> Geodetic | None:
+        return self._origins.get(sysid)
+
+    def report(self) -> dict[str, Any]:
+        """JSON-ready: admitted sysids, pinned addresses, drops by reason, origins."""
+        with self._lock:
+            return {
+                "admitted": sorted(self._admitted),
+                "pinned": {str(i): f"{a[0]}:{a[1]}" for i, a in sorted(self._pinned.items())},
+                "dropped": dict(self.dropped),
+                "unknown_sysids": sorted(self.dropped_sysids)[:20],
+                "signing": self.signing_key is not None,
+            }
 
 
 @dataclass
@@ -94,8 +207,16 @@ class SafetyMonitor:
     evaluation instant, the events and the snapshot.
     """
 
-    def __init__(self, tube: Tube, *, r_p: float, sysids: Iterable[int], obstacles: Obstacles | None = None) -> None:
+    def __init__(self, tube: Tube, *, r_p: float, sysids: Iterable[int], obstacles: Obstacles | None = None,
+                 anchor: Geodetic | tuple[float, float, float] | None = None,
+                 book: VehicleBook | None = None) -> None:
+        """``anchor``: the plan's (None: the default); ``book``: where each vehicle's EKF
+        origin comes from.  Without a book every local frame is the plane's own (a
+        motion-capture setup; the pure tests)."""
         self.tube = tube
+        self.anchor = DEFAULT_ANCHOR if anchor is None else anchor if isinstance(anchor, Geodetic) else Geodetic(*anchor)
+        self.book = book
+        self._frames: dict[int, LocalFrame] = {}
         self.r_p = float(r_p)
         self.conflict_distance_m = 2.0 * self.r_p
         self.obstacles = obstacles
@@ -105,6 +226,7 @@ class SafetyMonitor:
         self.active = False
         self.samples = 0
         self.dropped_samples = 0  # telemetry with NaN / infinite numbers
+        self.unmapped_samples = 0  # telemetry of a vehicle whose EKF origin is not known yet
         self.events: list[dict[str, Any]] = []
         # latest raw NED sample per vehicle since the last evaluate
         self._ned: dict[int, tuple[float, float, float, float, float, float]] = {}
@@ -152,8 +274,8 @@ class SafetyMonitor:
     ) -> None:
         """One LOCAL_POSITION_NED of ``sysid`` (ignored if not a mission vehicle).
 
-        Kept in NED as received (this runs per frame); :meth:`evaluate` maps all vehicles
-        to the plane at once with :func:`columba.planner.mission.frames.ned_to_plane`.
+        Kept in the vehicle's local NED as received (this runs per frame); :meth:`evaluate`
+        maps them to the plane through each vehicle's :meth:`frame`.
         """
         if sysid in self.tracks:
             with self._lock:
@@ -173,14 +295,36 @@ class SafetyMonitor:
             rows = rows[good]
             if not ids:
                 return
-        xy = ned_to_plane(rows[:, 1:3])
-        v_xy = ned_to_plane(rows[:, 4:6])
         for k, sysid in enumerate(ids):
+            frame = self.frame(sysid)
+            if frame is None:  # where it is in the plane is unknown: not judged
+                self.unmapped_samples += 1
+                continue
+            stamp, north, east, down, v_north, v_east = rows[k].tolist()
+            x, y, up = frame.to_plane(north, east, down)
             track = self.tracks[sysid]
-            track.stamp_s = float(rows[k, 0])
-            track.xy = (float(xy[k, 0]), float(xy[k, 1]))
-            track.altitude_m = -float(rows[k, 3])
-            track.v_xy = (float(v_xy[k, 0]), float(v_xy[k, 1]))
+            track.stamp_s = stamp
+            track.xy = (x, y)
+            track.altitude_m = up
+            track.v_xy = (v_east, v_north)
+
+    def frame(self, sysid: int) -> LocalFrame | None:
+        """Vehicle ``sysid``'s local frame in the plane (None while its origin is unknown)."""
+        if self.book is None:
+            return self._frames.setdefault(sysid, LocalFrame(self.anchor, self.anchor))
+        origin = self.book.origin_of(sysid)
+        if origin is None:
+            return None
+        frame = self._frames.get(sysid)
+        if frame is None or frame.origin != origin:
+            frame = self._frames[sysid] = LocalFrame(origin, self.anchor)
+        return frame
+
+    def awaiting_origin(self) -> list[int]:
+        """Mission vehicles whose EKF origin the monitor has not heard (not judged yet)."""
+        if self.book is None:
+            return []
+        return [i for i in self.tracks if self.book.origin_of(i) is None]
 
     def activate(self) -> None:
         with self._lock:
@@ -268,7 +412,10 @@ class SafetyMonitor:
             t = self.tracks[sysid]
             length = self.tube.length
             along = t.along_m if math.isfinite(t.along_m) else None
+            origin = self.book.origin_of(sysid) if self.book is not None else self.anchor
             return {
+                "origin": None if origin is None else [origin.lat_deg, origin.lon_deg, origin.alt_m],
+                "not_judged": None if origin is not None else "EKF origin not known (no GPS_GLOBAL_ORIGIN heard yet)",
                 "xy": [round(t.xy[0], 3), round(t.xy[1], 3)] if t.known else None,
                 "altitude_m": round(t.altitude_m, 3) if t.known else None,
                 "along_m": round(along, 3) if along is not None else None,
@@ -300,6 +447,9 @@ class SafetyMonitor:
             "count": len(self.tracks),
             "samples": self.samples,
             "dropped_samples": self.dropped_samples,
+            "unmapped_samples": self.unmapped_samples,
+            "awaiting_origin": self.awaiting_origin(),
+            "admission": self.book.report() if self.book is not None else None,
             "events": list(self.events),
             "finished_sysids": sorted(i for i in self.tracks if self._passed(i)),
             "exited_sysids": sorted(m.exited),
@@ -345,6 +495,8 @@ PositionCallback = Callable[[int, float, Any], None]
 
 MSGID_HEARTBEAT = 0
 MSGID_LOCAL_POSITION_NED = 32
+MSGID_GPS_GLOBAL_ORIGIN = 49
+ORIGIN_REQUEST_PERIOD_S = 1.0  # how often a vehicle whose origin is unknown is asked for it
 
 
 class MavlinkListener:
@@ -362,7 +514,7 @@ class MavlinkListener:
     position of each vehicle anyway.
     """
 
-    FORWARDED = frozenset({MSGID_HEARTBEAT, MSGID_LOCAL_POSITION_NED})
+    FORWARDED = frozenset({MSGID_HEARTBEAT, MSGID_LOCAL_POSITION_NED, MSGID_GPS_GLOBAL_ORIGIN})
 
     def __init__(
         self,
@@ -372,8 +524,11 @@ class MavlinkListener:
         on_message: PositionCallback,
         recorder: TlogRecorder | None = None,
         clock: Callable[[], float] = time.time,
+        book: VehicleBook | None = None,
     ) -> None:
-        from columba.gcs.mavlink.codec import LinkCounters, MessageCodec, split_frames
+        """``book``: admission and origins (:class:`VehicleBook`); without one every
+        sender is taken (the framing tests, a benchmark) and no origin is asked for."""
+        from columba.gcs.mavlink.codec import FrameEncoder, LinkCounters, MessageCodec, split_frames
 
         self._bind = bind
         self._requested_port = port
@@ -389,6 +544,11 @@ class MavlinkListener:
         self._latest_lock = threading.Lock()
         self.counters = LinkCounters()
         self.last_seen: dict[int, float] = {}
+        self.book = book
+        # the GCS's own MAVLink identity for what it sends (255: a ground station, 190:
+        # MAV_COMP_ID_MISSIONPLANNER)
+        self._encoder = FrameEncoder(255, 190, None)
+        self._origin_asked: dict[int, float] = {}
 
     @property
     def frames(self) -> int:
@@ -434,10 +594,10 @@ class MavlinkListener:
 
     def _run(self) -> None:
         assert self._sock is not None
-        recv = self._sock.recv
+        recv = self._sock.recvfrom
         while True:
             try:
-                data = recv(65535)
+                data, address = recv(65535)
             except OSError:
                 if self._stop.is_set():
                     return
@@ -445,15 +605,23 @@ class MavlinkListener:
             if self._stop.is_set():
                 return
             if data:
-                self.handle_datagram(data, self._clock())
+                self.handle_datagram(data, self._clock(), address)
 
-    def handle_datagram(self, data: bytes, stamp: float) -> None:
-        """Split, check, record and keep one datagram's frames (public for benchmarks)."""
+    def handle_datagram(self, data: bytes, stamp: float, address: Address | None = None) -> None:
+        """Split, check, admit, record and keep one datagram's frames (public for benchmarks)."""
         counters = self.counters
         counters.rx_datagrams += 1
         counters.rx_bytes += len(data)
         recorder = self._recorder
+        book = self.book
+        if book is not None:
+            bad_before = counters.rx_bad_crc + counters.rx_truncated + counters.rx_unknown_msgid
+            frames = 0
         for raw in self._split(data, counters):
+            if book is not None:
+                frames += 1
+                if book.check(raw.sysid, address, raw.data) is not None:
+                    continue
             counters.rx_frames += 1
             self.last_seen[raw.sysid] = stamp
             if recorder is not None:
@@ -461,20 +629,66 @@ class MavlinkListener:
             if raw.msgid in self.FORWARDED:
                 with self._latest_lock:
                     self._latest[(raw.sysid, raw.msgid)] = (stamp, raw.data)
+        if book is not None:
+            bad = counters.rx_bad_crc + counters.rx_truncated + counters.rx_unknown_msgid - bad_before
+            if bad or not frames:  # damaged frames, or a datagram with none at all
+                book.undecodable(max(bad, 1))
 
     def drain(self) -> int:
-        """Decode the newest HEARTBEAT/LOCAL_POSITION_NED per vehicle since the last call
-        and hand them to ``on_message``; returns how many."""
+        """Decode the newest HEARTBEAT/LOCAL_POSITION_NED/GPS_GLOBAL_ORIGIN per vehicle
+        since the last call and hand them to ``on_message`` (origins also to the book);
+        ask the vehicles whose origin is unknown for it; returns how many."""
         with self._latest_lock:
             pending, self._latest = self._latest, {}
-        for (sysid, _msgid), (stamp, frame) in pending.items():
+        for (sysid, msgid), (stamp, frame) in pending.items():
             try:
                 msg = self._codec.decode(frame)
-            except Exception:  # a payload pymavlink refuses must not stop the monitor
+                if msgid == MSGID_GPS_GLOBAL_ORIGIN and self.book is not None:
+                    self.book.set_origin(sysid, Geodetic.from_mavlink(msg.latitude, msg.longitude, msg.altitude))
+            except Exception:  # a payload pymavlink refuses (or an impossible origin) must not stop the monitor
                 self.counters.rx_bad_crc += 1
+                if self.book is not None:
+                    self.book.undecodable()
                 continue
             try:
                 self._on_message(sysid, stamp, msg)
             except Exception:  # nor the callback's bug
                 log.exception("monitor callback failed for %s from %d", msg.get_type(), sysid)
+        self._ask_origins()
         return len(pending)
+
+    # ------------------------------------------------------------------ to the vehicles
+    def address_of(self, sysid: int) -> Address | None:
+        """Where vehicle ``sysid`` is (its pinned address; see :meth:`VehicleBook.address_of`)."""
+        return self.book.address_of(sysid) if self.book is not None else None
+
+    def send_to(self, sysid: int, frame: bytes) -> bool:
+        """Send one packed MAVLink frame to vehicle ``sysid`` from the monitor's socket (the
+        vehicle answers to it); False if the vehicle has no pinned address or the send failed."""
+        address = self.address_of(sysid)
+        sock = self._sock
+        if address is None or sock is None:
+            return False
+        try:
+            sock.sendto(frame, address)
+            return True
+        except OSError:
+            return False
+
+    def command_long(self, sysid: int, command: int, params: tuple[float, ...] = ()) -> bool:
+        """Send COMMAND_LONG ``command`` (up to 7 params) to vehicle ``sysid``'s autopilot."""
+        p = (list(params) + [0.0] * 7)[:7]
+        spec = self._codec.spec("COMMAND_LONG")
+        frame = self._encoder.encode(spec, (sysid, 1, command, 0, *p), 0.0)
+        return self.send_to(sysid, frame)
+
+    def _ask_origins(self) -> None:
+        book = self.book
+        if book is None:
+            return
+        now = time.monotonic()
+        for sysid in book.admitted:
+            if book.origin_of(sysid) is None and book.address_of(sysid) is not None \
+                    and now - self._origin_asked.get(sysid, -math.inf) >= ORIGIN_REQUEST_PERIOD_S:
+                self._origin_asked[sysid] = now
+                self.command_long(sysid, 512, (float(MSGID_GPS_GLOBAL_ORIGIN),))  # MAV_CMD_REQUEST_MESSAGE

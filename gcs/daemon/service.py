@@ -49,7 +49,7 @@ from columba.gcs.clock import SYSTEM_CLOCK, Clock
 from columba.gcs.daemon import phases
 from columba.gcs.daemon.compile import compile_mission, mission_obstacles, read_mission
 from columba.gcs.daemon.config import GcsConfig
-from columba.gcs.daemon.monitor import MavlinkListener, SafetyMonitor
+from columba.gcs.daemon.monitor import MavlinkListener, SafetyMonitor, VehicleBook
 from columba.gcs.daemon.phases import FINAL, IN_FLIGHT, CommandRefused
 from columba.gcs.daemon.presence import Presence
 from columba.gcs.daemon.stall import StallWatch, explain
@@ -129,6 +129,8 @@ class GcsDaemon:
         self._last_command: SwarmCommand | None = None
         self._presence = Presence(config.lost_timeout_s)
         self._heartbeat: dict[int, tuple[int, int]] = {}  # sysid -> (base_mode, custom_mode)
+        # the MAVLink monitor's admission (the active plan's sysids, pinned addresses) and origins
+        self.vehicles = VehicleBook()
         self._last_persist = -float("inf")  # [monotonic s]
         self._last_fleet = -float("inf")  # [monotonic s]
         self._last_stall_check = -float("inf")  # [monotonic s]
@@ -166,7 +168,7 @@ class GcsDaemon:
         # wall stamps: the tlogs and the monitor's events are read against Unix time
         self._listener = MavlinkListener(
             cfg.mavlink.bind, cfg.mavlink.port, on_message=self._on_mavlink, recorder=self._recorder,
-            clock=self._clock.wall,
+            clock=self._clock.wall, book=self.vehicles,
         )
         self._sample_kind_put = zenoh.SampleKind.PUT  # before the history callbacks fire
         try:
@@ -279,7 +281,8 @@ class GcsDaemon:
         tube = plan.tube.to_tube()
         sysids = [v.sysid for v in plan.vehicles]
         monitor = SafetyMonitor(tube, r_p=plan.controller.r_p, sysids=sysids,
-                                obstacles=mission_obstacles(record.toml, record.id))
+                                obstacles=mission_obstacles(record.toml, record.id), anchor=plan.anchor,
+                                book=self.vehicles)
         metrics = metrics or {}
         if metrics:
             monitor.restore(metrics)
@@ -567,6 +570,7 @@ class GcsDaemon:
                 self._last_republish = now
                 self._put(self.keys.swarm_command, self._last_command.model_dump_json(), block=False)
             active = self._active
+            self.vehicles.admit(() if active is None else active.sysids)  # the monitor hears only these
             if active is None:
                 return
             active.monitor.evaluate(wall)

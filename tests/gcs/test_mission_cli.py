@@ -24,6 +24,7 @@ from pymavlink.dialects.v20 import common as mavlink2
 from columba.gcs.client import GcsClient
 from columba.gcs.daemon.config import load_config
 from columba.gcs.daemon.service import GcsDaemon
+from columba.planner.mission.frames import DEFAULT_ANCHOR
 
 pytestmark = pytest.mark.timeout(120)
 
@@ -115,6 +116,8 @@ def fly_when_started(gcs: Gcs, wait_for):
                         y = v.start_xy[1] + (2.0 if swerve and v.sysid == 1 and 4 < x < 6 else 0.0)
                         done = done and x > LENGTH_M + 0.3
                         frame = mavs[v.sysid].local_position_ned_encode(k, y, x, -3.0, 0, 5.0, 0).pack(mavs[v.sysid])
+                        # its EKF origin is the mission anchor: local NED is the plane's
+                        frame += mavs[v.sysid].gps_global_origin_encode(*DEFAULT_ANCHOR.to_mavlink()).pack(mavs[v.sysid])
                         socks[v.sysid].sendto(frame, ("127.0.0.1", port))
                     time.sleep(0.02)
                     if done:

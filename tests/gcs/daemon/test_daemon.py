@@ -30,6 +30,7 @@ from columba.gcs.daemon.service import GcsDaemon
 from columba.gcs.daemon.store import Store
 from columba.gcs.protocol import AgentState, Keys, SwarmCommand, SwarmPlan
 from columba.gcs.zenoh_session import ZenohSettings, open_session
+from columba.planner.mission.frames import DEFAULT_ANCHOR
 
 pytestmark = pytest.mark.timeout(90)
 
@@ -165,6 +166,8 @@ class Fleet:
         for sysid, (x, y) in positions.items():
             mav = self.mavs[sysid]
             frame = mav.local_position_ned_encode(ms, y, x, -altitude_m, 0.0, vx_m_s, 0.0).pack(mav)
+            # local NED about an EKF origin at the mission anchor: plane coordinates
+            frame += mav.gps_global_origin_encode(*DEFAULT_ANCHOR.to_mavlink()).pack(mav)
             self.socks[sysid].sendto(frame, self.addr)
 
     def close(self) -> None:
