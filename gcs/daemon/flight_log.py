@@ -16,31 +16,61 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
-from columba.planner.mission.frames import ned_to_plane
+from columba.planner.mission.frames import DEFAULT_ANCHOR, Geodetic, LocalFrame
 
 FloatArray = NDArray[np.float64]
 
 
-def read_tlogs(directory: str | Path) -> dict[int, FloatArray]:
-    """sysid -> rows ``(unix_time_s, x, y, altitude_m, vx, vy)`` in the plane, by time."""
+def read_tlogs(directory: str | Path,
+               anchor: Geodetic | tuple[float, float, float] | None = None) -> dict[int, FloatArray]:
+    """sysid -> rows ``(unix_time_s, x, y, altitude_m, vx, vy)`` in the plane, by time.
+
+    Each vehicle's LOCAL_POSITION_NED is about its own EKF origin: it is mapped through
+    the GPS_GLOBAL_ORIGIN recorded in the same tlog (the latest before the sample, or
+    the first one for samples before it: an origin holds until the EKF is reset) and
+    the mission's ``anchor`` (None: the default).  A vehicle without a recorded origin
+    has no rows.
+    """
     from pymavlink import mavutil
 
+    a = DEFAULT_ANCHOR if anchor is None else anchor if isinstance(anchor, Geodetic) else Geodetic(*anchor)
     out: dict[int, list[tuple[float, ...]]] = {}
     for path in sorted(glob.glob(str(Path(directory) / "*.tlog"))):
         conn = mavutil.mavlink_connection(path)
+        raw: dict[int, list[tuple[float, ...]]] = {}
+        frames: dict[int, LocalFrame] = {}
+        first: dict[int, LocalFrame] = {}
         try:
             while True:
-                msg = conn.recv_match(type="LOCAL_POSITION_NED")
+                msg = conn.recv_match(type=["LOCAL_POSITION_NED", "GPS_GLOBAL_ORIGIN"])
                 if msg is None:
                     break
-                x, y = ned_to_plane((msg.x, msg.y))
-                vx, vy = ned_to_plane((msg.vx, msg.vy))
-                out.setdefault(msg.get_srcSystem(), []).append(
-                    (float(msg._timestamp), float(x), float(y), -float(msg.z), float(vx), float(vy))
-                )
+                sysid = msg.get_srcSystem()
+                if msg.get_type() == "GPS_GLOBAL_ORIGIN":
+                    try:
+                        frames[sysid] = LocalFrame(Geodetic.from_mavlink(msg.latitude, msg.longitude, msg.altitude), a)
+                    except ValueError:
+                        continue
+                    first.setdefault(sysid, frames[sysid])
+                    continue
+                row = (float(msg._timestamp), float(msg.x), float(msg.y), float(msg.z), float(msg.vx), float(msg.vy))
+                frame = frames.get(sysid)
+                if frame is None:
+                    raw.setdefault(sysid, []).append(row)  # mapped once the origin is read
+                else:
+                    out.setdefault(sysid, []).append(_plane_row(frame, row))
         finally:
             conn.close()
+        for sysid, rows in raw.items():
+            if sysid in first:
+                out.setdefault(sysid, []).extend(_plane_row(first[sysid], row) for row in rows)
     return {sysid: np.array(sorted(rows)) for sysid, rows in out.items() if rows}
+
+
+def _plane_row(frame: LocalFrame, row: tuple[float, ...]) -> tuple[float, ...]:
+    t, north, east, down, v_north, v_east = row
+    x, y, up = frame.to_plane(north, east, down)
+    return (t, x, y, up, v_east, v_north)
 
 
 def flown_passage(plan, tracks: dict[int, FloatArray], *, t0: float, t1: float | None = None, dt: float = 0.05,
