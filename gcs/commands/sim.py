@@ -201,6 +201,74 @@ def _field_summary(config: object) -> str:
 # ---- end field conditions ---------------------------------------------------------------
 
 
+# ---- EKF origins (issue 10, frames as PX4 has them; SimConfig's "EKF origins" fields) ----
+def origin_options(f):
+    """--shared-origin, --origin-offset, --origin-seed, --vehicle-origin."""
+    for option in reversed([
+        click.option("--shared-origin", is_flag=True, default=False,
+                     help="Every vehicle's EKF origin is --origin (a motion-capture setup) [default: each "
+                          "vehicle's own start position, as PX4 SITL instances each start at (0, 0)]."),
+        click.option("--origin-offset", type=float, default=0.0, show_default=True, metavar="M",
+                     help="Move each vehicle's EKF origin from its start by a seeded random horizontal "
+                          "vector of length M/2..M [m], so the vehicles' local frames differ by tens of metres."),
+        click.option("--origin-seed", type=int, default=0, show_default=True, metavar="N",
+                     help="Seed of --origin-offset's directions and lengths."),
+        click.option("--vehicle-origin", "vehicle_origins", multiple=True, metavar="SYSID=LAT,LON[,ALT]",
+                     help="Vehicle SYSID's EKF origin outright (ALT [m AMSL] defaults to --origin's); repeatable."),
+    ]):
+        f = option(f)
+    return f
+
+
+def _origin_fields(options: dict[str, object], world_alt_m: float) -> dict[str, object]:
+    """SimConfig's EKF origin fields from the options (ConfigError names the option)."""
+    from columba.vehicle_sim.config import ConfigError, parse_origin
+
+    vehicle_origins: dict[int, tuple[float, float, float]] = {}
+    for item in options.pop("vehicle_origins") or ():  # type: ignore[union-attr]
+        sysid_text, sep, where = str(item).partition("=")
+        try:
+            sysid = int(sysid_text)
+        except ValueError:
+            sysid = -1
+        if not sep or sysid < 1:
+            raise ConfigError(f"--vehicle-origin: expected SYSID=LAT,LON[,ALT], got {item!r}")
+        lat, lon, alt = parse_origin(where)
+        vehicle_origins[sysid] = (lat, lon, alt if len(where.split(",")) == 3 else world_alt_m)
+    offset = float(options.pop("origin_offset"))  # type: ignore[arg-type]
+    if not offset >= 0.0:
+        raise ConfigError(f"--origin-offset: must be >= 0 m, got {offset}")
+    return {"shared_origin": bool(options.pop("shared_origin")), "origin_offset_m": offset,
+            "origin_seed": int(options.pop("origin_seed")), "vehicle_origins": vehicle_origins}  # type: ignore[arg-type]
+
+
+def _anchor_of(plan_path: Path | None, mission_path: Path | None) -> tuple[float, float, float] | None:
+    """The plan's or the mission's anchor (the world origin, unless --origin says otherwise)."""
+    if plan_path is not None:
+        from columba.gcs.protocol import SwarmPlan
+
+        try:
+            return SwarmPlan.model_validate_json(plan_path.read_bytes()).anchor
+        except Exception:  # already read and checked by _plan_starts
+            return None
+    if mission_path is not None:
+        from columba.planner.mission.loading import load_mission
+
+        return load_mission(mission_path).environment.anchor.as_tuple()
+    return None
+
+
+def _origin_summary(config: object) -> str:
+    """``; EKF origins ...`` for the ready line."""
+    if getattr(config, "shared_origin", False):
+        return "; EKF origins: shared (--origin)"
+    offset = getattr(config, "origin_offset_m", 0.0)
+    own = getattr(config, "vehicle_origins", {})
+    return ("; EKF origins: each vehicle's start" + (f" + up to {offset:g} m (seed {config.origin_seed})"  # type: ignore[attr-defined]
+            if offset else "") + (f", {len(own)} given" if own else ""))
+# ---- end EKF origins -----------------------------------------------------------------------
+
+
 def _optional_seconds(value: float) -> float | None:
     return None if value < 0 else value
 
@@ -236,7 +304,9 @@ def command() -> None:
               help="Mission TOML with a given or sinusoidal tube: vehicles start in its start-terminal formation.")
 @click.option("--plan", "plan_path", type=click.Path(dir_okay=False, path_type=Path), default=None,
               help="Plan message JSON (columba mission plan --out FILE): vehicles start where the plan puts them.")
-@click.option("--origin", default=None, help="Geodetic origin of local NED: LAT,LON[,ALT]  [default: PX4 SITL home].")
+@click.option("--origin", default=None,
+              help="Geodetic point of the world's (0, 0): LAT,LON[,ALT]  [default: the plan's or mission's anchor, "
+                   "else PX4 SITL home].")
 @click.option("--target-host", default="127.0.0.1", show_default=True, help="Host the streams are sent to.")
 @click.option("--bind", "bind_address", default="127.0.0.1", show_default=True, help="Address the vehicle sockets bind.")
 @click.option("--local-base-port", type=int, default=0, show_default=True,
@@ -283,6 +353,7 @@ def command() -> None:
 @click.option("--link-seed", type=int, default=0, show_default=True, metavar="N",
               help="Seed of the impairments' random streams (same seed, same losses).")
 @field_options  # the field conditions: --sensor, --pos-noise, --wind N,E, --gust, ... (see the module docstring)
+@origin_options  # EKF origins: --shared-origin, --origin-offset, --origin-seed, --vehicle-origin
 @invalid_input_exits_2
 def spawn(
     count: int | None, base_port: int, gcs_port: int, mission_path: Path | None, plan_path: Path | None,
@@ -330,6 +401,8 @@ def spawn(
                 raise MissionError(err.reason, source=str(mission_path), field=err.field) from None
             except ValueError as err:
                 raise MissionError(str(err), source=str(mission_path)) from err
+        world = parse_origin(origin) if origin is not None else (_anchor_of(plan_path, mission_path) or DEFAULT_ORIGIN)
+        origin_fields = _origin_fields(field_opts, world[2])  # type: ignore[arg-type]
         limits = VehicleLimits(v_max_m_s=v_max, a_max_m_s2=a_max or None, gain_l=gain_l)
         count = 1 if count is None else count
         link_fields = _link_options(count, loss, loss_burst, delay_ms, jitter_ms, jitter_dist, duplicate,
@@ -341,7 +414,7 @@ def spawn(
             target_host=target_host,
             bind_address=bind_address,
             local_base_port=local_base_port,
-            origin=DEFAULT_ORIGIN if origin is None else parse_origin(origin),
+            origin=world,
             initial_positions_ned=initial,
             grid_spacing_m=spacing,
             takeoff_altitude_m=takeoff_alt,
@@ -357,6 +430,7 @@ def spawn(
             signing_key=None if signing_key is None else load_signing_key(signing_key),
             **link_fields,  # type: ignore[arg-type]
             conditions=_field_conditions(field_opts),  # type: ignore[arg-type]
+            **origin_fields,  # type: ignore[arg-type]
         )
     except ConfigError as err:
         print(f"columba: error: {err}", file=sys.stderr)
@@ -389,7 +463,8 @@ def spawn(
              else f"{first[0]}, ephemeral ports (vehicle 1: {first[1]})")
     print(
         f"columba sim: {n} vehicle{'s' if n != 1 else ''} ready: sysid 1-{n} -> {target_host}:"
-        f"{base_port}-{base_port + n - 1}{gcs}; sockets on {local}{signed}{_link_summary(config)}{_field_summary(config)}",
+        f"{base_port}-{base_port + n - 1}{gcs}; sockets on {local}{signed}{_link_summary(config)}{_field_summary(config)}"
+        f"{_origin_summary(config)}",
         flush=True,
     )
     try:
