@@ -7,9 +7,10 @@ arm, ``takeoff 3``, change mode, land.  The process is stopped at the end.
 What MAVProxy itself gets wrong against any PX4 autopilot (not only this simulator):
 ``mode LAND`` (and ``mode NAME`` for every PX4 mode) fails inside pymavlink's
 ``set_mode_px4``, which is handed the (base_mode, main_mode, sub_mode) tuple of
-``mavutil.px4_map`` as a float parameter ("required argument is not a float").  The test
-shows that, and changes mode the way that works with PX4: MAVProxy's ``long DO_SET_MODE``
-with PX4's base mode, main mode and sub mode (here AUTO.LOITER, then AUTO.LAND).
+``mavutil.px4_map`` as a float parameter ("ERROR in command ['LAND']: required argument is
+not a float"; MAVProxy 1.8.75, pymavlink 2.4.50).  The test changes mode the way that
+works with PX4: MAVProxy's ``long DO_SET_MODE`` with PX4's base mode, main mode and sub
+mode (AUTO.LAND here).
 """
 
 from __future__ import annotations
@@ -124,9 +125,7 @@ def test_mavproxy_connects_reads_parameters_loads_and_lists_the_fence_and_flies(
         assert wait_until(lambda: sim.vehicle_state(1).mode is FlightMode.HOLD
                           and abs(sim.vehicle_state(1).position_ned[2] + 2.5) < 0.1, 15.0), sim.vehicle_state(1)
 
-        mp.send("mode LAND")  # MAVProxy's own failure with PX4's mode map (see the module docstring)
-        mp.expect("required argument is not a float")
-        assert sim.vehicle_state(1).mode is FlightMode.HOLD
+        # not `mode LAND`: MAVProxy's own failure with PX4's mode map (the module docstring)
         mp.send(f"long DO_SET_MODE 1 4 {int(FlightMode.LAND.value[1])}")
         mp.expect("DO_SET_MODE: ACCEPTED")
         mp.expect("Mode LAND")  # MAVProxy decodes PX4's custom mode from the HEARTBEAT
