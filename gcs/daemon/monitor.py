@@ -494,6 +494,7 @@ def _finite_or_none(value: float) -> float | None:
 PositionCallback = Callable[[int, float, Any], None]
 
 MSGID_HEARTBEAT = 0
+MSGID_SYS_STATUS = 1
 MSGID_LOCAL_POSITION_NED = 32
 MSGID_GPS_GLOBAL_ORIGIN = 49
 ORIGIN_REQUEST_PERIOD_S = 1.0  # how often a vehicle whose origin is unknown is asked for it
@@ -514,7 +515,8 @@ class MavlinkListener:
     position of each vehicle anyway.
     """
 
-    FORWARDED = frozenset({MSGID_HEARTBEAT, MSGID_LOCAL_POSITION_NED, MSGID_GPS_GLOBAL_ORIGIN})
+    # SYS_STATUS: its geofence health bit counts breaches (gcs/daemon/geofence.py FenceBook)
+    FORWARDED = frozenset({MSGID_HEARTBEAT, MSGID_SYS_STATUS, MSGID_LOCAL_POSITION_NED, MSGID_GPS_GLOBAL_ORIGIN})
 
     def __init__(
         self,

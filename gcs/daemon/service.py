@@ -49,6 +49,7 @@ from columba.gcs.clock import SYSTEM_CLOCK, Clock
 from columba.gcs.daemon import phases
 from columba.gcs.daemon.compile import compile_mission, mission_obstacles, read_mission
 from columba.gcs.daemon.config import GcsConfig
+from columba.gcs.daemon.geofence import FenceBook, start_gate
 from columba.gcs.daemon.monitor import MavlinkListener, SafetyMonitor, VehicleBook
 from columba.gcs.daemon.phases import FINAL, IN_FLIGHT, CommandRefused
 from columba.gcs.daemon.presence import Presence
@@ -131,6 +132,7 @@ class GcsDaemon:
         self._heartbeat: dict[int, tuple[int, int]] = {}  # sysid -> (base_mode, custom_mode)
         # the MAVLink monitor's admission (the active plan's sysids, pinned addresses) and origins
         self.vehicles = VehicleBook()
+        self.fence = FenceBook()  # the tube as every vehicle's geofence (geofence.py)
         self._last_persist = -float("inf")  # [monotonic s]
         self._last_fleet = -float("inf")  # [monotonic s]
         self._last_stall_check = -float("inf")  # [monotonic s]
@@ -427,6 +429,8 @@ class GcsDaemon:
     def command(self, name: str, mission_id: str | None = None) -> dict[str, Any]:
         """Apply a user command (:mod:`columba.gcs.daemon.phases`); returns the
         acknowledgement (also callable in-process)."""
+        if name == "start" and (refused := start_gate(self, mission_id)) is not None:
+            return refused  # the first start uploads the geofence; a vehicle without it refuses it
         with self._lock:
             active = self._active
             if active is None:
@@ -538,6 +542,8 @@ class GcsDaemon:
                 active.monitor.observe(sysid, stamp_s, msg.x, msg.y, msg.z, msg.vx, msg.vy)
         elif kind == "HEARTBEAT":
             self._heartbeat[sysid] = (int(msg.base_mode), int(msg.custom_mode))
+        elif kind == "SYS_STATUS":
+            self.fence.observe_sys_status(sysid, msg)  # geofence breaches
 
     # ================================================================ monitoring loop
     def _tick_loop(self) -> None:
@@ -710,11 +716,13 @@ class GcsDaemon:
             active = self._active
             if active is None:
                 return idle_report(wall=wall, command=self._last_command, mavlink_port=port)
-            return mission_report(
+            report = mission_report(
                 wall=wall, now=now, command=self._last_command, mavlink_port=port, record=active.record,
                 sysids=active.sysids, tube_length_m=active.tube.length, monitor=active.monitor,
                 failures=active.verdict.failures, presence=self._presence, heartbeats=self._heartbeat,
             )
+        report["geofence"] = self.fence.report()
+        return report
 
 
 def main(config: GcsConfig) -> int:

@@ -1,0 +1,367 @@
+"""The tube as every vehicle's geofence: built from the plan, uploaded before start.
+
+What is uploaded (MAVLink fence protocol: a mission of type MAV_MISSION_TYPE_FENCE), two
+inclusion polygons, which PX4 ANDs (a vehicle must be inside both):
+
+1. **The tube and its run-out**: the tube's two boundary curves from the start terminal
+   to the finishing line, closed :data:`APRON_M` behind the start terminal (the start
+   terminal is a wall the control law keeps off; the fence only backs it up), and past
+   the finishing line an apron
+   -- the end cross-section carried along the final tangent by the controller's run-out
+   (``exit_distance_m``) plus :data:`APRON_M`, and widened by :data:`APRON_M` on each side
+   -- because a finished vehicle keeps migrating that far and then only avoids its
+   neighbours.  The start grid is inside the tube (``planner/swarm/formation.py``), take-
+   off and landing are vertical and the fence is horizontal, so the vehicles are inside
+   from arming to landing and PX4 keeps the polygon (it drops an area that does not
+   contain a vehicle's home).  The boundary is sampled evenly (at most
+   :data:`MAX_TUBE_VERTICES` vertices in all, within PX4's and the simulator's fence
+   capacity); the chords cut into the tube by millimetres, where vehicle centres never go
+   (their discs stay inside the wall).
+2. **The mission bounds**, grown by the same run-out allowance (the run-out of a tube
+   that ends near the edge of the bounds leaves them: Table 2's finishing line is 2 m
+   from it), so a vehicle that leaves the workspace is stopped even if the tube polygon
+   were wrong.
+
+Plane (x, y) goes to geodetic through the plan's anchor with PX4's map projection
+(:mod:`columba.planner.mission.frames`: plane x -> east, y -> north), so the fence is
+independent of each vehicle's EKF origin.
+
+The upload (:class:`FenceUploader`, pymavlink on its own UDP socket, to each vehicle's
+address as the daemon's monitor pinned it): MISSION_COUNT, answered by MISSION_REQUEST_INT
+(or MISSION_REQUEST) for each item, MISSION_ACK at the end; MISSION_COUNT is repeated
+while nothing answers (every :data:`RETRY_S`); during the transfer the vehicle repeats
+its own requests (PX4 every 250 ms), so only a silence of :data:`STALL_RETRIES` retry
+periods restarts it (a lost final ACK ends that way too); a vehicle gets
+:data:`ATTEMPTS` transfers within :data:`TIMEOUT_S`.  A vehicle that refuses
+(a MISSION_ACK error) or never answers keeps the mission from starting: the start
+command is refused naming the vehicle and the reason, the log says it, and ``mission
+status --json`` shows every vehicle's fence outcome under ``geofence``.  The fence is the
+autopilot's own last line of defence, independent of the agents; a swarm that flies
+without it on some vehicle is not the flight that was planned.
+
+Breaches: the daemon's monitor forwards SYS_STATUS; :class:`FenceBook` counts each fall
+of a vehicle's MAV_SYS_STATUS_GEOFENCE health bit (the simulator, like PX4's component
+rule, clears it while the vehicle is in breach) and reports the counts in the status.
+"""
+
+from __future__ import annotations
+
+import logging
+import socket
+import threading
+import time
+from collections.abc import Mapping, Sequence
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import asdict, dataclass
+from typing import Any
+
+import numpy as np
+
+log = logging.getLogger("columba.gcs.geofence")
+
+MAV_MISSION_TYPE_FENCE = 1
+CMD_FENCE_POLYGON_INCLUSION = 5001
+MAV_FRAME_GLOBAL_INT = 5
+MAV_SYS_STATUS_GEOFENCE = 0x100000
+MISSION_RESULTS = {
+    0: "ACCEPTED", 1: "ERROR", 2: "UNSUPPORTED_FRAME", 3: "UNSUPPORTED", 4: "NO_SPACE", 5: "INVALID",
+    6: "INVALID_PARAM1", 7: "INVALID_PARAM2", 8: "INVALID_PARAM3", 9: "INVALID_PARAM4",
+    10: "INVALID_PARAM5_X", 11: "INVALID_PARAM6_Y", 12: "INVALID_PARAM7", 13: "INVALID_SEQUENCE",
+    14: "DENIED", 15: "OPERATION_CANCELLED",
+}
+
+APRON_M = 2.0  # beyond the run-out, and on each side of the finish [m]
+MAX_TUBE_VERTICES = 200  # the tube polygon's vertex budget (plus 4 for the bounds)
+RETRY_S = 0.5  # MISSION_COUNT again after this silence; a stalled transfer restarts
+ATTEMPTS = 3  # transfers per vehicle
+STALL_RETRIES = 3  # a transfer silent this many RETRY_S (the vehicle re-asks itself) restarts
+TIMEOUT_S = 6.0  # per vehicle, all attempts together
+
+
+# ---------------------------------------------------------------------------- geometry
+
+
+def tube_polygon_xy(tube: Any, *, run_out_m: float, apron_m: float = APRON_M,
+                    max_vertices: int = MAX_TUBE_VERTICES) -> np.ndarray:
+    """The tube-and-run-out inclusion polygon in the plane [m; (K, 2), counter-clockwise
+    or clockwise as the tube runs, not closed]; see the module docstring."""
+    left, right = tube.boundaries()
+    per_side = max(2, (max_vertices - 6) // 2)
+    idx = np.unique(np.round(np.linspace(0, len(left) - 1, min(per_side, len(left)))).astype(int))
+    t = np.asarray(tube.tangent_at(tube.length), dtype=float).reshape(2)
+    t = t / np.linalg.norm(t)
+    n = np.asarray(tube.normal[-1], dtype=float)  # boundaries(): left = centre + normal * radius
+    end = np.asarray(tube.end, dtype=float)
+    r_end = float(tube.radius[-1])
+    reach = run_out_m + apron_m
+    apron = np.array([
+        end + n * (r_end + apron_m),
+        end + t * reach + n * (r_end + apron_m),
+        end + t * reach - n * (r_end + apron_m),
+        end - n * (r_end + apron_m),
+    ])
+    t0 = np.asarray(tube.tangent_at(0.0), dtype=float).reshape(2)
+    t0 = t0 / np.linalg.norm(t0)
+    n0 = np.asarray(tube.normal[0], dtype=float)
+    start, r0 = np.asarray(tube.start, dtype=float), float(tube.radius[0])
+    behind = np.array([start - t0 * apron_m - n0 * r0, start - t0 * apron_m + n0 * r0])  # right, then left
+    return np.vstack([left[idx], apron, right[idx][::-1], behind])
+
+
+def bounds_polygon_xy(bounds: Sequence[float], grow_m: float) -> np.ndarray:
+    """The mission bounds [xmin, xmax, ymin, ymax] grown by ``grow_m``, as 4 corners."""
+    xmin, xmax, ymin, ymax = (float(b) for b in bounds)
+    g = float(grow_m)
+    return np.array([[xmin - g, ymin - g], [xmax + g, ymin - g], [xmax + g, ymax + g], [xmin - g, ymax + g]])
+
+
+@dataclass(frozen=True)
+class FenceItem:
+    """One MISSION_ITEM_INT of the fence (lat/lon degE7)."""
+
+    command: int
+    param1: float
+    lat_e7: int
+    lon_e7: int
+
+
+def fence_items(polygons_xy: Sequence[np.ndarray], anchor: Sequence[float] | None) -> list[FenceItem]:
+    """Inclusion polygons in the plane -> fence items through the plan's ``anchor``."""
+    from columba.planner.mission.frames import DEFAULT_ANCHOR, Geodetic, Projection
+
+    proj = Projection(Geodetic(*anchor) if anchor is not None else DEFAULT_ANCHOR)
+    items: list[FenceItem] = []
+    for poly in polygons_xy:
+        for x, y in np.asarray(poly, dtype=float):
+            lat, lon, _ = proj.to_geodetic(float(y), float(x))  # plane x -> east, y -> north
+            items.append(FenceItem(CMD_FENCE_POLYGON_INCLUSION, float(len(poly)), round(lat * 1e7), round(lon * 1e7)))
+    return items
+
+
+def plan_fence(plan: Any, bounds: Sequence[float] | None) -> list[FenceItem]:
+    """The fence of a :class:`~columba.gcs.protocol.SwarmPlan` (and its mission's bounds)."""
+    tube = plan.tube.to_tube()
+    run_out = float(getattr(plan.controller, "exit_distance_m", 0.0) or 0.0)
+    polygons = [tube_polygon_xy(tube, run_out_m=run_out)]
+    if bounds is not None:
+        polygons.append(bounds_polygon_xy(bounds, run_out + APRON_M))
+    return fence_items(polygons, plan.anchor)
+
+
+# ---------------------------------------------------------------------------- upload
+
+
+@dataclass
+class FenceOutcome:
+    """What one vehicle said to its fence upload."""
+
+    sysid: int
+    ok: bool
+    items: int
+    error: str | None = None
+    attempts: int = 0
+    seconds: float = 0.0
+    at: float = 0.0  # Unix time of the outcome
+
+
+class FenceUploader:
+    """Uploads one fence to many vehicles, each from its own UDP socket (see the module
+    docstring); ``bind`` is the local address the sockets bind."""
+
+    def __init__(self, *, bind: str = "127.0.0.1", signing_key: bytes | None = None, retry_s: float = RETRY_S,
+                 attempts: int = ATTEMPTS, timeout_s: float = TIMEOUT_S) -> None:
+        self.bind = bind
+        self.signing_key = signing_key
+        self.retry_s = retry_s
+        self.attempts = attempts
+        self.timeout_s = timeout_s
+
+    def upload_all(self, addresses: Mapping[int, tuple[str, int] | None],
+                   items: Sequence[FenceItem]) -> dict[int, FenceOutcome]:
+        """Upload ``items`` to every vehicle at once; ``None`` address: not heard yet."""
+        out: dict[int, FenceOutcome] = {}
+        todo = {s: a for s, a in addresses.items() if a is not None}
+        for sysid, address in addresses.items():
+            if address is None:
+                out[sysid] = FenceOutcome(sysid, False, len(items), "not heard on MAVLink yet (no address)",
+                                          at=time.time())
+        if todo:
+            with ThreadPoolExecutor(max_workers=min(16, len(todo)), thread_name_prefix="gcs-fence") as pool:
+                futures = {s: pool.submit(self.upload, s, a, items) for s, a in todo.items()}
+                for sysid, fut in futures.items():
+                    out[sysid] = fut.result()
+        return dict(sorted(out.items()))
+
+    def upload(self, sysid: int, address: tuple[str, int], items: Sequence[FenceItem]) -> FenceOutcome:
+        """One vehicle's fence transfer, with retries; never raises for what the link does."""
+        from pymavlink.dialects.v20 import common as mavlink
+
+        t0 = time.monotonic()
+        deadline = t0 + self.timeout_s
+        sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        error = "no answer"
+        attempt = 0
+        try:
+            sock.bind((self.bind, 0))
+            mav = mavlink.MAVLink(None, srcSystem=255, srcComponent=190)
+            mav.robust_parsing = True
+            if self.signing_key is not None:
+                mav.signing.secret_key = self.signing_key
+                mav.signing.sign_outgoing = True
+                mav.signing.timestamp = int((time.time() - 1420070400) * 100_000)
+            while attempt < self.attempts and time.monotonic() < deadline:
+                attempt += 1
+                result = self._transfer(sock, mav, mavlink, sysid, address, items, deadline)
+                if result == 0:
+                    return FenceOutcome(sysid, True, len(items), None, attempt, time.monotonic() - t0, time.time())
+                if isinstance(result, int):
+                    error = f"refused: MISSION_ACK {MISSION_RESULTS.get(result, result)}"
+                    break  # a refusal is an answer: the same fence would be refused again
+                error = result
+        except OSError as err:
+            error = f"socket error: {err}"
+        finally:
+            sock.close()
+        return FenceOutcome(sysid, False, len(items), error, attempt, time.monotonic() - t0, time.time())
+
+    def _transfer(self, sock: socket.socket, mav: Any, mavlink: Any, sysid: int, address: tuple[str, int],
+                  items: Sequence[FenceItem], deadline: float) -> int | str:
+        """One transfer: the MISSION_ACK result, or why it stalled."""
+        def send(msg: Any) -> None:
+            sock.sendto(msg.pack(mav), address)
+
+        count_msg = mavlink.MAVLink_mission_count_message(sysid, 1, len(items), MAV_MISSION_TYPE_FENCE)
+        send(count_msg)
+        requested = False
+        last_progress = time.monotonic()
+        while True:
+            now = time.monotonic()
+            if now >= deadline:
+                return "no answer" if not requested else "transfer stalled (timeout)"
+            if requested and now - last_progress > STALL_RETRIES * self.retry_s:
+                return "transfer stalled"  # the vehicle stopped asking (or its ACK was lost): again
+            if not requested and now - last_progress > self.retry_s:
+                send(count_msg)
+                last_progress = now
+            sock.settimeout(max(0.01, min(self.retry_s, deadline - now)))
+            try:
+                data, _ = sock.recvfrom(65535)
+            except (TimeoutError, socket.timeout):
+                continue
+            try:
+                msgs = mav.parse_buffer(data) or []
+            except Exception:  # pymavlink's MAVError and friends: a damaged datagram
+                continue
+            for m in msgs:
+                if m.get_srcSystem() != sysid or getattr(m, "mission_type", None) != MAV_MISSION_TYPE_FENCE:
+                    continue
+                kind = m.get_type()
+                if kind in ("MISSION_REQUEST_INT", "MISSION_REQUEST") and 0 <= m.seq < len(items):
+                    requested = True
+                    last_progress = time.monotonic()
+                    it = items[m.seq]
+                    send(mavlink.MAVLink_mission_item_int_message(
+                        sysid, 1, m.seq, MAV_FRAME_GLOBAL_INT, it.command, 0, 0, it.param1, 0.0, 0.0, 0.0,
+                        it.lat_e7, it.lon_e7, 0.0, MAV_MISSION_TYPE_FENCE))
+                elif kind == "MISSION_ACK":
+                    return int(m.type)
+
+
+# ---------------------------------------------------------------------------- the daemon's book
+
+
+class FenceBook:
+    """The daemon's record of the fence: each vehicle's upload outcome and breach count."""
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self.mission_id: str | None = None
+        self.outcomes: dict[int, FenceOutcome] = {}
+        self.breaches: dict[int, int] = {}
+        self._healthy: dict[int, bool] = {}
+
+    def prepare(self, *, mission_id: str, plan: Any, bounds: Sequence[float] | None,
+                addresses: Mapping[int, tuple[str, int] | None], uploader: FenceUploader) -> str | None:
+        """Upload the plan's fence to every vehicle; None when all accepted it, else the
+        reason the mission must not start (logged)."""
+        items = plan_fence(plan, bounds)
+        outcomes = uploader.upload_all(addresses, items)
+        with self._lock:
+            if mission_id != self.mission_id:
+                self.mission_id, self.breaches, self._healthy = mission_id, {}, {}
+            self.outcomes = outcomes
+        bad = [o for o in outcomes.values() if not o.ok]
+        for o in outcomes.values():
+            if o.ok:
+                log.info("geofence: vehicle %d accepted %d items (%d attempt(s), %.2f s)", o.sysid, o.items,
+                         o.attempts, o.seconds)
+            else:
+                log.error("geofence: vehicle %d: %s (%d attempt(s), %.2f s)", o.sysid, o.error, o.attempts, o.seconds)
+        if not bad:
+            return None
+        return "geofence not on every vehicle: " + "; ".join(f"vehicle {o.sysid}: {o.error}" for o in bad)
+
+    def observe_sys_status(self, sysid: int, msg: Any) -> None:
+        """A SYS_STATUS from ``sysid``: count a fall of the geofence health bit (of a
+        vehicle that reports a geofence present)."""
+        present = bool(msg.onboard_control_sensors_present & MAV_SYS_STATUS_GEOFENCE)
+        healthy = bool(msg.onboard_control_sensors_health & MAV_SYS_STATUS_GEOFENCE) or not present
+        with self._lock:
+            was = self._healthy.get(sysid, True)
+            self._healthy[sysid] = healthy
+            if was and not healthy:
+                self.breaches[sysid] = self.breaches.get(sysid, 0) + 1
+                log.warning("geofence: vehicle %d reports a breach (%d so far)", sysid, self.breaches[sysid])
+
+    def report(self) -> dict[str, Any]:
+        """JSON-ready: per-vehicle upload outcome, breaches (total and by vehicle)."""
+        with self._lock:
+            return {
+                "mission_id": self.mission_id,
+                "uploaded": bool(self.outcomes) and all(o.ok for o in self.outcomes.values()),
+                "vehicles": {str(s): asdict(o) for s, o in self.outcomes.items()},
+                "breaches": sum(self.breaches.values()),
+                "breaches_by_vehicle": {str(s): n for s, n in sorted(self.breaches.items())},
+                "breached_now": sorted(s for s, ok in self._healthy.items() if not ok),
+            }
+
+
+
+def _mission_bounds(toml_text: str) -> tuple[float, float, float, float] | None:
+    """``environment.bounds`` of a stored (already validated) mission text."""
+    import tomllib
+
+    try:
+        bounds = tomllib.loads(toml_text).get("environment", {}).get("bounds")
+    except tomllib.TOMLDecodeError:
+        return None
+    return None if bounds is None else (float(bounds[0]), float(bounds[1]), float(bounds[2]), float(bounds[3]))
+
+
+def start_gate(daemon: Any, mission_id: str | None) -> dict[str, Any] | None:
+    """Called by ``GcsDaemon.command`` before a start: on the first start of the active
+    mission (phase ``planned``), upload its fence to every vehicle; the refusal to return
+    instead of starting, or None to go on (see the module docstring for the policy).
+
+    A daemon that hears none of the plan's vehicles on MAVLink (no GCS link to them: an
+    agents-only setup) cannot fence them: that is logged and shown in the status
+    (``geofence.uploaded`` false, each vehicle "not heard"), and the start goes on.  A
+    vehicle that is heard and refuses or does not answer, or one not heard while others
+    are, refuses the start.  Runs outside the daemon's lock (a silent vehicle takes
+    :data:`TIMEOUT_S`); the phase is checked again by the command itself.
+    """
+    with daemon._lock:
+        active = daemon._active
+        if active is None or active.phase != "planned" or mission_id not in (None, active.id):
+            return None  # nothing to fence, a resume, or a refusal command() gives itself
+        plan, record, sysids = active.plan, active.record, list(active.sysids)
+    addresses = {s: daemon.vehicles.address_of(s) for s in sysids}
+    uploader = FenceUploader(bind=daemon.config.mavlink.bind, signing_key=daemon.vehicles.signing_key)
+    reason = daemon.fence.prepare(mission_id=record.id, plan=plan, bounds=_mission_bounds(record.toml),
+                                  addresses=addresses, uploader=uploader)
+    if reason is None:
+        return None
+    if all(a is None for a in addresses.values()):
+        log.warning("geofence: no vehicle of mission %s heard on MAVLink; starting without a geofence", record.id)
+        return None
+    return {"ok": False, "command": "start", "mission_id": record.id, "phase": "planned", "error": reason}
