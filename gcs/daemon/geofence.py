@@ -279,6 +279,7 @@ class FenceBook:
         self.outcomes: dict[int, FenceOutcome] = {}
         self.breaches: dict[int, int] = {}
         self._healthy: dict[int, bool] = {}
+        self._present: set[int] = set()  # vehicles whose SYS_STATUS reports a geofence
 
     def prepare(self, *, mission_id: str, plan: Any, bounds: Sequence[float] | None,
                 addresses: Mapping[int, tuple[str, int] | None], uploader: FenceUploader) -> str | None:
@@ -289,6 +290,7 @@ class FenceBook:
         with self._lock:
             if mission_id != self.mission_id:
                 self.mission_id, self.breaches, self._healthy = mission_id, {}, {}
+                self._present = set()
             self.outcomes = outcomes
         bad = [o for o in outcomes.values() if not o.ok]
         for o in outcomes.values():
@@ -307,6 +309,10 @@ class FenceBook:
         present = bool(msg.onboard_control_sensors_present & MAV_SYS_STATUS_GEOFENCE)
         healthy = bool(msg.onboard_control_sensors_health & MAV_SYS_STATUS_GEOFENCE) or not present
         with self._lock:
+            if present:
+                self._present.add(sysid)
+            else:
+                self._present.discard(sysid)
             was = self._healthy.get(sysid, True)
             self._healthy[sysid] = healthy
             if was and not healthy:
@@ -314,7 +320,8 @@ class FenceBook:
                 log.warning("geofence: vehicle %d reports a breach (%d so far)", sysid, self.breaches[sysid])
 
     def report(self) -> dict[str, Any]:
-        """JSON-ready: per-vehicle upload outcome, breaches (total and by vehicle)."""
+        """JSON-ready: per-vehicle upload outcome, breaches (total and by vehicle), and the
+        vehicles whose SYS_STATUS reports a geofence present (enforced)."""
         with self._lock:
             return {
                 "mission_id": self.mission_id,
@@ -323,6 +330,7 @@ class FenceBook:
                 "breaches": sum(self.breaches.values()),
                 "breaches_by_vehicle": {str(s): n for s, n in sorted(self.breaches.items())},
                 "breached_now": sorted(s for s, ok in self._healthy.items() if not ok),
+                "reported_by": sorted(self._present),  # SYS_STATUS says a geofence is loaded
             }
 
 
