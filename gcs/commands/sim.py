@@ -242,6 +242,33 @@ def _origin_fields(options: dict[str, object], world_alt_m: float) -> dict[str, 
             "origin_seed": int(options.pop("origin_seed")), "vehicle_origins": vehicle_origins}  # type: ignore[arg-type]
 
 
+# ---- geofence (helper F; SimConfig's "geofence" fields, vehicle_sim/fence.py) -------------
+def geofence_options(f):
+    """--geofence-action, --geofence-margin."""
+    for option in reversed([
+        click.option("--geofence-action", type=click.Choice(["0", "1", "2", "3", "5"]), default="2",
+                     show_default=True, metavar="GF_ACTION",
+                     help="PX4's GF_ACTION at boot: 0 none, 1 warning, 2 hold, 3 return, 5 land (a client may "
+                          "change it with PARAM_SET)."),
+        click.option("--geofence-margin", type=float, default=0.0, show_default=True, metavar="M",
+                     help="A breach is declared this close to leaving the uploaded fence [m] (0: once outside, "
+                          "as PX4)."),
+    ]):
+        f = option(f)
+    return f
+
+
+def _geofence_fields(options: dict[str, object]) -> dict[str, object]:
+    """SimConfig's geofence fields from the options (ConfigError names the option)."""
+    from columba.vehicle_sim.config import ConfigError
+
+    margin = float(options.pop("geofence_margin"))  # type: ignore[arg-type]
+    if not margin >= 0.0:
+        raise ConfigError(f"--geofence-margin: must be >= 0 m, got {margin}")
+    return {"geofence_action": int(options.pop("geofence_action")), "geofence_margin_m": margin}  # type: ignore[arg-type]
+# ---- end geofence -----------------------------------------------------------------------------
+
+
 def _anchor_of(plan_path: Path | None, mission_path: Path | None) -> tuple[float, float, float] | None:
     """The plan's or the mission's anchor (the world origin, unless --origin says otherwise)."""
     if plan_path is not None:
@@ -354,6 +381,7 @@ def command() -> None:
               help="Seed of the impairments' random streams (same seed, same losses).")
 @field_options  # the field conditions: --sensor, --pos-noise, --wind N,E, --gust, ... (see the module docstring)
 @origin_options  # EKF origins: --shared-origin, --origin-offset, --origin-seed, --vehicle-origin
+@geofence_options  # --geofence-action, --geofence-margin
 @invalid_input_exits_2
 def spawn(
     count: int | None, base_port: int, gcs_port: int, mission_path: Path | None, plan_path: Path | None,
@@ -403,6 +431,7 @@ def spawn(
                 raise MissionError(str(err), source=str(mission_path)) from err
         world = parse_origin(origin) if origin is not None else (_anchor_of(plan_path, mission_path) or DEFAULT_ORIGIN)
         origin_fields = _origin_fields(field_opts, world[2])  # type: ignore[arg-type]
+        geofence_fields = _geofence_fields(field_opts)  # type: ignore[arg-type]
         limits = VehicleLimits(v_max_m_s=v_max, a_max_m_s2=a_max or None, gain_l=gain_l)
         count = 1 if count is None else count
         link_fields = _link_options(count, loss, loss_burst, delay_ms, jitter_ms, jitter_dist, duplicate,
@@ -431,6 +460,7 @@ def spawn(
             **link_fields,  # type: ignore[arg-type]
             conditions=_field_conditions(field_opts),  # type: ignore[arg-type]
             **origin_fields,  # type: ignore[arg-type]
+            **geofence_fields,  # type: ignore[arg-type]
         )
     except ConfigError as err:
         print(f"columba: error: {err}", file=sys.stderr)
