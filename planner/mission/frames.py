@@ -29,6 +29,8 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from columba.planner.mission.schema import PX4_SITL_HOME
+
 PX4_EARTH_RADIUS_M = 6_371_000.0  # CONSTANTS_RADIUS_OF_EARTH of PX4's lib/geo
 
 
@@ -63,7 +65,7 @@ class Geodetic:
 
 
 # PX4 SITL's default home (Zurich): the simulator's and a mission's default anchor.
-DEFAULT_ANCHOR = Geodetic(47.397742, 8.545594, 488.0)
+DEFAULT_ANCHOR = Geodetic(*PX4_SITL_HOME)
 
 
 class Projection:

@@ -85,10 +85,14 @@ class Anchor(_Model):
         return (self.lat_deg, self.lon_deg, self.alt_m)
 
 
-def _default_anchor() -> Anchor:
-    from columba.planner.mission.frames import DEFAULT_ANCHOR
+# PX4 SITL's default home (Zurich): a mission's default anchor, and the simulator's
+# (columba.planner.mission.frames.DEFAULT_ANCHOR is this point)
+PX4_SITL_HOME = (47.397742, 8.545594, 488.0)
 
-    return Anchor(lat_deg=DEFAULT_ANCHOR.lat_deg, lon_deg=DEFAULT_ANCHOR.lon_deg, alt_m=DEFAULT_ANCHOR.alt_m)
+
+def _default_anchor() -> Anchor:
+    lat, lon, alt = PX4_SITL_HOME
+    return Anchor(lat_deg=lat, lon_deg=lon, alt_m=alt)
 
 
 class Environment(_Model):
