@@ -125,3 +125,43 @@ def test_fence_book_counts_breaches_from_sys_status():
     report = book.report()
     assert report["breaches"] == 2 and report["breaches_by_vehicle"] == {"2": 2}
     assert report["breached_now"] == [2]
+
+
+@pytest.mark.timeout(60)
+def test_start_gate_fences_heard_vehicles_and_refuses_a_start_one_of_them_did_not_accept(monkeypatch):
+    import functools
+    import threading
+    from types import SimpleNamespace
+
+    text = (CONFIGS / "sine_tube.toml").read_text()
+    mission = read_mission(text, "sine_tube.toml")
+    plan = compile_mission(mission, "sine_tube.toml", issued_at=0.0).plan
+    monkeypatch.setattr(dgf, "FenceUploader", functools.partial(dgf.FenceUploader, timeout_s=1.5))
+    addresses: dict[int, tuple[str, int] | None] = {}
+    daemon = SimpleNamespace(
+        _lock=threading.RLock(), fence=dgf.FenceBook(), config=SimpleNamespace(mavlink=SimpleNamespace(bind="127.0.0.1")),
+        _active=SimpleNamespace(id=mission.id, phase="planned", plan=plan,
+                                record=SimpleNamespace(id=mission.id, toml=text), sysids=[1, 2]),
+        vehicles=SimpleNamespace(address_of=addresses.get, signing_key=None),
+    )
+    # nobody heard on MAVLink (an agents-only setup): the start goes on, the status says why
+    addresses.update({1: None, 2: None})
+    assert dgf.start_gate(daemon, None) is None
+    assert daemon.fence.report()["uploaded"] is False
+    with SimServer(SimConfig(count=2, base_port=free_udp_block(2), gcs_port=None)) as sim:
+        addresses.update({1: sim.local_address(1), 2: sim.local_address(2)})
+        assert dgf.start_gate(daemon, mission.id) is None  # both fenced: start
+        report = daemon.fence.report()
+        assert report["uploaded"] and all(v["ok"] for v in report["vehicles"].values())
+        assert sim.fence_status(1)["areas"] == sim.fence_status(2)["areas"] == 2  # both polygons kept (home inside)
+        silent = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        silent.bind(("127.0.0.1", 0))
+        try:
+            addresses[2] = silent.getsockname()
+            refused = dgf.start_gate(daemon, None)
+        finally:
+            silent.close()
+    assert refused is not None and refused["ok"] is False and refused["phase"] == "planned"
+    assert refused["error"] == "geofence not on every vehicle: vehicle 2: no answer", refused
+    daemon._active.phase = "holding"  # a resume after hold uploads nothing
+    assert dgf.start_gate(daemon, None) is None
