@@ -36,10 +36,10 @@ from typing import Any
 
 import numpy as np
 
+import columba.vehicle_sim.fence as gf
 from columba.gcs.mavlink.codec import FrameEncoder, LinkCounters, MessageCodec, RawFrame, split_frames
 from columba.gcs.mavlink.modes import MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, FlightMode, mode_from_px4
 from columba.gcs.mavlink.signing import SignatureVerifier, Signer, Verdict
-from columba.vehicle_sim import fence as gf
 from columba.vehicle_sim.config import DEFAULT_RATES_HZ, SimConfig, default_grid_ned
 from columba.vehicle_sim.fleet import Fleet
 from columba.vehicle_sim.impairment import DIRECTIONS, DOWN, UP, DirectionCounters, ImpairedLink

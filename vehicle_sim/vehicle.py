@@ -27,8 +27,8 @@ import enum
 import math
 from dataclasses import dataclass, replace
 
+import columba.vehicle_sim.fence as gf
 from columba.gcs.mavlink.modes import FlightMode
-from columba.vehicle_sim import fence as gf
 from columba.vehicle_sim.config import SimConfig, VehicleLimits
 
 
