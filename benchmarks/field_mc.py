@@ -1,6 +1,6 @@
 """Offline Monte Carlo of the swarm in field conditions (issue 10, "Measured"); prints tables.
 
-    python benchmarks/field_mc.py                      # 250 seeded runs per mission and condition (fewer for the extras)
+    python benchmarks/field_mc.py                      # 250 seeded runs per mission and condition
     python benchmarks/field_mc.py --runs 50 --conditions rtk,wind --json out.json
 
 Flies the Table 2 mission (``configs/paper_table2.toml``, 20 vehicles through the PIO

@@ -56,7 +56,8 @@ def field_options(func: F) -> F:
     decorators = [
         click.option("--sensor", "sensor", default=None, type=click.Choice(sorted(SENSOR_PRESETS)),
                      help="Sensor preset: rtk (0.02 m, 0.02 m/s white) or gps (0.7 m bias + 0.1 m white, 0.1 m/s)."),
-        *[click.option(opt, name, default=None, metavar=metavar, help=text) for opt, name, _, metavar, text in _NUMBERS],
+        *[click.option(opt, name, default=None, metavar=metavar, help=text)
+          for opt, name, _, metavar, text in _NUMBERS],
         click.option("--wind", "wind", default=None, metavar="N,E",
                      help="Steady wind [m/s] towards north, east (NED), e.g. 2,0."),
         click.option("--field-seed", "field_seed", default=None, metavar="N",

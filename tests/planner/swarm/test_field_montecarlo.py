@@ -10,6 +10,7 @@ benchmarks/field_mc.py.)  Metrics are of the true positions.
 
 from __future__ import annotations
 
+import json
 import math
 from pathlib import Path
 
@@ -79,8 +80,6 @@ def test_simulate_options_reach_the_model() -> None:
                                       "--wind", "1.5,-0.5", "--gust", "0.2", "--vmax-spread", "0.1",
                                       "--field-seed", "4"])
     assert result.exit_code == 0, result.output
-    import json
-
     out = json.loads(result.output)
     f = out["field"]
     assert (f["pos_noise_m"], f["wind_north_m_s"], f["wind_east_m_s"], f["gust_m_s"], f["vmax_spread"], f["seed"]) \
