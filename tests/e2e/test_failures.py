@@ -13,6 +13,7 @@ from pymavlink.dialects.v20 import common as mavlink2
 
 from columba.gcs.daemon.flight_log import read_tlogs
 from columba.gcs.daemon.monitor import MAX_GAP_S
+from columba.planner.mission.frames import DEFAULT_ANCHOR, Geodetic, LocalFrame
 from columba.planner.swarm.metrics import PassageMetrics
 
 pytestmark = pytest.mark.timeout(240)
@@ -65,6 +66,10 @@ def test_daemon_killed_and_restarted_mid_flight_the_verdict_is_what_the_tlogs_sh
     last: dict[int, np.ndarray] = {}
     mav = mavlink2.MAVLink(None)
     mav.robust_parsing = True
+    gcs = mavlink2.MAVLink(None, srcSystem=255, srcComponent=190)
+    anchor = Geodetic(*plan.anchor) if plan.anchor else DEFAULT_ANCHOR
+    frames: dict[int, LocalFrame] = {}
+    asked: dict[int, float] = {}
 
     def moved() -> dict[int, float]:
         return {i: float(np.linalg.norm(last[i] - first[i])) for i in last}
@@ -79,14 +84,22 @@ def test_daemon_killed_and_restarted_mid_flight_the_verdict_is_what_the_tlogs_sh
         while not (set(last) == ids and min(moved().values()) > 0.5 and len(crossed()) >= 2) \
                 and time.monotonic() < deadline:
             try:
-                data = sock.recv(65535)
+                data, address = sock.recvfrom(65535)
             except TimeoutError:
                 continue
             for m in mav.parse_buffer(data) or []:
-                if m.get_type() == "LOCAL_POSITION_NED" and m.get_srcSystem() in ids:
-                    xy = np.array([float(m.y), float(m.x)])  # plane (x, y) = (east, north)
-                    first.setdefault(m.get_srcSystem(), xy)
-                    last[m.get_srcSystem()] = xy
+                i = m.get_srcSystem()
+                if i not in ids:
+                    continue
+                if m.get_type() == "GPS_GLOBAL_ORIGIN":
+                    frames[i] = LocalFrame(Geodetic.from_mavlink(m.latitude, m.longitude, m.altitude), anchor)
+                elif i not in frames and time.monotonic() - asked.get(i, -1.0) > 0.5:
+                    asked[i] = time.monotonic()  # PX4 sends its EKF origin when asked (MAV_CMD_REQUEST_MESSAGE)
+                    sock.sendto(gcs.command_long_encode(i, 1, 512, 0, 49, 0, 0, 0, 0, 0, 0).pack(gcs), address)
+                elif m.get_type() == "LOCAL_POSITION_NED" and i in frames:
+                    xy = np.array(frames[i].to_plane(m.x, m.y, m.z)[:2])  # through the vehicle's own origin
+                    first.setdefault(i, xy)
+                    last[i] = xy
     assert set(last) == ids and min(moved().values()) > 0.5, f"metres flown without the daemon: {moved()}"
     assert len(crossed()) >= 2, f"no vehicle crossed the finishing line while the daemon was down: {crossed()}"
     s.start_daemon()
