@@ -23,7 +23,7 @@ from columba.planner.mission.frames import DEFAULT_ANCHOR, Geodetic
 from columba.planner.swarm.field import CALM, FieldSpec
 
 # PX4 SITL's default home (Zurich), so clients that show a map see something familiar;
-# also a mission's default anchor (one constant, in planner/mission/frames.py).
+# also a mission's default anchor (one constant: planner/mission/schema.py PX4_SITL_HOME).
 DEFAULT_ORIGIN = DEFAULT_ANCHOR.as_tuple()
 
 # message name -> default rate [Hz].  The lower the better for scale; these meet what
