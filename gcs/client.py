@@ -6,6 +6,10 @@
         print(final["result"])
 
 Every call is a Zenoh query; a daemon that does not answer raises :class:`GcsUnreachable`.
+The session is authenticated as the ``operator`` identity (:mod:`columba.gcs.security`;
+``credentials``, else ``$COLUMBA_CREDENTIALS`` or ``columba-data/security/credentials.json``)
+and a reply counts only if it carries the GCS's signature; ``insecure=True`` is the
+logged lab-bench shortcut.
 """
 
 from __future__ import annotations
@@ -17,6 +21,7 @@ from pathlib import Path
 from typing import Any
 
 from columba.gcs.protocol import DEFAULT_PREFIX, CommandRequest, Keys, SwarmPlan, UploadReply
+from columba.gcs.security import OPERATOR_USER, Credentials, Verifier, resolve_credentials
 from columba.gcs.zenoh_session import DEFAULT_ENDPOINT, ZenohSettings, open_session
 from columba.planner.mission.schema import MissionError
 
@@ -36,10 +41,12 @@ class GcsUnreachable(GcsError):
 class GcsClient:
     """Queries the daemon over one Zenoh session (opened here, or given)."""
 
-    def __init__(self, session: Any, *, prefix: str = DEFAULT_PREFIX, owns_session: bool = False) -> None:
+    def __init__(self, session: Any, *, prefix: str = DEFAULT_PREFIX, owns_session: bool = False,
+                 verifier: Verifier | None = None) -> None:
         self.session = session
         self.keys = Keys(prefix)
         self._owns_session = owns_session
+        self._verifier = verifier  # None: replies are taken unsigned (insecure)
 
     @classmethod
     def connect(
@@ -48,15 +55,25 @@ class GcsClient:
         *,
         prefix: str = DEFAULT_PREFIX,
         config_file: Path | None = None,
+        credentials: Credentials | str | Path | None = None,
+        insecure: bool = False,
     ) -> "GcsClient":
-        """A client session to the router(s) at ``endpoints`` (or per a Zenoh JSON5 file)."""
+        """A client session to the router(s) at ``endpoints`` (or per a Zenoh JSON5 file),
+        as the operator; raises :class:`~columba.gcs.security.SecurityError` without
+        credentials unless ``insecure``."""
         eps = [endpoints] if isinstance(endpoints, str) else list(endpoints)
         settings = ZenohSettings(mode="client", listen=[], connect=eps, config_file=config_file)
+        creds = credentials if isinstance(credentials, Credentials) else \
+            resolve_credentials(credentials, insecure=insecure, who="client")
+        verifier = None
+        if creds is not None:
+            settings = settings.with_auth(OPERATOR_USER, creds.password(OPERATOR_USER))
+            verifier = Verifier(creds.gcs_public_key)
         try:
             session = open_session(settings)
         except Exception as err:
             raise GcsUnreachable(f"cannot reach a Zenoh router at {', '.join(eps) or config_file}: {err}") from None
-        return cls(session, prefix=prefix, owns_session=True)
+        return cls(session, prefix=prefix, owns_session=True, verifier=verifier)
 
     def close(self) -> None:
         if self._owns_session:
@@ -79,6 +96,9 @@ class GcsClient:
         errors: list[str] = []
         for reply in self.session.get(key, **kwargs):
             if reply.ok is not None:
+                if self._verifier is not None and not self._verifier.check_sample(reply.ok):
+                    errors.append("a reply without a valid GCS signature (ignored)")
+                    continue
                 return bytes(reply.ok.payload.to_bytes())
             errors.append(reply.err.payload.to_string())
         if errors:

@@ -182,6 +182,7 @@ def run_demo(settings: DemoSettings, *, echo: Callable[[str], None] = print) -> 
         try:
             echo(f"  daemon on {stack.endpoint}, vehicles on UDP {stack.base_port}..{stack.base_port + count - 1}, "
                  f"GCS stream on UDP {stack.gcs_port}")
+            echo(f"  security on: Zenoh auth + access control, signed GCS messages; credentials {stack.credentials_path}")
             reply = client.upload(settings.mission)
             if not reply.ok:
                 echo(f"columba demo: upload refused: {reply.error}")

@@ -14,6 +14,11 @@ clients) that :meth:`LoopbackStack.restart_router` kills and starts again on the
 port.  :class:`StatusWatch` polls the daemon's status in the background and keeps the
 slowest reply; :func:`store_problems` checks that the store and the tlogs kept a flown
 mission.
+
+Security is on as it is by default (:mod:`columba.gcs.security`): the stack generates the
+credentials in ``<out>/data/security`` before anything starts, the router requires them,
+and the agents and every client of the stack use them; ``secure=False`` is the lab-bench
+shortcut (``--insecure`` everywhere).
 """
 
 from __future__ import annotations
@@ -133,11 +138,20 @@ class _Proc:
 
 
 # A Zenoh router as a process of its own: a Python session in router mode (the stock
-# zenohd is not on PyPI), listening on argv[1] until SIGTERM/SIGINT.
+# zenohd is not on PyPI), listening on argv[1] until SIGTERM/SIGINT; with argv[2] (a
+# security directory) and argv[3] (the key prefix) it requires Columba's credentials and
+# applies its access control, as a deployment's zenohd does with router.json5.
 _ROUTER_SCRIPT = """
 import signal, sys, threading
 from columba.gcs.zenoh_session import ZenohSettings, open_session
-session = open_session(ZenohSettings(mode="router", listen=[sys.argv[1]]))
+settings = ZenohSettings(mode="router", listen=[sys.argv[1]])
+if len(sys.argv) > 2:
+    import dataclasses
+    from columba.gcs.security import access_control, ensure_security_files, router_auth
+    files = ensure_security_files(sys.argv[2], sys.argv[3])
+    settings = dataclasses.replace(settings, router_auth=router_auth(files),
+                                   access_control=access_control(sys.argv[3], files.credentials.users))
+session = open_session(settings)
 print("zenoh router listening on", sys.argv[1], flush=True)
 stop = threading.Event()
 for sig in (signal.SIGTERM, signal.SIGINT):
@@ -176,6 +190,8 @@ class LoopbackStack:
     gcs_port: int = 0
     zenoh_port: int = 0
     router: bool = False
+    secure: bool = True  # False: the lab-bench shortcut (--insecure everywhere)
+    prefix: str = "columba"
     procs: dict[str, _Proc] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
@@ -198,6 +214,30 @@ class LoopbackStack:
     def data_dir(self) -> Path:
         return self.out_dir / "data"
 
+    @property
+    def security_dir(self) -> Path:
+        return self.data_dir / "security"
+
+    @property
+    def credentials_path(self) -> Path:
+        from columba.gcs.security import CREDENTIALS_FILE
+
+        return self.security_dir / CREDENTIALS_FILE
+
+    def ensure_credentials(self) -> None:
+        """Generate the stack's credentials (as the daemon's first start would)."""
+        if self.secure:
+            from columba.gcs.security import ensure_security_files
+
+            ensure_security_files(self.security_dir, self.prefix)
+
+    def client_options(self) -> dict[str, Any]:
+        """How a client of this stack authenticates: ``GcsClient.connect(endpoint, **options)``."""
+        return {"credentials": self.credentials_path} if self.secure else {"insecure": True}
+
+    def _security_args(self) -> list[str]:
+        return ["--credentials", str(self.credentials_path)] if self.secure else ["--insecure"]
+
     def _env(self) -> dict[str, str]:
         env = dict(os.environ)
         env.setdefault("PYTHONUNBUFFERED", "1")
@@ -216,7 +256,8 @@ class LoopbackStack:
     # -------------------------------------------------------------- pieces
     def start_router(self) -> _Proc:
         """The separate Zenoh router (``router=True``) on ``endpoint``; returns once it listens."""
-        proc = self._launch("router", [self.python, "-c", _ROUTER_SCRIPT, self.endpoint])
+        security = [str(self.security_dir), self.prefix] if self.secure else []
+        proc = self._launch("router", [self.python, "-c", _ROUTER_SCRIPT, self.endpoint, *security])
         deadline = time.monotonic() + 20.0
         while time.monotonic() < deadline:
             if not proc.running:
@@ -238,7 +279,8 @@ class LoopbackStack:
                  else ["--zenoh-listen", self.endpoint])
         return self._launch("gcs", self._cli(
             "gcs", "serve", "--data-dir", str(self.data_dir), "--tlog-dir", str(self.tlog_dir),
-            *zenoh, "--mavlink-port", str(self.gcs_port), *self.daemon_args,
+            *zenoh, "--mavlink-port", str(self.gcs_port), *([] if self.secure else ["--insecure"]),
+            *self.daemon_args,
             nice=self.yield_to_sim,
         ))
 
@@ -283,7 +325,7 @@ class LoopbackStack:
         extra = [a for sysid in sorted(group) for a in self.agent_args_for.get(sysid, ())]
         return self._cli(
             "agent", "run", "--sysids", ids, "--base-port", str(self.base_port), "--zenoh", self.endpoint,
-            *self.agent_args, *extra, nice=self.yield_to_sim,
+            *self._security_args(), *self.agent_args, *extra, nice=self.yield_to_sim,
         )
 
     def start_agents(self) -> list[_Proc]:
@@ -310,6 +352,7 @@ class LoopbackStack:
         for sub in ("data", "tlogs", "logs"):
             shutil.rmtree(self.out_dir / sub, ignore_errors=True)
         self.out_dir.mkdir(parents=True, exist_ok=True)
+        self.ensure_credentials()
         if self.router:
             self.start_router()
         self.start_daemon()
@@ -366,7 +409,7 @@ class LoopbackStack:
             if "gcs" in self.procs and not self.procs["gcs"].running:
                 raise RuntimeError(f"the GCS daemon exited; see {self.procs['gcs'].log_path}")
             try:
-                client = GcsClient.connect(self.endpoint)
+                client = GcsClient.connect(self.endpoint, **self.client_options())
             except GcsUnreachable as err:
                 last = err
                 time.sleep(0.3)
@@ -408,8 +451,10 @@ class StatusWatch:
     ``latest`` is the last status answered.  Use as a context manager.
     """
 
-    def __init__(self, endpoint: str, *, poll_s: float = 0.25, timeout_s: float = 5.0, grace_s: float = 5.0) -> None:
+    def __init__(self, endpoint: str, *, poll_s: float = 0.25, timeout_s: float = 5.0, grace_s: float = 5.0,
+                 client_options: dict[str, Any] | None = None) -> None:
         self.endpoint = endpoint
+        self.client_options = dict(client_options or {})  # GcsClient.connect's credentials
         self.poll_s = poll_s
         self.timeout_s = timeout_s
         self.grace_s = grace_s
@@ -465,7 +510,7 @@ class StatusWatch:
             answered = False
             try:
                 if client is None:
-                    client = GcsClient.connect(self.endpoint)
+                    client = GcsClient.connect(self.endpoint, **self.client_options)
                 self.latest = client.status(timeout_s=self.timeout_s)
                 answered = True
             except GcsError:
@@ -641,7 +686,7 @@ def fly_under_fault(
 
     plan = stack.plan()
     flight = FaultFlight(mission_id=plan.mission_id, sysids=sorted(v.sysid for v in plan.vehicles))
-    watch = StatusWatch(stack.endpoint, poll_s=status_poll_s)
+    watch = StatusWatch(stack.endpoint, poll_s=status_poll_s, client_options=stack.client_options())
     client = None
     try:
         client = stack.client(timeout_s=60.0)

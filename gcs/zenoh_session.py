@@ -10,10 +10,15 @@ One place builds every Zenoh configuration Columba uses:
 * ``peer``: for tests and special set-ups.
 
 A Zenoh JSON5 file (``config_file``) is loaded first; the explicit keys then override it.
+
+Security (:mod:`columba.gcs.security`): ``auth`` is a client's user name and password
+(Zenoh ``usrpwd``); a router's ``router_auth`` holds its dictionary and
+``access_control`` its rules.  :meth:`ZenohSettings.with_credentials` fills them in.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -29,6 +34,12 @@ class ZenohSettings:
     connect: list[str] = field(default_factory=list)
     config_file: Path | None = None
     multicast_scouting: bool = False
+    auth: tuple[str, str] | None = field(default=None, repr=False)  # (user, password) of this session
+    router_auth: dict | None = field(default=None, repr=False)  # a router's transport/auth/usrpwd
+    access_control: dict | None = field(default=None, repr=False)
+
+    def with_auth(self, user: str, password: str) -> "ZenohSettings":
+        return dataclasses.replace(self, auth=(user, password))
 
     @classmethod
     def client_of(cls, endpoints: list[str] | str = DEFAULT_ENDPOINT) -> "ZenohSettings":
@@ -46,6 +57,13 @@ def build_config(settings: ZenohSettings):  # -> zenoh.Config
     if settings.connect:
         conf.insert_json5("connect/endpoints", json.dumps(settings.connect))
     conf.insert_json5("scouting/multicast/enabled", json.dumps(settings.multicast_scouting))
+    if settings.router_auth is not None:
+        conf.insert_json5("transport/auth/usrpwd", json.dumps(settings.router_auth))
+    elif settings.auth is not None:
+        user, password = settings.auth
+        conf.insert_json5("transport/auth/usrpwd", json.dumps({"user": user, "password": password}))
+    if settings.access_control is not None:
+        conf.insert_json5("access_control", json.dumps(settings.access_control))
     return conf
 
 

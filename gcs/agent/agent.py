@@ -91,6 +91,7 @@ from typing import TYPE_CHECKING, Protocol
 import numpy as np
 from numpy.typing import NDArray
 
+from columba.gcs.admission import AdmissionLimits, StateGate
 from columba.gcs.agent.link import LinkError, Telemetry
 from columba.gcs.clock import SYSTEM_CLOCK, Clock
 from columba.gcs.protocol import (
@@ -141,22 +142,40 @@ class Heard(HeardTable):
         for seen in report.vehicles:
             self.observe(seen.sysid, report.stamp, p=seen.xy, v=seen.v_xy, landed=seen.landed)
 
-    def __init__(self, *args, **kwargs) -> None:
+    def __init__(self, *args, wall: Callable[[], float] = time.time, **kwargs) -> None:
         super().__init__(*args, **kwargs)
         self._invalid_warned: set[int] = set()
+        self._wall = wall
+        #: what is believed of what arrives on Zenoh (:mod:`columba.gcs.admission`)
+        self.gate = StateGate()
+        self._drop_warned: set[tuple[int, str]] = set()
 
     def _warn_invalid(self, sysid: int) -> None:
         if sysid not in self._invalid_warned:
             self._invalid_warned.add(sysid)
             log.warning("ignoring agent states of vehicle %d with non-finite numbers (logged once)", sysid)
 
-    def record_bytes(self, payload: bytes) -> None:
+    def set_plan(self, plan: SwarmPlan) -> None:
+        """Judge states against this plan's area, speeds and vehicles from now on."""
+        self.gate.set_limits(AdmissionLimits.for_plan(plan))
+
+    def record_bytes(self, payload: bytes, key_sysid: int) -> str | None:
+        """A publication on ``state/<key_sysid>``: decoded, admitted by :attr:`gate` and
+        stored; returns why it was dropped, or None."""
         try:
             state = AgentState.decode(payload)
         except ValueError:
-            log.warning("ignoring a malformed agent state (%d bytes)", len(payload))
-            return
-        self.record_state(state)
+            reason = self.gate.drop(key_sysid, "malformed")
+        else:
+            reason = self.gate.admit(key_sysid, state, self._wall())
+            if reason is None:
+                self.record_state(state)
+                return None
+        if (key_sysid, reason) not in self._drop_warned:
+            self._drop_warned.add((key_sysid, reason))
+            log.warning("dropping agent states on the key of vehicle %d: %s (logged once per reason; counted)",
+                        key_sysid, reason)
+        return reason
 
 
 RESUMABLE_MODES = frozenset({"HOLD", "TAKEOFF"})  # a vehicle leaving offboard to these may be flown again

@@ -5,8 +5,12 @@ Each :class:`~columba.gcs.agent.agent.Agent` keeps its own state, its own MAVSDK
 and liveliness token.  What the process shares is plumbing whose cost would otherwise
 grow with the number of agents:
 
-* one Zenoh session: a *client* of the daemon's router by default (opening is retried
-  until the router answers, so agents may start first).  With ``listen`` endpoints it
+* one Zenoh session for what the process hears: a *client* of the daemon's router by
+  default (opening is retried until the router answers, so agents may start first).
+  With security on (the default, :mod:`columba.gcs.security`) each agent also opens a
+  session of its own, authenticated as ``agent-<sysid>``, for what only it may say (its
+  state and its liveliness token); the hearing session is the first agent's.  A plan,
+  swarm command or fleet report is used only if it carries the GCS's signature.  With ``listen`` endpoints it
   is a *peer* instead, which also accepts direct links from other agent processes (so
   they keep hearing each other while the daemon restarts); that mode is opt-in because
   a peer's first declarations may not reach the router; within one process agents
@@ -54,6 +58,7 @@ from columba.gcs.agent.agent import Agent, AgentConfig, Heard, ParsedPlans, Pend
 from columba.gcs.agent.link import DEFAULT_BASE_PORT, MavsdkHub, VehicleLink, quiet_mavsdk_logs
 from columba.gcs.clock import SYSTEM_CLOCK, Clock
 from columba.gcs.protocol import DEFAULT_PREFIX, MAX_SYSID, FleetReport, Keys, SwarmCommand, SwarmPlan
+from columba.gcs.security import INSECURE_WARNING, Credentials, SecurityError, Verifier, agent_user
 from columba.gcs.zenoh_session import DEFAULT_ENDPOINT, ZenohSettings, open_session
 
 log = logging.getLogger(__name__)
@@ -176,6 +181,10 @@ class RunnerSettings:
     # too many links per instance and it falls behind and MAVSDK drops samples.
     links_per_hub: int = 25
     faults: tuple[FaultSpec, ...] = ()  # injected on purpose (a testing aid; see FaultSpec)
+    # Zenoh identities of these agents and the GCS's public key (columba.gcs.security);
+    # None is allowed only with insecure (the lab-bench shortcut)
+    credentials: Credentials | None = None
+    insecure: bool = False
 
 
 class ControlThread:
@@ -283,6 +292,10 @@ class AgentRunner:
         self.agents: dict[int, Agent] = {}
         self._stop = asyncio.Event()
         self._session = None
+        self._own_sessions: dict[int, object] = {}  # sysid -> the session authenticated as that agent
+        self._verifier: Verifier | None = None
+        self._unsigned_warned: set[str] = set()
+        self.unsigned_dropped = 0
         self._declared: list = []
         self._loop: asyncio.AbstractEventLoop | None = None
         self._executor = ThreadPoolExecutor(max_workers=min(64, 4 + 2 * len(settings.sysids)), thread_name_prefix="mavsdk")
@@ -292,13 +305,42 @@ class AgentRunner:
         self._stop.set()
 
     # ------------------------------------------------------------------ zenoh
-    def _open(self):
-        """Open the session; a client retries until a router answers (or stop)."""
+    def _check_security(self) -> None:
+        s = self.settings
+        if s.insecure:
+            log.warning("agents %s: %s (--insecure)", ",".join(map(str, s.sysids)), INSECURE_WARNING)
+            return
+        if s.credentials is None:
+            raise SecurityError("agents: no credentials (give --credentials FILE, or --insecure for a lab bench)")
+        if s.listen:
+            raise SecurityError("agents: --listen (direct peer links) bypasses the router's access control; "
+                                "it is available only with --insecure")
+        for i in s.sysids:
+            s.credentials.password(agent_user(i))  # SecurityError naming the missing identity
+        self._verifier = Verifier(s.credentials.gcs_public_key)
+
+    def _signed(self, sample, what: str) -> bool:
+        """Whether ``sample`` may be used: signed by the GCS (always, when insecure)."""
+        if self._verifier is None or self._verifier.check_sample(sample):
+            return True
+        self.unsigned_dropped += 1
+        key = str(sample.key_expr)
+        if key not in self._unsigned_warned:
+            self._unsigned_warned.add(key)
+            log.warning("ignoring a %s on %s without a valid GCS signature (logged once per key; counted)", what, key)
+        return False
+
+    def _open(self, sysid: int | None = None):
+        """Open a session (authenticated as ``sysid``'s agent, with credentials); a client
+        retries until a router answers (or stop)."""
         s = self.settings
         zs = ZenohSettings(
             mode="peer" if s.listen else "client", listen=list(s.listen), connect=list(s.connect),
             config_file=s.zenoh_config,
         )
+        if s.credentials is not None and not s.insecure:
+            user = agent_user(s.sysids[0] if sysid is None else sysid)
+            zs = zs.with_auth(user, s.credentials.password(user))
         warned = False
         while True:
             try:
@@ -312,6 +354,8 @@ class AgentRunner:
                 time.sleep(1.0)
 
     def _on_plan_sample(self, sample) -> None:
+        if not self._signed(sample, "plan"):
+            return
         try:
             plan = SwarmPlan.model_validate_json(sample.payload.to_bytes())
         except Exception as err:
@@ -320,6 +364,8 @@ class AgentRunner:
         self._loop.call_soon_threadsafe(self._apply_plan, plan)
 
     def _on_command_sample(self, sample) -> None:
+        if not self._signed(sample, "swarm command"):
+            return
         try:
             cmd = SwarmCommand.model_validate_json(sample.payload.to_bytes())
         except Exception as err:
@@ -328,6 +374,8 @@ class AgentRunner:
         self._loop.call_soon_threadsafe(self._apply_command, cmd)
 
     def _on_fleet_sample(self, sample) -> None:
+        if not self._signed(sample, "fleet report"):
+            return
         try:
             report = FleetReport.model_validate_json(sample.payload.to_bytes())
         except Exception as err:
@@ -345,6 +393,7 @@ class AgentRunner:
         self.heard.set_alive(sysid, sample.kind == zenoh.SampleKind.PUT)
 
     def _apply_plan(self, plan: SwarmPlan) -> None:
+        self.heard.set_plan(plan)
         for agent in self.agents.values():
             agent.set_plan(plan)
 
@@ -355,7 +404,7 @@ class AgentRunner:
     def _query(self, key: str, timeout_s: float = 2.0) -> list[bytes]:
         out = []
         for reply in self._session.get(key, timeout=timeout_s):
-            if reply.ok is not None:
+            if reply.ok is not None and self._signed(reply.ok, "reply"):
                 out.append(reply.ok.payload.to_bytes())
         return out
 
@@ -395,12 +444,27 @@ class AgentRunner:
 
         # compile or load the law now, not in the first control step of the flight
         warmed = loop.run_in_executor(self._executor, warm_up)
+        self._check_security()
         self._session = await loop.run_in_executor(self._executor, self._open)
         await warmed
         session = self._session
+        own = self._own_sessions
+        if self._verifier is not None:  # each agent speaks through its own identity's session
+            own[s.sysids[0]] = session
+            for i in s.sysids[1:]:
+                own[i] = await loop.run_in_executor(self._executor, self._open, i)
         keys = self.keys
         heard = self.heard
-        self._declared.append(session.declare_subscriber(keys.state_any, lambda smp: heard.record_bytes(smp.payload.to_bytes())))
+        sysid_of = keys.sysid_of
+
+        def on_state(smp) -> None:
+            try:
+                sender = sysid_of(str(smp.key_expr))
+            except ValueError:
+                sender = 0
+            heard.record_bytes(smp.payload.to_bytes(), sender)
+
+        self._declared.append(session.declare_subscriber(keys.state_any, on_state))
         self._declared.append(session.liveliness().declare_subscriber(keys.agent_alive_any, self._on_liveliness, history=True))
         self._declared.append(session.declare_subscriber(keys.plan_any, self._on_plan_sample))
         self._declared.append(session.declare_subscriber(keys.swarm_command, self._on_command_sample))
@@ -420,7 +484,7 @@ class AgentRunner:
         links = {i: VehicleLink(i, base_port=s.base_port, executor=self._executor, hub=hubs[k // per], clock=self.clock)
                  for k, i in enumerate(s.sysids)}
         for i, link in links.items():
-            pub = session.declare_publisher(keys.state(i))
+            pub = own.get(i, session).declare_publisher(keys.state(i))
             self._declared.append(pub)
             self.agents[i] = Agent(i, link, heard, pub.put, s.agent, clock=self.clock, plans=plans)
             self.agents[i].stepper = control.request
@@ -438,7 +502,7 @@ class AgentRunner:
             if not self.agents:
                 raise RuntimeError("no vehicle connected")
             for i, agent in self.agents.items():
-                self._declared.append(session.liveliness().declare_token(keys.agent_alive(i)))
+                self._declared.append(own.get(i, session).liveliness().declare_token(keys.agent_alive(i)))
                 tasks.append(asyncio.create_task(agent.run(watchdog=False), name=f"agent-{i}"))
             tasks.append(asyncio.create_task(self._watchdogs(), name="watchdogs"))
             log.info("agents %s up", sorted(self.agents))
@@ -460,10 +524,11 @@ class AgentRunner:
                     d.undeclare()
                 except Exception:
                     pass
-            try:
-                session.close()
-            except Exception:
-                pass
+            for other in {id(x): x for x in [*own.values(), session]}.values():
+                try:
+                    other.close()
+                except Exception:
+                    pass
             self._executor.shutdown(wait=False, cancel_futures=True)
             log.info("agents stopped")
 
@@ -487,7 +552,9 @@ class AgentRunner:
                      "stall_episodes": a.stall_episodes, "fault_episodes": a.fault_episodes, "error": a.error}
             for i, a in self.agents.items()
         }
-        Path(path).write_text(json.dumps({"elapsed_s": self.clock.monotonic() - self.started_mono, "agents": data}))
+        Path(path).write_text(json.dumps({"elapsed_s": self.clock.monotonic() - self.started_mono, "agents": data,
+                                          "dropped_states": self.heard.gate.snapshot(),
+                                          "unsigned_dropped": self.unsigned_dropped}))
 
 
 def main(settings: RunnerSettings) -> int:
@@ -507,6 +574,9 @@ def main(settings: RunnerSettings) -> int:
             loop.add_signal_handler(sig, runner.stop)
         try:
             await runner.run()
+        except SecurityError as err:
+            log.error("%s", err)
+            return 2
         except RuntimeError as err:
             log.error("%s", err)
             return 1

@@ -42,8 +42,14 @@ def command() -> None:
                    "here, so one option can be given to every agent process); repeatable.  KIND law-raise: that agent's "
                    "law raises from then on; control-stall: the control thread blocks for good (every agent of "
                    "the process stalls) while MAVSDK and the asyncio loop stay alive.  E.g. --fault law-raise:3:2.")
+@click.option("--credentials", "credentials_path", type=click.Path(dir_okay=False, path_type=Path), default=None,
+              help="Zenoh credentials of these vehicles' agents (the daemon writes DATA_DIR/security/credentials.json; "
+                   "one vehicle's: columba gcs credentials --agent N).  Default: $COLUMBA_CREDENTIALS, else "
+                   "columba-data/security/credentials.json.")
+@click.option("--insecure", is_flag=True, help="Lab bench only: connect without credentials, accept unsigned "
+                                               "plans and commands (logged).")
 def run(sysid, sysids, base_port, connect, listen, zenoh_config, prefix, rate, stale_after, fault_hold_after, stats,
-        faults) -> None:
+        faults, credentials_path, insecure) -> None:
     """Run agents until interrupted (SIGINT/SIGTERM)."""
     from columba.gcs.agent.agent import AgentConfig
     from columba.gcs.agent.runner import RunnerSettings, exit_hard, main, parse_fault, parse_sysids
@@ -64,8 +70,15 @@ def run(sysid, sysids, base_port, connect, listen, zenoh_config, prefix, rate, s
         name = str(err).split(":", 1)[0]
         hint = {"rate_hz": "--rate", "stale_after_s": "--stale-after", "fault_hold_after_s": "--fault-hold-after"}
         raise click.BadParameter(str(err), param_hint=hint.get(name)) from None
+    from columba.gcs.security import SecurityError, resolve_credentials
+
+    try:
+        creds = resolve_credentials(credentials_path, insecure=insecure, who="agents")
+    except SecurityError as err:
+        raise click.UsageError(str(err)) from None
     settings = RunnerSettings(
         sysids=ids, base_port=base_port, connect=tuple(connect), listen=tuple(listen), prefix=prefix,
-        agent=config, stats_path=stats, zenoh_config=zenoh_config, faults=specs,
+        agent=config, stats_path=stats, zenoh_config=zenoh_config, faults=specs, credentials=creds,
+        insecure=insecure,
     )
     exit_hard(main(settings))

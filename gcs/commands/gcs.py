@@ -3,6 +3,8 @@
 Layered configuration: defaults, then ``--config FILE`` (TOML, see ``configs/gcs.toml``),
 then the options given here.  By default the daemon hosts the Zenoh router itself on
 ``tcp/127.0.0.1:7447``; ``--zenoh-connect`` or ``--zenoh-config`` joins existing routers.
+Security is on by default (:mod:`columba.gcs.security`); ``--insecure`` is the logged
+lab-bench shortcut.  ``columba gcs credentials`` writes one identity's credentials file.
 """
 
 from __future__ import annotations
@@ -35,6 +37,8 @@ def command() -> None:
 @click.option("--lost-timeout", "lost_timeout_s", type=float, help="Seconds of silence before a vehicle is lost.")
 @click.option("--stall-timeout", "stall_timeout_s", type=float,
               help="Seconds without progress along the tube before the mission ends as stalled (default 15).")
+@click.option("--insecure", is_flag=True, default=None,
+              help="Lab bench only: no Zenoh authentication or access control, unsigned messages (logged).")
 @invalid_input_exits_2
 def serve(
     config_file: Path | None,
@@ -49,6 +53,7 @@ def serve(
     tlog_dir: Path | None,
     lost_timeout_s: float | None,
     stall_timeout_s: float | None,
+    insecure: bool | None,
 ) -> None:
     """Serve missions over Zenoh and monitor the swarm's MAVLink telemetry."""
     from columba.gcs.daemon.config import load_config
@@ -67,6 +72,7 @@ def serve(
             "config_file": str(zenoh_config) if zenoh_config else None,
         },
         "mavlink": {"port": mavlink_port, "bind": mavlink_bind},
+        "security": {"enabled": False if insecure else None},
     }
     config = load_config(config_file, overrides)
     from columba.planner.swarm.control import warm_up
@@ -84,3 +90,38 @@ def serve(
         print(f"columba: error: cannot open the Zenoh session: {err}", file=sys.stderr)
         sys.exit(1)
     sys.exit(status)
+
+
+@command.command(name="credentials")
+@click.option("--config", "config_file", type=click.Path(path_type=Path), help="GCS config (TOML).")
+@click.option("--data-dir", type=click.Path(path_type=Path), help="The daemon's data directory.")
+@click.option("--agent", "agents", multiple=True, metavar="SYSIDS",
+              help="The identity of these vehicles' agents, e.g. 5 or 1-20 (repeatable).")
+@click.option("--operator", is_flag=True, help="The operator's identity (the CLI).")
+@click.option("--out", "out_path", type=click.Path(dir_okay=False, path_type=Path), required=True,
+              help="Where to write the credentials file (created readable by its owner only).")
+@invalid_input_exits_2
+def credentials(config_file: Path | None, data_dir: Path | None, agents: tuple[str, ...], operator: bool,
+                out_path: Path) -> None:
+    """Write the credentials of some identities, e.g. for one vehicle's companion computer.
+
+    Generates the daemon's credentials first if it has none yet (as its first start does).
+    """
+    from columba.gcs.agent.runner import parse_sysids
+    from columba.gcs.daemon.config import load_config
+    from columba.gcs.security import OPERATOR_USER, SecurityError, agent_user, ensure_security_files
+    from columba.gcs.security import write_private
+
+    config = load_config(config_file, {"data_dir": str(data_dir) if data_dir else None})
+    users = [agent_user(i) for text in agents for i in parse_sysids(text)]
+    if operator:
+        users.append(OPERATOR_USER)
+    if not users:
+        raise click.UsageError("name at least one identity: --agent SYSIDS or --operator")
+    files = ensure_security_files(config.resolved_security_dir, config.prefix)
+    try:
+        subset = files.credentials.subset(users)
+    except SecurityError as err:
+        raise click.UsageError(str(err)) from None
+    write_private(out_path, subset.to_json())
+    print(f"wrote {len(users)} identit{'y' if len(users) == 1 else 'ies'} to {out_path}")

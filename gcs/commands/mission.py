@@ -35,11 +35,16 @@ def _fail(message: str, status: int = EXIT_FAILED) -> None:
 def _client(ctx: click.Context) -> Any:
     from columba.gcs.client import GcsClient, GcsUnreachable
 
+    from columba.gcs.security import SecurityError
+
     opts = ctx.obj
     try:
-        return GcsClient.connect(list(opts["connect"]), prefix=opts["prefix"], config_file=opts["zenoh_config"])
+        return GcsClient.connect(list(opts["connect"]), prefix=opts["prefix"], config_file=opts["zenoh_config"],
+                                 credentials=opts["credentials"], insecure=opts["insecure"])
     except GcsUnreachable as err:
         _fail(str(err))
+    except SecurityError as err:
+        _fail(str(err), EXIT_INVALID)
 
 
 @click.group(name="mission")
@@ -47,11 +52,17 @@ def _client(ctx: click.Context) -> Any:
               help="Zenoh router(s) where the GCS daemon is reachable (repeatable).")
 @click.option("--zenoh-config", type=click.Path(exists=True, path_type=Path), help="Zenoh JSON5 client config.")
 @click.option("--prefix", default="columba", show_default=True, help="Zenoh key prefix.")
+@click.option("--credentials", "credentials_path", type=click.Path(dir_okay=False, path_type=Path), default=None,
+              help="The operator's Zenoh credentials (the daemon writes DATA_DIR/security/credentials.json).  "
+                   "Default: $COLUMBA_CREDENTIALS, else columba-data/security/credentials.json.")
+@click.option("--insecure", is_flag=True, help="Lab bench only: connect without credentials, take unsigned replies.")
 @click.pass_context
-def command(ctx: click.Context, connect: tuple[str, ...], zenoh_config: Path | None, prefix: str) -> None:
+def command(ctx: click.Context, connect: tuple[str, ...], zenoh_config: Path | None, prefix: str,
+            credentials_path: Path | None, insecure: bool) -> None:
     """Upload, follow and command missions on the GCS daemon."""
     ctx.obj = {"connect": connect if not zenoh_config or connect != (DEFAULT_ENDPOINT,) else (),
-               "zenoh_config": zenoh_config, "prefix": prefix}
+               "zenoh_config": zenoh_config, "prefix": prefix, "credentials": credentials_path,
+               "insecure": insecure}
 
 
 # ---------------------------------------------------------------------------- upload

@@ -25,6 +25,10 @@ Example (``configs/gcs.toml``)::
     [upload]            # the defaults
     max_bytes = 1048576
     max_obstacles = 2000
+
+    [security]          # the default: Zenoh auth + access control, signed GCS messages
+    enabled = true      # false: a lab-bench shortcut, logged
+    # dir = "columba-data/security"
 """
 
 from __future__ import annotations
@@ -96,6 +100,18 @@ class MavlinkConfig(_Section):
     bind: str = "127.0.0.1"
 
 
+class SecurityConfig(_Section):
+    """Zenoh authentication, access control and signed GCS messages
+    (:mod:`columba.gcs.security`); on by default.
+
+    ``enabled = false`` is a lab-bench shortcut (logged as a warning at every start).
+    ``dir`` holds the credentials, generated on first start; default ``<data_dir>/security``.
+    """
+
+    enabled: bool = True
+    dir: Path | None = None
+
+
 class FailurePolicy(_Section):
     """Which in-flight events make a flown mission ``failed`` instead of ``completed``.
 
@@ -139,6 +155,11 @@ class GcsConfig(_Section):
     failure: FailurePolicy = Field(default_factory=FailurePolicy)
     # what an upload may weigh, checked before parsing and planning (UploadLimits)
     upload: UploadLimits = Field(default_factory=UploadLimits)
+    security: SecurityConfig = Field(default_factory=SecurityConfig)
+
+    @property
+    def resolved_security_dir(self) -> Path:
+        return self.security.dir if self.security.dir is not None else self.data_dir / "security"
 
     @property
     def resolved_tlog_dir(self) -> Path:
@@ -174,6 +195,10 @@ def _resolve_paths(data: dict[str, Any], base_dir: Path) -> dict[str, Any]:
             out[key] = str(base_dir / out[key])
         elif isinstance(out.get(key), str):
             out[key] = str(Path(out[key]).expanduser())
+    sec = out.get("security")
+    if isinstance(sec, dict) and isinstance(sec.get("dir"), str):
+        p = Path(sec["dir"]).expanduser()
+        out["security"] = {**sec, "dir": str(p if p.is_absolute() else base_dir / p)}
     zen = out.get("zenoh")
     if isinstance(zen, dict) and isinstance(zen.get("config_file"), str):
         p = Path(zen["config_file"]).expanduser()

@@ -33,6 +33,7 @@ What it does (the key expressions are in :mod:`columba.gcs.protocol`):
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
 import logging
@@ -70,7 +71,16 @@ from columba.gcs.protocol import (
     SwarmPlan,
     UploadReply,
 )
-from columba.gcs.zenoh_session import open_session
+from columba.gcs.security import (
+    GCS_USER,
+    INSECURE_WARNING,
+    SecurityFiles,
+    Signer,
+    access_control,
+    ensure_security_files,
+    router_auth,
+)
+from columba.gcs.zenoh_session import ZenohSettings, open_session
 from columba.planner.mission.schema import Mission, MissionError, decode_mission_bytes
 from columba.planner.swarm.control import ControlParams
 from columba.planner.tube import Tube
@@ -143,6 +153,8 @@ class GcsDaemon:
         self._needs_router = config.zenoh.resolved_mode == "client"
         self._router_since: float | None = None if self._needs_router else -float("inf")
         self.bad_states = 0
+        self.security: SecurityFiles | None = None
+        self._signer: Signer | None = None
 
     # ================================================================ lifecycle
     @property
@@ -175,7 +187,7 @@ class GcsDaemon:
         self._sample_kind_put = zenoh.SampleKind.PUT  # before the history callbacks fire
         try:
             self._listener.start()
-            self._session = open_session(cfg.zenoh.settings())
+            self._session = open_session(self._zenoh_settings())
         except Exception:  # a taken port or no router: leave nothing half-open
             self.stop()
             raise
@@ -204,6 +216,31 @@ class GcsDaemon:
             "GCS daemon up: zenoh %s, MAVLink monitor udp://%s:%d, data %s",
             cfg.zenoh.resolved_mode, cfg.mavlink.bind, self.mavlink_port, cfg.data_dir,
         )
+
+    def _zenoh_settings(self) -> ZenohSettings:
+        """The configured Zenoh settings, with authentication and access control (or the
+        logged lab-bench shortcut without)."""
+        cfg = self.config
+        settings = cfg.zenoh.settings()
+        if not cfg.security.enabled:
+            log.warning("GCS daemon: %s ([security] enabled = false / --insecure)", INSECURE_WARNING)
+            return settings
+        files = self.security = ensure_security_files(cfg.resolved_security_dir, cfg.prefix)
+        self._signer = files.signer()
+        log.info("security: Zenoh auth + access control on, GCS messages signed; credentials %s "
+                 "(hand it to agents and the CLI: --credentials; one vehicle's: columba gcs credentials --agent N)",
+                 files.credentials_path)
+        if settings.mode == "router":
+            return dataclasses.replace(settings, router_auth=router_auth(files),
+                                       access_control=access_control(cfg.prefix, files.credentials.users))
+        return settings.with_auth(GCS_USER, files.credentials.password(GCS_USER))
+
+    def _attachment(self, key: str, payload: str | bytes) -> bytes | None:
+        return None if self._signer is None else self._signer.sign(key, payload)
+
+    def _reply(self, query: Any, key: str, payload: str) -> None:
+        """Answer a query, signed (agents and the CLI check it)."""
+        query.reply(key, payload, attachment=self._attachment(key, payload))
 
     def stop(self) -> None:
         self._stopping.set()
@@ -324,7 +361,7 @@ class GcsDaemon:
             log.exception("upload failed")
             reply = UploadReply(ok=False, error=f"internal error: {err}")
         try:
-            query.reply(self.keys.upload, reply.model_dump_json())
+            self._reply(query, self.keys.upload, reply.model_dump_json())
         finally:
             query.drop()
 
@@ -424,7 +461,7 @@ class GcsDaemon:
                 except Exception as err:  # answer, don't hang the client
                     log.exception("command %s failed", req.command)
                     ack = {"ok": False, "error": f"internal error: {err}"}
-            query.reply(self.keys.command, json.dumps(ack))
+            self._reply(query, self.keys.command, json.dumps(ack))
 
     def command(self, name: str, mission_id: str | None = None) -> dict[str, Any]:
         """Apply a user command (:mod:`columba.gcs.daemon.phases`); returns the
@@ -484,11 +521,12 @@ class GcsDaemon:
 
         if self._session is None:
             return  # recovered before the session opened; start() re-announces
+        attachment = self._attachment(key, payload)
         if block:
-            self._session.put(key, payload, congestion_control=zenoh.CongestionControl.BLOCK)
+            self._session.put(key, payload, congestion_control=zenoh.CongestionControl.BLOCK, attachment=attachment)
             return
         try:
-            self._session.put(key, payload, congestion_control=zenoh.CongestionControl.DROP)
+            self._session.put(key, payload, congestion_control=zenoh.CongestionControl.DROP, attachment=attachment)
         except Exception:
             log.debug("publication on %s dropped", key, exc_info=True)
 
@@ -505,7 +543,7 @@ class GcsDaemon:
             if plan is None:
                 query.reply_err("no mission planned")
             else:
-                query.reply(self.keys.plan_current, plan.model_dump_json())
+                self._reply(query, self.keys.plan_current, plan.model_dump_json())
 
     def _on_swarm_command_query(self, query: Any) -> None:
         with query:
@@ -513,7 +551,7 @@ class GcsDaemon:
             if cmd is None:
                 query.reply_err("no swarm command issued")
             else:
-                query.reply(self.keys.swarm_command, cmd.model_dump_json())
+                self._reply(query, self.keys.swarm_command, cmd.model_dump_json())
 
     # ================================================================ presence and telemetry
     def _on_alive(self, sample: Any) -> None:
@@ -543,7 +581,7 @@ class GcsDaemon:
         elif kind == "HEARTBEAT":
             self._heartbeat[sysid] = (int(msg.base_mode), int(msg.custom_mode))
         elif kind == "SYS_STATUS":
-            self.fence.observe_sys_status(sysid, msg)  # geofence breaches
+            self.fence.observe_sys_status(sysid, msg, self)  # breaches; a heard vehicle gets its fence
 
     # ================================================================ monitoring loop
     def _tick_loop(self) -> None:
@@ -706,7 +744,7 @@ class GcsDaemon:
     # ================================================================ status
     def _on_status(self, query: Any) -> None:
         with query:
-            query.reply(self.keys.status, json.dumps(self.status()))
+            self._reply(query, self.keys.status, json.dumps(self.status()))
 
     def status(self) -> dict[str, Any]:
         """The status reply (JSON-ready; its keys: :mod:`columba.gcs.daemon.status`)."""

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import itertools
 import json
+import os
 import signal
 import socket
 import subprocess
@@ -67,12 +68,17 @@ class Gcs:
             "data_dir": str(data_dir), "zenoh": {"listen": [self.endpoint]}, "mavlink": {"port": 0},
         }))
 
+    @property
+    def credentials_path(self) -> Path:
+        return self.daemon.config.resolved_security_dir / "credentials.json"
+
     def run(self, *args: str, timeout: float = 60.0) -> subprocess.CompletedProcess[str]:
-        return subprocess.run(columba("mission", "--connect", self.endpoint, *args),
-                              capture_output=True, text=True, timeout=timeout)
+        return subprocess.run(columba("mission", "--connect", self.endpoint, "--credentials", str(self.credentials_path),
+                                      *args), capture_output=True, text=True, timeout=timeout)
 
     def popen(self, *args: str) -> subprocess.Popen[str]:
-        return subprocess.Popen(columba("mission", "--connect", self.endpoint, *args),
+        return subprocess.Popen(columba("mission", "--connect", self.endpoint, "--credentials",
+                                        str(self.credentials_path), *args),
                                 stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 
 
@@ -103,7 +109,7 @@ def fly_when_started(gcs: Gcs, wait_for):
         def run() -> None:
             if not wait_for(lambda: gcs.daemon.status()["phase"] == "flying", 30.0):
                 return
-            with GcsClient.connect(gcs.endpoint) as client:
+            with GcsClient.connect(gcs.endpoint, credentials=gcs.credentials_path) as client:
                 plan = client.plan()
             port = gcs.daemon.mavlink_port
             socks = {v.sysid: socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for v in plan.vehicles}
@@ -204,10 +210,12 @@ def test_status_and_commands(gcs: Gcs, mission_file: Path) -> None:
 
 def test_no_daemon_exits_1(tmp_path: Path, mission_file: Path) -> None:
     endpoint = f"tcp/127.0.0.1:{free_port()}"
-    proc = subprocess.run(columba("mission", "--connect", endpoint, "upload", str(mission_file)),
+    proc = subprocess.run(columba("mission", "--connect", endpoint, "--insecure", "upload", str(mission_file)),
                           capture_output=True, text=True, timeout=60)
     assert proc.returncode == 1
-    assert len(proc.stderr.strip().splitlines()) == 1 and endpoint in proc.stderr
+    lines = proc.stderr.strip().splitlines()
+    assert "security is OFF" in lines[0]  # --insecure is said, every time
+    assert len(lines) == 2 and endpoint in lines[1]
 
 
 # ============================================================================ the real service
@@ -222,8 +230,10 @@ def test_gcs_serve_as_a_process(tmp_path: Path, mission_file: Path, wait_for) ->
     )
     try:
         def upload() -> subprocess.CompletedProcess[str]:
-            return subprocess.run(columba("mission", "--connect", endpoint, "upload", str(mission_file), "--json"),
-                                  capture_output=True, text=True, timeout=60)
+            # the daemon's first start generates the credentials it prints
+            return subprocess.run(columba("mission", "--connect", endpoint, "--credentials",
+                                          str(data / "security" / "credentials.json"), "upload", str(mission_file),
+                                          "--json"), capture_output=True, text=True, timeout=60)
 
         tries: list[subprocess.CompletedProcess[str]] = []
 
@@ -279,8 +289,9 @@ def test_wait_on_a_terminal_redraws_one_progress_line(gcs: Gcs, mission_file: Pa
     master, slave = pty.openpty()
     flight = fly_when_started()
     try:
-        proc = subprocess.Popen(columba("mission", "--connect", gcs.endpoint, "upload", str(mission_file),
-                                        "--start", "--wait"), stdout=slave, stderr=subprocess.PIPE)
+        proc = subprocess.Popen(columba("mission", "--connect", gcs.endpoint, "--credentials", str(gcs.credentials_path),
+                                        "upload", str(mission_file), "--start", "--wait"),
+                                stdout=slave, stderr=subprocess.PIPE)
         os.close(slave)
         chunks = []
         while True:
@@ -305,7 +316,17 @@ def test_the_cli_reaches_the_daemon_through_a_zenoh_json5_file(gcs: Gcs, tmp_pat
     conf = tmp_path / "client.json5"
     conf.write_text('{ mode: "client", connect: { endpoints: ["%s"] }, scouting: { multicast: { enabled: false } } }'
                     % gcs.endpoint)
+    env = {**os.environ, "COLUMBA_CREDENTIALS": str(gcs.credentials_path)}  # credentials from the environment
     proc = subprocess.run(columba("mission", "--zenoh-config", str(conf), "status", "--json"),
-                          capture_output=True, text=True, timeout=60)
+                          capture_output=True, text=True, timeout=60, env=env)
     assert proc.returncode == 0, proc.stderr
     assert json.loads(proc.stdout)["mavlink_port"] == gcs.daemon.mavlink_port
+
+
+def test_no_credentials_exits_2_naming_what_to_give(tmp_path: Path, mission_file: Path) -> None:
+    """Secure by default: without credentials the CLI does not even try, and says how."""
+    env = {k: v for k, v in os.environ.items() if k != "COLUMBA_CREDENTIALS"}
+    proc = subprocess.run(columba("mission", "--connect", f"tcp/127.0.0.1:{free_port()}", "upload", str(mission_file)),
+                          capture_output=True, text=True, timeout=60, cwd=tmp_path, env=env)
+    assert proc.returncode == 2
+    assert len(proc.stderr.strip().splitlines()) == 1 and "--credentials" in proc.stderr and "--insecure" in proc.stderr

@@ -71,7 +71,8 @@ def served(tmp_path: Path, wait_for):
     )
 
     def run(*args: str) -> subprocess.CompletedProcess[str]:
-        return subprocess.run(columba("mission", "--connect", endpoint, *args),
+        return subprocess.run(columba("mission", "--connect", endpoint, "--credentials",
+                                      str(tmp_path / "data" / "security" / "credentials.json"), *args),
                               capture_output=True, text=True, timeout=60)
 
     good = tmp_path / "good.toml"

@@ -63,7 +63,7 @@ def test_agent_flies_past_a_ghost_leader_standing_in_its_way(tmp_path: Path, wai
             log = open(tmp_path / "agent.log", "wb")
             agent = subprocess.Popen(
                 [sys.executable, "-m", "columba.gcs.cli", "-v", "agent", "run", "--sysid", "1", "--base-port", str(base),
-                 "--zenoh", endpoint], stdout=log, stderr=subprocess.STDOUT)
+                 "--zenoh", endpoint, *gcs.agent_args], stdout=log, stderr=subprocess.STDOUT)
             assert wait_for(lambda: 1 in gcs.states, 30), (tmp_path / "agent.log").read_text()
             # the ghost: one state, in offboard, then silence
             gcs.put_state(AgentState(2, time.time(), tuple(ghost), (0.0, 0.0), tuple(ghost), 6.0, FLAG_OFFBOARD))

@@ -123,7 +123,7 @@ class Rig:
                             "--offboard-loss-timeout", str(COM_OF_LOSS_T), "--failsafe-land-delay", "-1"], env)
         for i, extra in agent_args.items():
             self._start(f"agent{i}", [*cli, "agent", "run", "--sysid", str(i), "--base-port", str(base),
-                                      "--zenoh", endpoint, *extra], env)
+                                      "--zenoh", endpoint, *self.gcs.agent_args, *extra], env)
 
     def _start(self, name: str, argv: list[str], env: dict[str, str]) -> None:
         log = open(self.tmp / f"{name}.log", "wb")

@@ -7,6 +7,7 @@ on real UDP sockets; an "agent" that dies is a real subprocess holding a livelin
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 import json
 import math
@@ -29,6 +30,7 @@ from columba.gcs.daemon.config import load_config
 from columba.gcs.daemon.service import GcsDaemon
 from columba.gcs.daemon.store import Store
 from columba.gcs.protocol import AgentState, Keys, SwarmCommand, SwarmPlan
+from columba.gcs.security import Credentials, access_control, ensure_security_files, router_auth
 from columba.gcs.zenoh_session import ZenohSettings, open_session
 from columba.planner.mission.frames import DEFAULT_ANCHOR
 
@@ -97,11 +99,18 @@ class Gcs:
             self.daemon.stop()
             self.daemon = None
 
-    def client(self) -> GcsClient:
-        return GcsClient.connect(self.endpoint)
+    @property
+    def credentials_path(self) -> Path:
+        return self.config.resolved_security_dir / "credentials.json"
 
-    def session(self) -> Any:
-        return open_session(ZenohSettings.client_of(self.endpoint))
+    def client(self) -> GcsClient:
+        return GcsClient.connect(self.endpoint, credentials=self.credentials_path)
+
+    def session(self, user: str = "gcs") -> Any:
+        """A raw Zenoh client (by default with the GCS's identity: the tests speak for
+        several agents through it)."""
+        creds = Credentials.load(self.credentials_path)
+        return open_session(ZenohSettings.client_of(self.endpoint).with_auth(user, creds.password(user)))
 
 
 @pytest.fixture
@@ -386,9 +395,11 @@ def test_a_late_joiner_gets_the_plan_and_the_command_at_once(gcs: Gcs, client: G
 _AGENT = """
 import sys, time
 from columba.gcs.protocol import AgentState, Keys
+from columba.gcs.security import Credentials
 from columba.gcs.zenoh_session import ZenohSettings, open_session
-session = open_session(ZenohSettings.client_of(sys.argv[1]))
 sysid = int(sys.argv[2])
+creds = Credentials.load(sys.argv[3])
+session = open_session(ZenohSettings.client_of(sys.argv[1]).with_auth(f"agent-{sysid}", creds.password(f"agent-{sysid}")))
 token = session.liveliness().declare_token(Keys().agent_alive(sysid))
 pub = session.declare_publisher(Keys().state(sysid))
 print("ready", flush=True)
@@ -400,7 +411,7 @@ while True:
 
 def test_a_killed_agent_is_reported_lost_within_3_s(gcs: Gcs, client: GcsClient) -> None:
     assert client.upload(mission_toml(), start=True).ok
-    proc = subprocess.Popen([sys.executable, "-c", _AGENT, gcs.endpoint, "2"], stdout=subprocess.PIPE, text=True)
+    proc = subprocess.Popen([sys.executable, "-c", _AGENT, gcs.endpoint, "2", str(gcs.credentials_path)], stdout=subprocess.PIPE, text=True)
     try:
         assert proc.stdout.readline().strip() == "ready"
 
@@ -639,8 +650,11 @@ def test_a_daemon_joining_an_existing_router_sees_agents_that_were_already_up(tm
     """The multi-machine set-up: a separate router (standing in for zenohd), the daemon as
     its client; agents announced before the daemon started are seen at once (history)."""
     router_ep = f"tcp/127.0.0.1:{free_port()}"
-    router = open_session(ZenohSettings(mode="router", listen=[router_ep]))
-    agent = open_session(ZenohSettings.client_of(router_ep))
+    files = ensure_security_files(tmp_path / "data" / "security")  # the router's config, as zenohd's router.json5
+    router = open_session(dataclasses.replace(ZenohSettings(mode="router", listen=[router_ep]),
+                                              router_auth=router_auth(files),
+                                              access_control=access_control("columba", files.credentials.users)))
+    agent = open_session(ZenohSettings.client_of(router_ep).with_auth("agent-4", files.credentials.password("agent-4")))
     token = agent.liveliness().declare_token(Keys().agent_alive(4))
     daemon = GcsDaemon(load_config(overrides={
         "data_dir": str(tmp_path / "data"), "zenoh": {"connect": [router_ep]}, "mavlink": {"port": 0},
@@ -648,7 +662,7 @@ def test_a_daemon_joining_an_existing_router_sees_agents_that_were_already_up(tm
     assert daemon.config.zenoh.settings().mode == "client"
     daemon.start()
     try:
-        with GcsClient.connect(router_ep) as c:  # the operator reaches the daemon through the router
+        with GcsClient.connect(router_ep, credentials=files.credentials) as c:  # the operator reaches the daemon through the router
             assert c.upload(mission_toml(count=4)).ok
             v4 = next(v for v in c.status()["vehicles"] if v["sysid"] == 4)
             assert v4["up"] and not v4["lost"]
