@@ -171,6 +171,7 @@ class SimServer:
         self._last_rejection: list[str | None] = [None] * n
         self.latencies_s: list[deque[float]] = [deque(maxlen=_LATENCY_LOG) for _ in range(n)]
         self._fence_uploads: list[_FenceUpload | None] = [None] * n
+        self._fence_done: list[tuple[Address, int, int] | None] = [None] * n  # the last upload: peer, count, result
         self._breaches_seen = [0] * n
         self._sys_col = STREAMS.index("SYS_STATUS")
         self.tx_by_message = np.zeros((n, m), dtype=np.int64)
@@ -733,8 +734,18 @@ class SimServer:
                 self._fence_request(i, upload, now)
         elif kind in ("MISSION_ITEM_INT", "MISSION_ITEM"):
             upload = self._fence_uploads[i]
-            if not fence_type or upload is None or address != upload.address:
-                return  # PX4 ignores items outside a transfer
+            if not fence_type:
+                return
+            if upload is None or address != upload.address:
+                # PX4 (mavlink_mission.cpp): the last item again after a completed upload is
+                # a lost ACK, answered again; any other item outside a transfer is an error
+                done = self._fence_done[i]
+                repeat = done is not None and done[0] == address and msg.seq == done[1] - 1
+                if not repeat:
+                    v.outbox.append((2, "IGN MISSION_ITEM: No transfer"))
+                self._reply(ep, self._mission_ack(i, raw.sysid, raw.compid, done[2] if repeat else gf.MISSION_ERROR,
+                                                  mtype), address, now)
+                return
             upload.last_rx_s = now
             if msg.seq != len(upload.items):
                 return  # a duplicate or out of order: the pending request is re-sent by the timer
@@ -748,6 +759,7 @@ class SimServer:
                 return
             self._fence_uploads[i] = None
             result = self._load_fence(i, upload.items)
+            self._fence_done[i] = (address, upload.count, result)
             self._reply(ep, self._mission_ack(i, raw.sysid, raw.compid, result, mtype), address, now)
         elif kind in ("MISSION_REQUEST_INT", "MISSION_REQUEST"):
             items = v.fence_items if fence_type else ()

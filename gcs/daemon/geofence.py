@@ -13,10 +13,10 @@ inclusion polygons, which PX4 ANDs (a vehicle must be inside both):
    neighbours.  The start grid is inside the tube (``planner/swarm/formation.py``), take-
    off and landing are vertical and the fence is horizontal, so the vehicles are inside
    from arming to landing and PX4 keeps the polygon (it drops an area that does not
-   contain a vehicle's home).  The boundary is sampled evenly (at most
-   :data:`MAX_TUBE_VERTICES` vertices in all, within PX4's and the simulator's fence
-   capacity); the chords cut into the tube by millimetres, where vehicle centres never go
-   (their discs stay inside the wall).
+   contain a vehicle's home).  Each boundary curve is simplified (Douglas-Peucker, within
+   :data:`SIMPLIFY_M`) and pushed out by the same, so the polygon never cuts into the tube
+   and is small (tens of vertices, at most :data:`MAX_TUBE_VERTICES`): every item is a
+   round trip, and at 20 % loss each lost one costs a retry.
 2. **The mission bounds**, grown by the same run-out allowance (the run-out of a tube
    that ends near the edge of the bounds leaves them: Table 2's finishing line is 2 m
    from it), so a vehicle that leaves the workspace is stopped even if the tube polygon
@@ -27,10 +27,13 @@ Plane (x, y) goes to geodetic through the plan's anchor with PX4's map projectio
 independent of each vehicle's EKF origin.
 
 The upload (:class:`FenceUploader`, pymavlink on its own UDP socket, to each vehicle's
-address as the daemon's monitor pinned it): MISSION_COUNT, answered by MISSION_REQUEST_INT
+address as the daemon's monitor pinned it) starts in the background as soon as a vehicle
+of a planned mission is heard (its first SYS_STATUS, :class:`FenceBook`), so the fence is
+normally in place while the agents come up, and :func:`start_gate` only checks it: MISSION_COUNT, answered by MISSION_REQUEST_INT
 (or MISSION_REQUEST) for each item, MISSION_ACK at the end; MISSION_COUNT is repeated
 while nothing answers (every :data:`RETRY_S`); during the transfer the vehicle repeats
-its own requests (PX4 every 250 ms), so only a silence of :data:`STALL_RETRIES` retry
+its own requests (PX4 every 250 ms) and the daemon re-sends an item not followed by the
+next request within :data:`RESEND_S`; only a silence of :data:`STALL_RETRIES` retry
 periods restarts it (a lost final ACK ends that way too); a vehicle gets
 :data:`ATTEMPTS` transfers within :data:`TIMEOUT_S`.  A vehicle that refuses
 (a MISSION_ACK error) or never answers keeps the mission from starting: the start
@@ -51,7 +54,8 @@ import socket
 import threading
 import time
 from collections.abc import Mapping, Sequence
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import Future, ThreadPoolExecutor
+from concurrent.futures import wait as futures_wait
 from dataclasses import asdict, dataclass
 from typing import Any
 
@@ -72,10 +76,12 @@ MISSION_RESULTS = {
 
 APRON_M = 2.0  # beyond the run-out, and on each side of the finish [m]
 MAX_TUBE_VERTICES = 200  # the tube polygon's vertex budget (plus 4 for the bounds)
+SIMPLIFY_M = 0.05  # boundary simplification tolerance [m] (the polygon is pushed out by it)
 RETRY_S = 0.5  # MISSION_COUNT again after this silence; a stalled transfer restarts
 ATTEMPTS = 3  # transfers per vehicle
 STALL_RETRIES = 3  # a transfer silent this many RETRY_S (the vehicle re-asks itself) restarts
-TIMEOUT_S = 6.0  # per vehicle, all attempts together
+TIMEOUT_S = 10.0  # per vehicle, all attempts together
+RESEND_S = 0.1  # an item not followed by the next request is sent again after this
 
 
 # ---------------------------------------------------------------------------- geometry
@@ -86,8 +92,17 @@ def tube_polygon_xy(tube: Any, *, run_out_m: float, apron_m: float = APRON_M,
     """The tube-and-run-out inclusion polygon in the plane [m; (K, 2), counter-clockwise
     or clockwise as the tube runs, not closed]; see the module docstring."""
     left, right = tube.boundaries()
+    # each side simplified to within SIMPLIFY_M (Douglas-Peucker), then pushed out by as
+    # much, so no chord cuts into the tube; a looser tolerance if the budget demands it
     per_side = max(2, (max_vertices - 6) // 2)
-    idx = np.unique(np.round(np.linspace(0, len(left) - 1, min(per_side, len(left)))).astype(int))
+    tol = SIMPLIFY_M
+    while True:
+        keep_l, keep_r = _simplify(left, tol), _simplify(right, tol)
+        if max(len(keep_l), len(keep_r)) <= per_side:
+            break
+        tol *= 1.5
+    out = tube.normal * tol
+    left, right = left + out, right - out
     t = np.asarray(tube.tangent_at(tube.length), dtype=float).reshape(2)
     t = t / np.linalg.norm(t)
     n = np.asarray(tube.normal[-1], dtype=float)  # boundaries(): left = centre + normal * radius
@@ -105,7 +120,31 @@ def tube_polygon_xy(tube: Any, *, run_out_m: float, apron_m: float = APRON_M,
     n0 = np.asarray(tube.normal[0], dtype=float)
     start, r0 = np.asarray(tube.start, dtype=float), float(tube.radius[0])
     behind = np.array([start - t0 * apron_m - n0 * r0, start - t0 * apron_m + n0 * r0])  # right, then left
-    return np.vstack([left[idx], apron, right[idx][::-1], behind])
+    return np.vstack([left[keep_l], apron, right[keep_r][::-1], behind])
+
+
+def _simplify(points: np.ndarray, tol: float) -> np.ndarray:
+    """Indices of a Douglas-Peucker simplification of a polyline (ends kept)."""
+    keep = np.zeros(len(points), dtype=bool)
+    keep[0] = keep[-1] = True
+    stack = [(0, len(points) - 1)]
+    while stack:
+        a, b = stack.pop()
+        if b - a < 2:
+            continue
+        seg = points[b] - points[a]
+        rel = points[a + 1:b] - points[a]
+        length = float(np.hypot(*seg))
+        if length > 0.0:
+            d = np.abs(seg[0] * rel[:, 1] - seg[1] * rel[:, 0]) / length
+        else:
+            d = np.hypot(rel[:, 0], rel[:, 1])
+        k = int(np.argmax(d))
+        if d[k] > tol:
+            m = a + 1 + k
+            keep[m] = True
+            stack.extend(((a, m), (m, b)))
+    return np.flatnonzero(keep)
 
 
 def bounds_polygon_xy(bounds: Sequence[float], grow_m: float) -> np.ndarray:
@@ -231,9 +270,16 @@ class FenceUploader:
             sock.sendto(msg.pack(mav), address)
 
         count_msg = mavlink.MAVLink_mission_count_message(sysid, 1, len(items), MAV_MISSION_TYPE_FENCE)
+        def send_item(seq: int) -> None:
+            it = items[seq]
+            send(mavlink.MAVLink_mission_item_int_message(
+                sysid, 1, seq, MAV_FRAME_GLOBAL_INT, it.command, 0, 0, it.param1, 0.0, 0.0, 0.0,
+                it.lat_e7, it.lon_e7, 0.0, MAV_MISSION_TYPE_FENCE))
+
         send(count_msg)
         requested = False
-        last_progress = time.monotonic()
+        last_progress = last_item_t = time.monotonic()
+        last_seq = -1
         while True:
             now = time.monotonic()
             if now >= deadline:
@@ -243,7 +289,10 @@ class FenceUploader:
             if not requested and now - last_progress > self.retry_s:
                 send(count_msg)
                 last_progress = now
-            sock.settimeout(max(0.01, min(self.retry_s, deadline - now)))
+            if requested and now - last_item_t > RESEND_S:
+                send_item(last_seq)  # lost on the way? the vehicle ignores a duplicate
+                last_item_t = now
+            sock.settimeout(max(0.01, min(RESEND_S if requested else self.retry_s, deadline - now)))
             try:
                 data, _ = sock.recvfrom(65535)
             except (TimeoutError, socket.timeout):
@@ -258,11 +307,9 @@ class FenceUploader:
                 kind = m.get_type()
                 if kind in ("MISSION_REQUEST_INT", "MISSION_REQUEST") and 0 <= m.seq < len(items):
                     requested = True
-                    last_progress = time.monotonic()
-                    it = items[m.seq]
-                    send(mavlink.MAVLink_mission_item_int_message(
-                        sysid, 1, m.seq, MAV_FRAME_GLOBAL_INT, it.command, 0, 0, it.param1, 0.0, 0.0, 0.0,
-                        it.lat_e7, it.lon_e7, 0.0, MAV_MISSION_TYPE_FENCE))
+                    last_progress = last_item_t = time.monotonic()
+                    last_seq = m.seq
+                    send_item(m.seq)
                 elif kind == "MISSION_ACK":
                     return int(m.type)
 
@@ -271,41 +318,79 @@ class FenceUploader:
 
 
 class FenceBook:
-    """The daemon's record of the fence: each vehicle's upload outcome and breach count."""
+    """The daemon's record of the fence: each vehicle's upload (done in the background as
+    soon as the vehicle is heard while the mission is planned), outcome and breach count."""
 
     def __init__(self) -> None:
         self._lock = threading.Lock()
         self.mission_id: str | None = None
+        self.key: tuple[str, int] | None = None  # (mission id, plan version) of the outcomes
         self.outcomes: dict[int, FenceOutcome] = {}
         self.breaches: dict[int, int] = {}
         self._healthy: dict[int, bool] = {}
         self._present: set[int] = set()  # vehicles whose SYS_STATUS reports a geofence
+        self._pending: dict[int, Future[FenceOutcome]] = {}
+        self._items: list[FenceItem] = []
+        self._pool: ThreadPoolExecutor | None = None
 
-    def prepare(self, *, mission_id: str, plan: Any, bounds: Sequence[float] | None,
-                addresses: Mapping[int, tuple[str, int] | None], uploader: FenceUploader) -> str | None:
-        """Upload the plan's fence to every vehicle; None when all accepted it, else the
-        reason the mission must not start (logged)."""
-        items = plan_fence(plan, bounds)
-        outcomes = uploader.upload_all(addresses, items)
+    # ---- uploads
+    def ensure(self, daemon: Any, sysids: Sequence[int] | None = None, *, retry_failed: bool = False) -> None:
+        """Start the upload to each heard vehicle (of ``sysids``, default all) of the
+        daemon's active mission while it is planned, unless one is done or under way
+        (or failed, unless ``retry_failed``)."""
+        active = daemon._active
+        if active is None or active.phase != "planned":
+            return
         with self._lock:
-            if mission_id != self.mission_id:
-                self.mission_id, self.breaches, self._healthy = mission_id, {}, {}
-                self._present = set()
-            self.outcomes = outcomes
-        bad = [o for o in outcomes.values() if not o.ok]
-        for o in outcomes.values():
-            if o.ok:
-                log.info("geofence: vehicle %d accepted %d items (%d attempt(s), %.2f s)", o.sysid, o.items,
-                         o.attempts, o.seconds)
-            else:
-                log.error("geofence: vehicle %d: %s (%d attempt(s), %.2f s)", o.sysid, o.error, o.attempts, o.seconds)
-        if not bad:
-            return None
-        return "geofence not on every vehicle: " + "; ".join(f"vehicle {o.sysid}: {o.error}" for o in bad)
+            key = (active.id, int(active.plan.version))
+            if key != self.key:
+                if active.id != self.mission_id:
+                    self.mission_id, self.breaches, self._healthy, self._present = active.id, {}, {}, set()
+                self.key, self.outcomes, self._pending = key, {}, {}
+                self._items = plan_fence(active.plan, _mission_bounds(active.record.toml))
+            for sysid in active.sysids if sysids is None else sysids:
+                done = self.outcomes.get(sysid)
+                if sysid in self._pending or (done is not None and (done.ok or not retry_failed)):
+                    continue
+                address = daemon.vehicles.address_of(sysid)
+                if address is None:
+                    continue
+                if self._pool is None:
+                    self._pool = ThreadPoolExecutor(max_workers=16, thread_name_prefix="gcs-fence")
+                uploader = FenceUploader(bind=daemon.config.mavlink.bind, signing_key=daemon.vehicles.signing_key)
+                future = self._pool.submit(uploader.upload, sysid, address, list(self._items))
+                self._pending[sysid] = future
+                future.add_done_callback(lambda f, k=key, s=sysid: self._done(k, s, f))
 
-    def observe_sys_status(self, sysid: int, msg: Any) -> None:
+    def _done(self, key: tuple[str, int], sysid: int, future: Future[FenceOutcome]) -> None:
+        try:
+            o = future.result()
+        except Exception as err:  # a bug must not leave the vehicle "in progress" for ever
+            log.exception("geofence: upload to vehicle %d failed", sysid)
+            o = FenceOutcome(sysid, False, len(self._items), f"internal error: {err}", at=time.time())
+        if o.ok:
+            log.info("geofence: vehicle %d accepted %d items (%d attempt(s), %.2f s)", sysid, o.items, o.attempts,
+                     o.seconds)
+        else:
+            log.error("geofence: vehicle %d: %s (%d attempt(s), %.2f s)", sysid, o.error, o.attempts, o.seconds)
+        with self._lock:
+            if key == self.key:
+                self.outcomes[sysid] = o
+                self._pending.pop(sysid, None)
+
+    def wait(self, timeout_s: float) -> None:
+        """Until no upload is under way, or ``timeout_s``."""
+        with self._lock:
+            pending = list(self._pending.values())
+        if pending:
+            futures_wait(pending, timeout=timeout_s)
+            time.sleep(0.01)  # let the done callbacks record the outcomes
+
+    # ---- breaches
+    def observe_sys_status(self, sysid: int, msg: Any, daemon: Any = None) -> None:
         """A SYS_STATUS from ``sysid``: count a fall of the geofence health bit (of a
-        vehicle that reports a geofence present)."""
+        vehicle that reports a geofence present); with ``daemon``, a heard vehicle of a
+        planned mission gets its fence now (:meth:`ensure`)."""
         present = bool(msg.onboard_control_sensors_present & MAV_SYS_STATUS_GEOFENCE)
         healthy = bool(msg.onboard_control_sensors_health & MAV_SYS_STATUS_GEOFENCE) or not present
         with self._lock:
@@ -318,6 +403,8 @@ class FenceBook:
             if was and not healthy:
                 self.breaches[sysid] = self.breaches.get(sysid, 0) + 1
                 log.warning("geofence: vehicle %d reports a breach (%d so far)", sysid, self.breaches[sysid])
+        if daemon is not None:
+            self.ensure(daemon, [sysid])
 
     def report(self) -> dict[str, Any]:
         """JSON-ready: per-vehicle upload outcome, breaches (total and by vehicle), and the
@@ -325,14 +412,15 @@ class FenceBook:
         with self._lock:
             return {
                 "mission_id": self.mission_id,
-                "uploaded": bool(self.outcomes) and all(o.ok for o in self.outcomes.values()),
-                "vehicles": {str(s): asdict(o) for s, o in self.outcomes.items()},
+                "plan_version": None if self.key is None else self.key[1],
+                "uploaded": bool(self.outcomes) and not self._pending and all(o.ok for o in self.outcomes.values()),
+                "vehicles": {str(s): asdict(o) for s, o in sorted(self.outcomes.items())},
+                "in_progress": sorted(self._pending),
                 "breaches": sum(self.breaches.values()),
                 "breaches_by_vehicle": {str(s): n for s, n in sorted(self.breaches.items())},
                 "breached_now": sorted(s for s, ok in self._healthy.items() if not ok),
                 "reported_by": sorted(self._present),  # SYS_STATUS says a geofence is loaded
             }
-
 
 
 def _mission_bounds(toml_text: str) -> tuple[float, float, float, float] | None:
@@ -346,30 +434,47 @@ def _mission_bounds(toml_text: str) -> tuple[float, float, float, float] | None:
     return None if bounds is None else (float(bounds[0]), float(bounds[1]), float(bounds[2]), float(bounds[3]))
 
 
+GATE_WAIT_S = 3.0  # a start waits this long for uploads under way (clients wait 5 s for an answer)
+
+
 def start_gate(daemon: Any, mission_id: str | None) -> dict[str, Any] | None:
     """Called by ``GcsDaemon.command`` before a start: on the first start of the active
-    mission (phase ``planned``), upload its fence to every vehicle; the refusal to return
-    instead of starting, or None to go on (see the module docstring for the policy).
+    mission (phase ``planned``) every vehicle must have accepted its fence; the refusal to
+    return instead of starting, or None to go on (see the module docstring).
 
+    Uploads normally happened in the background while the agents came up; the gate starts
+    any missing (and retries failed) ones and waits up to :data:`GATE_WAIT_S` for them.
     A daemon that hears none of the plan's vehicles on MAVLink (no GCS link to them: an
     agents-only setup) cannot fence them: that is logged and shown in the status
-    (``geofence.uploaded`` false, each vehicle "not heard"), and the start goes on.  A
-    vehicle that is heard and refuses or does not answer, or one not heard while others
-    are, refuses the start.  Runs outside the daemon's lock (a silent vehicle takes
-    :data:`TIMEOUT_S`); the phase is checked again by the command itself.
+    (``geofence.uploaded`` false) and the start goes on.  A vehicle that is heard and
+    refuses, does not answer or is not done in time, or one not heard while others are,
+    refuses the start.  Runs outside the daemon's lock; the phase is checked again by the
+    command itself.
     """
     with daemon._lock:
         active = daemon._active
         if active is None or active.phase != "planned" or mission_id not in (None, active.id):
             return None  # nothing to fence, a resume, or a refusal command() gives itself
-        plan, record, sysids = active.plan, active.record, list(active.sysids)
+        record, sysids = active.record, list(active.sysids)
+    book: FenceBook = daemon.fence
+    book.ensure(daemon, retry_failed=True)
+    book.wait(GATE_WAIT_S)
     addresses = {s: daemon.vehicles.address_of(s) for s in sysids}
-    uploader = FenceUploader(bind=daemon.config.mavlink.bind, signing_key=daemon.vehicles.signing_key)
-    reason = daemon.fence.prepare(mission_id=record.id, plan=plan, bounds=_mission_bounds(record.toml),
-                                  addresses=addresses, uploader=uploader)
-    if reason is None:
-        return None
     if all(a is None for a in addresses.values()):
         log.warning("geofence: no vehicle of mission %s heard on MAVLink; starting without a geofence", record.id)
         return None
+    report = book.report()
+    problems = []
+    for sysid in sysids:
+        outcome = report["vehicles"].get(str(sysid))
+        if sysid in report["in_progress"]:
+            problems.append(f"vehicle {sysid}: upload not done within {GATE_WAIT_S:g} s")
+        elif outcome is None:
+            problems.append(f"vehicle {sysid}: not heard on MAVLink")
+        elif not outcome["ok"]:
+            problems.append(f"vehicle {sysid}: {outcome['error']}")
+    if not problems:
+        return None
+    reason = "geofence not on every vehicle: " + "; ".join(problems)
+    log.error("start of mission %s refused: %s", record.id, reason)
     return {"ok": False, "command": "start", "mission_id": record.id, "phase": "planned", "error": reason}

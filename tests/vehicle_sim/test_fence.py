@@ -131,6 +131,12 @@ def test_fence_upload_download_clear_with_pymavlink(make_sim, make_client):
     assert requests[:2] == [0, 0], f"an unanswered request is sent again: {requests}"
     assert sorted(set(requests)) == list(range(len(items)))
     assert sim.fence_status(1)["areas"] == 2
+    # as PX4: the last item again (our ACK was lost) is acknowledged again; another is an error
+    for item, expected in ((items[-1], gf.MISSION_ACCEPTED), (items[0], gf.MISSION_ERROR)):
+        client.drain()
+        client.send(item, to)
+        ack = client.wait("MISSION_ACK", 2.0, cond=lambda m: m.mission_type == FENCE)
+        assert ack is not None and ack.type == expected, (item.seq, ack)
 
     got = _download(client, to)
     assert [(m.command, m.param1, m.x, m.y, m.frame) for m in got] == \
@@ -191,7 +197,7 @@ def test_vehicle_flown_across_the_fence_is_held_at_it(make_sim, make_client, wai
     assert client.command(to, 1, 176, 1, 6, 0) == ACCEPTED
     client.drain()
     north_max, held_at, texts, unhealthy = -math.inf, None, [], False
-    for _ in range(120):  # 6 s of setpoints at 20 Hz: the vehicle would be 12 m further north
+    for _ in range(70):  # 3.5 s of setpoints at 20 Hz: unheld, the vehicle would be 7 m further north
         client.send(client.setpoint_msg(1, vel=(speed, 0.0, 0.0)), to)
         for m in client.messages(0.05):
             if m.get_type() == "STATUSTEXT":

@@ -127,41 +127,60 @@ def test_fence_book_counts_breaches_from_sys_status():
     assert report["breached_now"] == [2]
 
 
-@pytest.mark.timeout(60)
-def test_start_gate_fences_heard_vehicles_and_refuses_a_start_one_of_them_did_not_accept(monkeypatch):
-    import functools
+def _fake_daemon(plan, mission, text, addresses):
     import threading
     from types import SimpleNamespace
+
+    return SimpleNamespace(
+        _lock=threading.RLock(), fence=dgf.FenceBook(), config=SimpleNamespace(mavlink=SimpleNamespace(bind="127.0.0.1")),
+        _active=SimpleNamespace(id=mission.id, phase="planned", plan=plan,
+                                record=SimpleNamespace(id=mission.id, toml=text), sysids=sorted(addresses)),
+        vehicles=SimpleNamespace(address_of=addresses.get, signing_key=None),
+    )
+
+
+class _SysStatus:
+    def __init__(self, present=0, health=0):
+        self.onboard_control_sensors_present = present
+        self.onboard_control_sensors_health = health
+
+
+@pytest.mark.timeout(60)
+def test_heard_vehicles_are_fenced_in_the_background_and_the_start_gate_checks_them(monkeypatch):
+    import functools
 
     text = (CONFIGS / "sine_tube.toml").read_text()
     mission = read_mission(text, "sine_tube.toml")
     plan = compile_mission(mission, "sine_tube.toml", issued_at=0.0).plan
     monkeypatch.setattr(dgf, "FenceUploader", functools.partial(dgf.FenceUploader, timeout_s=1.5))
-    addresses: dict[int, tuple[str, int] | None] = {}
-    daemon = SimpleNamespace(
-        _lock=threading.RLock(), fence=dgf.FenceBook(), config=SimpleNamespace(mavlink=SimpleNamespace(bind="127.0.0.1")),
-        _active=SimpleNamespace(id=mission.id, phase="planned", plan=plan,
-                                record=SimpleNamespace(id=mission.id, toml=text), sysids=[1, 2]),
-        vehicles=SimpleNamespace(address_of=addresses.get, signing_key=None),
-    )
+
     # nobody heard on MAVLink (an agents-only setup): the start goes on, the status says why
-    addresses.update({1: None, 2: None})
-    assert dgf.start_gate(daemon, None) is None
-    assert daemon.fence.report()["uploaded"] is False
+    idle = _fake_daemon(plan, mission, text, {1: None, 2: None})
+    assert dgf.start_gate(idle, None) is None
+    assert idle.fence.report()["uploaded"] is False
+
     with SimServer(SimConfig(count=2, base_port=free_udp_block(2), gcs_port=None)) as sim:
-        addresses.update({1: sim.local_address(1), 2: sim.local_address(2)})
-        assert dgf.start_gate(daemon, mission.id) is None  # both fenced: start
-        report = daemon.fence.report()
-        assert report["uploaded"] and all(v["ok"] for v in report["vehicles"].values())
-        assert sim.fence_status(1)["areas"] == sim.fence_status(2)["areas"] == 2  # both polygons kept (home inside)
-        silent = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        addresses = {1: sim.local_address(1), 2: None}
+        daemon = _fake_daemon(plan, mission, text, addresses)
+        daemon.fence.observe_sys_status(1, _SysStatus(), daemon)  # vehicle 1 heard: fenced at once
+        daemon.fence.wait(5.0)
+        assert daemon.fence.report()["vehicles"]["1"]["ok"] and sim.fence_status(1)["areas"] == 2
+        assert sim.fence_status(2)["areas"] == 0
+        refused = dgf.start_gate(daemon, None)  # vehicle 2 not heard while 1 is
+        assert refused == {"ok": False, "command": "start", "mission_id": mission.id, "phase": "planned",
+                           "error": "geofence not on every vehicle: vehicle 2: not heard on MAVLink"}
+        addresses[2] = sim.local_address(2)
+        assert dgf.start_gate(daemon, mission.id) is None  # the gate fences vehicle 2 itself
+        assert sim.fence_status(2)["areas"] == 2  # both polygons kept (home inside)
+        assert daemon.fence.report()["uploaded"]
+
+        silent = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)  # a vehicle that never answers
         silent.bind(("127.0.0.1", 0))
         try:
-            addresses[2] = silent.getsockname()
-            refused = dgf.start_gate(daemon, None)
+            other = _fake_daemon(plan, mission, text, {1: sim.local_address(1), 2: silent.getsockname()})
+            refused = dgf.start_gate(other, None)
         finally:
             silent.close()
-    assert refused is not None and refused["ok"] is False and refused["phase"] == "planned"
-    assert refused["error"] == "geofence not on every vehicle: vehicle 2: no answer", refused
+    assert refused is not None and refused["error"] == "geofence not on every vehicle: vehicle 2: no answer", refused
     daemon._active.phase = "holding"  # a resume after hold uploads nothing
     assert dgf.start_gate(daemon, None) is None
