@@ -83,6 +83,7 @@ def flown_passage(plan, tracks: dict[int, FloatArray], *, t0: float, t1: float |
     (``obstacles``: the mission's :class:`~columba.planner.mission.geometry.Obstacles`, for the
     disc-to-obstacle figures).
     """
+    from columba.planner.swarm.field import CALM
     from columba.planner.swarm.hierarchy import Hierarchy
     from columba.planner.swarm.metrics import PassageRecorder
     from columba.planner.swarm.simulation import SimResult
@@ -117,6 +118,7 @@ def flown_passage(plan, tracks: dict[int, FloatArray], *, t0: float, t1: float |
         hierarchy=hierarchy,
         params=params,
         flocking=None,
+        field=CALM,  # a flight's field is what it was; nothing is modelled here
         seed=None,
         latency_s=0.0,
         times_s=rel,
