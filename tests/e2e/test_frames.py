@@ -82,6 +82,7 @@ def test_table2_with_per_vehicle_origins_tens_of_metres_apart_flies_as_with_a_sh
     assert result["finished"] == 20 and result["conflicts"] == 0 and result["min_separation_m"] >= 2 * plan.controller.r_p
     assert result["tube_exits"] == 0 and result["disc_exits"] == 0 and result["obstacle_contacts"] == 0
     dropped = status["monitor"]["admission"]["dropped"]
+    print(f"stranger: {sent['datagrams']} datagrams; dropped {dropped}; result {result}")
     assert sent["datagrams"] > 300 and dropped["unknown_sysid"] > 0 and dropped["wrong_address"] > 0
     assert dropped["undecodable"] > 0
     assert sorted(p.name for p in s.tlog_dir.glob("*.tlog")) == [tlog_name(i) for i in range(1, 21)]

@@ -135,3 +135,30 @@ def test_a_signed_frame_is_taken_from_anywhere_when_signing_is_configured() -> N
     book.admit([5])  # a new plan without vehicle 4: its pin goes, its frames are strangers'
     listener.handle_datagram(plain, 2.0, ("10.0.0.1", 14540))
     assert book.address_of(4) is None and book.dropped["unknown_sysid"] == 1
+
+
+def test_a_vehicle_is_not_judged_before_its_origin_is_known() -> None:
+    """Two vehicles whose local positions coincide but whose origins are 3 m apart: no
+    verdict before the origins arrive, then they are 3 m apart, not in conflict."""
+    from columba.planner.mission.frames import Geodetic, Projection
+
+    tube = Tube.from_given(GivenTube(centerline=[(0.0, 0.0), (10.0, 0.0)], radius=[1.5, 1.5]))
+    book = VehicleBook()
+    book.admit([1, 2])
+    monitor = SafetyMonitor(tube, r_p=0.25, sysids=[1, 2], anchor=DEFAULT_ANCHOR, book=book)
+    monitor.activate()
+    for k in range(3):
+        for i in (1, 2):
+            monitor.observe(i, float(k), 0.0, 0.0, -2.0)  # both at (0, 0) of their own frames
+        monitor.evaluate(float(k))
+    assert monitor.metrics()["awaiting_origin"] == [1, 2] and monitor.metrics()["samples"] == 0
+    assert monitor.progress(1)["xy"] is None and "EKF origin not known" in monitor.progress(1)["not_judged"]
+    plane = Projection(DEFAULT_ANCHOR)
+    book.set_origin(1, Geodetic(*plane.to_geodetic(0.0, 2.0)))  # plane (2, 0)
+    book.set_origin(2, Geodetic(*plane.to_geodetic(0.0, 5.0)))  # plane (5, 0)
+    for i in (1, 2):
+        monitor.observe(i, 3.0, 0.0, 0.0, -2.0)
+    monitor.evaluate(3.0)
+    m = monitor.metrics()
+    assert m["awaiting_origin"] == [] and m["conflicts"] == 0 and m["min_separation_m"] == pytest.approx(3.0, abs=1e-3)
+    assert monitor.progress(2)["xy"] == pytest.approx([5.0, 0.0], abs=1e-3)
