@@ -88,32 +88,48 @@ class FenceRejected(ValueError):
         self.result = result
 
 
-@dataclass(frozen=True)
 class Area:
-    """One polygon or circle in local (north, east) [m]."""
+    """One polygon or circle in local (north, east) [m]; its edges precomputed, as it is
+    checked for every vehicle five times a second."""
 
-    command: int
-    vertices_ne: np.ndarray | None = None  # (N, 2) polygon vertices
-    center_ne: tuple[float, float] | None = None
-    radius_m: float = 0.0
-
-    @property
-    def inclusion(self) -> bool:
-        return self.command in (CMD_FENCE_POLYGON_INCLUSION, CMD_FENCE_CIRCLE_INCLUSION)
+    def __init__(self, command: int, vertices_ne: np.ndarray | None = None,
+                 center_ne: tuple[float, float] | None = None, radius_m: float = 0.0) -> None:
+        self.command = command
+        self.vertices_ne = None if vertices_ne is None else np.asarray(vertices_ne, dtype=float)
+        self.center_ne = center_ne
+        self.radius_m = radius_m
+        self.inclusion = command in (CMD_FENCE_POLYGON_INCLUSION, CMD_FENCE_CIRCLE_INCLUSION)
+        if self.vertices_ne is not None:
+            a = self.vertices_ne
+            b = np.roll(a, -1, axis=0)
+            self._a, self._ab = a, b - a
+            length2 = np.einsum("ij,ij->i", self._ab, self._ab)
+            self._inv_len2 = np.where(length2 > 0, 1.0 / np.where(length2 > 0, length2, 1.0), 0.0)
+            # PNPOLY (W. R. Franklin), as PX4's Geofence::insidePolygon: edge i from vertex
+            # j = i - 1 to i; x = north, y = east
+            self._xi, self._yi = a[:, 0], a[:, 1]
+            prev = np.roll(a, 1, axis=0)
+            self._xj, self._yj = prev[:, 0], prev[:, 1]
+            dy = self._yj - self._yi
+            self._slope = np.divide(self._xj - self._xi, dy, out=np.zeros_like(dy), where=dy != 0)
 
     def inside(self, north: float, east: float) -> bool:
         """Is the point inside the area's shape (whatever its inclusion/exclusion)?"""
         if self.vertices_ne is None:
             assert self.center_ne is not None
             return math.hypot(north - self.center_ne[0], east - self.center_ne[1]) < self.radius_m
-        return _point_in_polygon(self.vertices_ne, north, east)
+        crosses = ((self._yi >= east) != (self._yj >= east)) & (north <= self._slope * (east - self._yi) + self._xi)
+        return bool(np.count_nonzero(crosses) & 1)
 
     def boundary_distance_m(self, north: float, east: float) -> float:
         """Unsigned distance from the point to the shape's boundary."""
         if self.vertices_ne is None:
             assert self.center_ne is not None
             return abs(math.hypot(north - self.center_ne[0], east - self.center_ne[1]) - self.radius_m)
-        return _distance_to_polygon_edges(self.vertices_ne, north, east)
+        apx, apy = north - self._a[:, 0], east - self._a[:, 1]
+        t = np.clip((apx * self._ab[:, 0] + apy * self._ab[:, 1]) * self._inv_len2, 0.0, 1.0)
+        dx, dy = apx - self._ab[:, 0] * t, apy - self._ab[:, 1] * t
+        return float(np.sqrt(np.min(dx * dx + dy * dy)))
 
     def clearance_m(self, north: float, east: float) -> float:
         """Signed distance to this area's boundary: positive where the area allows the point."""
@@ -212,28 +228,3 @@ class Geofence:
         if not self.areas:
             return math.inf
         return min(a.clearance_m(north, east) for a in self.areas)
-
-
-def _point_in_polygon(v: np.ndarray, x: float, y: float) -> bool:
-    """PNPOLY (W. R. Franklin), as PX4's Geofence::insidePolygon uses it."""
-    inside = False
-    n = len(v)
-    j = n - 1
-    for i in range(n):
-        xi, yi = v[i]
-        xj, yj = v[j]
-        if (yi >= y) != (yj >= y) and x <= (xj - xi) * (y - yi) / (yj - yi) + xi:
-            inside = not inside
-        j = i
-    return inside
-
-
-def _distance_to_polygon_edges(v: np.ndarray, x: float, y: float) -> float:
-    a = v
-    b = np.roll(v, -1, axis=0)
-    ab = b - a
-    ap = np.array([x, y]) - a
-    length2 = np.einsum("ij,ij->i", ab, ab)
-    t = np.clip(np.einsum("ij,ij->i", ap, ab) / np.where(length2 > 0, length2, 1.0), 0.0, 1.0)
-    closest = a + ab * t[:, None]
-    return float(np.min(np.hypot(closest[:, 0] - x, closest[:, 1] - y)))

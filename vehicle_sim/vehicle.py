@@ -440,7 +440,10 @@ class Vehicle:
         if self.fence_action == gf.GF_ACTION_NONE or self.fence.empty:
             self.fence_breached = False
             return
-        breached = self.fence.clearance_m(position[0], position[1]) < self.fence_margin_m
+        if self.fence_margin_m > 0.0:
+            breached = self.fence.clearance_m(position[0], position[1]) < self.fence_margin_m
+        else:  # PX4's rule, and the cheaper test (no distances)
+            breached = not self.fence.contains(position[0], position[1])
         if breached and not self.fence_breached:
             self.fence_breaches += 1
             self._on_breach(position)
