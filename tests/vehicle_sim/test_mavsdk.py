@@ -111,6 +111,7 @@ def test_links_sharing_one_mavsdk_instance_stay_separate(make_sim, wait_until):
         try:
             await asyncio.gather(*(link.connect(15.0) for link in links))
             for link in links:
+                link.set_anchor(None)  # the plan's anchor (the default): telemetry maps into the plane
                 link.on_telemetry(heard[link.sysid].append)
             assert await until(lambda: all(heard.values()), 5.0), {i: len(h) for i, h in heard.items()}
             for link in links:
