@@ -6,7 +6,8 @@ with pymavlink, and from each ``LOCAL_POSITION_NED`` (north/east/down [m] about 
 vehicle's* EKF origin) takes the vehicle's position in the paper's plane through the
 vehicle's own GPS_GLOBAL_ORIGIN and the mission's anchor
 (:class:`columba.planner.mission.frames.LocalFrame`); a vehicle whose origin has not been
-heard yet is not judged (its samples wait, ``awaiting_origin`` in the metrics).
+heard yet is not judged (its samples are counted in ``unmapped_samples`` and not used;
+``awaiting_origin`` in the metrics lists it).
 
 Three pieces, one per concern:
 
@@ -50,9 +51,10 @@ Three pieces, one per concern:
     :meth:`snapshot` with every count and approach state, and :meth:`restore`.
 
 * :class:`MavlinkListener`: a UDP socket and a thread; cuts each datagram into frames
-  with the simulator's splitter (:func:`columba.gcs.mavlink.codec.split_frames`), hands
-  every frame's raw bytes to a :class:`~columba.gcs.daemon.tlog.TlogRecorder` and
-  positions and heartbeats to a callback.
+  with the simulator's splitter (:func:`columba.gcs.mavlink.codec.split_frames`), lets
+  its :class:`VehicleBook` admit them, hands every admitted frame's raw bytes to a
+  :class:`~columba.gcs.daemon.tlog.TlogRecorder` and positions, heartbeats and origins to
+  a callback; it also sends to a vehicle's pinned address (:meth:`MavlinkListener.send_to`).
 """
 
 from __future__ import annotations
