@@ -67,7 +67,8 @@ class GcsClient:
             resolve_credentials(credentials, insecure=insecure, who="client")
         verifier = None
         if creds is not None:
-            settings = settings.with_auth(OPERATOR_USER, creds.password(OPERATOR_USER))
+            if not insecure:
+                settings = settings.with_auth(OPERATOR_USER, creds.password(OPERATOR_USER))
             verifier = Verifier(creds.gcs_public_key)
         try:
             session = open_session(settings)

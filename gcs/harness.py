@@ -225,18 +225,19 @@ class LoopbackStack:
         return self.security_dir / CREDENTIALS_FILE
 
     def ensure_credentials(self) -> None:
-        """Generate the stack's credentials (as the daemon's first start would)."""
-        if self.secure:
-            from columba.gcs.security import ensure_security_files
+        """Generate the stack's credentials (as the daemon's first start would; also for
+        an insecure stack, whose GCS still signs)."""
+        from columba.gcs.security import ensure_security_files
 
-            ensure_security_files(self.security_dir, self.prefix)
+        ensure_security_files(self.security_dir, self.prefix)
 
     def client_options(self) -> dict[str, Any]:
-        """How a client of this stack authenticates: ``GcsClient.connect(endpoint, **options)``."""
-        return {"credentials": self.credentials_path} if self.secure else {"insecure": True}
+        """How a client of this stack authenticates: ``GcsClient.connect(endpoint, **options)``
+        (insecure: no Zenoh credentials, the GCS's signatures still checked)."""
+        return {"credentials": self.credentials_path, "insecure": not self.secure}
 
     def _security_args(self) -> list[str]:
-        return ["--credentials", str(self.credentials_path)] if self.secure else ["--insecure"]
+        return ["--credentials", str(self.credentials_path), *([] if self.secure else ["--insecure"])]
 
     def _env(self) -> dict[str, str]:
         env = dict(os.environ)

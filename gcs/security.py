@@ -36,7 +36,11 @@ and payload (the Zenoh attachment), and uses a state only once
 
 Turning security off (``columba gcs serve --insecure``, ``[security] enabled = false``,
 ``--insecure`` for agents and the CLI) is a lab-bench shortcut, logged as a warning by
-every process that takes it; states are still validated.
+every process that takes it: no Zenoh authentication or access control.  States are
+still validated, and the GCS still signs what it says: an agent or CLI that has the
+credentials file (given, or found at the default path) still checks the signature, so a
+stranger on the bench cannot command the swarm; one without accepts unsigned messages
+(logged).
 """
 
 from __future__ import annotations
@@ -66,8 +70,8 @@ FORMAT = 1
 SIGNATURE_SIZE = 64  # Ed25519
 _DOMAIN = b"columba-gcs-v1\0"  # signatures are over this, the key expression, NUL, the payload
 
-INSECURE_WARNING = ("security is OFF (a lab-bench shortcut): no Zenoh authentication, no access control, "
-                    "no signed GCS messages; anyone on the network can join")
+INSECURE_WARNING = ("security is OFF (a lab-bench shortcut): no Zenoh authentication, no access control; "
+                    "anyone on the network can join")
 
 
 class SecurityError(ValueError):
@@ -136,12 +140,16 @@ def default_credentials_path() -> Path | None:
 
 
 def resolve_credentials(path: str | Path | None, *, insecure: bool, who: str) -> Credentials | None:
-    """The credentials a client process uses (None: insecure, logged); raises
-    :class:`SecurityError` with what to do when none are found."""
+    """The credentials a client process uses; raises :class:`SecurityError` with what to
+    do when none are found.  ``insecure``: none needed (logged); any found are still used
+    to check the GCS's signatures."""
+    path = Path(path) if path is not None else default_credentials_path()
     if insecure:
         log.warning("%s: %s", who, INSECURE_WARNING)
-        return None
-    path = Path(path) if path is not None else default_credentials_path()
+        if path is None:
+            log.warning("%s: no credentials file either: GCS messages are taken unsigned", who)
+            return None
+        return Credentials.load(path)
     if path is None:
         raise SecurityError(
             f"{who}: no credentials: give --credentials FILE (the daemon writes "

@@ -138,11 +138,14 @@ def test_the_cycle_finder_finds_cycles() -> None:
         ("columba.gcs.mavlink", ()),
         # the simulator stands in for PX4: the vehicle model and the wire format only
         ("columba.vehicle_sim", ("columba.vehicle_sim", "columba.planner", "columba.gcs.mavlink")),
-        # the agent shares only the protocol (and the clock, sessions, logging) with the daemon
+        # the agent shares only the protocol (its security and the admission of states; the
+        # clock, sessions, logging) with the daemon
         ("columba.gcs.agent", ("columba.gcs.agent", "columba.planner", "columba.gcs.protocol",
+                               "columba.gcs.security", "columba.gcs.admission",
                                "columba.gcs.clock", "columba.gcs.zenoh_session", "columba.gcs.logs")),
         # the daemon knows nothing of the agent's internals
         ("columba.gcs.daemon", ("columba.gcs.daemon", "columba.planner", "columba.gcs.protocol",
+                                "columba.gcs.security", "columba.gcs.admission",
                                 "columba.gcs.clock", "columba.gcs.zenoh_session", "columba.gcs.mavlink",
                                 "columba.gcs.logs")),
     ],

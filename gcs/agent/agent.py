@@ -622,6 +622,10 @@ class Agent:
             return f"control law raised: {self._law_error}" if pending.wants_law and self.phase == "flying" else None
         if not (math.isfinite(float(v_cmd[0])) and math.isfinite(float(v_cmd[1]))):
             return "control law returned a non-finite command"
+        flight = pending.flight
+        if flight is not None and math.hypot(float(v_cmd[0]), float(v_cmd[1])) > flight.params.v_max * (1 + 1e-6) + 1e-9:
+            # the law saturates at v_max: anything faster is a bug or bad input, never flown
+            return f"control law returned a command above v_max ({flight.params.v_max:g} m/s)"
         return None
 
     def law_failed(self, err: BaseException) -> None:

@@ -307,8 +307,11 @@ class AgentRunner:
     # ------------------------------------------------------------------ zenoh
     def _check_security(self) -> None:
         s = self.settings
+        if s.credentials is not None:  # the GCS's signature is checked whenever its key is known
+            self._verifier = Verifier(s.credentials.gcs_public_key)
         if s.insecure:
-            log.warning("agents %s: %s (--insecure)", ",".join(map(str, s.sysids)), INSECURE_WARNING)
+            log.warning("agents %s: %s (--insecure)%s", ",".join(map(str, s.sysids)), INSECURE_WARNING,
+                        "" if self._verifier else "; plans and commands taken unsigned")
             return
         if s.credentials is None:
             raise SecurityError("agents: no credentials (give --credentials FILE, or --insecure for a lab bench)")
@@ -317,7 +320,6 @@ class AgentRunner:
                                 "it is available only with --insecure")
         for i in s.sysids:
             s.credentials.password(agent_user(i))  # SecurityError naming the missing identity
-        self._verifier = Verifier(s.credentials.gcs_public_key)
 
     def _signed(self, sample, what: str) -> bool:
         """Whether ``sample`` may be used: signed by the GCS (always, when insecure)."""
@@ -449,7 +451,7 @@ class AgentRunner:
         await warmed
         session = self._session
         own = self._own_sessions
-        if self._verifier is not None:  # each agent speaks through its own identity's session
+        if not s.insecure:  # each agent speaks through its own identity's session
             own[s.sysids[0]] = session
             for i in s.sysids[1:]:
                 own[i] = await loop.run_in_executor(self._executor, self._open, i)

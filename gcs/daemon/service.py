@@ -71,6 +71,7 @@ from columba.gcs.protocol import (
     SwarmPlan,
     UploadReply,
 )
+from columba.gcs.admission import AdmissionLimits, StateGate
 from columba.gcs.security import (
     GCS_USER,
     INSECURE_WARNING,
@@ -154,6 +155,7 @@ class GcsDaemon:
         self._router_since: float | None = None if self._needs_router else -float("inf")
         self.bad_states = 0
         self.security: SecurityFiles | None = None
+        self._gate = StateGate()  # what the daemon believes of the agents' states (admission.py)
         self._signer: Signer | None = None
 
     # ================================================================ lifecycle
@@ -222,11 +224,13 @@ class GcsDaemon:
         logged lab-bench shortcut without)."""
         cfg = self.config
         settings = cfg.zenoh.settings()
-        if not cfg.security.enabled:
-            log.warning("GCS daemon: %s ([security] enabled = false / --insecure)", INSECURE_WARNING)
-            return settings
+        # the GCS signs what it says even on a lab bench: agents with its key still check
         files = self.security = ensure_security_files(cfg.resolved_security_dir, cfg.prefix)
         self._signer = files.signer()
+        if not cfg.security.enabled:
+            log.warning("GCS daemon: %s ([security] enabled = false / --insecure); GCS messages still signed (%s)",
+                        INSECURE_WARNING, files.credentials_path)
+            return settings
         log.info("security: Zenoh auth + access control on, GCS messages signed; credentials %s "
                  "(hand it to agents and the CLI: --credentials; one vehicle's: columba gcs credentials --agent N)",
                  files.credentials_path)
@@ -325,6 +329,7 @@ class GcsDaemon:
         metrics = metrics or {}
         if metrics:
             monitor.restore(metrics)
+        self._gate.set_limits(AdmissionLimits.for_plan(plan))
         verdict = Verdict(self.config.failure, sysids, time_limit_s(self.config, plan.controller),
                           failures=metrics.get("failures", []), lost=metrics.get("lost_sysids", []))
         return _Active(record=record, plan=plan, tube=tube, monitor=monitor, verdict=verdict, timer=FlightTimer(),
@@ -565,11 +570,17 @@ class GcsDaemon:
 
     def _on_state(self, sample: Any) -> None:
         try:
+            sender = Keys.sysid_of(str(sample.key_expr))
+        except ValueError:
+            sender = 0
+        try:
             state = AgentState.decode(sample.payload.to_bytes())
         except ValueError:
             self.bad_states += 1
+            self._gate.drop(sender, "malformed")
             return
-        self._presence.state(state, self._clock.monotonic())
+        if self._gate.admit(sender, state, self._clock.wall()) is None:
+            self._presence.state(state, self._clock.monotonic())
 
     def _on_mavlink(self, sysid: int, stamp_s: float, msg: Any) -> None:
         """The newest HEARTBEAT / LOCAL_POSITION_NED of a vehicle (from ``drain``)."""
@@ -753,13 +764,19 @@ class GcsDaemon:
             port = self._listener.port if self._listener is not None else None
             active = self._active
             if active is None:
-                return idle_report(wall=wall, command=self._last_command, mavlink_port=port)
+                return self._with_security(idle_report(wall=wall, command=self._last_command, mavlink_port=port))
             report = mission_report(
                 wall=wall, now=now, command=self._last_command, mavlink_port=port, record=active.record,
                 sysids=active.sysids, tube_length_m=active.tube.length, monitor=active.monitor,
                 failures=active.verdict.failures, presence=self._presence, heartbeats=self._heartbeat,
             )
         report["geofence"] = self.fence.report()
+        return self._with_security(report)
+
+    def _with_security(self, report: dict[str, Any]) -> dict[str, Any]:
+        report["dropped_states"] = self._gate.snapshot()  # per sender (its key's sysid) and reason
+        report["security"] = {"enabled": self.config.security.enabled,
+                              "credentials": str(self.security.credentials_path) if self.security else None}
         return report
 
 

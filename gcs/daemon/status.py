@@ -14,6 +14,9 @@ conflicts/exits) and ``failures``.  Each of ``vehicles`` (one per planned vehicl
 figures ``min_disc_boundary_clearance_m``, ``disc_exits``, ``min_disc_obstacle_gap_m``,
 ``obstacle_contacts`` (and who: ``disc_exited_sysids``, ``contact_sysids``),
 ``dropped_samples`` and the counts; ``result`` (once the verdict is given) repeats them.
+Always, from the daemon: ``dropped_states`` (agent states refused by
+:mod:`columba.gcs.admission`, ``{sender sysid: {reason: count}}``) and ``security``
+(``enabled``, the ``credentials`` file).
 """
 
 from __future__ import annotations
