@@ -212,15 +212,16 @@ def test_vehicle_flown_across_the_fence_is_held_at_it(make_sim, make_client, wai
     assert st.mode is FlightMode.HOLD and not st.landed, f"the breach holds the vehicle: {st}"
     assert any(t.startswith("Geofence breached, action: hold") for t in texts), texts
     assert sim.fence_status(1)["breaches"] == 1
-    # detected within one 200 ms check of crossing edge - margin, then braked (time
-    # constant 1/l = 0.25 s): the worst overshoot is speed * (0.2 s + 0.25 s) + a tick
-    trigger = edge - margin_m
-    assert held_at is not None and held_at <= trigger + speed * 0.25, held_at
-    assert north_max <= trigger + speed * (0.2 + 0.25) + 0.1, f"overshot to {north_max:.2f} m"
+    # detected within one 200 ms check (run on the 20 Hz supervisor tick: 0.25 s) of
+    # crossing edge - margin, then braked (time constant 1/l = 0.25 s)
+    trigger, detect_s = edge - margin_m, 0.25
+    # seen holding within that, plus this loop's sampling (0.1 s)
+    assert held_at is not None and held_at <= trigger + speed * (detect_s + 0.1), held_at
+    assert north_max <= trigger + speed * (detect_s + 0.25) + 0.1, f"overshot to {north_max:.2f} m"
     # it holds where the breach was detected: back within a check's travel of the trigger line
     assert wait_until(lambda: abs(sim.vehicle_state(1).velocity_ned[0]) < 0.05, 5.0)
     final = sim.vehicle_state(1).position_ned[0]
-    assert trigger - 0.05 <= final <= trigger + speed * 0.2 + 0.05, final
+    assert trigger - 0.05 <= final <= trigger + speed * detect_s + 0.05, final
     assert unhealthy, "a breach clears SYS_STATUS's geofence health bit"
     if margin_m > 0.0:
         assert north_max < edge, "with a margin the vehicle never leaves the fence"
