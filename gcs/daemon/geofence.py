@@ -28,19 +28,25 @@ independent of each vehicle's EKF origin.
 
 The upload (:class:`FenceUploader`, pymavlink on its own UDP socket, to each vehicle's
 address as the daemon's monitor pinned it) starts in the background as soon as a vehicle
-of a planned mission is heard (its first SYS_STATUS, :class:`FenceBook`), so the fence is
-normally in place while the agents come up, and :func:`start_gate` only checks it: MISSION_COUNT, answered by MISSION_REQUEST_INT
-(or MISSION_REQUEST) for each item, MISSION_ACK at the end; MISSION_COUNT is repeated
-while nothing answers (every :data:`RETRY_S`); during the transfer the vehicle repeats
-its own requests (PX4 every 250 ms) and the daemon re-sends an item not followed by the
-next request within :data:`RESEND_S`; only a silence of :data:`STALL_RETRIES` retry
-periods restarts it (a lost final ACK ends that way too); a vehicle gets
-:data:`ATTEMPTS` transfers within :data:`TIMEOUT_S`.  A vehicle that refuses
-(a MISSION_ACK error) or never answers keeps the mission from starting: the start
-command is refused naming the vehicle and the reason, the log says it, and ``mission
-status --json`` shows every vehicle's fence outcome under ``geofence``.  The fence is the
-autopilot's own last line of defence, independent of the agents; a swarm that flies
-without it on some vehicle is not the flight that was planned.
+of a planned mission is heard (its first SYS_STATUS; :class:`FenceBook`), so the fence is
+normally in place while the agents come up.  The transfer: MISSION_COUNT, answered by
+MISSION_REQUEST_INT (or MISSION_REQUEST) for each item, MISSION_ACK at the end;
+MISSION_COUNT is repeated while nothing answers (every :data:`RETRY_S`); during the
+transfer the vehicle repeats its own requests (PX4 every 250 ms) and the daemon re-sends
+an item not followed by the next request within :data:`RESEND_S`; a silence of
+:data:`STALL_RETRIES` retry periods restarts it; :data:`ATTEMPTS` transfers within
+:data:`TIMEOUT_S` per vehicle.
+
+The policy (:func:`start_gate`): a mission starts only when every vehicle has accepted
+its fence.  A vehicle that refuses (a MISSION_ACK error), never answers, is not done
+within :data:`GATE_WAIT_S` of the start command, or is not heard while others are, keeps
+the mission from starting: the start is refused naming the vehicle and the reason, the
+log says it, and ``mission status --json`` shows every vehicle's outcome under
+``geofence``.  The fence is the autopilot's own last line of defence, independent of the
+agents; a swarm that flies without it on some vehicle is not the flight that was
+planned.  The one exception: a daemon that hears *none* of the vehicles on MAVLink has no
+link to fence them over (an agents-only setup); it starts, logs a warning, and the status
+says ``uploaded: false``.
 
 Breaches: the daemon's monitor forwards SYS_STATUS; :class:`FenceBook` counts each fall
 of a vehicle's MAV_SYS_STATUS_GEOFENCE health bit (the simulator, like PX4's component
