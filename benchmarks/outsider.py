@@ -82,10 +82,15 @@ def state_bytes(sysid: int, stamp: float, xy: tuple[float, float], v: tuple[floa
     return _STATE.pack(sysid, FLAG_OFFBOARD, stamp, *xy, *v, *xy, along, *v)
 
 
+TARGETS = {"nan": 5, "future": 14, "teleport": 7}  # the vehicle each state attack speaks for
+
+
 def attack(kind: str, endpoint: str, *, prefix: str = "columba", credentials: tuple[str, str] | None = None,
-           mavlink_port: int | None = None, seconds: float = 3.0) -> Outcome:
-    """Run one attack for about ``seconds``; never raises."""
+           mavlink_port: int | None = None, seconds: float = 3.0, sysid: int | None = None) -> Outcome:
+    """Run one attack for about ``seconds`` (``sysid``: the vehicle a state attack speaks
+    for, default :data:`TARGETS`); never raises."""
     out = Outcome()
+    target = sysid if sysid is not None else TARGETS.get(kind, 5)
     if kind == "udp":
         return _udp_flood(mavlink_port, out)
     session, err = open_outsider(endpoint, credentials)
@@ -99,21 +104,22 @@ def attack(kind: str, endpoint: str, *, prefix: str = "columba", credentials: tu
         t_end = time.monotonic() + seconds
         if kind == "nan":
             for _ in range(740):
-                session.put(f"{p}/state/5", bytes(rng.randrange(256) for _ in range(rng.choice((0, 7, 63, 65, 200)))))
+                session.put(f"{p}/state/{target}",
+                            bytes(rng.randrange(256) for _ in range(rng.choice((0, 7, 63, 65, 200)))))
                 out.sent += 1
             nan = float("nan")
             for _ in range(74):
-                session.put(f"{p}/state/5", _STATE.pack(5, FLAG_OFFBOARD, time.time(), *([nan] * 9)))
+                session.put(f"{p}/state/{target}", _STATE.pack(target, FLAG_OFFBOARD, time.time(), *([nan] * 9)))
                 out.sent += 1
                 time.sleep(seconds / 74)
         elif kind == "future":
             for _ in range(5):
-                session.put(f"{p}/state/14", state_bytes(14, time.time() + 86400.0, (50.0, 50.0)))
+                session.put(f"{p}/state/{target}", state_bytes(target, time.time() + 86400.0, (50.0, 50.0)))
                 out.sent += 1
                 time.sleep(0.2)
         elif kind == "teleport":
             while time.monotonic() < t_end:
-                session.put(f"{p}/state/7", state_bytes(7, time.time(), (30.0, 30.0)))
+                session.put(f"{p}/state/{target}", state_bytes(target, time.time(), (30.0, 30.0)))
                 out.sent += 1
                 time.sleep(0.05)
         elif kind == "hold":
@@ -189,7 +195,7 @@ def fly_row(kind: str, setup: str, out_dir: Path, *, insider: bool = False, seco
     from columba.gcs.security import Credentials
 
     here = Path(__file__).resolve().parent.parent
-    mission = here / "configs" / "sine_tube.toml"
+    mission = here / "configs" / "paper_table2.toml"  # 20 vehicles, as the issue's report
     stack = LoopbackStack(mission, out_dir / f"{kind}-{setup}", 20, secure=(setup == "secure"),
                           agent_args=("--stats", str(out_dir / f"{kind}-{setup}" / "agents.json")))
     outcome: dict[str, Outcome] = {}

@@ -4,7 +4,7 @@ The hardest set-up: security off (``--insecure``: no Zenoh authentication, no ac
 control), so a plain Zenoh client (not Columba code) reaches every key.  What is left is
 defence in depth: the agents and the daemon admit states only when they are plausible,
 and the agents obey only what the GCS signed.  During one sine-tube flight the outsider
-sends garbage and NaN states for vehicle 5, far-future states for vehicle 14 at (50, 50),
+sends garbage and NaN states for vehicle 5, far-future states for vehicle 9 at (50, 50),
 teleported states for vehicle 7 and a forged ``hold`` with a huge sequence number.  The
 swarm must fly on as if nothing was sent (completed, no conflict, no contact), the
 operator keeps command (the daemon's ``land`` after the verdict is obeyed although its
@@ -35,8 +35,8 @@ def test_an_outsider_on_an_open_bench_changes_nothing_the_swarm_does(stack, tmp_
     sent: dict[str, object] = {}
 
     def outsider(st, _watch) -> str:
-        for kind in ("nan", "future", "teleport", "hold"):
-            sent[kind] = attack(kind, st.endpoint, seconds=1.5)
+        for kind, sysid in (("nan", 5), ("future", 9), ("teleport", 7), ("hold", None)):  # 10 vehicles
+            sent[kind] = attack(kind, st.endpoint, seconds=1.5, sysid=sysid)
         return ", ".join(f"{k}: {o.sent} sent" for k, o in sent.items())
 
     flight = fly_under_fault(s, outsider, trigger_progress=0.1, timeout_s=150.0)
@@ -50,7 +50,7 @@ def test_an_outsider_on_an_open_bench_changes_nothing_the_swarm_does(stack, tmp_
     # what arrived was counted (Zenoh may shed a little of a burst under load)
     dropped = flight.settled["dropped_states"]
     assert 60 <= dropped["5"].get("non_finite", 0) <= 74 and 600 <= dropped["5"].get("malformed", 0) <= 740, dropped
-    assert 1 <= dropped["14"].get("future_stamp", 0) <= 5, dropped
+    assert 1 <= dropped["9"].get("future_stamp", 0) <= 5, dropped
     assert dropped["7"].get("teleport", 0) + dropped["7"].get("out_of_area", 0) > 0, dropped
     agents = json.loads(stats.read_text())
     assert agents["unsigned_dropped"] >= 1, agents  # the forged hold, seen and refused
