@@ -38,13 +38,17 @@ an item not followed by the next request within :data:`RESEND_S`; a silence of
 :data:`TIMEOUT_S` per vehicle.
 
 The policy (:func:`start_gate`): a mission starts only when every vehicle has accepted
-its fence.  A vehicle that refuses (a MISSION_ACK error), never answers, is not done
-within :data:`GATE_WAIT_S` of the start command, or is not heard while others are, keeps
-the mission from starting: the start is refused naming the vehicle and the reason, the
+its fence.  A vehicle that refuses (a MISSION_ACK error), does not answer (no item
+requested within :data:`GATE_WAIT_S` of the start command, or none ever), or is not heard
+while others are, keeps the mission from starting: the start is refused naming the vehicle and the reason, the
 log says it, and ``mission status --json`` shows every vehicle's outcome under
 ``geofence``.  The fence is the autopilot's own last line of defence, independent of the
 agents; a swarm that flies without it on some vehicle is not the flight that was
-planned.  The one exception: a daemon that hears *none* of the vehicles on MAVLink has no
+planned.  Two exceptions: a vehicle that is answering but not done yet (20 % loss makes
+50 items take 5-7 s; agents can be ready sooner) does not hold the start -- it takes off
+vertically over the start area, which the fence covers, while the last items arrive; the
+log warns and the status lists it under ``in_progress`` until its outcome is in (a
+later failure is logged as an error and shown).  And a daemon that hears *none* of the vehicles on MAVLink has no
 link to fence them over (an agents-only setup); it starts, logs a warning, and the status
 says ``uploaded: false``.
 
@@ -237,8 +241,10 @@ class FenceUploader:
                     out[sysid] = fut.result()
         return dict(sorted(out.items()))
 
-    def upload(self, sysid: int, address: tuple[str, int], items: Sequence[FenceItem]) -> FenceOutcome:
-        """One vehicle's fence transfer, with retries; never raises for what the link does."""
+    def upload(self, sysid: int, address: tuple[str, int], items: Sequence[FenceItem],
+               progress: dict[int, int] | None = None) -> FenceOutcome:
+        """One vehicle's fence transfer, with retries; never raises for what the link does.
+        ``progress[sysid]``: how many items the vehicle has asked for so far (updated live)."""
         from pymavlink.dialects.v20 import common as mavlink
 
         t0 = time.monotonic()
@@ -256,7 +262,7 @@ class FenceUploader:
                 mav.signing.timestamp = int((time.time() - 1420070400) * 100_000)
             while attempt < self.attempts and time.monotonic() < deadline:
                 attempt += 1
-                result = self._transfer(sock, mav, mavlink, sysid, address, items, deadline)
+                result = self._transfer(sock, mav, mavlink, sysid, address, items, deadline, progress)
                 if result == 0:
                     return FenceOutcome(sysid, True, len(items), None, attempt, time.monotonic() - t0, time.time())
                 if isinstance(result, int):
@@ -270,7 +276,7 @@ class FenceUploader:
         return FenceOutcome(sysid, False, len(items), error, attempt, time.monotonic() - t0, time.time())
 
     def _transfer(self, sock: socket.socket, mav: Any, mavlink: Any, sysid: int, address: tuple[str, int],
-                  items: Sequence[FenceItem], deadline: float) -> int | str:
+                  items: Sequence[FenceItem], deadline: float, progress: dict[int, int] | None) -> int | str:
         """One transfer: the MISSION_ACK result, or why it stalled."""
         def send(msg: Any) -> None:
             sock.sendto(msg.pack(mav), address)
@@ -315,6 +321,8 @@ class FenceUploader:
                     requested = True
                     last_progress = last_item_t = time.monotonic()
                     last_seq = m.seq
+                    if progress is not None:
+                        progress[sysid] = max(progress.get(sysid, 0), m.seq + 1)
                     send_item(m.seq)
                 elif kind == "MISSION_ACK":
                     return int(m.type)
@@ -336,6 +344,7 @@ class FenceBook:
         self._healthy: dict[int, bool] = {}
         self._present: set[int] = set()  # vehicles whose SYS_STATUS reports a geofence
         self._pending: dict[int, Future[FenceOutcome]] = {}
+        self._progress: dict[int, int] = {}  # items each vehicle has asked for in its upload under way
         self._items: list[FenceItem] = []
         self._pool: ThreadPoolExecutor | None = None
 
@@ -352,7 +361,7 @@ class FenceBook:
             if key != self.key:
                 if active.id != self.mission_id:
                     self.mission_id, self.breaches, self._healthy, self._present = active.id, {}, {}, set()
-                self.key, self.outcomes, self._pending = key, {}, {}
+                self.key, self.outcomes, self._pending, self._progress = key, {}, {}, {}
                 self._items = plan_fence(active.plan, _mission_bounds(active.record.toml))
             for sysid in active.sysids if sysids is None else sysids:
                 done = self.outcomes.get(sysid)
@@ -364,7 +373,8 @@ class FenceBook:
                 if self._pool is None:
                     self._pool = ThreadPoolExecutor(max_workers=16, thread_name_prefix="gcs-fence")
                 uploader = FenceUploader(bind=daemon.config.mavlink.bind, signing_key=daemon.vehicles.signing_key)
-                future = self._pool.submit(uploader.upload, sysid, address, list(self._items))
+                self._progress[sysid] = 0
+                future = self._pool.submit(uploader.upload, sysid, address, list(self._items), self._progress)
                 self._pending[sysid] = future
                 future.add_done_callback(lambda f, k=key, s=sysid: self._done(k, s, f))
 
@@ -383,6 +393,11 @@ class FenceBook:
             if key == self.key:
                 self.outcomes[sysid] = o
                 self._pending.pop(sysid, None)
+
+    def asked(self, sysid: int) -> bool:
+        """Has vehicle ``sysid`` asked for an item of its upload under way?"""
+        with self._lock:
+            return self._progress.get(sysid, 0) > 0
 
     def wait(self, timeout_s: float) -> None:
         """Until no upload is under way, or ``timeout_s``."""
@@ -421,7 +436,7 @@ class FenceBook:
                 "plan_version": None if self.key is None else self.key[1],
                 "uploaded": bool(self.outcomes) and not self._pending and all(o.ok for o in self.outcomes.values()),
                 "vehicles": {str(s): asdict(o) for s, o in sorted(self.outcomes.items())},
-                "in_progress": sorted(self._pending),
+                "in_progress": {str(s): f"{self._progress.get(s, 0)}/{len(self._items)}" for s in sorted(self._pending)},
                 "breaches": sum(self.breaches.values()),
                 "breaches_by_vehicle": {str(s): n for s, n in sorted(self.breaches.items())},
                 "breached_now": sorted(s for s, ok in self._healthy.items() if not ok),
@@ -450,12 +465,11 @@ def start_gate(daemon: Any, mission_id: str | None) -> dict[str, Any] | None:
 
     Uploads normally happened in the background while the agents came up; the gate starts
     any missing (and retries failed) ones and waits up to :data:`GATE_WAIT_S` for them.
-    A daemon that hears none of the plan's vehicles on MAVLink (no GCS link to them: an
-    agents-only setup) cannot fence them: that is logged and shown in the status
-    (``geofence.uploaded`` false) and the start goes on.  A vehicle that is heard and
-    refuses, does not answer or is not done in time, or one not heard while others are,
-    refuses the start.  Runs outside the daemon's lock; the phase is checked again by the
-    command itself.
+    A vehicle that refuses, does not answer, or is not heard while others are, refuses
+    the start; one answering but not done goes on uploading during the take-off; a daemon
+    that hears none of the plan's vehicles on MAVLink starts without a fence (logged,
+    ``geofence.uploaded`` false).  Runs outside the daemon's lock; the phase is checked
+    again by the command itself.
     """
     with daemon._lock:
         active = daemon._active
@@ -470,16 +484,23 @@ def start_gate(daemon: Any, mission_id: str | None) -> dict[str, Any] | None:
         log.warning("geofence: no vehicle of mission %s heard on MAVLink; starting without a geofence", record.id)
         return None
     report = book.report()
-    problems = []
+    problems, uploading = [], []
     for sysid in sysids:
         outcome = report["vehicles"].get(str(sysid))
-        if sysid in report["in_progress"]:
-            problems.append(f"vehicle {sysid}: upload not done within {GATE_WAIT_S:g} s")
+        if str(sysid) in report["in_progress"]:
+            if book.asked(sysid):
+                uploading.append(sysid)  # answering, slowly (a lossy link): done during the take-off
+            else:
+                problems.append(f"vehicle {sysid}: no answer to the fence upload within {GATE_WAIT_S:g} s")
         elif outcome is None:
             problems.append(f"vehicle {sysid}: not heard on MAVLink")
         elif not outcome["ok"]:
             problems.append(f"vehicle {sysid}: {outcome['error']}")
     if not problems:
+        if uploading:
+            log.warning("geofence: mission %s starts with the fence still uploading to vehicle(s) %s (answering; "
+                        "the take-off is vertical, over the start area the fence covers)", record.id,
+                        ", ".join(map(str, uploading)))
         return None
     reason = "geofence not on every vehicle: " + "; ".join(problems)
     log.error("start of mission %s refused: %s", record.id, reason)

@@ -184,3 +184,21 @@ def test_heard_vehicles_are_fenced_in_the_background_and_the_start_gate_checks_t
     assert refused is not None and refused["error"] == "geofence not on every vehicle: vehicle 2: no answer", refused
     daemon._active.phase = "holding"  # a resume after hold uploads nothing
     assert dgf.start_gate(daemon, None) is None
+
+
+@pytest.mark.timeout(60)
+def test_a_vehicle_still_answering_its_upload_does_not_hold_the_start():
+    """50 ms each way: the sine tube's 50 items take 5 s, past the start gate's 3 s."""
+    text = (CONFIGS / "sine_tube.toml").read_text()
+    mission = read_mission(text, "sine_tube.toml")
+    plan = compile_mission(mission, "sine_tube.toml", issued_at=0.0).plan
+    slow = LinkImpairment.of(Impairment(delay_ms=50.0))
+    with SimServer(SimConfig(count=1, base_port=free_udp_block(1), gcs_port=None, link=slow)) as sim:
+        daemon = _fake_daemon(plan, mission, text, {1: sim.local_address(1)})
+        assert dgf.start_gate(daemon, None) is None
+        during = daemon.fence.report()
+        assert "1" in during["in_progress"] and not during["uploaded"], during
+        daemon.fence.wait(10.0)
+        after = daemon.fence.report()
+        assert after["uploaded"] and after["vehicles"]["1"]["ok"] and after["in_progress"] == {}, after
+        assert sim.fence_status(1)["areas"] == 2
