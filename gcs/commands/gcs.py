@@ -75,6 +75,13 @@ def serve(
         "security": {"enabled": False if insecure else None},
     }
     config = load_config(config_file, overrides)
+    from columba.gcs.security import ensure_security_files
+
+    files = ensure_security_files(config.resolved_security_dir, config.prefix)  # as the daemon's start would
+    if config.security.enabled:
+        print(f"columba gcs: security on (Zenoh auth + access control, signed messages); credentials for the agents "
+              f"and the CLI: {files.credentials_path} (one vehicle's: columba gcs credentials --agent N --out FILE); "
+              f"a separate router: {files.router_config_path}", flush=True)
     from columba.planner.swarm.control import warm_up
 
     warm_up()  # the monitor projects every telemetry sample onto the tube

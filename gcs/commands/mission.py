@@ -226,6 +226,16 @@ def status(ctx: click.Context, as_json: bool) -> None:
     print(_Progress._line(st))
     if st.get("result"):
         _print_result(st)
+    dropped = st.get("dropped_states") or {}
+    if dropped:  # agent states the daemon refused (gcs/admission.py), per sender
+        print("  dropped states: " + "; ".join(
+            f"{sender}: " + ", ".join(f"{reason} {n}" for reason, n in sorted(reasons.items()))
+            for sender, reasons in sorted(dropped.items(), key=lambda kv: int(kv[0]))))
+    admission = (st.get("monitor") or {}).get("admission") or {}
+    if admission.get("dropped"):  # MAVLink frames the monitor refused
+        print("  dropped MAVLink: " + ", ".join(f"{k} {v}" for k, v in sorted(admission["dropped"].items()) if v))
+    if (st.get("security") or {}).get("enabled") is False:
+        print("  security: OFF (lab bench: no Zenoh authentication or access control)")
     print(f"  {'sysid':>5} {'up':>3} {'lost':>4} {'progress':>8} {'boundary_m':>10}"
           f" {'state_age_s':>11} {'tele_age_s':>10}")
     for v in st.get("vehicles", []):
