@@ -145,11 +145,9 @@ def resolve_credentials(path: str | Path | None, *, insecure: bool, who: str) ->
     to check the GCS's signatures."""
     path = Path(path) if path is not None else default_credentials_path()
     if insecure:
-        log.warning("%s: %s", who, INSECURE_WARNING)
-        if path is None:
-            log.warning("%s: no credentials file either: GCS messages are taken unsigned", who)
-            return None
-        return Credentials.load(path)
+        log.warning("%s: %s%s", who, INSECURE_WARNING,
+                    "; no credentials file either: GCS messages are taken unsigned" if path is None else "")
+        return None if path is None else Credentials.load(path)
     if path is None:
         raise SecurityError(
             f"{who}: no credentials: give --credentials FILE (the daemon writes "
