@@ -151,13 +151,16 @@ class ControlParams:
     filter_gamma: float | None = None  # discrete safety filter rate (0, 1]; None = off
     filter_iterations: int = 4  # projection sweeps of the safety filter (then an exact shrink)
     latency_margin_s: float = 0.0  # assumed age of neighbour states for the filter [s]
+    position_margin_m: float = 0.0  # position uncertainty per vehicle the law keeps clear of [m]
+    disturbance_m_s: float = 0.0  # disturbance speed per vehicle the filter absorbs [m/s]
 
     def __post_init__(self) -> None:
         for name in ("r_p", "r_s", "r_c", "r_d", "v_max", "gain_l", "dt", "time_limit_s", "gap_floor_m"):
             value = getattr(self, name)
             if not (np.isfinite(value) and value > 0):
                 raise ValueError(f"controller.{name} must be a positive number, got {value!r}")
-        for name in ("k1", "k2", "k3", "k4", "k5", "wall_offset_m", "exit_distance_m"):
+        for name in ("k1", "k2", "k3", "k4", "k5", "wall_offset_m", "exit_distance_m", "position_margin_m",
+                     "disturbance_m_s"):
             value = getattr(self, name)
             if not (np.isfinite(value) and value >= 0):
                 raise ValueError(f"controller.{name} must be a non-negative number, got {value!r}")
@@ -191,11 +194,11 @@ class ControlParams:
     @property
     def neighbour_range_m(self) -> float:
         """Filtered-position distance beyond which a neighbour has no influence [m]."""
-        reach = self.pair_offset_m + self.r_c
+        reach = self.pair_offset_m + 2.0 * self.position_margin_m + self.r_c
         if self.filter_gamma is not None:
             # the filter's pair constraint can bind while gap < 2 dt v_max / gamma
-            reach = max(reach, 2.0 * self.r_s + self.v_max * self.latency_margin_s
-                        + 2.0 * self.dt * self.v_max / self.filter_gamma)
+            reach = max(reach, 2.0 * self.r_s + self.v_max * self.latency_margin_s + 2.0 * self.position_margin_m
+                        + 2.0 * self.dt * (self.v_max + self.disturbance_m_s) / self.filter_gamma)
         return reach
 
     @functools.cached_property
@@ -212,6 +215,7 @@ class ControlParams:
             iterations=int(self.filter_iterations), latency=self.latency_margin_s, wall_offset=self.wall_offset_m,
             exit_distance=self.exit_distance_m, range=self.neighbour_range_m,
             gap_barrier=self.barrier == "gap", priority=self.saturation == "priority", r_p=self.r_p,
+            pos_margin=self.position_margin_m, disturbance=self.disturbance_m_s,
         )
 
     # ------------------------------------------------------------ exchange

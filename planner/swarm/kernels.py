@@ -48,6 +48,8 @@ class LawParams(NamedTuple):
     gap_barrier: bool
     priority: bool
     r_p: float  # physical radius [m]: the filter's pair offset towards a neighbour that yields
+    pos_margin: float  # position-uncertainty margin per vehicle [m] (0: off)
+    disturbance: float  # disturbance-speed bound per vehicle [m/s] (0: off)
 
 # --------------------------------------------------------------------------- law
 
@@ -176,6 +178,10 @@ def agent_commands(
     wall_step, dt, gamma, iterations = lp.wall_step, lp.dt, lp.gamma, lp.iterations
     latency, wall_offset, exit_distance, rng = lp.latency, lp.wall_offset, lp.exit_distance, lp.range
     gap_barrier, priority = lp.gap_barrier, lp.priority
+    m_p, w_d = lp.pos_margin, lp.disturbance
+    # with margins the filter's bounds are shortened by them (never below 0: the zero
+    # command stays feasible) and a gap found inside its hold band is reopened actively
+    recover = m_p > 0.0 or w_d > 0.0
     n = xi.shape[0]
     out = np.empty((n, 2))
     gx0, gy0, cell, nx, ny, starts, order = _cell_list(src, rng)
@@ -206,9 +212,11 @@ def agent_commands(
         running = active or (exit_distance > 0.0 and along[i] < length + exit_distance)
         mig_x = k1 * v_max * tangent[i, 0] if running else 0.0
         mig_y = k1 * v_max * tangent[i, 1] if running else 0.0
+        rec_x = 0.0  # active recovery (margins on): away from walls and neighbours inside their hold band
+        rec_y = 0.0
         # -- tube boundary
-        d_left = radius[i] - lateral[i] - wall_off_eff
-        d_right = radius[i] + lateral[i] - wall_off_eff
+        d_left = radius[i] - lateral[i] - wall_off_eff - m_p
+        d_right = radius[i] + lateral[i] - wall_off_eff - m_p
         mag = 0.0
         if active:
             mag = k2 * (_barrier(d_right, r_d, gap_floor) - _barrier(d_left, r_d, gap_floor))
@@ -217,8 +225,18 @@ def agent_commands(
             mag = min(max(mag, -limit), limit)
         wall_x = mag * normal[i, 0]
         wall_y = mag * normal[i, 1]
+        if recover and active:
+            # xi inside r_p + m_p (+ the band the disturbance needs) of a wall: back inwards,
+            # served with the wall term (first)
+            for side in (1.0, -1.0):
+                h = radius[i] - side * lateral[i] - lp.r_p - m_p
+                rec = w_d - h / dt
+                if rec > 0.0:
+                    rec = min(rec, v_max)
+                    rec_x -= side * rec * normal[i, 0]
+                    rec_y -= side * rec * normal[i, 1]
         if gap_barrier and active:
-            rear = k2 * _barrier(along[i] - wall_off_eff, r_d, gap_floor)
+            rear = k2 * _barrier(along[i] - wall_off_eff - m_p, r_d, gap_floor)
             wall_x += rear * t0[0]
             wall_y += rear * t0[1]
         # -- neighbours within range (cell list), repulsion and filter constraints
@@ -240,7 +258,7 @@ def agent_commands(
                         continue
                     dist = math.sqrt(d2)
                     inv = 1.0 / max(dist, 1e-12)
-                    pm = k3 * min(_barrier(dist - pair_offset, r_c, gap_floor), cap3)
+                    pm = k3 * min(_barrier(dist - pair_offset - 2.0 * m_p, r_c, gap_floor), cap3)
                     mut_x += pm * rx * inv
                     mut_y += pm * ry * inv
                     if gamma > 0.0:
@@ -251,7 +269,22 @@ def agent_commands(
                         off = 2.0 * r_s
                         if rx * tangent[i, 0] + ry * tangent[i, 1] > 0.1 * dist:
                             off = 2.0 * lp.r_p
-                        bound = gamma * max(dist - off - v_max * latency, 0.0) / (2.0 * dt)
+                        # measured gap less both vehicles' position margins; the disturbance
+                        # may close it by w_d dt per vehicle and period on top of the command
+                        bound = gamma * max(dist - off - v_max * latency - 2.0 * m_p, 0.0) / (2.0 * dt)
+                        bound = max(bound - w_d, 0.0)
+                        if recover:
+                            # the hard limit: the discs plus both margins, closed by at most
+                            # its gap per period (each agent half, the disturbance on top).
+                            # It relaxes the safety-disc bound above (a vehicle squeezed by a
+                            # gust may move towards a neighbour that is clear of the discs),
+                            # and where it is negative the agent moves apart actively
+                            hard = (dist - 2.0 * lp.r_p - 2.0 * m_p) / (2.0 * dt) - w_d
+                            bound = max(bound, hard, 0.0)
+                            if hard < 0.0:
+                                rec = min(-hard, v_max)
+                                rec_x += rec * rx * inv
+                                rec_y += rec * ry * inv
                         if bound < v_max:  # the others can never bind within v_max
                             cu[nk, 0] = -rx * inv  # towards the neighbour
                             cu[nk, 1] = -ry * inv
@@ -269,8 +302,16 @@ def agent_commands(
             on = wn > 0.0
             ux = wall_x / max(wn, 1e-300)
             uy = wall_y / max(wn, 1e-300)
+            ox, oy = wx, wy
+            if recover:
+                # the recovery is served first: it acts where a disc contact or a wall
+                # contact is one disturbance away; the wall barrier fills what it leaves
+                rn = math.sqrt(rec_x * rec_x + rec_y * rec_y)
+                sc = v_max / max(rn, v_max)
+                ox, oy = _add_within(rec_x * sc, rec_y * sc, wall_x * (v_max / max(wn, v_max)),
+                                     wall_y * (v_max / max(wn, v_max)), v_max)
             mx, my = _not_against(mut_x, mut_y, ux, uy, on)
-            ox, oy = _add_within(wx, wy, mx, my, v_max)
+            ox, oy = _add_within(ox, oy, mx, my, v_max)
             # the side-step around a stationary vehicle is served after the neighbours and
             # before the task, and may move towards a wall: a lane beside the obstacle is
             # always within the wall barrier's band, and the safety filter bounds the approach
@@ -278,8 +319,8 @@ def agent_commands(
             tx, ty = _not_against(task_x, task_y, ux, uy, on)
             ox, oy = _add_within(ox, oy, tx, ty, v_max)
         else:
-            ox = wall_x + mut_x + side_step[i, 0] + task_x
-            oy = wall_y + mut_y + side_step[i, 1] + task_y
+            ox = wall_x + rec_x + mut_x + side_step[i, 0] + task_x
+            oy = wall_y + rec_y + mut_y + side_step[i, 1] + task_y
             sc = v_max / max(math.sqrt(ox * ox + oy * oy), v_max)
             ox *= sc
             oy *= sc
@@ -293,14 +334,17 @@ def agent_commands(
                     wnx = side * normal[i, 0] - slope[i] * tangent[i, 0]
                     wny = side * normal[i, 1] - slope[i] * tangent[i, 1]
                     wnorm = math.sqrt(wnx * wnx + wny * wny)
-                    bound = gamma * max(gap, 0.0) / dt / wnorm
+                    bound = max(gamma * max(gap - m_p, 0.0) / dt / wnorm - w_d, 0.0)
+                    if recover:  # the hard limit: xi keeps r_p + m_p from the wall
+                        hard = (radius[i] - side * lateral[i] - lp.r_p - m_p) / dt / wnorm - w_d
+                        bound = max(bound, hard)
                     if bound < v_max:
                         cu[nk, 0] = wnx / wnorm
                         cu[nk, 1] = wny / wnorm
                         cb[nk] = bound
                         ckey[nk] = 8.0 + 2.0 * bound / v_max
                         nk += 1
-                bound = gamma * max(along[i] - wall_offset, 0.0) / dt
+                bound = max(gamma * max(along[i] - wall_offset - m_p, 0.0) / dt - w_d, 0.0)
                 if bound < v_max:  # the start terminal: towards it = against t0
                     cu[nk, 0] = -t0[0]
                     cu[nk, 1] = -t0[1]
