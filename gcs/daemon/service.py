@@ -746,8 +746,10 @@ class GcsDaemon:
 
     def _result(self, active: _Active, wall: float, *, completed: bool,
                 passed_at: float | None = None) -> dict[str, Any]:
-        return active.verdict.result(active.monitor.metrics(), completed=completed,
-                                     started_at=active.record.started_at, now=wall, passed_at=passed_at)
+        result = active.verdict.result(active.monitor.metrics(), completed=completed,
+                                       started_at=active.record.started_at, now=wall, passed_at=passed_at)
+        result["geofence_breaches"] = self.fence.report()["breaches"]  # from SYS_STATUS (geofence.py)
+        return result
 
     def _snapshot(self, active: _Active) -> dict[str, Any]:
         return active.verdict.snapshot(active.monitor.snapshot())  # the passage's state too: a restart goes on

@@ -37,7 +37,7 @@ def test_sine_tube_completes_safely_and_an_invalid_upload_mid_flight_changes_not
     fence, sysids = status["geofence"], sorted(v.sysid for v in plan.vehicles)
     assert fence["uploaded"] and sorted(int(k) for k, v in fence["vehicles"].items() if v["ok"]) == sysids, fence
     assert fence["reported_by"] == sysids, fence
-    assert fence["breaches"] == 0, fence
+    assert fence["breaches"] == 0 and result["geofence_breaches"] == 0, fence
 
 
 def test_paper_fig6_parameters_keep_the_tube_and_separation_above_r_p(stack, e2e) -> None:
