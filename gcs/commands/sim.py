@@ -246,8 +246,7 @@ def _origin_fields(options: dict[str, object], world_alt_m: float) -> dict[str, 
 def geofence_options(f):
     """--geofence-action, --geofence-margin."""
     for option in reversed([
-        click.option("--geofence-action", type=click.Choice(["0", "1", "2", "3", "5"]), default="2",
-                     show_default=True, metavar="GF_ACTION",
+        click.option("--geofence-action", type=int, default=2, show_default=True, metavar="GF_ACTION",
                      help="PX4's GF_ACTION at boot: 0 none, 1 warning, 2 hold, 3 return, 5 land (a client may "
                           "change it with PARAM_SET)."),
         click.option("--geofence-margin", type=float, default=0.0, show_default=True, metavar="M",
@@ -265,7 +264,11 @@ def _geofence_fields(options: dict[str, object]) -> dict[str, object]:
     margin = float(options.pop("geofence_margin"))  # type: ignore[arg-type]
     if not margin >= 0.0:
         raise ConfigError(f"--geofence-margin: must be >= 0 m, got {margin}")
-    return {"geofence_action": int(options.pop("geofence_action")), "geofence_margin_m": margin}  # type: ignore[arg-type]
+    action = int(options.pop("geofence_action"))  # type: ignore[arg-type]
+    if action not in (0, 1, 2, 3, 5):
+        raise ConfigError(f"--geofence-action: must be 0, 1, 2, 3 or 5 (GF_ACTION; 4, terminate, is not simulated), "
+                          f"got {action}")
+    return {"geofence_action": action, "geofence_margin_m": margin}
 # ---- end geofence -----------------------------------------------------------------------------
 
 

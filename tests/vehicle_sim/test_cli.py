@@ -114,6 +114,8 @@ def test_sigint_stops_cleanly(free_ports):
     (["--rate", "BOGUS=3"], "--rate"),
     (["--signing-key", "/nonexistent/key"], "/nonexistent/key"),
     (["--mission", "/nonexistent/m.toml"], "m.toml"),
+    (["--geofence-action", "4"], "--geofence-action"),
+    (["--geofence-margin", "-1"], "--geofence-margin"),
 ])
 def test_bad_input_exits_2_with_one_line(args, words):
     proc = subprocess.run([*_columba(), "sim", "spawn", *args], capture_output=True, text=True, timeout=30,
