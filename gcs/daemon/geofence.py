@@ -3,24 +3,24 @@
 What is uploaded (MAVLink fence protocol: a mission of type MAV_MISSION_TYPE_FENCE), two
 inclusion polygons, which PX4 ANDs (a vehicle must be inside both):
 
-1. **The tube and its run-out**: the tube's two boundary curves from the start terminal
-   to the finishing line, closed :data:`APRON_M` behind the start terminal (the start
-   terminal is a wall the control law keeps off; the fence only backs it up), and past
-   the finishing line an apron
-   -- the end cross-section carried along the final tangent by the controller's run-out
-   (``exit_distance_m``) plus :data:`APRON_M`, and widened by :data:`APRON_M` on each side
-   -- because a finished vehicle keeps migrating that far and then only avoids its
-   neighbours.  The start grid is inside the tube (``planner/swarm/formation.py``), take-
-   off and landing are vertical and the fence is horizontal, so the vehicles are inside
-   from arming to landing and PX4 keeps the polygon (it drops an area that does not
-   contain a vehicle's home).  Each boundary curve is simplified (Douglas-Peucker, within
-   :data:`SIMPLIFY_M`) and pushed out by the same, so the polygon never cuts into the tube
-   and is small (tens of vertices, at most :data:`MAX_TUBE_VERTICES`): every item is a
-   round trip, and at 20 % loss each lost one costs a retry.
-2. **The mission bounds**, grown by the same run-out allowance (the run-out of a tube
-   that ends near the edge of the bounds leaves them: Table 2's finishing line is 2 m
-   from it), so a vehicle that leaves the workspace is stopped even if the tube polygon
-   were wrong.
+1. **The tube and its finish area**: the tube's two boundary curves from the start
+   terminal to the finishing line, closed :data:`APRON_M` behind the start terminal (a
+   wall the control law keeps off; the fence only backs it up), and past the finishing
+   line a box that reaches beyond the grown bounds (so there polygon 2 is the limit).
+   Past the line the tube no longer applies (a finished vehicle migrates on for the
+   run-out, then only avoids its neighbours, pushed on by each arrival: Table 2's swarm
+   spreads 6.6 m past its line before the last vehicle is through; the monitor judges no
+   tube exit there either).  The start grid is inside the tube
+   (``planner/swarm/formation.py``), take-off and landing are vertical and the fence is
+   horizontal, so the vehicles are inside from arming to landing and PX4 keeps the
+   polygon (it drops an area that does not contain a vehicle's home).  Each boundary
+   curve is simplified (Douglas-Peucker, within :data:`SIMPLIFY_M`) and pushed out by the
+   same, so the polygon never cuts into the tube and is small (tens of vertices, at most
+   :data:`MAX_TUBE_VERTICES`): every item is a round trip, and at 20 % loss each lost one
+   costs a retry.
+2. **The mission bounds**, grown by :func:`finish_allowance_m` (the run-out, the swarm's
+   extent, :data:`APRON_M`: the finishing line may be near the edge of the bounds, as
+   Table 2's is, 2 m from it), so a vehicle that leaves the workspace is stopped.
 
 Plane (x, y) goes to geodetic through the plan's anchor with PX4's map projection
 (:mod:`columba.planner.mission.frames`: plane x -> east, y -> north), so the fence is
@@ -60,6 +60,7 @@ rule, clears it while the vehicle is in breach) and reports the counts in the st
 from __future__ import annotations
 
 import logging
+import math
 import socket
 import threading
 import time
@@ -97,10 +98,12 @@ RESEND_S = 0.1  # an item not followed by the next request is sent again after t
 # ---------------------------------------------------------------------------- geometry
 
 
-def tube_polygon_xy(tube: Any, *, run_out_m: float, apron_m: float = APRON_M,
+def tube_polygon_xy(tube: Any, *, past_m: float, apron_m: float = APRON_M,
                     max_vertices: int = MAX_TUBE_VERTICES) -> np.ndarray:
-    """The tube-and-run-out inclusion polygon in the plane [m; (K, 2), counter-clockwise
-    or clockwise as the tube runs, not closed]; see the module docstring."""
+    """The tube-and-finish-area inclusion polygon in the plane [m; (K, 2), not closed]:
+    the tube, ``apron_m`` behind its start, and past its finishing line a box reaching
+    ``past_m`` ahead and aside (aside less where the tube itself lies ahead of the line,
+    so the polygon never crosses itself); see the module docstring."""
     left, right = tube.boundaries()
     # each side simplified to within SIMPLIFY_M (Douglas-Peucker), then pushed out by as
     # much, so no chord cuts into the tube; a looser tolerance if the budget demands it
@@ -118,12 +121,19 @@ def tube_polygon_xy(tube: Any, *, run_out_m: float, apron_m: float = APRON_M,
     n = np.asarray(tube.normal[-1], dtype=float)  # boundaries(): left = centre + normal * radius
     end = np.asarray(tube.end, dtype=float)
     r_end = float(tube.radius[-1])
-    reach = run_out_m + apron_m
+    # how far aside the finish box may reach on each side: short of any part of the
+    # tube (before the finish) that lies ahead of the finishing line
+    aside = {1.0: r_end + past_m, -1.0: r_end + past_m}
+    ahead = np.vstack([left[:-5], right[:-5]]) - end
+    for lateral in (ahead @ n)[(ahead @ t) > -apron_m]:
+        side = 1.0 if lateral > 0 else -1.0
+        if abs(lateral) > r_end + 0.1:
+            aside[side] = max(r_end + tol, min(aside[side], abs(lateral) - 0.5))
     apron = np.array([
-        end + n * (r_end + apron_m),
-        end + t * reach + n * (r_end + apron_m),
-        end + t * reach - n * (r_end + apron_m),
-        end - n * (r_end + apron_m),
+        end + n * aside[1.0],
+        end + t * past_m + n * aside[1.0],
+        end + t * past_m - n * aside[-1.0],
+        end - n * aside[-1.0],
     ])
     t0 = np.asarray(tube.tangent_at(0.0), dtype=float).reshape(2)
     t0 = t0 / np.linalg.norm(t0)
@@ -190,11 +200,24 @@ def fence_items(polygons_xy: Sequence[np.ndarray], anchor: Sequence[float] | Non
 def plan_fence(plan: Any, bounds: Sequence[float] | None) -> list[FenceItem]:
     """The fence of a :class:`~columba.gcs.protocol.SwarmPlan` (and its mission's bounds)."""
     tube = plan.tube.to_tube()
-    run_out = float(getattr(plan.controller, "exit_distance_m", 0.0) or 0.0)
-    polygons = [tube_polygon_xy(tube, run_out_m=run_out)]
+    grow = finish_allowance_m(plan)
+    past = grow
     if bounds is not None:
-        polygons.append(bounds_polygon_xy(bounds, run_out + APRON_M))
+        past += math.hypot(bounds[1] - bounds[0], bounds[3] - bounds[2])  # the grown bounds end it
+    polygons = [tube_polygon_xy(tube, past_m=past)]
+    if bounds is not None:
+        polygons.append(bounds_polygon_xy(bounds, grow))
     return fence_items(polygons, plan.anchor)
+
+
+def finish_allowance_m(plan: Any) -> float:
+    """How far past the finishing line (and the bounds) the swarm may spread [m]: the
+    controller's run-out, the swarm's own extent at the start (it packs again past the
+    line, each arrival pushing the ones ahead), and :data:`APRON_M`."""
+    run_out = float(getattr(plan.controller, "exit_distance_m", 0.0) or 0.0)
+    starts = np.array([v.start_xy for v in plan.vehicles], dtype=float).reshape(-1, 2)
+    extent = float(np.hypot(*(starts.max(axis=0) - starts.min(axis=0)))) if len(starts) else 0.0
+    return run_out + extent + APRON_M
 
 
 # ---------------------------------------------------------------------------- upload

@@ -74,6 +74,22 @@ def test_fence_covers_the_start_grid_the_tube_and_the_run_out_and_not_beyond(com
         assert not fence.contains(*p), p
 
 
+@pytest.mark.timeout(120)
+def test_a_good_flight_never_leaves_the_fence(compiled):
+    """The offline swarm (the same law the agents fly) from the plan's start grid to the
+    end of the passage, every vehicle at every sample: inside both polygons, with room
+    (Table 2's swarm spreads 6.6 m past its finishing line before the last is through)."""
+    from columba.planner.swarm.simulation import simulate
+
+    mission, plan = compiled
+    fence = _as_vehicle_fence(dgf.plan_fence(plan, mission.environment.bounds), plan.anchor)
+    run = simulate(mission, tube=plan.tube.to_tube(), start=np.array([v.start_xy for v in plan.vehicles]),
+                   ids=[v.sysid for v in plan.vehicles], time_limit_s=120.0)
+    assert run.completed
+    worst = min(fence.clearance_m(*p) for p in run.positions[::2].reshape(-1, 2))
+    assert worst > 0.1, worst
+
+
 @pytest.mark.timeout(60)
 def test_upload_reaches_every_vehicle_and_survives_loss():
     """Vehicle 3 loses a quarter of its datagrams each way; 4 never answers; 5 was never heard."""
