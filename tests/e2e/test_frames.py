@@ -81,6 +81,7 @@ def test_table2_with_per_vehicle_origins_tens_of_metres_apart_flies_as_with_a_sh
     assert status["phase"] == "completed" and result["completed"] is True, status
     assert result["finished"] == 20 and result["conflicts"] == 0 and result["min_separation_m"] >= 2 * plan.controller.r_p
     assert result["tube_exits"] == 0 and result["disc_exits"] == 0 and result["obstacle_contacts"] == 0
+    assert result["geofence_breaches"] == 0 and status["geofence"]["reported_by"] == list(range(1, 21))  # fenced, never held
     dropped = status["monitor"]["admission"]["dropped"]
     print(f"stranger: {sent['datagrams']} datagrams; dropped {dropped}; result {result}")
     assert sent["datagrams"] > 300 and dropped["unknown_sysid"] > 0 and dropped["wrong_address"] > 0
