@@ -3,10 +3,11 @@ origins differ by tens of metres, while a stranger sends spoofed MAVLink to the 
 
 Every vehicle's LOCAL_POSITION_NED is about its own origin (its start moved 15-30 m in
 a seeded random direction); the agents and the daemon's monitor map it through that
-vehicle's GPS_GLOBAL_ORIGIN.  Measured once by hand on this machine (README, "Frames"):
-the same mission with ``--shared-origin`` completes with 0 conflicts, min separation
-0.534 m, min boundary clearance 0.266 m, disc-obstacle gap 0.060 m; with these
-origins 0 conflicts, 0.534 m, 0.266 m, 0.065 m.
+vehicle's GPS_GLOBAL_ORIGIN.  Measured by hand on this machine (two runs each): the
+same mission with ``--shared-origin`` completes with 0 conflicts, min separation
+0.533-0.534 m, min boundary clearance 0.266 m, disc-obstacle gap 0.060-0.070 m,
+pass-through 21.3-21.5 s; with these origins 0 conflicts, 0.534-0.535 m, 0.266 m,
+0.059-0.074 m, 19.8-21.3 s.
 """
 
 from __future__ import annotations
