@@ -23,6 +23,13 @@ Conditions (``--list``):
 * ``combined``: rtk + wind + spread + dropouts (1 % of the time, 0.3 s each).
 * ``combined03``: the same with gps03's noise.
 
+Each row's mission declares the row's conditions (``[conditions]``: noise, gusts, the
+steady wind and whether it is rejected), so the law flies with the margins the plan
+derives from them (:meth:`columba.planner.swarm.control.ControlParams.for_mission`) and
+a row the mission check refuses (:func:`columba.planner.mission.feasibility.check_conditions`)
+is not flown: the table says ``refused`` and why.  ``--margins off`` flies every row
+with the mission as written (calm declared, margins 0: the law before issue 10's margins).
+
 Per mission and condition: completion rate, pass-through time median / p90 (completed
 runs), minimum separation min / median over runs (2 r_p = 0.5 m is a conflict), runs with
 a conflict, the smallest disc-obstacle gap over all runs (negative = a contact) and runs
@@ -45,7 +52,9 @@ from typing import Any
 
 import numpy as np
 
+from columba.planner.mission.feasibility import check_conditions
 from columba.planner.mission.loading import load_mission
+from columba.planner.mission.schema import ConditionsSpec, MissionError
 from columba.planner.swarm.field import FieldSpec
 from columba.planner.swarm.simulation import mission_tube, simulate
 
@@ -87,7 +96,30 @@ def field_of(condition: str, run: int) -> FieldSpec:
     return spec
 
 
-def _init() -> None:
+def conditions_of(spec: FieldSpec) -> dict[str, Any]:
+    """The mission's ``[conditions]`` that declare ``spec`` (spread and dropouts are not
+    declared: the law's margins do not depend on them)."""
+    return {"pos_noise_m": spec.pos_noise_m, "pos_bias_m": spec.pos_bias_m, "vel_noise_m_s": spec.vel_noise_m_s,
+            "gust_m_s": spec.gust_m_s, "wind_m_s": math.hypot(spec.wind_north_m_s, spec.wind_east_m_s),
+            "wind_rejected": spec.wind_rejection_tau_s > 0}
+
+
+def declared(mission: Any, condition: str) -> Any:
+    """``mission`` declaring ``condition`` (the magnitudes are the same in every run)."""
+    return mission.model_copy(update={"conditions": ConditionsSpec(**conditions_of(field_of(condition, 0)))})
+
+
+def refusal(mission: Any, tube: Any, condition: str) -> str | None:
+    """Why the mission check refuses ``mission`` declaring ``condition``; None = it flies."""
+    try:
+        check_conditions(declared(mission, condition), mission.id, tube)
+    except MissionError as err:
+        return str(err)
+    return None
+
+
+def _init(margins: str = "declared") -> None:
+    _worker["margins"] = margins
     for name, path in MISSIONS.items():
         mission = load_mission(path)
         _worker[name] = (mission, mission_tube(mission))
@@ -96,6 +128,8 @@ def _init() -> None:
 def one_run(job: tuple[str, str, int]) -> dict[str, Any]:
     mission_name, condition, run = job
     mission, tube = _worker[mission_name]
+    if _worker.get("margins", "declared") == "declared":
+        mission = declared(mission, condition)
     spec = field_of(condition, run)
     r = simulate(mission, tube=tube, record=False, field=spec if spec.active else None)
     m = r.metrics
@@ -141,6 +175,9 @@ def table(summary: dict[tuple[str, str], dict[str, Any]], conditions: list[str])
             s = summary.get((c, mname))
             if s is None:
                 continue
+            if s.get("refused"):
+                lines.append([c, mname, "0", "refused: " + s["refused"].split(": ")[1]] + [""] * (len(head) - 4))
+                continue
             lines.append([c, mname, str(s["runs"]), f"{100 * s['completed']:.1f} %", _f(s["pass_median_s"], 2),
                           _f(s["pass_p90_s"], 2), _f(s["min_sep_min_m"]), _f(s["min_sep_median_m"]),
                           str(s["conflict_runs"]), _f(s["disc_obstacle_gap_min_m"]), str(s["contact_runs"]),
@@ -159,6 +196,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--missions", default="table2,sine", help="table2, sine or both")
     ap.add_argument("--workers", type=int, default=2, help="worker processes (at most 2)")
     ap.add_argument("--json", default=None, metavar="FILE", help="also write every run and the summary here")
+    ap.add_argument("--margins", choices=("declared", "off"), default="declared",
+                    help="declared: each row's mission declares its conditions (the law's margins, the mission "
+                         "check); off: the missions as written (calm declared, margins 0)")
     ap.add_argument("--list", action="store_true", help="list the conditions and exit")
     args = ap.parse_args(argv)
     if args.list:
@@ -180,10 +220,19 @@ def main(argv: list[str] | None = None) -> int:
     def runs_of(c: str) -> int:
         return args.runs if args.runs is not None else DEFAULT_RUNS.get(c, 250)
 
-    jobs = [(m, c, k) for c in conditions for m in missions for k in range(runs_of(c))]
+    refused: dict[tuple[str, str], str] = {}
+    if args.margins == "declared":
+        _init()
+        for c in conditions:
+            for m in missions:
+                mission, tube = _worker[m]
+                why = refusal(mission, tube, c)
+                if why is not None:
+                    refused[(c, m)] = why
+    jobs = [(m, c, k) for c in conditions for m in missions for k in range(runs_of(c)) if (c, m) not in refused]
     t0 = time.perf_counter()
     ctx = multiprocessing.get_context("fork")
-    with ctx.Pool(workers, initializer=_init) as pool:
+    with ctx.Pool(workers, initializer=_init, initargs=(args.margins,)) as pool:
         rows = []
         for i, row in enumerate(pool.imap_unordered(one_run, jobs, chunksize=4)):
             rows.append(row)
@@ -193,11 +242,17 @@ def main(argv: list[str] | None = None) -> int:
     summary = {}
     for c in conditions:
         for m in missions:
+            if (c, m) in refused:
+                summary[(c, m)] = {"refused": refused[(c, m)]}
+                continue
             sel = [r for r in rows if r["condition"] == c and r["mission"] == m]
             summary[(c, m)] = summarise(sel)
     print(f"Field Monte Carlo: {len(rows)} offline runs "
-          f"{workers} workers, {wall:.0f} s. Metrics of the true positions; 2 r_p = 0.5 m is a conflict.")
+          f"{workers} workers, {wall:.0f} s. Metrics of the true positions; 2 r_p = 0.5 m is a conflict. "
+          f"Margins: {args.margins}.")
     print(table(summary, conditions))
+    for (c, m), why in refused.items():
+        print(f"refused {c} / {m}: {why}")
     if args.json:
         Path(args.json).write_text(json.dumps({
             "runs": sorted(rows, key=lambda r: (r["condition"], r["mission"], r["run"])),

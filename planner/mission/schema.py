@@ -279,6 +279,32 @@ class ControllerSpec(_Model):
     latency_margin_s: NonNegative | None = None
 
 
+class ConditionsSpec(_Model):
+    """The field conditions a mission is declared to be flown in (``[conditions]``;
+    every default is calm: the law's margins are 0 and it flies as in the paper).
+
+    From them the plan derives the law's margins
+    (:meth:`columba.planner.swarm.control.ControlParams.for_mission`): a position margin of
+    ``2 sqrt(pos_noise_m^2 + pos_bias_m^2 + (vel_noise_m_s / l)^2)`` per vehicle and a
+    disturbance speed of ``2.5 gust_m_s`` (plus ``wind_m_s`` where the autopilot does not
+    reject the steady wind); :func:`columba.planner.mission.feasibility.check_mission`
+    refuses a start spacing or a tube too narrow to keep the discs and those margins.
+    The same fields as the simulators' field model (:mod:`columba.planner.swarm.field`).
+    """
+
+    pos_noise_m: Annotated[float, Field(ge=0, le=100, allow_inf_nan=False)] = 0.0  # white, std per axis [m]
+    pos_bias_m: Annotated[float, Field(ge=0, le=100, allow_inf_nan=False)] = 0.0  # slow bias, std per axis [m]
+    vel_noise_m_s: Annotated[float, Field(ge=0, le=100, allow_inf_nan=False)] = 0.0  # white, std per axis [m/s]
+    gust_m_s: Annotated[float, Field(ge=0, le=50, allow_inf_nan=False)] = 0.0  # gust std per axis [m/s]
+    wind_m_s: Annotated[float, Field(ge=0, le=50, allow_inf_nan=False)] = 0.0  # steady wind speed [m/s]
+    wind_rejected: bool = True  # the autopilot rejects the steady wind (PX4's velocity integrator)
+
+    @property
+    def calm(self) -> bool:
+        return not (self.pos_noise_m or self.pos_bias_m or self.vel_noise_m_s or self.gust_m_s
+                    or (self.wind_m_s and not self.wind_rejected))
+
+
 class Mission(_Model):
     id: str = Field(min_length=1, max_length=128, pattern=r"^[A-Za-z0-9_.\-]+$")
     name: str = ""
@@ -288,6 +314,7 @@ class Mission(_Model):
     planner: PlannerSpec = Field(default_factory=PlannerSpec)
     swarm: SwarmSpec = Field(default_factory=SwarmSpec)
     controller: ControllerSpec = Field(default_factory=ControllerSpec)
+    conditions: ConditionsSpec = Field(default_factory=ConditionsSpec)
 
     @model_validator(mode="after")
     def _route_in_bounds(self) -> "Mission":

@@ -104,6 +104,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import math
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any, Literal
 
@@ -113,7 +114,7 @@ from numpy.typing import ArrayLike, NDArray
 from columba.planner.tube import Projection, Tube
 
 if TYPE_CHECKING:  # pragma: no cover
-    from columba.planner.mission.schema import ControllerSpec
+    from columba.planner.mission.schema import ConditionsSpec, ControllerSpec, Mission
     from columba.planner.swarm.hierarchy import Hierarchy
     from columba.planner.swarm.kernels import LawParams
 
@@ -235,6 +236,17 @@ class ControlParams:
         }
         return dataclasses.replace(base, **given)
 
+    @classmethod
+    def for_mission(cls, mission: "Mission") -> "ControlParams":
+        """The mission's ``[controller]`` (:meth:`from_spec`) with the margins its declared
+        ``[conditions]`` need (:func:`margins_for`; calm: both 0, the law unchanged)."""
+        params = cls.from_spec(mission.controller)
+        conditions = getattr(mission, "conditions", None)
+        if conditions is None or conditions.calm:
+            return params
+        margin, disturbance = margins_for(conditions, params.gain_l)
+        return dataclasses.replace(params, position_margin_m=margin, disturbance_m_s=disturbance)
+
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
 
@@ -247,6 +259,26 @@ class ControlParams:
         if unknown:
             raise ValueError(f"unknown controller parameter {unknown[0]!r}")
         return dataclasses.replace(DEFAULTS, **data)
+
+
+POSITION_SIGMAS = 2.0  # the position margin in standard deviations of the measured xi
+GUST_SIGMAS = 2.5  # the disturbance bound in gust standard deviations
+
+
+def margins_for(conditions: "ConditionsSpec", gain_l: float) -> tuple[float, float]:
+    """``(position_margin_m, disturbance_m_s)`` for declared field conditions.
+
+    The measured ``xi = p + v / l`` errs by ``sqrt(pos_noise^2 + pos_bias^2 + (vel_noise /
+    l)^2)`` per axis: the margin is :data:`POSITION_SIGMAS` of it per vehicle.  The gusts
+    act on ``xi`` directly (``xi' = v_c + w``); the autopilot rejects only their slow part,
+    and a vehicle that hovered in them starts with the full gust acting, so the bound is
+    :data:`GUST_SIGMAS` times the gust's standard deviation, plus the steady wind where it
+    is not rejected.  Measured (benchmarks/field_mc.py): 0 conflicts in 250-run rows at
+    these values on the sine tube."""
+    sigma = math.sqrt(conditions.pos_noise_m ** 2 + conditions.pos_bias_m ** 2
+                      + (conditions.vel_noise_m_s / gain_l) ** 2)
+    disturbance = GUST_SIGMAS * conditions.gust_m_s + (0.0 if conditions.wind_rejected else conditions.wind_m_s)
+    return POSITION_SIGMAS * sigma, disturbance
 
 
 # The paper's section 5.1 values, its barriers and a plain clip to v_max; everything

@@ -274,15 +274,18 @@ def agent_commands(
                         bound = gamma * max(dist - off - v_max * latency - 2.0 * m_p, 0.0) / (2.0 * dt)
                         bound = max(bound - w_d, 0.0)
                         if recover:
-                            # the hard limit: the discs plus both margins, closed by at most
-                            # its gap per period (each agent half, the disturbance on top).
-                            # It relaxes the safety-disc bound above (a vehicle squeezed by a
-                            # gust may move towards a neighbour that is clear of the discs),
-                            # and where it is negative the agent moves apart actively
-                            hard = (dist - 2.0 * lp.r_p - 2.0 * m_p) / (2.0 * dt) - w_d
-                            bound = max(bound, hard, 0.0)
-                            if hard < 0.0:
-                                rec = min(-hard, v_max)
+                            # the hard limit: the discs plus both margins.  Inside the hold
+                            # band 2 dt w_d beyond it the agent moves apart actively (each its
+                            # half of the deficit per period, plus the disturbance); outside,
+                            # the command may close at most the fraction gamma of what is left
+                            # of the gap beyond the band -- which relaxes the safety-disc bound
+                            # above, so that a vehicle squeezed by a gust can step towards a
+                            # neighbour clear of the discs instead of being pinned
+                            hard = dist - 2.0 * lp.r_p - 2.0 * m_p
+                            bound = max(bound, gamma * (hard / (2.0 * dt) - w_d), 0.0)
+                            rec = w_d - hard / (2.0 * dt)
+                            if rec > 0.0:
+                                rec = min(rec, v_max)
                                 rec_x += rec * rx * inv
                                 rec_y += rec * ry * inv
                         if bound < v_max:  # the others can never bind within v_max
@@ -336,7 +339,7 @@ def agent_commands(
                     wnorm = math.sqrt(wnx * wnx + wny * wny)
                     bound = max(gamma * max(gap - m_p, 0.0) / dt / wnorm - w_d, 0.0)
                     if recover:  # the hard limit: xi keeps r_p + m_p from the wall
-                        hard = (radius[i] - side * lateral[i] - lp.r_p - m_p) / dt / wnorm - w_d
+                        hard = gamma * ((radius[i] - side * lateral[i] - lp.r_p - m_p) / dt - w_d) / wnorm
                         bound = max(bound, hard)
                     if bound < v_max:
                         cu[nk, 0] = wnx / wnorm

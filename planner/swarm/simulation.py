@@ -173,7 +173,7 @@ def simulate(
             obstacles = Obstacles.from_environment(mission.environment)
         tube = mission_tube(mission) if tube is None else tube
         count = mission.swarm.count if count is None and ids is None else count
-        params = ControlParams.from_spec(mission.controller) if params is None else params
+        params = ControlParams.for_mission(mission) if params is None else params
         formation = mission.swarm.formation if formation is None else formation
         controller = mission.controller.kind if controller is None else controller
     if tube is None:
