@@ -228,7 +228,7 @@ def run_demo(settings: DemoSettings, *, echo: Callable[[str], None] = print) -> 
         from columba.gcs.daemon.flight_log import read_tlogs
 
         try:
-            tracks = read_tlogs(stack.tlog_dir)
+            tracks = read_tlogs(stack.tlog_dir, anchor=plan.anchor if plan is not None else None)  # None: the default
             started = status.get("started_at") or (result.get("started_at") if result else None)
             t0 = float(started) if started else 0.0
             # a second past the verdict: the monitor's clock and the tlog stamps differ by
