@@ -60,8 +60,12 @@ def check_conditions(mission: Mission, source: str = "<mission>", tube: Tube | N
     command answers); it holds ``xi`` ``r_p + m + dt w`` from a wall.  A start formation
     denser than ``2 r_p + m + 2 dt w`` (a pack standing still may start inside its
     position margins by one margin: noise moves no vehicle, and the law reopens the
-    measured gaps first -- measured, benchmarks/field_mc.py: Table 2's 0.55 m pack at
-    0.02 m noise, 0 conflicts in 250 runs; a gust does move them), or a tube narrower than
+    measured gaps first; measured with benchmarks/field_mc.py), plus, under any gust,
+    one safety-disc allowance ``r_s - r_p``: the hard limit is on the filtered positions
+    ``xi``, and vehicles merging at different speeds have their discs ``|v_i - v_j| / l``
+    away from them (measured: Table 2's 0.55 m pack conflicts while merging into the
+    narrowing even under 0.05 m/s gusts, the sine tube's 0.8 m grid under 0.5 m/s flies
+    clean), or a tube narrower than
     ``r_p + m + dt w`` at its narrowest, would be flown into a conflict or a wall contact:
     refused, naming the condition that needs the room and the numbers.  Calm conditions
     (the default) check nothing.
@@ -78,13 +82,15 @@ def check_conditions(mission: Mission, source: str = "<mission>", tube: Tube | N
     why = (f"position margin {m:.3f} m per vehicle (from {noise.split('.')[1]} {getattr(cond, noise.split('.')[1]):g}), "
            f"disturbance {w:.2f} m/s (from gust_m_s {cond.gust_m_s:g}"
            + ("" if cond.wind_rejected else f" + wind_m_s {cond.wind_m_s:g} not rejected") + ")")
-    field = noise if m >= 2.0 * dt * w else wind
+    allowance = params.r_s - r_p if w > 0 else 0.0
+    field = noise if m >= 2.0 * dt * w + allowance else wind
     spacing = float(mission.swarm.formation.spacing_m)
-    need = 2.0 * r_p + m + 2.0 * dt * w
+    need = 2.0 * r_p + m + 2.0 * dt * w + allowance
     if spacing < need - 1e-9:
+        gusty = f" + r_s - r_p {allowance:g} m" if allowance else ""
         raise MissionError(
             f"these conditions need a start spacing of at least {need:.3f} m (2 r_p {2 * r_p:g} m + "
-            f"{m:.3f} m + 2 x {w:.2f} m/s x dt {dt:g} s; {why}), but swarm.formation.spacing_m is "
+            f"{m:.3f} m + 2 x {w:.2f} m/s x dt {dt:g} s{gusty}; {why}), but swarm.formation.spacing_m is "
             f"{spacing:g} m: the start pack would be flown into a conflict",
             source=source, field=field)
     if tube is None:
