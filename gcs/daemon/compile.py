@@ -84,7 +84,7 @@ def compile_mission(mission: Mission, source: str, *, issued_at: float) -> Compi
         ids = list(range(1, count + 1))
         hierarchy = Hierarchy.from_spec(mission.swarm, ids=ids)
         starts = start_positions(tube, count, mission.swarm.formation)
-        params = ControlParams.from_spec(mission.controller)
+        params = ControlParams.for_mission(mission)  # [controller] + the margins of [conditions]
     except MissionError:
         raise
     except PlanningError as err:  # a valid mission no collision-free path was found for
