@@ -79,7 +79,8 @@ def check_conditions(mission: Mission, source: str = "<mission>", tube: Tube | N
     m, w, dt, r_p = params.position_margin_m, params.disturbance_m_s, params.dt, params.r_p
     noise = "conditions.pos_bias_m" if cond.pos_bias_m > cond.pos_noise_m else "conditions.pos_noise_m"
     wind = "conditions.gust_m_s" if cond.gust_m_s or cond.wind_rejected else "conditions.wind_m_s"
-    why = (f"position margin {m:.3f} m per vehicle (from {noise.split('.')[1]} {getattr(cond, noise.split('.')[1]):g}), "
+    noise_key = noise.split(".")[1]
+    why = (f"position margin {m:.3f} m per vehicle (from {noise_key} {getattr(cond, noise_key):g}), "
            f"disturbance {w:.2f} m/s (from gust_m_s {cond.gust_m_s:g}"
            + ("" if cond.wind_rejected else f" + wind_m_s {cond.wind_m_s:g} not rejected") + ")")
     allowance = params.r_s - r_p if w > 0 else 0.0
