@@ -26,7 +26,7 @@ Conditions (``--list``):
 Each row's mission declares the row's conditions (``[conditions]``: noise, gusts, the
 steady wind and whether it is rejected), so the law flies with the margins the plan
 derives from them (:meth:`columba.planner.swarm.control.ControlParams.for_mission`) and
-a row the mission check refuses (:func:`columba.planner.mission.feasibility.check_conditions`)
+a row the mission check refuses (:func:`columba.planner.swarm.conditions.check_conditions`)
 is not flown: the table says ``refused`` and why.  ``--margins off`` flies every row
 with the mission as written (calm declared, margins 0: the law before issue 10's margins).
 
@@ -52,9 +52,9 @@ from typing import Any
 
 import numpy as np
 
-from columba.planner.mission.feasibility import check_conditions
 from columba.planner.mission.loading import load_mission
 from columba.planner.mission.schema import ConditionsSpec, MissionError
+from columba.planner.swarm.conditions import check_conditions
 from columba.planner.swarm.field import FieldSpec
 from columba.planner.swarm.simulation import mission_tube, simulate
 

@@ -54,6 +54,7 @@ def main(
     when the planner fails.
     """
     from columba.planner.path.planning import plan_mission
+    from columba.planner.swarm.conditions import check_conditions
 
     if planner is not None and planner not in PLANNERS:
         raise MissionError(
@@ -64,6 +65,7 @@ def main(
     mission = load_mission(mission_path)
     t0 = time.perf_counter()
     plan = plan_mission(mission, algorithm=planner, seed=seed)
+    check_conditions(mission, str(mission_path), plan.tube)  # the declared [conditions] vs the law's margins
     plan_time_s = time.perf_counter() - t0
     out = {"mission": mission.id, **plan.to_dict(), "plan_time_s": plan_time_s}
     if plot is not None:

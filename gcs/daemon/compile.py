@@ -70,6 +70,7 @@ def mission_obstacles(text: str, source: str = "<mission>") -> "Obstacles":
 def compile_mission(mission: Mission, source: str, *, issued_at: float) -> Compiled:
     """The CPU-heavy part: tube, hierarchy, formation, controller parameters."""
     from columba.planner.path.planning import PlanningError, plan_mission
+    from columba.planner.swarm.conditions import check_conditions
     from columba.planner.swarm.control import ControlParams
     from columba.planner.swarm.formation import start_positions
     from columba.planner.swarm.hierarchy import Hierarchy
@@ -84,6 +85,7 @@ def compile_mission(mission: Mission, source: str, *, issued_at: float) -> Compi
         ids = list(range(1, count + 1))
         hierarchy = Hierarchy.from_spec(mission.swarm, ids=ids)
         starts = start_positions(tube, count, mission.swarm.formation)
+        check_conditions(mission, source, tube)  # the declared [conditions] vs the law's margins
         params = ControlParams.for_mission(mission)  # [controller] + the margins of [conditions]
     except MissionError:
         raise

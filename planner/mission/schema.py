@@ -287,7 +287,7 @@ class ConditionsSpec(_Model):
     (:meth:`columba.planner.swarm.control.ControlParams.for_mission`): a position margin of
     ``2 sqrt(pos_noise_m^2 + pos_bias_m^2 + (vel_noise_m_s / l)^2)`` per vehicle and a
     disturbance speed of ``2.5 gust_m_s`` (plus ``wind_m_s`` where the autopilot does not
-    reject the steady wind); :func:`columba.planner.mission.feasibility.check_mission`
+    reject the steady wind); :func:`columba.planner.swarm.conditions.check_conditions`
     refuses a start spacing or a tube too narrow to keep the discs and those margins.
     The same fields as the simulators' field model (:mod:`columba.planner.swarm.field`).
     """

@@ -26,6 +26,10 @@ sample), for itself and for the others; one whose measurement is older than
 ``own_timeout_s`` (0.15 s, the agent's) is commanded zero, as the agent does without
 fresh telemetry.  The metrics judge the true positions.
 
+A mission whose declared ``[conditions]`` cannot be flown safely is refused
+(:func:`columba.planner.swarm.conditions.check_conditions`); otherwise the law flies
+with the margins they need (:meth:`ControlParams.for_mission`).
+
 Pure: no clocks, no printing; the same inputs give the same result.
 """
 
@@ -41,6 +45,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from columba.planner.mission.geometry import Obstacles
 from columba.planner.mission.schema import FormationSpec
+from columba.planner.swarm.conditions import check_conditions
 from columba.planner.swarm.control import ControlParams, leader_edges, pigeon_commands
 from columba.planner.swarm.dynamics import filtered_position, step
 from columba.planner.swarm.field import CALM, Field, FieldSpec
@@ -173,6 +178,7 @@ def simulate(
             obstacles = Obstacles.from_environment(mission.environment)
         tube = mission_tube(mission) if tube is None else tube
         count = mission.swarm.count if count is None and ids is None else count
+        check_conditions(mission, mission.id, tube)
         params = ControlParams.for_mission(mission) if params is None else params
         formation = mission.swarm.formation if formation is None else formation
         controller = mission.controller.kind if controller is None else controller

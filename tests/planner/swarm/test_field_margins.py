@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-from columba.planner.mission.feasibility import check_mission
+from columba.planner.swarm.conditions import check_conditions as check_mission
 from columba.planner.mission.loading import load_mission
 from columba.planner.mission.schema import ConditionsSpec, MissionError
 from columba.planner.swarm.control import ControlParams
