@@ -276,13 +276,16 @@ def agent_commands(
                         if recover:
                             # the hard limit: the discs plus both margins.  Inside the hold
                             # band 2 dt w_d beyond it the agent moves apart actively (each its
-                            # half of the deficit per period, plus the disturbance); outside,
-                            # the command may close at most the fraction gamma of what is left
-                            # of the gap beyond the band -- which relaxes the safety-disc bound
-                            # above, so that a vehicle squeezed by a gust can step towards a
-                            # neighbour clear of the discs instead of being pinned
+                            # half of the deficit per period, plus the disturbance).  Towards
+                            # any neighbour the command may close gamma of the gap beyond the
+                            # discs, the margins and the latency allowance (the bound the law
+                            # uses towards a neighbour that yields): a vehicle squeezed by a
+                            # gust steps towards a neighbour clear of them instead of being
+                            # pinned, and no filtered position is let nearer than the law
+                            # lets it in calm (|p - xi| = |v| / l needs that allowance)
                             hard = dist - 2.0 * lp.r_p - 2.0 * m_p
-                            bound = max(bound, gamma * (hard / (2.0 * dt) - w_d), 0.0)
+                            yielded = gamma * max(hard - v_max * latency, 0.0) / (2.0 * dt)
+                            bound = max(bound, yielded)
                             rec = w_d - hard / (2.0 * dt)
                             if rec > 0.0:
                                 rec = min(rec, v_max)
