@@ -20,7 +20,9 @@ Conditions (``--list``):
   rejected by the autopilot over 4 s (PX4-like; the steady part starts settled).
 * ``wind-norej``: the same wind, not rejected at all (the worst case).
 * ``spread``: gain and v_max +-20 % per vehicle.
-* ``combined``: rtk + wind + spread + dropouts (1 % of the time, 0.3 s each).
+* ``combined``: rtk + wind + spread + dropouts (1 % of the time, 0.3 s each; declared as
+  ``dropout_s`` = 0.9 s, three mean lengths).
+* ``combined-nodrop``: the same without the dropouts.
 * ``combined03``: the same with gps03's noise.
 
 Each row's mission declares the row's conditions (``[conditions]``: noise, gusts, the
@@ -74,9 +76,11 @@ CONDITIONS: dict[str, tuple[dict[str, float], bool]] = {  # name -> (fields, ste
     "wind-norej": ({**WIND, "wind_rejection_tau_s": 0.0}, True),
     "spread": (SPREAD, False),
     "combined": ({**RTK, **WIND, **SPREAD, **DROPOUT}, True),
+    "combined-nodrop": ({**RTK, **WIND, **SPREAD}, True),
     "combined03": ({**GPS03, **WIND, **SPREAD, **DROPOUT}, True),
 }
-DEFAULT_CONDITIONS = ("calm", "rtk", "gps03", "wind", "wind-norej", "spread", "combined", "combined03")
+DEFAULT_CONDITIONS = ("calm", "rtk", "gps03", "wind", "wind-norej", "spread", "combined", "combined-nodrop",
+                      "combined03")
 STEADY_WIND_M_S = 2.0
 # runs per mission by default: 250 for the issue's conditions (500 per condition over the
 # two missions), fewer for the reference and the extra rows (calm has no random part in
@@ -97,11 +101,13 @@ def field_of(condition: str, run: int) -> FieldSpec:
 
 
 def conditions_of(spec: FieldSpec) -> dict[str, Any]:
-    """The mission's ``[conditions]`` that declare ``spec`` (spread and dropouts are not
-    declared: the law's margins do not depend on them)."""
+    """The mission's ``[conditions]`` that declare ``spec`` (the spread is not declared:
+    the law's margins do not depend on it)."""
     return {"pos_noise_m": spec.pos_noise_m, "pos_bias_m": spec.pos_bias_m, "vel_noise_m_s": spec.vel_noise_m_s,
             "gust_m_s": spec.gust_m_s, "wind_m_s": math.hypot(spec.wind_north_m_s, spec.wind_east_m_s),
-            "wind_rejected": spec.wind_rejection_tau_s > 0}
+            "wind_rejected": spec.wind_rejection_tau_s > 0,
+            # the outage to ride out: 3 mean lengths (5 % of the exponentially long ones are longer)
+            "dropout_s": 3.0 * spec.dropout_mean_s if spec.dropout else 0.0}
 
 
 def declared(mission: Any, condition: str) -> Any:

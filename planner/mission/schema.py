@@ -288,7 +288,9 @@ class ConditionsSpec(_Model):
     ``2 sqrt(pos_noise_m^2 + pos_bias_m^2 + (vel_noise_m_s / l)^2)`` per vehicle and a
     disturbance speed of ``2.5 gust_m_s`` (plus ``wind_m_s`` where the autopilot does not
     reject the steady wind); :func:`columba.planner.swarm.conditions.check_conditions`
-    refuses a start spacing or a tube too narrow to keep the discs and those margins.
+    refuses a start spacing or a tube too narrow to keep the discs and those margins, and,
+    for ``dropout_s`` (a vehicle's telemetry lost that long: it is commanded zero and
+    drifts unseen with the disturbance), the drift ``disturbance x dropout_s`` on top.
     The same fields as the simulators' field model (:mod:`columba.planner.swarm.field`).
     """
 
@@ -298,11 +300,12 @@ class ConditionsSpec(_Model):
     gust_m_s: Annotated[float, Field(ge=0, le=50, allow_inf_nan=False)] = 0.0  # gust std per axis [m/s]
     wind_m_s: Annotated[float, Field(ge=0, le=50, allow_inf_nan=False)] = 0.0  # steady wind speed [m/s]
     wind_rejected: bool = True  # the autopilot rejects the steady wind (PX4's velocity integrator)
+    dropout_s: Annotated[float, Field(ge=0, le=3600, allow_inf_nan=False)] = 0.0  # longest telemetry outage [s]
 
     @property
     def calm(self) -> bool:
         return not (self.pos_noise_m or self.pos_bias_m or self.vel_noise_m_s or self.gust_m_s
-                    or (self.wind_m_s and not self.wind_rejected))
+                    or (self.wind_m_s and not self.wind_rejected) or self.dropout_s)
 
 
 class Mission(_Model):

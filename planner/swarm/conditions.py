@@ -33,8 +33,11 @@ def check_conditions(mission: Mission, source: str = "<mission>", tube: Tube | N
     narrowing even under 0.05 m/s gusts, the sine tube's 0.8 m grid under 0.5 m/s flies
     clean), or a tube narrower than
     ``r_p + m + dt w`` at its narrowest, would be flown into a conflict or a wall contact:
-    refused, naming the condition that needs the room and the numbers.  Calm conditions
-    (the default) check nothing.
+    refused, naming the condition that needs the room and the numbers.  A declared
+    ``dropout_s`` adds the drift ``w dropout_s`` of a vehicle whose telemetry is lost (it
+    is commanded zero and nobody sees where the gusts take it; measured: all 4 conflict
+    runs of 250 of the sine tube at rtk + gusts + spread + 1 % dropouts were in outages of
+    1.3-1.5 s).  Calm conditions (the default) check nothing.
     """
     cond = mission.conditions
     if cond.calm:
@@ -48,11 +51,16 @@ def check_conditions(mission: Mission, source: str = "<mission>", tube: Tube | N
            f"disturbance {w:.2f} m/s (from gust_m_s {cond.gust_m_s:g}"
            + ("" if cond.wind_rejected else f" + wind_m_s {cond.wind_m_s:g} not rejected") + ")")
     allowance = params.r_s - r_p if w > 0 else 0.0
+    drift = w * cond.dropout_s  # a vehicle without telemetry drifts unseen: no margin of the law covers it
     field = noise if m >= 2.0 * dt * w + allowance else wind
+    if drift > max(m, 2.0 * dt * w + allowance):
+        field = "conditions.dropout_s"
     spacing = float(mission.swarm.formation.spacing_m)
-    need = 2.0 * r_p + m + 2.0 * dt * w + allowance
+    need = 2.0 * r_p + m + 2.0 * dt * w + allowance + drift
     if spacing < need - 1e-9:
         gusty = f" + r_s - r_p {allowance:g} m" if allowance else ""
+        if drift:
+            gusty += f" + {w:.2f} m/s x dropout_s {cond.dropout_s:g} s"
         raise MissionError(
             f"these conditions need a start spacing of at least {need:.3f} m (2 r_p {2 * r_p:g} m + "
             f"{m:.3f} m + 2 x {w:.2f} m/s x dt {dt:g} s{gusty}; {why}), but swarm.formation.spacing_m is "
@@ -64,11 +72,12 @@ def check_conditions(mission: Mission, source: str = "<mission>", tube: Tube | N
         elif mission.tube.sine is not None:
             tube = Tube.from_sine(mission.tube.sine)
     radius = float(tube.min_radius) if tube is not None else float(mission.tube.min_radius_m)
-    need_r = r_p + m + dt * w
+    need_r = r_p + m + dt * w + drift
     if radius < need_r - 1e-9:
         what = "the tube's narrowest radius" if tube is not None else "tube.min_radius_m"
         raise MissionError(
             f"these conditions need a tube radius of at least {need_r:.3f} m (r_p {r_p:g} m + {m:.3f} m + "
-            f"{w:.2f} m/s x dt {dt:g} s; {why}), but {what} is {radius:.3f} m: a disc would be flown "
+            f"{w:.2f} m/s x dt {dt:g} s" + (f" + {drift:.3f} m of drift in a dropout" if drift else "")
+            + f"; {why}), but {what} is {radius:.3f} m: a disc would be flown "
             "into the wall",
             source=source, field=noise if m >= dt * w else wind)

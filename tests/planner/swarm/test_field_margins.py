@@ -54,6 +54,16 @@ def test_the_check_refuses_table2_naming_the_condition_and_the_numbers(condition
     assert str(err.value).startswith(f"t2.toml: {field}: these conditions need a start spacing of at least")
 
 
+def test_the_check_refuses_the_sine_tube_that_must_ride_out_telemetry_outages_in_gusts() -> None:
+    gusty = ConditionsSpec(pos_noise_m=0.02, vel_noise_m_s=0.02, gust_m_s=0.5, wind_m_s=2.0)
+    check_mission(load_mission(SINE).model_copy(update={"conditions": gusty}))
+    outages = gusty.model_copy(update={"dropout_s": 0.9})
+    with pytest.raises(MissionError) as err:
+        check_mission(load_mission(SINE).model_copy(update={"conditions": outages}), "sine.toml")
+    assert err.value.field == "conditions.dropout_s"
+    assert "1.25 m/s x dropout_s 0.9 s" in str(err.value) and "spacing_m is 0.8 m" in str(err.value)
+
+
 def test_table2_at_rtk_noise_and_the_sine_tube_in_gusts_pass_the_check() -> None:
     check_mission(load_mission(TABLE2).model_copy(
         update={"conditions": ConditionsSpec(pos_noise_m=0.02, vel_noise_m_s=0.02)}))
