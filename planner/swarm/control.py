@@ -273,8 +273,9 @@ def margins_for(conditions: "ConditionsSpec", gain_l: float) -> tuple[float, flo
     act on ``xi`` directly (``xi' = v_c + w``); the autopilot rejects only their slow part,
     and a vehicle that hovered in them starts with the full gust acting, so the bound is
     :data:`GUST_SIGMAS` times the gust's standard deviation, plus the steady wind where it
-    is not rejected.  Measured (benchmarks/field_mc.py): 0 conflicts in 250-run rows at
-    these values on the sine tube."""
+    is not rejected.  Measured (benchmarks/field_mc.py, 250 runs a row): 0 conflicts and 0
+    contacts at these values for the sine tube at 0.02 m noise and in 0.5 m/s gusts, and
+    for Table 2 at 0.02 m noise."""
     sigma = math.sqrt(conditions.pos_noise_m ** 2 + conditions.pos_bias_m ** 2
                       + (conditions.vel_noise_m_s / gain_l) ** 2)
     disturbance = GUST_SIGMAS * conditions.gust_m_s + (0.0 if conditions.wind_rejected else conditions.wind_m_s)
