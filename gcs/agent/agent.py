@@ -402,6 +402,10 @@ class Agent:
         self._stepped_mono = clock.monotonic()  # when a control step last completed
         self._published_mono = -math.inf  # when the own state was last published
         self._fault: Fault | None = None  # the current fault of the own steps (None: stepping well)
+        # why this agent cannot hear the others or be heard (its Zenoh sessions have no
+        # router), since when [monotonic s]; None: it can.  See set_zenoh_down.
+        self._zenoh_down: tuple[str, float] | None = None
+        self.zenoh_down_episodes = 0
         self._stalled_since: float | None = None  # the supervisor sees the control thread stalled
         self._law_error: str = ""  # the law's latest exception, for the fault's reason
         self._loop: asyncio.AbstractEventLoop | None = None
@@ -597,6 +601,8 @@ class Agent:
                     fault = "non-finite climb command"
             if fault is not None:
                 v_cmd, climb = np.zeros(2), 0.0
+            elif self._zenoh_down is not None and self.phase == "flying":
+                v_cmd = np.zeros(2)  # deaf or mute: brake and hover (not a fault: no hold) until heard again
             self._note_fault(fault, now)
             self.link.send_velocity((float(v_cmd[0]), float(v_cmd[1])), climb)
             sent = np.asarray(v_cmd, dtype=float)
@@ -900,6 +906,28 @@ class Agent:
         while True:
             await asyncio.sleep(self._period / 2)
             self.watchdog_tick()
+
+    def set_zenoh_down(self, reason: str | None) -> None:
+        """The runner's word on this agent's Zenoh link: ``reason`` (e.g. "no router") while
+        it cannot hear the others or they cannot hear it, None once it can again.
+
+        Meanwhile a flying agent commands zero velocity: the others now know it only by
+        the model of a vehicle whose agent fell silent (it flies on its last command,
+        then brakes) and it knows them only by that model too, but they are all alive and
+        steering -- a router restart makes every agent deaf at once, and braking is the
+        one move that keeps every such guess conservative.  It is not a fault: it does
+        not escalate to a hold, and flying resumes as soon as the link is back.
+        """
+        now = self.clock.monotonic()
+        if reason is not None and self._zenoh_down is None:
+            self._zenoh_down = (reason, now)
+            self.zenoh_down_episodes += 1
+            self._log_episode("zenoh-down", logging.WARNING, "agent %d: %s: braking until the others are heard again",
+                              self.sysid, reason)
+        elif reason is None and self._zenoh_down is not None:
+            self._log_episode("zenoh-up", logging.INFO, "agent %d: Zenoh back after %.1f s (%s): flying on",
+                              self.sysid, now - self._zenoh_down[1], self._zenoh_down[0])
+            self._zenoh_down = None
 
     def watchdog_tick(self) -> None:
         """Call every half period: the fail-safe (:meth:`supervise`); keeps the stream

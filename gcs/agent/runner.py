@@ -534,13 +534,43 @@ class AgentRunner:
             self._executor.shutdown(wait=False, cancel_futures=True)
             log.info("agents stopped")
 
+    def _zenoh_links(self) -> dict[int, str | None]:
+        """Each agent's Zenoh link: why it is down (its hearing session or its own has no
+        router), or None.  Only for clients of a router (a peer has no router to lose)."""
+        if self.settings.listen or self._session is None:
+            return {i: None for i in self.agents}
+
+        def has_router(session) -> bool:
+            try:
+                return any(True for _ in session.info.routers_zid())
+            except Exception:  # a closing session
+                return False
+
+        deaf = not has_router(self._session)
+        out: dict[int, str | None] = {}
+        for i in self.agents:
+            own = self._own_sessions.get(i)
+            if deaf:
+                out[i] = "no Zenoh router: the others are not heard"
+            elif own is not None and own is not self._session and not has_router(own):
+                out[i] = "its own Zenoh session has no router: it is not heard"
+            else:
+                out[i] = None
+        return out
+
     async def _watchdogs(self) -> None:
-        """Every agent's watchdog from one task (a wake-up per half period, not per agent)."""
+        """Every agent's watchdog from one task (a wake-up per half period, not per agent);
+        every other wake-up, each agent's Zenoh link (1.6 us a session)."""
         period = 1.0 / self.settings.agent.rate_hz
+        tick = 0
         while True:
             await asyncio.sleep(period / 2)
+            tick += 1
+            links = self._zenoh_links() if tick % 2 == 0 else None
             for agent in list(self.agents.values()):
                 try:
+                    if links is not None:
+                        agent.set_zenoh_down(links.get(agent.sysid))
                     agent.watchdog_tick()
                 except Exception:
                     log.exception("agent %d: watchdog step failed", agent.sysid)
