@@ -14,7 +14,9 @@ condition:
 ``combined``   all of the above at RTK noise
 =============  ===================================================================
 
-It prints, per row: the verdict (or the daemon's refusal), pass-through, minimum
+Each row's mission declares the same noise and wind in ``[conditions]`` (``DECLARED``), so
+the plan takes the law's margins from them, or the daemon refuses the mission up front
+(``refused``, with its reason).  It prints, per row: the verdict, pass-through, minimum
 separation (2 r_p = 0.5 m is a conflict), conflicts, the smallest disc-to-obstacle gap,
 tube and disc exits, geofence breaches.  The safety figures are the daemon's monitor's,
 from the vehicles' own (noisy) telemetry, as a real ground station sees them::
@@ -45,6 +47,32 @@ CONDITIONS: dict[str, tuple[str, ...]] = {
                  "--delay-ms", "80", "--jitter-ms", "40", "--jitter-dist", "normal"),
 }
 MISSIONS = ("paper_table2", "sine_tube")
+# what each row's mission declares (``[conditions]``, planner/mission/schema.py ConditionsSpec):
+# the same noise and wind the simulator makes, so the plan takes its margins from them
+# (or the daemon refuses the mission up front)
+_RTK_DECL = {"pos_noise_m": 0.02, "vel_noise_m_s": 0.02}
+_WIND_DECL = {"wind_m_s": 2.0, "gust_m_s": 0.5}
+DECLARED: dict[str, dict[str, float]] = {
+    "origins": {},
+    "rtk": _RTK_DECL,
+    "gps03": {"pos_noise_m": 0.3, "vel_noise_m_s": 0.1},
+    "wind": {**_RTK_DECL, **_WIND_DECL},
+    "loss20": _RTK_DECL,
+    "delay": _RTK_DECL,
+    "combined": {**_RTK_DECL, **_WIND_DECL},
+}
+
+
+def declared_mission(path: Path, condition: str, out_dir: Path) -> Path:
+    """The mission file with the row's ``[conditions]`` appended (or as it is, when calm)."""
+    decl = DECLARED[condition]
+    if not decl:
+        return path
+    out_dir.mkdir(parents=True, exist_ok=True)
+    out = out_dir / f"{path.stem}-{condition}.toml"
+    out.write_text(path.read_text(encoding="utf-8") + "\n[conditions]\n"
+                   + "".join(f"{k} = {v}\n" for k, v in decl.items()), encoding="utf-8")
+    return out
 
 
 def fly(mission: str, condition: str, out_dir: Path, seed: int) -> dict[str, Any]:
@@ -52,11 +80,11 @@ def fly(mission: str, condition: str, out_dir: Path, seed: int) -> dict[str, Any
     from columba.planner.mission.loading import load_mission
 
     here = Path(__file__).resolve().parent.parent
-    path = here / "configs" / f"{mission}.toml"
-    count = load_mission(path).swarm.count
+    path = declared_mission(here / "configs" / f"{mission}.toml", condition, out_dir / "missions")
+    count = load_mission(path, check_geometry=False).swarm.count
     seeds = ("--field-seed", str(seed), "--link-seed", str(seed), "--origin-seed", str(seed))
     stack = LoopbackStack(path, out_dir / f"{mission}-{condition}", count, sim_args=(*CONDITIONS[condition], *seeds))
-    row: dict[str, Any] = {"mission": mission, "condition": condition}
+    row: dict[str, Any] = {"mission": mission, "condition": condition, "declared": DECLARED[condition]}
     t0 = time.monotonic()
     try:
         stack.start()
