@@ -183,8 +183,8 @@ class ControllerMessage(_Msg):
     filter_gamma: float | None
     filter_iterations: int
     latency_margin_s: float
-    position_margin_m: float = 0.0  # older plans: none
-    disturbance_m_s: float = 0.0
+    position_margin_m: float
+    disturbance_m_s: float
 
     @model_validator(mode="after")
     def _flyable(self) -> "ControllerMessage":
