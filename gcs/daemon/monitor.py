@@ -201,6 +201,9 @@ class VehicleTrack:
         return math.isfinite(self.xy[0])
 
 
+NOISY_SMOOTHING_S = 0.15  # the monitor's position filter [s] for a plan that declares sensor noise
+
+
 class SafetyMonitor:
     """Separation, conflicts, tube keeping and progress of one mission's vehicles.
 
@@ -211,10 +214,19 @@ class SafetyMonitor:
 
     def __init__(self, tube: Tube, *, r_p: float, sysids: Iterable[int], obstacles: Obstacles | None = None,
                  anchor: Geodetic | tuple[float, float, float] | None = None,
-                 book: VehicleBook | None = None) -> None:
+                 book: VehicleBook | None = None, smoothing_s: float = 0.0) -> None:
         """``anchor``: the plan's (None: the default); ``book``: where each vehicle's EKF
         origin comes from.  Without a book every local frame is the plane's own (a
-        motion-capture setup; the pure tests)."""
+        motion-capture setup; the pure tests).
+
+        ``smoothing_s`` > 0 (the daemon sets :data:`NOISY_SMOOTHING_S` for a plan that
+        declares sensor noise): each vehicle's position is judged through a
+        velocity-aided first-order filter of that time constant -- predicted with the
+        vehicle's own reported velocity, then pulled towards the measurement by
+        ``1 - exp(-dt / smoothing_s)`` -- so white position noise shrinks (to 0.4 of its
+        std at 0.15 s and 20 Hz) without lag at constant velocity, and a conflict is a
+        conflict of the vehicles, not of the noise.  0: the raw telemetry."""
+        self.smoothing_s = float(smoothing_s)
         self.tube = tube
         self.anchor = DEFAULT_ANCHOR if anchor is None else anchor if isinstance(anchor, Geodetic) else Geodetic(*anchor)
         self.book = book
@@ -305,6 +317,12 @@ class SafetyMonitor:
             stamp, north, east, down, v_north, v_east = rows[k].tolist()
             x, y, up = frame.to_plane(north, east, down)
             track = self.tracks[sysid]
+            dt = stamp - track.stamp_s
+            if self.smoothing_s > 0.0 and track.known and 0.0 < dt <= MAX_GAP_S:
+                vx, vy = 0.5 * (track.v_xy[0] + v_east), 0.5 * (track.v_xy[1] + v_north)
+                px, py = track.xy[0] + vx * dt, track.xy[1] + vy * dt
+                gain = 1.0 - math.exp(-dt / self.smoothing_s)
+                x, y = px + gain * (x - px), py + gain * (y - py)
             track.stamp_s = stamp
             track.xy = (x, y)
             track.altitude_m = up

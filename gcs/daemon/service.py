@@ -51,7 +51,7 @@ from columba.gcs.daemon import phases
 from columba.gcs.daemon.compile import compile_mission, mission_obstacles, read_mission
 from columba.gcs.daemon.config import GcsConfig
 from columba.gcs.daemon.geofence import FenceBook, start_gate
-from columba.gcs.daemon.monitor import MavlinkListener, SafetyMonitor, VehicleBook
+from columba.gcs.daemon.monitor import NOISY_SMOOTHING_S, MavlinkListener, SafetyMonitor, VehicleBook
 from columba.gcs.daemon.phases import FINAL, IN_FLIGHT, CommandRefused
 from columba.gcs.daemon.presence import Presence
 from columba.gcs.daemon.stall import StallWatch, explain
@@ -325,7 +325,9 @@ class GcsDaemon:
         sysids = [v.sysid for v in plan.vehicles]
         monitor = SafetyMonitor(tube, r_p=plan.controller.r_p, sysids=sysids,
                                 obstacles=mission_obstacles(record.toml, record.id), anchor=plan.anchor,
-                                book=self.vehicles)
+                                book=self.vehicles,
+                                # declared sensor noise: judge the vehicles, not the noise (monitor.py)
+                                smoothing_s=NOISY_SMOOTHING_S if plan.controller.position_margin_m > 0 else 0.0)
         metrics = metrics or {}
         if metrics:
             monitor.restore(metrics)
