@@ -433,7 +433,8 @@ class Agent:
             if self.phase in ("landed", "failed"):
                 self.phase = "idle"
         self._flight = Flight.from_plan(plan, self.sysid, self._plans)
-        self.link.set_anchor(plan.anchor)  # telemetry reaches the plane through it (link.py)
+        if self.link is not None:  # (None: the law alone, in tests)
+            self.link.set_anchor(plan.anchor)  # telemetry reaches the plane through it (link.py)
         self._lost = frozenset()
         self._hierarchy = self._flight.hierarchy
         log.info("agent %d: plan %s v%d", self.sysid, plan.mission_id, plan.version)
