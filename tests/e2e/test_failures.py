@@ -51,13 +51,16 @@ def test_daemon_killed_and_restarted_mid_flight_the_verdict_is_what_the_tlogs_sh
     they cross it and fly on into the run-out, restarted on the same data directory: the
     mission completes, and its verdict is what the vehicles' own telemetry (.tlogs)
     shows -- no exit, no clearance, no conflict taken from the gap in it."""
-    s = stack("sine_tube.toml")
+    # The router is a process of its own (as a deployment's zenohd): the daemon's death
+    # is not the network's.  (A daemon that hosts the router takes the network with it:
+    # then every agent is deaf and brakes until it is back -- test_faults' router restart.)
+    s = stack("sine_tube.toml", router=True)
     client, plan = e2e.fly(s)
     e2e.wait_for(lambda: max(v.get("progress") or 0.0 for v in client.status()["vehicles"]) > 0.85, 90,
                  what="the first vehicle near the finishing line")
     client.close()
     s.procs["gcs"].kill()  # no clean shutdown
-    # Without the daemon the agents fly on the tube they hold, hearing each other directly:
+    # Without the daemon the agents fly on the tube they hold, hearing each other through the router:
     # seen on the daemon's own MAVLink port (free while it is down), every vehicle moves
     # on, and some cross the finishing line while nobody records it.
     tube = plan.tube.to_tube()
