@@ -5,6 +5,7 @@ the simulator with the row's options, the agents; security on) of one mission un
 condition:
 
 =============  ===================================================================
+``calm``       as the simulator starts by default (each vehicle's origin at its start)
 ``origins``    per-vehicle EKF origins moved 20 m from each start (seeded)
 ``rtk``        position noise 0.02 m, velocity 0.02 m/s (``--sensor rtk``)
 ``gps03``      position noise 0.3 m (``--pos-noise 0.3 --vel-noise 0.1``)
@@ -23,6 +24,7 @@ from the vehicles' own (noisy) telemetry, as a real ground station sees them::
 
     python benchmarks/field_flown.py                     # every row, both missions
     python benchmarks/field_flown.py -c rtk -m sine_tube --seed 3
+    python benchmarks/field_flown.py -m paper_fig6 -c calm   # the paper's parameters, flown
 """
 
 from __future__ import annotations
@@ -37,6 +39,7 @@ from typing import Any
 
 RTK = ("--sensor", "rtk")
 CONDITIONS: dict[str, tuple[str, ...]] = {
+    "calm": (),
     "origins": ("--origin-offset", "20"),
     "rtk": RTK,
     "gps03": ("--pos-noise", "0.3", "--vel-noise", "0.1"),
@@ -46,13 +49,15 @@ CONDITIONS: dict[str, tuple[str, ...]] = {
     "combined": (*RTK, "--origin-offset", "20", "--wind", "1.2,1.6", "--gust", "0.5", "--loss", "0.2",
                  "--delay-ms", "80", "--jitter-ms", "40", "--jitter-dist", "normal"),
 }
-MISSIONS = ("paper_table2", "sine_tube")
+MISSIONS = ("paper_table2", "sine_tube", "paper_fig6")
+DEFAULT_MISSIONS = ("paper_table2", "sine_tube")
 # what each row's mission declares (``[conditions]``, planner/mission/schema.py ConditionsSpec):
 # the same noise and wind the simulator makes, so the plan takes its margins from them
 # (or the daemon refuses the mission up front)
 _RTK_DECL = {"pos_noise_m": 0.02, "vel_noise_m_s": 0.02}
 _WIND_DECL = {"wind_m_s": 2.0, "gust_m_s": 0.5}
 DECLARED: dict[str, dict[str, float]] = {
+    "calm": {},
     "origins": {},
     "rtk": _RTK_DECL,
     "gps03": {"pos_noise_m": 0.3, "vel_noise_m_s": 0.1},
@@ -126,8 +131,8 @@ def main(argv: list[str] | None = None) -> int:
             "contacts", "tube_exits", "disc_exits", "breaches", "failures")
     print(" | ".join(cols), flush=True)
     rows = []
-    for mission in args.mission or MISSIONS:
-        for condition in args.condition or tuple(CONDITIONS):
+    for mission in args.mission or DEFAULT_MISSIONS:
+        for condition in args.condition or tuple(c for c in CONDITIONS if c != "calm"):
             row = fly(mission, condition, args.out, args.seed)
             rows.append(row)
             print(" | ".join(_f(row.get(c)) for c in cols) + (f"  ({row['error']})" if row.get("error") else ""),

@@ -40,11 +40,6 @@ def test_sine_tube_completes_safely_and_an_invalid_upload_mid_flight_changes_not
     assert fence["breaches"] == 0 and result["geofence_breaches"] == 0, fence
 
 
-def test_paper_fig6_parameters_keep_the_tube_and_separation_above_r_p(stack, e2e) -> None:
-    s = stack("paper_fig6.toml")
-    client, plan = e2e.fly(s)
-    status = client.wait(plan.mission_id, timeout_s=150)
-    result = status["result"]
-    assert result["finished"] == len(plan.vehicles), status
-    assert result["tube_exits"] == 0 and result["min_boundary_clearance_m"] > 0
-    assert result["min_separation_m"] > plan.controller.r_p
+# The paper's own parameters (configs/paper_fig6.toml) are flown offline in the suite
+# (tests/planner/swarm/test_simulate_cli.py) and end to end by the benchmark:
+# python benchmarks/field_flown.py -m paper_fig6 -c calm  (73 s of suite time saved)
