@@ -126,7 +126,10 @@ from columba.gcs.zenoh_session import ZenohSettings, open_session
 import socket
 n, port, endpoint, duration = int(sys.argv[1]), int(sys.argv[2]), sys.argv[3], float(sys.argv[5])
 parts = sys.argv[6]  # m: MAVLink frames, s: agent states, q: status queries
-session = open_session(ZenohSettings.client_of(endpoint)) if ("s" in parts or "q" in parts) else None
+from columba.gcs.security import Credentials
+creds = Credentials.load(sys.argv[7])  # the synthetic load speaks for every agent: the gcs identity may
+settings = ZenohSettings.client_of(endpoint).with_auth("gcs", creds.password("gcs"))
+session = open_session(settings) if ("s" in parts or "q" in parts) else None
 pubs = [session.declare_publisher(Keys().state(i)) for i in range(1, n + 1)] if session else []
 cycles = [frames_for(i) for i in range(1, n + 1)]  # 48 frames = one second of stream
 socks = [socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(n)]
@@ -189,7 +192,8 @@ formation = {{ spacing_m = 0.8 }}
             cpu0, wall0 = time.process_time(), time.monotonic()
             out = subprocess.run(
                 [sys.executable, "-c", _LOAD, str(n), str(daemon.mavlink_port), endpoint,
-                 str(Path(__file__).resolve().parent), str(duration_s), parts],
+                 str(Path(__file__).resolve().parent), str(duration_s), parts,
+                 str(daemon.security.credentials_path)],
                 capture_output=True, text=True, check=True,
             ).stdout
             cpu, wall = time.process_time() - cpu0, time.monotonic() - wall0
