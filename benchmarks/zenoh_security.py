@@ -13,7 +13,6 @@ Every session lives in this one process but talks to the router over loopback TC
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import os
 import socket
 import struct
@@ -38,7 +37,7 @@ def _cpu_s() -> float:
 
 
 def run(n: int, secure: bool, seconds: float) -> dict[str, float]:
-    from columba.gcs.security import access_control, agent_user, ensure_security_files, router_auth
+    from columba.gcs.security import agent_user, ensure_security_files, secured_router
     from columba.gcs.zenoh_session import ZenohSettings, open_session
 
     with tempfile.TemporaryDirectory() as tmp:
@@ -46,8 +45,7 @@ def run(n: int, secure: bool, seconds: float) -> dict[str, float]:
         files = ensure_security_files(Path(tmp) / "security")
         router_settings = ZenohSettings(mode="router", listen=[ep])
         if secure:
-            router_settings = dataclasses.replace(router_settings, router_auth=router_auth(files),
-                                                  access_control=access_control("columba", files.credentials.users))
+            router_settings = secured_router(router_settings, files)
         t0 = time.perf_counter()
         router = open_session(router_settings)
         router_open_s = time.perf_counter() - t0

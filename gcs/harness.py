@@ -146,11 +146,8 @@ import signal, sys, threading
 from columba.gcs.zenoh_session import ZenohSettings, open_session
 settings = ZenohSettings(mode="router", listen=[sys.argv[1]])
 if len(sys.argv) > 2:
-    import dataclasses
-    from columba.gcs.security import access_control, ensure_security_files, router_auth
-    files = ensure_security_files(sys.argv[2], sys.argv[3])
-    settings = dataclasses.replace(settings, router_auth=router_auth(files),
-                                   access_control=access_control(sys.argv[3], files.credentials.users))
+    from columba.gcs.security import ensure_security_files, secured_router
+    settings = secured_router(settings, ensure_security_files(sys.argv[2], sys.argv[3]), sys.argv[3])
 session = open_session(settings)
 print("zenoh router listening on", sys.argv[1], flush=True)
 stop = threading.Event()

@@ -46,6 +46,7 @@ stranger on the bench cannot command the swarm; one without accepts unsigned mes
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import fcntl
 import json
 import logging
@@ -226,8 +227,8 @@ def ensure_security_files(directory: str | Path, prefix: str = "columba") -> Sec
         public = private.public_key().public_bytes(serialization.Encoding.Raw, serialization.PublicFormat.Raw)
         cred_path = directory / CREDENTIALS_FILE
         users: dict[str, str] = {}
-        if cred_path.is_file():
-            existing = Credentials.load(cred_path)
+        existing = Credentials.load(cred_path) if cred_path.is_file() else None
+        if existing is not None:
             users = dict(existing.users)
             if existing.gcs_public_key != public:
                 log.warning("security: %s held another signing key; rewritten with %s's", cred_path, key_path)
@@ -236,7 +237,7 @@ def ensure_security_files(directory: str | Path, prefix: str = "columba") -> Sec
         for user in missing:
             users[user] = secrets.token_urlsafe(24)  # [A-Za-z0-9_-]: no ':' for the dictionary
         creds = Credentials(users, public, str(cred_path))
-        if missing or not cred_path.is_file() or Credentials.load(cred_path).gcs_public_key != public:
+        if missing or existing is None or existing.gcs_public_key != public:
             write_private(cred_path, creds.to_json())
             log.info("security: generated Zenoh credentials for %d identities in %s", len(missing), cred_path)
         dictionary = "".join(f"{u}:{p}\n" for u, p in sorted(users.items()))
@@ -299,6 +300,13 @@ def router_auth(files: SecurityFiles) -> dict[str, Any]:
     """``transport/auth/usrpwd`` of a router: its own identity and the dictionary."""
     return {"user": GCS_USER, "password": files.credentials.password(GCS_USER),
             "dictionary_file": str(files.dictionary_path.resolve())}
+
+
+def secured_router(settings: Any, files: SecurityFiles, prefix: str = "columba") -> Any:
+    """A router's :class:`~columba.gcs.zenoh_session.ZenohSettings` that requires
+    Columba's credentials and applies its access control."""
+    return dataclasses.replace(settings, router_auth=router_auth(files),
+                               access_control=access_control(prefix, files.credentials.users))
 
 
 def router_config(files: SecurityFiles, prefix: str, listen: list[str]) -> dict[str, Any]:

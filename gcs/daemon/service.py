@@ -33,7 +33,6 @@ What it does (the key expressions are in :mod:`columba.gcs.protocol`):
 
 from __future__ import annotations
 
-import dataclasses
 import hashlib
 import json
 import logging
@@ -77,9 +76,8 @@ from columba.gcs.security import (
     INSECURE_WARNING,
     SecurityFiles,
     Signer,
-    access_control,
     ensure_security_files,
-    router_auth,
+    secured_router,
 )
 from columba.gcs.zenoh_session import ZenohSettings, open_session
 from columba.planner.mission.schema import Mission, MissionError, decode_mission_bytes
@@ -235,8 +233,7 @@ class GcsDaemon:
                  "(hand it to agents and the CLI: --credentials; one vehicle's: columba gcs credentials --agent N)",
                  files.credentials_path)
         if settings.mode == "router":
-            return dataclasses.replace(settings, router_auth=router_auth(files),
-                                       access_control=access_control(cfg.prefix, files.credentials.users))
+            return secured_router(settings, files, cfg.prefix)
         return settings.with_auth(GCS_USER, files.credentials.password(GCS_USER))
 
     def _attachment(self, key: str, payload: str | bytes) -> bytes | None:

@@ -2,14 +2,13 @@
 
 from __future__ import annotations
 
-import dataclasses
 import time
 from pathlib import Path
 
 import pytest
 
 from columba.gcs.protocol import AgentState, Keys, SwarmCommand, SwarmPlan
-from columba.gcs.security import access_control, ensure_security_files, router_auth
+from columba.gcs.security import ensure_security_files, secured_router
 from columba.gcs.zenoh_session import ZenohSettings, open_session
 
 
@@ -23,10 +22,7 @@ class GcsSide:
         self.files = ensure_security_files(security_dir)
         self.signer = self.files.signer()
         self.agent_args = ["--credentials", str(self.files.credentials_path)]
-        settings = dataclasses.replace(
-            ZenohSettings(mode="router", listen=[endpoint]), router_auth=router_auth(self.files),
-            access_control=access_control("columba", self.files.credentials.users))
-        self.session = open_session(settings)
+        self.session = open_session(secured_router(ZenohSettings(mode="router", listen=[endpoint]), self.files))
         self.plan = plan
         self.command: SwarmCommand | None = None
         self._decl = [

@@ -7,7 +7,6 @@ on real UDP sockets; an "agent" that dies is a real subprocess holding a livelin
 
 from __future__ import annotations
 
-import dataclasses
 import itertools
 import json
 import math
@@ -30,7 +29,7 @@ from columba.gcs.daemon.config import load_config
 from columba.gcs.daemon.service import GcsDaemon
 from columba.gcs.daemon.store import Store
 from columba.gcs.protocol import AgentState, Keys, SwarmCommand, SwarmPlan
-from columba.gcs.security import Credentials, access_control, ensure_security_files, router_auth
+from columba.gcs.security import Credentials, ensure_security_files, secured_router
 from columba.gcs.zenoh_session import ZenohSettings, open_session
 from columba.planner.mission.frames import DEFAULT_ANCHOR
 
@@ -651,9 +650,7 @@ def test_a_daemon_joining_an_existing_router_sees_agents_that_were_already_up(tm
     its client; agents announced before the daemon started are seen at once (history)."""
     router_ep = f"tcp/127.0.0.1:{free_port()}"
     files = ensure_security_files(tmp_path / "data" / "security")  # the router's config, as zenohd's router.json5
-    router = open_session(dataclasses.replace(ZenohSettings(mode="router", listen=[router_ep]),
-                                              router_auth=router_auth(files),
-                                              access_control=access_control("columba", files.credentials.users)))
+    router = open_session(secured_router(ZenohSettings(mode="router", listen=[router_ep]), files))
     agent = open_session(ZenohSettings.client_of(router_ep).with_auth("agent-4", files.credentials.password("agent-4")))
     token = agent.liveliness().declare_token(Keys().agent_alive(4))
     daemon = GcsDaemon(load_config(overrides={

@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import json
 import os
-import socket
 import stat
 import struct
 import subprocess
@@ -24,6 +23,7 @@ import zenoh
 from columba.gcs.client import GcsClient
 from columba.gcs.daemon.config import load_config
 from columba.gcs.daemon.service import GcsDaemon
+from columba.gcs.harness import free_tcp_port
 from columba.gcs.protocol import AgentState, Keys, SwarmCommand
 from columba.gcs.security import Credentials, Verifier
 
@@ -45,11 +45,6 @@ altitude_m = 3.0
 """
 
 
-def free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
 _STATE = struct.Struct("<HHd9f")  # the documented wire format, packed by hand as an outsider would
 
 
@@ -65,7 +60,7 @@ def plain_session(endpoint: str, user: str | None = None, password: str | None =
 
 @pytest.fixture
 def served(tmp_path: Path):
-    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
     daemon = GcsDaemon(load_config(overrides={
         "data_dir": str(tmp_path / "data"), "zenoh": {"listen": [endpoint]}, "mavlink": {"port": 0},
     }))
