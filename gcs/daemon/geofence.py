@@ -33,7 +33,13 @@ normally in place while the agents come up.  The transfer: MISSION_COUNT, answer
 MISSION_REQUEST_INT (or MISSION_REQUEST) for each item, MISSION_ACK at the end;
 MISSION_COUNT is repeated while nothing answers (every :data:`RETRY_S`); during the
 transfer the vehicle repeats its own requests (PX4 every 250 ms) and the daemon re-sends
-an item not followed by the next request within :data:`RESEND_S`; a silence of
+an item not followed by the next request within its retransmission timeout (TCP's rule,
+RFC 6298: the smoothed round trip plus four of its deviations, at least :data:`RESEND_S`;
+a fixed 0.1 s under an 80 +/- 40 ms link sent every item twice, and a duplicate arriving
+after the last item is answered by PX4 with MISSION_ACK ERROR, "No transfer").  An ERROR
+acknowledgement that may answer such a duplicate (an item was sent more than once) is
+not taken as the verdict at once: the transfer listens :data:`LINGER_RTO` timeouts
+longer for the ACCEPTED one that answers the real last item; a silence of
 :data:`STALL_RETRIES` retry periods restarts it; :data:`ATTEMPTS` transfers within
 :data:`TIMEOUT_S` per vehicle.
 
@@ -92,7 +98,9 @@ RETRY_S = 0.5  # MISSION_COUNT again after this silence; a stalled transfer rest
 ATTEMPTS = 3  # transfers per vehicle
 STALL_RETRIES = 3  # a transfer silent this many RETRY_S (the vehicle re-asks itself) restarts
 TIMEOUT_S = 10.0  # per vehicle, all attempts together
-RESEND_S = 0.1  # an item not followed by the next request is sent again after this
+RESEND_S = 0.1  # the least retransmission timeout of an item not followed by the next request
+LINGER_RTO = 3.0  # an ERROR ack after duplicates waits this many timeouts for the ACCEPTED one
+MAX_PARALLEL = 254  # uploads at once: every vehicle of a network (each waits on its own socket)
 
 
 # ---------------------------------------------------------------------------- geometry
@@ -258,7 +266,7 @@ class FenceUploader:
                 out[sysid] = FenceOutcome(sysid, False, len(items), "not heard on MAVLink yet (no address)",
                                           at=time.time())
         if todo:
-            with ThreadPoolExecutor(max_workers=min(16, len(todo)), thread_name_prefix="gcs-fence") as pool:
+            with ThreadPoolExecutor(max_workers=min(MAX_PARALLEL, len(todo)), thread_name_prefix="gcs-fence") as pool:
                 futures = {s: pool.submit(self.upload, s, a, items) for s, a in todo.items()}
                 for sysid, fut in futures.items():
                     out[sysid] = fut.result()
@@ -305,29 +313,42 @@ class FenceUploader:
             sock.sendto(msg.pack(mav), address)
 
         count_msg = mavlink.MAVLink_mission_count_message(sysid, 1, len(items), MAV_MISSION_TYPE_FENCE)
-        def send_item(seq: int) -> None:
-            it = items[seq]
-            send(mavlink.MAVLink_mission_item_int_message(
-                sysid, 1, seq, MAV_FRAME_GLOBAL_INT, it.command, 0, 0, it.param1, 0.0, 0.0, 0.0,
-                it.lat_e7, it.lon_e7, 0.0, MAV_MISSION_TYPE_FENCE))
-
         send(count_msg)
         requested = False
         last_progress = last_item_t = time.monotonic()
         last_seq = -1
+        first_sent: dict[int, float] = {}  # item -> when it was first sent (for the round trip)
+        sends: dict[int, int] = {}  # item -> times sent
+        srtt: float | None = None
+        rttvar = 0.0
+        error_ack: tuple[int, float] | None = None  # (result, listen until)
+
+        def send_item(seq: int) -> None:
+            it = items[seq]
+            first_sent.setdefault(seq, time.monotonic())
+            sends[seq] = sends.get(seq, 0) + 1
+            send(mavlink.MAVLink_mission_item_int_message(
+                sysid, 1, seq, MAV_FRAME_GLOBAL_INT, it.command, 0, 0, it.param1, 0.0, 0.0, 0.0,
+                it.lat_e7, it.lon_e7, 0.0, MAV_MISSION_TYPE_FENCE))
+
         while True:
             now = time.monotonic()
+            if error_ack is not None and now >= error_ack[1]:
+                return error_ack[0]
             if now >= deadline:
+                if error_ack is not None:
+                    return error_ack[0]
                 return "no answer" if not requested else "transfer stalled (timeout)"
             if requested and now - last_progress > STALL_RETRIES * self.retry_s:
                 return "transfer stalled"  # the vehicle stopped asking (or its ACK was lost): again
             if not requested and now - last_progress > self.retry_s:
                 send(count_msg)
                 last_progress = now
-            if requested and now - last_item_t > RESEND_S:
+            rto = RESEND_S if srtt is None else max(RESEND_S, srtt + 4.0 * rttvar)
+            if requested and error_ack is None and now - last_item_t > rto:
                 send_item(last_seq)  # lost on the way? the vehicle ignores a duplicate
                 last_item_t = now
-            sock.settimeout(max(0.01, min(RESEND_S if requested else self.retry_s, deadline - now)))
+            sock.settimeout(max(0.01, min(rto if requested else self.retry_s, deadline - now)))
             try:
                 data, _ = sock.recvfrom(65535)
             except (TimeoutError, socket.timeout):
@@ -341,14 +362,31 @@ class FenceUploader:
                     continue
                 kind = m.get_type()
                 if kind in ("MISSION_REQUEST_INT", "MISSION_REQUEST") and 0 <= m.seq < len(items):
+                    t = time.monotonic()
+                    if m.seq == last_seq + 1 and sends.get(last_seq) == 1:
+                        # the round trip of an item sent once (Karn's rule: never of a re-sent one)
+                        sample = t - first_sent[last_seq]
+                        if srtt is None:
+                            srtt, rttvar = sample, sample / 2.0
+                        else:
+                            rttvar = 0.75 * rttvar + 0.25 * abs(srtt - sample)
+                            srtt = 0.875 * srtt + 0.125 * sample
                     requested = True
-                    last_progress = last_item_t = time.monotonic()
+                    last_progress = last_item_t = t
                     last_seq = m.seq
                     if progress is not None:
                         progress[sysid] = max(progress.get(sysid, 0), m.seq + 1)
                     send_item(m.seq)
                 elif kind == "MISSION_ACK":
-                    return int(m.type)
+                    result = int(m.type)
+                    if result == 0:
+                        return 0
+                    if any(n > 1 for n in sends.values()):
+                        # may answer a late duplicate, the real verdict still on its way
+                        if error_ack is None:
+                            error_ack = (result, time.monotonic() + LINGER_RTO * rto)
+                        continue
+                    return result
 
 
 # ---------------------------------------------------------------------------- the daemon's book
@@ -394,7 +432,7 @@ class FenceBook:
                 if address is None:
                     continue
                 if self._pool is None:
-                    self._pool = ThreadPoolExecutor(max_workers=16, thread_name_prefix="gcs-fence")
+                    self._pool = ThreadPoolExecutor(max_workers=MAX_PARALLEL, thread_name_prefix="gcs-fence")
                 uploader = FenceUploader(bind=daemon.config.mavlink.bind, signing_key=daemon.vehicles.signing_key)
                 self._progress[sysid] = 0
                 future = self._pool.submit(uploader.upload, sysid, address, list(self._items), self._progress)

@@ -127,6 +127,29 @@ def test_upload_reaches_every_vehicle_and_survives_loss():
         assert sim.fence_status(1)["areas"] == 1, "a refused upload keeps the fence"
 
 
+def test_upload_under_delay_and_jitter_reaches_every_vehicle():
+    """80 +/- 40 ms each way (normal jitter, so datagrams overtake each other), 25 items, as
+    the Table 2 fence: every vehicle accepts it.  A fixed 0.1 s re-send sent every item
+    twice here, and a late duplicate answered by PX4's "No transfer" MISSION_ACK ERROR
+    was taken as a refusal (the Table 2 delay flight's start was refused for it)."""
+    n = 8
+    base = free_udp_block(n)
+    jittery = LinkImpairment.of(Impairment(delay_ms=80.0, jitter_ms=40.0, jitter_distribution="normal"))
+    cfg = SimConfig(count=n, base_port=base, gcs_port=None, link=jittery, link_seed=3)
+    with SimServer(cfg) as sim:
+        proj = Projection(Geodetic(*cfg.origin))
+        angles = np.linspace(0.0, 2.0 * np.pi, 25, endpoint=False)
+        items = []
+        for a in angles:
+            lat, lon, _ = proj.to_geodetic(30.0 * np.sin(a), 30.0 * np.cos(a))
+            items.append(dgf.FenceItem(5001, 25.0, round(lat * 1e7), round(lon * 1e7)))
+        out = dgf.FenceUploader().upload_all({i: sim.local_address(i) for i in range(1, n + 1)}, items)
+        for sysid in range(1, n + 1):
+            assert out[sysid].ok, out[sysid]
+            assert out[sysid].attempts == 1, out[sysid]
+            assert len(sim.fence_items(sysid)) == 25
+
+
 def test_fence_book_counts_breaches_from_sys_status():
     class Status:
         def __init__(self, present, health):
