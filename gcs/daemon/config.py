@@ -29,6 +29,11 @@ Example (``configs/gcs.toml``)::
     [security]          # the default: Zenoh auth + access control, signed GCS messages
     enabled = true      # false: a lab-bench shortcut, logged
     # dir = "columba-data/security"
+
+    [web]               # the operator's live view (columba.gcs.web), the defaults
+    enabled = true
+    host = "127.0.0.1"
+    port = 8080
 """
 
 from __future__ import annotations
@@ -112,6 +117,19 @@ class SecurityConfig(_Section):
     dir: Path | None = None
 
 
+class WebConfig(_Section):
+    """The operator's live web view, served by the daemon (:mod:`columba.gcs.web`).
+
+    Viewing needs nothing; its controls need the operator token the daemon prints at
+    start (or the operator's password from the credentials).  ``port = 0``: a free port.
+    """
+
+    enabled: bool = True
+    host: str = "127.0.0.1"
+    port: int = Field(default=8080, ge=0, le=65535)
+    rate_hz: float = Field(default=10.0, ge=1.0, le=60.0)  # WebSocket frames per second
+
+
 class FailurePolicy(_Section):
     """Which in-flight events make a flown mission ``failed`` instead of ``completed``.
 
@@ -156,6 +174,7 @@ class GcsConfig(_Section):
     # what an upload may weigh, checked before parsing and planning (UploadLimits)
     upload: UploadLimits = Field(default_factory=UploadLimits)
     security: SecurityConfig = Field(default_factory=SecurityConfig)
+    web: WebConfig = Field(default_factory=WebConfig)
 
     @property
     def resolved_security_dir(self) -> Path:

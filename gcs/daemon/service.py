@@ -41,7 +41,7 @@ import threading
 import time
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, NamedTuple
 
 from pydantic import ValidationError
 
@@ -119,6 +119,24 @@ class _Active:
         return self.verdict.sysids
 
 
+class LiveView(NamedTuple):
+    """What the web view (:mod:`columba.gcs.web.feed`) reads of the current mission at its
+    frame rate: the active plan and its monitor (the vehicles' telemetry), read-only."""
+
+    mission_id: str
+    name: str
+    phase: str
+    plan: SwarmPlan
+    tube: Tube
+    monitor: SafetyMonitor
+    toml: str  # the mission's text (its bounds)
+    lost: frozenset[int]
+    heartbeats: dict[int, tuple[int, int]]  # sysid -> (base_mode, custom_mode)
+    geofence_breaches: int
+    elapsed_s: float | None
+    wall: float  # [Unix s]
+
+
 class GcsDaemon:
     """The ground-station service; see the module docstring."""
 
@@ -155,6 +173,7 @@ class GcsDaemon:
         self.security: SecurityFiles | None = None
         self._gate = StateGate()  # what the daemon believes of the agents' states (admission.py)
         self._signer: Signer | None = None
+        self.link_meter: Any = None  # the web view's LinkMeter ([web] enabled)
 
     # ================================================================ lifecycle
     @property
@@ -179,9 +198,14 @@ class GcsDaemon:
         self._recover()
         self._executor = ThreadPoolExecutor(max_workers=1, thread_name_prefix="gcs-plan")
         self._recorder = TlogRecorder(cfg.resolved_tlog_dir)
+        recorder: Any = self._recorder
+        if cfg.web.enabled:  # the web view's link quality observes every admitted frame, then the tlogs get it
+            from columba.gcs.web.feed import LinkMeter
+
+            recorder = self.link_meter = LinkMeter(self._recorder)
         # wall stamps: the tlogs and the monitor's events are read against Unix time
         self._listener = MavlinkListener(
-            cfg.mavlink.bind, cfg.mavlink.port, on_message=self._on_mavlink, recorder=self._recorder,
+            cfg.mavlink.bind, cfg.mavlink.port, on_message=self._on_mavlink, recorder=recorder,
             clock=self._clock.wall, book=self.vehicles,
         )
         self._sample_kind_put = zenoh.SampleKind.PUT  # before the history callbacks fire
@@ -274,14 +298,70 @@ class GcsDaemon:
             self._store.close()
             self._store = None
 
-    def run(self, stop: threading.Event) -> None:
-        """Start, serve until ``stop`` is set, stop."""
+    def run(self, stop: threading.Event, *, on_web: Any = None) -> None:
+        """Start, serve (with the web view when ``[web] enabled``) until ``stop`` is set, stop.
+
+        ``on_web(server)`` is called once the web view listens (``columba gcs serve``
+        prints its address and token); a web port that cannot be had is logged and the
+        daemon serves on without the view (the swarm's safety does not depend on a page)."""
         self.start()
+        web = None
         try:
+            if self.config.web.enabled:
+                web = self.start_web()
+                if web is not None and on_web is not None:
+                    on_web(web)
             while not stop.wait(0.5):
                 pass
         finally:
+            if web is not None:
+                web.stop()
             self.stop()
+
+    def start_web(self) -> Any:
+        """Start the web view (:mod:`columba.gcs.web.server`) on ``[web]`` host and port, its
+        operator token fresh and written to ``<data_dir>/web.json`` (owner-only, with the
+        address); None if it cannot listen (logged)."""
+        from columba.gcs.security import OPERATOR_USER, write_private
+        from columba.gcs.web.auth import OperatorAuth, new_token
+        from columba.gcs.web.server import WebServer
+
+        cfg = self.config.web
+        password = None
+        if self.security is not None:
+            try:
+                password = self.security.credentials.password(OPERATOR_USER)
+            except Exception:  # credentials without an operator identity: the token alone
+                password = None
+        server = WebServer(self, host=cfg.host, port=cfg.port, rate_hz=cfg.rate_hz, link=self.link_meter,
+                           auth=OperatorAuth(new_token(), password))
+        try:
+            server.start()
+        except OSError as err:
+            log.error("web view: cannot listen on http://%s:%d: %s; serving without it (--web-port, --no-web)",
+                      cfg.host, cfg.port, err.strerror or err)
+            return None
+        write_private(self.config.data_dir / "web.json", json.dumps({"url": server.url, "token": server.auth.token}))
+        return server
+
+    def live(self) -> LiveView | None:
+        """The current mission as the web view shows it (None without one): see :class:`LiveView`."""
+        now, wall = self._clock.monotonic(), self._clock.wall()
+        breaches = int(self.fence.report()["breaches"])  # as status() has it (outside the daemon's lock, as there)
+        with self._lock:
+            active = self._active
+            if active is None:
+                return None
+            record = active.record
+            lost = frozenset(i for i in active.sysids if self._presence.lost(i, now))
+            started = record.started_at
+            return LiveView(
+                mission_id=record.id, name=record.name, phase=record.phase, plan=active.plan, tube=active.tube,
+                monitor=active.monitor, toml=record.toml, lost=lost, heartbeats=dict(self._heartbeat),
+                geofence_breaches=breaches,
+                elapsed_s=round(wall - started, 3) if started is not None and record.phase in IN_FLIGHT else None,
+                wall=wall,
+            )
 
     def __enter__(self) -> "GcsDaemon":
         self.start()

@@ -1,0 +1,11 @@
+"""The operator's live web view, served by the GCS daemon (``columba gcs serve``).
+
+* :mod:`columba.gcs.web.feed`: what the page is sent (pure): one *scene* message per change
+  of the static things (bounds, obstacles, the tube of each plan version) and a compact
+  *frame* of arrays per update, built from the daemon's own MAVLink monitor; the
+  per-vehicle link quality from the frames' MAVLink sequence numbers (:class:`LinkMeter`).
+* :mod:`columba.gcs.web.auth`: the operator token check of the page's controls.
+* :mod:`columba.gcs.web.server`: the aiohttp application in a thread of its own (its own
+  asyncio loop) inside the daemon process: the page, the WebSocket feed, the controls.
+* ``static/``: the page itself (vanilla JavaScript on a canvas; nothing fetched from outside).
+"""
