@@ -6,7 +6,9 @@ parameters; unset ones take Columba's defaults) or the ``flocking`` baseline.  P
 short summary, or with ``--json`` one JSON object with at least ``controller``, ``n``,
 ``completed``, ``pass_through_time_s``, ``lower_bound_time_s``, ``min_separation_m``,
 ``conflicts`` (pair-events closer than 2 r_p), ``conflicts_rp`` (closer than r_p),
-``min_boundary_clearance_m``, ``tube_exits`` and the disc figures (the vehicle as a disc
+``min_boundary_clearance_m``, ``tube_exits``, the capacity bound (``capacity_bound_s``,
+``ratio_to_capacity_bound`` and ``capacity``: the narrowest section's lanes and vehicles
+per second at 2 r_p and v_max, :mod:`columba.planner.swarm.capacity`) and the disc figures (the vehicle as a disc
 of radius r_p): ``min_disc_obstacle_gap_m``, ``obstacle_contacts``,
 ``min_disc_boundary_clearance_m`` and ``disc_exits`` (:mod:`columba.planner.swarm.metrics`).
 ``--plot-dir DIR`` writes PNGs like the paper's Figures 6-9.
@@ -113,6 +115,10 @@ def summary(r: dict[str, Any]) -> str:
         f"{r['mission']}: {r['controller']}, {r['n']} vehicles, {done}",
         f"  pass-through {_fmt(r['pass_through_time_s'], 's', 2)}{ratio}; lower bound "
         f"{_fmt(r['lower_bound_time_s'], 's', 2)}",
+        *([f"  capacity bound {_fmt(r['capacity_bound_s'], 's', 2)}"
+           + (f" ({r['ratio_to_capacity_bound']:.2f} x)" if r.get("ratio_to_capacity_bound") else "")
+           + f": narrowest section {cap['width_m']:.2f} m wide, {cap['lanes']} lane(s) at 2 r_p, "
+           f"{cap['vehicles_per_s']:.1f} vehicles/s at v_max"] if (cap := r.get("capacity")) else []),
         f"  min separation {_fmt(r['min_separation_m'], 'm')} at {_fmt(r['min_separation_time_s'], 's', 2)} "
         f"(r_p {r['r_p_m']:g} m, 2 r_p {2 * r['r_p_m']:g} m); conflicts < 2 r_p: {r['conflicts']}, "
         f"< r_p: {r['conflicts_rp']}",

@@ -16,16 +16,22 @@ The paper compares its controller with this one.  Terms, per agent ``i`` at posi
   finishing line, where the walls end too -- or, as for the pigeon controller, after a
   run-out of ``exit_distance_m`` beyond it; the simulator gives both the same).
 
-The sum is cut to ``v_max`` keeping its direction (their eq. 9).  Parameters are
-scaled from the paper's optimised set (metre-scale drones ~10 m apart) down to
-vehicles of radius 0.25 m in tubes a few metres wide; they are the baseline's, not
-tuned to beat it.
+The sum is cut to ``v_max`` keeping its direction (their eq. 9).  The defaults
+(:data:`FLOCKING_DEFAULTS`) are scaled from the paper's optimised set (metre-scale drones
+~10 m apart) down to vehicles of radius 0.25 m in tubes a few metres wide; they are the
+baseline's, not tuned to beat it.  A tuned set -- found as Vasarhelyi et al. found
+theirs, by an evolutionary search for speed under a hard safety constraint
+(``benchmarks/flocking_tune.py``) -- is data, ``configs/flocking_tuned.toml``
+(:func:`tuned_params`); nothing here changes unless a caller asks for it.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import math
+import tomllib
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -56,11 +62,61 @@ class FlockingParams:
     c_shill: float = 1.0  # shill coefficient [-]
     exit_distance_m: float = 0.0  # migration continues this far past the finishing line [m]
 
+    def __post_init__(self) -> None:
+        for f in dataclasses.fields(self):
+            value = getattr(self, f.name)
+            if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
+                raise ValueError(f"flocking.{f.name} must be a non-negative number, got {value!r}")
+        for name in ("v_max", "p_frict", "p_shill", "a_frict", "a_shill"):
+            if getattr(self, name) <= 0:
+                raise ValueError(f"flocking.{name} must be positive, got {getattr(self, name)!r}")
+
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
 
+    @classmethod
+    def from_dict(cls, values: dict[str, Any], base: "FlockingParams | None" = None) -> "FlockingParams":
+        """``base`` (default :data:`FLOCKING_DEFAULTS`) with ``values`` replaced; an
+        unknown name is a ValueError naming it."""
+        names = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(values) - names)
+        if unknown:
+            raise ValueError(f"flocking.{unknown[0]}: unknown parameter (known: {', '.join(sorted(names))})")
+        return dataclasses.replace(base or FLOCKING_DEFAULTS, **{k: float(v) for k, v in values.items()})
+
 
 FLOCKING_DEFAULTS = FlockingParams()
+
+TUNED_FILE = "flocking_tuned.toml"
+
+
+def tuned_file() -> Path:
+    """Where the tuned set is: the installed ``columba.configs`` data, else the repo's ``configs/``."""
+    try:
+        from importlib.resources import files
+
+        probe = files("columba.configs") / TUNED_FILE
+        if probe.is_file():
+            return Path(str(probe))
+    except (ModuleNotFoundError, TypeError, NotADirectoryError):
+        pass
+    return Path(__file__).resolve().parents[2] / "configs" / TUNED_FILE
+
+
+def load_params(path: str | Path) -> FlockingParams:
+    """A flocking parameter file: a TOML table ``[flocking]`` of :class:`FlockingParams`
+    names (the others keep their defaults)."""
+    with open(path, "rb") as f:
+        data = tomllib.load(f)
+    if "flocking" not in data or not isinstance(data["flocking"], dict):
+        raise ValueError(f"{path}: no [flocking] table")
+    return FlockingParams.from_dict(data["flocking"])
+
+
+def tuned_params(**override: float) -> FlockingParams:
+    """The tuned set of ``configs/flocking_tuned.toml``, with ``override`` (e.g. the
+    mission's ``v_max`` and run-out) replaced."""
+    return dataclasses.replace(load_params(tuned_file()), **override)
 
 
 def braking_curve(r: ArrayLike, a: float, p: float) -> FloatArray:

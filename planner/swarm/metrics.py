@@ -53,6 +53,11 @@ Definitions (positions are vehicle centres ``p``; ``r_p`` is the physical radius
   first vehicle's distance to that section and the section's distance to the
   finishing line.
   ``lower_bound_time_s`` is the larger of the two.
+* the capacity bound (:mod:`columba.planner.swarm.capacity`): the narrowest section's
+  throughput in lanes of vehicles ``2 r_p`` apart with their discs inside, at ``v_max``;
+  ``capacity_bound_s`` is the least pass-through time it allows the start (never below
+  the distance bound), ``capacity`` its parts (lanes, vehicles per second, ...),
+  ``ratio_to_capacity_bound`` the run's time over it.
 
 Separation is measured on whatever coordinates the observer passes (the plane for the
 simulator; the plane plus altitude for the monitor, so a landed vehicle is no conflict
@@ -70,6 +75,7 @@ from numpy.typing import ArrayLike, NDArray
 from scipy.spatial import cKDTree
 
 from columba.planner.mission.geometry import Obstacles
+from columba.planner.swarm.capacity import capacity_bound
 from columba.planner.tube import Projection, Tube
 
 FloatArray = NDArray[np.float64]
@@ -479,6 +485,7 @@ class PassageRecorder:
         m = self.passage
         dist_lb, cap_lb = lower_bounds(self.tube, self.start, self.v_max, self.r_p)
         lb = max(dist_lb, cap_lb)
+        capacity = capacity_bound(self.tube, self.start, self.v_max, self.r_p)
         done = m.completed
         ptt = float(np.max(m.passed_at)) if done else None
         return {
@@ -490,6 +497,9 @@ class PassageRecorder:
             "lower_bound_distance_s": dist_lb,
             "lower_bound_capacity_s": cap_lb,
             "ratio_to_lower_bound": (ptt / lb) if done and lb > 0 else None,
+            "capacity_bound_s": _finite(capacity.bound_s),
+            "ratio_to_capacity_bound": (ptt / capacity.bound_s) if done and 0 < capacity.bound_s < math.inf else None,
+            "capacity": capacity.to_dict(),
             "min_separation_m": None if math.isinf(m.min_separation_m) else m.min_separation_m,
             "min_separation_time_s": m.min_separation_time_s,
             "min_separation_pair": list(m.min_separation_pair) if m.min_separation_pair else None,
