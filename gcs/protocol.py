@@ -6,7 +6,14 @@ Key expressions (``prefix`` defaults to ``columba``):
 ``{prefix}/mission/upload``                    queryable (GCS): payload = mission TOML
                                                text; optional attachment = JSON
                                                ``{"start": bool, "source": name}``;
-                                               reply = JSON :class:`UploadReply`
+                                               reply = JSON :class:`UploadReply`.
+                                               A change of the mission in flight
+                                               (replan): attachment ``{"replan":
+                                               "obstacle", "obstacle": [x, y, r]}``,
+                                               ``{"replan": "goal", "goal": [x, y]}``
+                                               (empty payload) or ``{"replan":
+                                               "mission"}`` (payload = the new TOML),
+                                               each with an optional ``"mission_id"``
 ``{prefix}/mission/status``                    queryable (GCS): reply = JSON status
 ``{prefix}/mission/command``                   queryable (GCS): payload = JSON
                                                :class:`CommandRequest`; reply = ack JSON
@@ -24,7 +31,8 @@ Key expressions (``prefix`` defaults to ``columba``):
 ``plan/current`` and ``swarm/command`` answer with a Zenoh error reply (``reply.err``)
 until a mission is planned.  ``swarm/command`` ``seq`` is global and increasing across
 missions (the GCS logs it in SQLite); a new plan version is followed by an ``idle``
-command for that mission, and a completed mission by ``land``.
+command for that mission, and a completed mission by ``land`` -- except a replan in
+flight: its version v+1 is published alone, and the agents switch to it as they fly.
 
 Plane coordinates are the paper's (x, y) [m]; the agents map them to NED at the MAVLink
 edge (x -> east, y -> north).
@@ -246,6 +254,7 @@ class UploadReply(_Msg):
 # v_c (x, y) [m/s] the agent just sent.  v_c is what the vehicle keeps flying if the
 # agent dies (until the offboard-loss failsafe), so neighbours need it exactly:
 # differencing consecutive states is too noisy (telemetry at 30 Hz, states at 20 Hz).
+# The flags' high byte is the plan version the agent flies (:func:`version_code`).
 _STATE = struct.Struct("<HHd9f")
 STATE_SIZE = _STATE.size
 
@@ -276,6 +285,12 @@ FLAG_FINISHED = 1
 FLAG_OFFBOARD = 2
 FLAG_HOLDING = 4
 FLAG_LANDED = 8
+_VERSION_SHIFT = 8  # flags bits 8-15: the plan version flown (version_code); bits 0-7: the flags above
+
+
+def version_code(version: int | None) -> int:
+    """A plan version as an agent state carries it: 1..255 (versions wrap modulo 255); 0: no plan."""
+    return 0 if not version else (int(version) - 1) % 255 + 1
 
 
 class AgentState:
@@ -318,6 +333,16 @@ class AgentState:
     @property
     def finished(self) -> bool:
         return bool(self.flags & FLAG_FINISHED)
+
+    @property
+    def plan_code(self) -> int:
+        """The :func:`version_code` of the plan version this agent flies (0: none)."""
+        return (self.flags >> _VERSION_SHIFT) & 0xFF
+
+    @staticmethod
+    def flags_with_plan(flags: int, version: int | None) -> int:
+        """``flags`` (bits 0-7) with the plan version flown in bits 8-15."""
+        return (flags & 0xFF) | (version_code(version) << _VERSION_SHIFT)
 
     def __repr__(self) -> str:
         return f"AgentState(sysid={self.sysid}, stamp={self.stamp:.3f}, xi={self.xi}, v={self.v})"

@@ -19,6 +19,7 @@ from columba.gcs.protocol import MAX_SYSID, ControllerMessage, SwarmPlan, TubeMe
 from columba.planner.mission.schema import Mission, MissionError
 
 if TYPE_CHECKING:  # pragma: no cover
+    from columba.gcs.daemon.replan import Update
     from columba.planner.mission.geometry import Obstacles
     from columba.planner.mission.schema import UploadLimits
 
@@ -125,6 +126,77 @@ def compile_mission(mission: Mission, source: str, *, issued_at: float) -> Compi
         "planner": getattr(result, "planner", None),
         "seed": getattr(result, "seed", None),
         "levels": max(hierarchy.level.values(), default=0) + 1,
+        "r_p": params.r_p,
+    }
+    return Compiled(plan, summary)
+
+
+def compile_replan(update: "Update", old: SwarmPlan, positions: dict[int, tuple[float, float]],
+                   along_m: dict[int, float], *, issued_at: float, source: str) -> Compiled:
+    """The plan of a mission changed in flight (:mod:`columba.gcs.daemon.replan`): the tube
+    from around the vehicles (``positions`` [m; plane] of every vehicle the monitor sees,
+    ``along_m`` the arc lengths on ``old``'s tube of those not past its finishing line)
+    to the new goal, the same vehicles, roles and anchor, each vehicle's ``start_xy``
+    where it is now; the controller is the new file's (``update`` of kind ``mission``)
+    or the flying one.  ``summary["hold"]``: the vehicles whose disc is outside the new
+    tube (their agents hold first).  Raises :class:`MissionError` for what the update
+    itself gets wrong and :class:`~columba.gcs.daemon.replan.NoRoute` when it leaves no
+    route from where the swarm is."""
+    import numpy as np
+
+    from columba.gcs.daemon.replan import REPLAN_ALGORITHM, NoRoute, outside, swarm_prefix
+    from columba.planner.mission.geometry import Obstacles
+    from columba.planner.path.exact import NoRouteError
+    from columba.planner.path.planning import PlanningError, plan_tube_from
+    from columba.planner.path.tube_fit import TubeFitError
+    from columba.planner.swarm.conditions import check_conditions
+    from columba.planner.swarm.control import ControlParams
+
+    mission = update.mission
+    if not along_m:
+        raise MissionError("every vehicle is past the finishing line: nothing left to replan", source=source,
+                           field="mission_id")
+    old_tube = old.tube.to_tube()
+    obstacles = Obstacles.from_environment(mission.environment)
+    clearance = mission.tube.min_radius_m
+    prefix, s0, s1 = swarm_prefix(old_tube, obstacles, clearance, np.array(list(along_m.values())))
+    try:
+        result = plan_tube_from(mission, prefix, algorithm=REPLAN_ALGORITHM)
+    except NoRouteError as err:
+        raise NoRoute(f"no route from the swarm (the current tube at s = {s1:.1f} m) to the goal keeps "
+                      f"tube.min_radius_m = {clearance:g} m from every obstacle ({err})") from None
+    except (PlanningError, TubeFitError) as err:
+        raise NoRoute(f"no tube from the swarm to the goal: {err}") from None
+    except ValueError as err:
+        raise as_mission_error(err, source) from None
+    tube = result.tube
+    try:
+        check_conditions(mission, source, tube)
+        params = ControlParams.for_mission(mission) if update.kind == "mission" else old.controller.to_params()
+    except MissionError:
+        raise
+    except ValueError as err:
+        raise as_mission_error(err, source) from None
+    vehicles = [vp.model_copy(update={"start_xy": tuple(float(c) for c in positions[vp.sysid])})
+                if vp.sysid in positions else vp for vp in old.vehicles]
+    plan = SwarmPlan(
+        mission_id=old.mission_id, version=old.version + 1, issued_at=issued_at,
+        altitude_m=mission.swarm.altitude_m, tube=TubeMessage.from_tube(tube),
+        controller=ControllerMessage.from_params(params), vehicles=vehicles, anchor=old.anchor,
+    )
+    flying = {i: positions[i] for i in along_m if i in positions}
+    summary = {
+        "name": mission.name,
+        "vehicles": len(vehicles),
+        "kind": update.kind,
+        **update.detail,
+        "from_version": old.version,
+        "tube_length_m": round(tube.length, 4),
+        "min_radius_m": round(tube.min_radius, 4),
+        "prefix_m": [round(s0, 3), round(s1, 3)],  # the stretch of the old tube the new one begins along
+        "path_length_m": round(float(result.path_length_m), 4),
+        "planner": result.planner,
+        "hold": outside(tube, flying, params.r_p),
         "r_p": params.r_p,
     }
     return Compiled(plan, summary)

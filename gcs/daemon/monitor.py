@@ -242,6 +242,7 @@ class SafetyMonitor:
         self.dropped_samples = 0  # telemetry with NaN / infinite numbers
         self.unmapped_samples = 0  # telemetry of a vehicle whose EKF origin is not known yet
         self.events: list[dict[str, Any]] = []
+        self.plan_version: int | None = None  # the plan version judged against (switch_plan)
         # latest raw NED sample per vehicle since the last evaluate
         self._ned: dict[int, tuple[float, float, float, float, float, float]] = {}
         self._lock = threading.Lock()
@@ -399,6 +400,51 @@ class SafetyMonitor:
                 d = math.dist((*a.xy, a.altitude_m), (*b.xy, b.altitude_m))  # as measured
                 self._event("conflict", now_s, sysids=list(pair), distance_m=round(d, 3))
 
+    def switch_plan(self, tube: Tube, obstacles: Obstacles | None, *, version: int, now_s: float) -> list[int]:
+        """Judge every moment from now on against a new plan version (a replan in flight):
+        its tube (tube keeping, progress, the finishing line) and its mission's obstacles.
+
+        What is so at the switch is not an event of the flight: a vehicle the new tube
+        finds outside it (the world changed around it; its agent holds, then steps back
+        in) starts as outside, so it counts as an exit only if it comes in and leaves
+        again, and a disc already touching an obstacle counts only on a later approach
+        (a new obstacle dropped onto a vehicle is the operator's doing; the update reply
+        lists such vehicles under ``hold``).  Counts, minima, the passed latch and the
+        events so far are kept; a ``plan_switch`` event says when and which vehicles
+        started outside.  Returns those vehicles."""
+        with self._lock:
+            self._absorb()
+            self.tube = tube
+            self.obstacles = obstacles if obstacles is not None and obstacles.count else None
+            m = self.passage
+            m.tube, m.obstacles = tube, self.obstacles
+            tracks = [t for t in self.tracks.values() if t.known]
+            outside: list[int] = []
+            m._in_contact = set()
+            if tracks:
+                rows = np.array([self._row[t.sysid] for t in tracks], dtype=np.intp)
+                pts = np.array([t.xy for t in tracks])
+                proj = tube.project(pts)
+                bd = proj.boundary_distance
+                judged = ~m.passed[rows]
+                m.outside[rows] = judged & (bd < 0.0)
+                m.disc_outside[rows] = judged & (bd < self.r_p)
+                outside = sorted(self.tracks_ids(rows[m.disc_outside[rows]]))
+                if self.obstacles is not None:
+                    r, o = np.nonzero(self.obstacles.distances_each(pts) - self.r_p < 0.0)
+                    m._in_contact = {(int(rows[a]), int(b)) for a, b in zip(r.tolist(), o.tolist())}
+                for k, track in enumerate(tracks):
+                    track.along_m = float(proj.along[k])
+                    track.boundary_distance_m = float(bd[k])
+            self.plan_version = int(version)
+            self._event("plan_switch", now_s, version=int(version), outside=outside)
+            return outside
+
+    def tracks_ids(self, rows: Iterable[int]) -> list[int]:
+        """The sysids of passage rows."""
+        ids = self.passage.ids
+        return [int(ids[int(r)]) for r in rows]
+
     def _event(self, kind: str, now_s: float, **data: Any) -> None:
         if len(self.events) < MAX_EVENTS:
             self.events.append({"kind": kind, "t": round(now_s, 3), **data})
@@ -475,6 +521,7 @@ class SafetyMonitor:
             "exited_sysids": sorted(m.exited),
             "disc_exited_sysids": sorted(m.disc_exited),
             "contact_sysids": sorted(m.contact_vehicles),
+            "plan_version": self.plan_version,  # judged against (a replan switches it)
         }
 
     def snapshot(self) -> dict[str, Any]:

@@ -11,6 +11,11 @@ Tables:
   (idle/planned/flying/holding/landing/completed/failed/aborted), the time of the first
   start command, the monitor metrics snapshot and the final result (JSON).
 * ``plans``: ``(mission_id, version)`` -> the :class:`~columba.gcs.protocol.SwarmPlan` JSON.
+* ``replans``: every change of a mission in flight (:mod:`columba.gcs.daemon.replan`):
+  its kind (obstacle, goal, mission), the plan version it replaced and the one it made
+  (NULL when it left no route: then ``ok`` is 0 and ``reason`` says why), the request
+  and the mission text it asked for.  The plans themselves stay in ``plans``, every
+  version, so the history of a flight is ``plans`` v1, v2, ... and this log.
 * ``commands``: the sequence-numbered swarm command log (``seq`` is global and
   monotonic, so agents can compare it across missions).
 * ``meta``: small key/value facts, e.g. the current mission id.
@@ -54,6 +59,18 @@ CREATE TABLE IF NOT EXISTS commands (
     mission_id TEXT NOT NULL,
     command TEXT NOT NULL,
     issued_at REAL NOT NULL
+);
+CREATE TABLE IF NOT EXISTS replans (
+    id INTEGER PRIMARY KEY AUTOINCREMENT,
+    mission_id TEXT NOT NULL,
+    kind TEXT NOT NULL,
+    from_version INTEGER NOT NULL,
+    version INTEGER,
+    ok INTEGER NOT NULL,
+    reason TEXT,
+    detail TEXT NOT NULL,
+    toml TEXT NOT NULL,
+    created_at REAL NOT NULL
 );
 CREATE TABLE IF NOT EXISTS meta (
     key TEXT PRIMARY KEY,
@@ -150,6 +167,22 @@ class Store:
             return None
         return PlanRecord(row[0], row[1], json.loads(row[2]), json.loads(row[3]), row[4])
 
+    def plan_versions(self, mission_id: str) -> list[int]:
+        """Every stored plan version of ``mission_id``, oldest first."""
+        with self._lock:
+            rows = self._db.execute("SELECT version FROM plans WHERE mission_id = ? ORDER BY version",
+                                    (mission_id,)).fetchall()
+        return [int(r[0]) for r in rows]
+
+    def replans(self, mission_id: str) -> list[dict[str, Any]]:
+        """The replan log of ``mission_id``, oldest first (without the mission texts)."""
+        with self._lock:
+            rows = self._db.execute(
+                "SELECT kind, from_version, version, ok, reason, detail, created_at FROM replans"
+                " WHERE mission_id = ? ORDER BY id", (mission_id,)).fetchall()
+        return [{"kind": r[0], "from_version": r[1], "version": r[2], "ok": bool(r[3]), "reason": r[4],
+                 "detail": json.loads(r[5]), "at": r[6]} for r in rows]
+
     def last_command(self) -> CommandRecord | None:
         with self._lock:
             row = self._db.execute(
@@ -202,6 +235,50 @@ class Store:
             )
             self._set_meta("current_mission", mission_id)
         return version
+
+    def save_replan(
+        self,
+        *,
+        mission_id: str,
+        kind: str,
+        name: str,
+        toml: str,
+        sha256: str,
+        plan: dict[str, Any],
+        summary: dict[str, Any],
+        from_version: int,
+        now: float,
+    ) -> int:
+        """Store plan version v+1 of a mission in flight, its new text and the log entry,
+        in one transaction; the phase, start time and metrics go on.  Returns the version."""
+        with self._lock, self._transaction():
+            row = self._db.execute("SELECT MAX(version) FROM plans WHERE mission_id = ?", (mission_id,)).fetchone()
+            version = (row[0] or 0) + 1
+            plan = {**plan, "version": version}
+            self._db.execute(
+                "UPDATE missions SET name = ?, toml = ?, sha256 = ?, version = ?, updated_at = ? WHERE id = ?",
+                (name, toml, sha256, version, now, mission_id),
+            )
+            self._db.execute(
+                "INSERT INTO plans (mission_id, version, plan, summary, created_at) VALUES (?, ?, ?, ?, ?)",
+                (mission_id, version, json.dumps(plan), json.dumps(summary), now),
+            )
+            self._db.execute(
+                "INSERT INTO replans (mission_id, kind, from_version, version, ok, reason, detail, toml, created_at)"
+                " VALUES (?, ?, ?, ?, 1, NULL, ?, ?, ?)",
+                (mission_id, kind, from_version, version, json.dumps(summary), toml, now),
+            )
+        return version
+
+    def note_replan_failure(self, *, mission_id: str, kind: str, from_version: int, reason: str,
+                            detail: dict[str, Any], toml: str, now: float) -> None:
+        """Log an update that left no route (no plan stored: the previous one stays current)."""
+        with self._lock, self._transaction():
+            self._db.execute(
+                "INSERT INTO replans (mission_id, kind, from_version, version, ok, reason, detail, toml, created_at)"
+                " VALUES (?, ?, ?, NULL, 0, ?, ?, ?, ?)",
+                (mission_id, kind, from_version, reason, json.dumps(detail), toml, now),
+            )
 
     def reset_flight(self, mission_id: str, *, now: float) -> None:
         """Make a stored mission current and ``planned`` again, clearing its last flight."""

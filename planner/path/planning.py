@@ -16,7 +16,7 @@ from dataclasses import dataclass
 from typing import Any, Callable
 
 import numpy as np
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 
 from columba.planner.mission.geometry import Obstacles, path_length
 from columba.planner.mission.schema import Mission, PlannerSpec
@@ -224,6 +224,64 @@ def plan_mission(mission: Mission, *, algorithm: str | None = None, seed: int | 
         exact_length_m=exact.length_m,
         ratio_to_exact=length / exact.length_m,
         clearance_m=tube_spec.min_radius_m,
+        evaluations=evaluations,
+        feasible=feasible,
+        tube=tube,
+    )
+
+
+def plan_tube_from(
+    mission: Mission, prefix: ArrayLike, *, algorithm: str | None = None, seed: int | None = None
+) -> PlanResult:
+    """A tube that first follows ``prefix`` and then goes on to the mission's goal (a replan
+    in flight: :mod:`columba.gcs.daemon.replan`).
+
+    ``prefix`` [m; (K, 2), K >= 1] is a polyline the new tube must begin along -- the
+    stretch of the current tube where the swarm flies -- and must itself keep
+    ``tube.min_radius_m`` from every obstacle (the caller checks it).  The path from its
+    last point to ``route.goal`` is planned with the mission's planner and seed at the
+    same clearance (``route.start`` is not used), and one tube is fitted around the whole
+    polyline, as :func:`plan_mission` fits one.  Missions that give their tube
+    (``tube.given`` / ``tube.sine``) have nothing to replan: ``ValueError`` naming ``tube``.
+
+    Raises :class:`~columba.planner.path.exact.NoRouteError` if no path keeps the
+    clearance from there, :class:`PlanningError` and
+    :class:`~columba.planner.path.tube_fit.TubeFitError` as :func:`plan_mission` does.
+    """
+    spec = mission.tube
+    if spec.given is not None or spec.sine is not None:
+        raise ValueError("tube: the mission gives its tube (tube.given / tube.sine); only a planned tube is replanned")
+    head = np.atleast_2d(np.asarray(prefix, dtype=float))
+    if head.ndim != 2 or head.shape[1] != 2 or not np.all(np.isfinite(head)):
+        raise ValueError("prefix must be a finite (K, 2) polyline")
+    route = mission.route.model_copy(update={"start": (float(head[-1, 0]), float(head[-1, 1]))})
+    ahead = mission.model_copy(update={"route": route})
+    if float(np.hypot(*(np.asarray(route.goal) - head[-1]))) < 1e-3:  # the prefix ends at the goal
+        algo, used_seed, path, evaluations, feasible = "prefix", None, head[-1:].copy(), 0, True
+        exact_length = None
+    else:
+        algo, used_seed, path, evaluations, feasible, exact = plan_path(ahead, algorithm=algorithm, seed=seed)
+        exact_length = exact.length_m
+        if not feasible:
+            raise PlanningError(
+                f"planner {algo} found no collision-free path keeping {spec.min_radius_m:g} m "
+                f"within {evaluations} evaluations (try more evaluations or --planner exact)"
+            )
+    whole = np.vstack([head[:-1], path]) if head.shape[0] > 1 else path
+    if whole.shape[0] < 2:
+        raise ValueError("prefix: the tube would have zero length")
+    obstacles = near_path(Obstacles.from_environment(mission.environment), whole, spec.max_radius_m + TUBE_REACH_M)
+    tube = fit_tube(whole, obstacles, min_radius_m=spec.min_radius_m, max_radius_m=spec.max_radius_m,
+                    smoothing_m=spec.smoothing)
+    tail = path_length(path) if path.shape[0] > 1 else 0.0
+    return PlanResult(
+        planner=algo,
+        seed=used_seed,
+        waypoints=whole,
+        path_length_m=path_length(whole),
+        exact_length_m=exact_length,
+        ratio_to_exact=(tail / exact_length) if exact_length else None,
+        clearance_m=spec.min_radius_m,
         evaluations=evaluations,
         feasible=feasible,
         tube=tube,
