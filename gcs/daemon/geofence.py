@@ -455,6 +455,33 @@ class FenceBook:
                 self.outcomes[sysid] = o
                 self._pending.pop(sysid, None)
 
+    def replan(self, daemon: Any) -> None:
+        """A new plan version in flight (a replan, :mod:`columba.gcs.daemon.replan`): every
+        heard vehicle gets the grown mission bounds alone as its fence, now.  The new tube
+        begins where the swarm is, not around the vehicles' homes, and PX4 drops an
+        inclusion area that contains neither a vehicle's home nor (with a breach action)
+        where it flies, while the old tube's polygon would hold the vehicles where the new
+        route leaves it; the law and the daemon's monitor keep the new tube."""
+        active = daemon._active
+        bounds = None if active is None else _mission_bounds(active.record.toml)
+        if bounds is None:
+            return
+        with self._lock:
+            key = self.key = (active.id, int(active.plan.version))
+            self.outcomes, self._pending, self._progress = {}, {}, {}
+            self._items = fence_items([bounds_polygon_xy(bounds, finish_allowance_m(active.plan))], active.plan.anchor)
+            for sysid in active.sysids:
+                address = daemon.vehicles.address_of(sysid)
+                if address is None:
+                    continue
+                if self._pool is None:
+                    self._pool = ThreadPoolExecutor(max_workers=MAX_PARALLEL, thread_name_prefix="gcs-fence")
+                uploader = FenceUploader(bind=daemon.config.mavlink.bind, signing_key=daemon.vehicles.signing_key)
+                self._progress[sysid] = 0
+                future = self._pool.submit(uploader.upload, sysid, address, list(self._items), self._progress)
+                self._pending[sysid] = future
+                future.add_done_callback(lambda f, k=key, s=sysid: self._done(k, s, f))
+
     def asked(self, sysid: int) -> bool:
         """Has vehicle ``sysid`` asked for an item of its upload under way?"""
         with self._lock:

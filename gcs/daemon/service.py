@@ -173,6 +173,10 @@ class GcsDaemon:
         self.security: SecurityFiles | None = None
         self._gate = StateGate()  # what the daemon believes of the agents' states (admission.py)
         self._signer: Signer | None = None
+        # replanning in flight: the plan version each agent says it flies (its state's
+        # version code), and the latest replan's switch (see _note_plan_flown)
+        self._flown: dict[int, int] = {}
+        self._switch: dict[str, Any] | None = None
         self.link_meter: Any = None  # the web view's LinkMeter ([web] enabled)
 
     # ================================================================ lifecycle
@@ -409,6 +413,7 @@ class GcsDaemon:
         if metrics:
             monitor.restore(metrics)
         self._gate.set_limits(AdmissionLimits.for_plan(plan))
+        monitor.plan_version = plan.version
         verdict = Verdict(self.config.failure, sysids, time_limit_s(self.config, plan.controller),
                           failures=metrics.get("failures", []), lost=metrics.get("lost_sysids", []))
         return _Active(record=record, plan=plan, tube=tube, monitor=monitor, verdict=verdict, timer=FlightTimer(),
@@ -435,12 +440,15 @@ class GcsDaemon:
                 reply = UploadReply(ok=False, error=f"upload options: {err}", field="attachment")
             else:
                 source = str(opts.get("source") or "<upload>")[:256]
-                try:  # size and encoding before anything reads the text (config [upload])
-                    text = decode_mission_bytes(payload, source, self.config.upload)
-                except MissionError as err:
-                    reply = UploadReply(ok=False, error=str(err), field=err.field or None)
+                if opts.get("replan") is not None:  # a change of the mission in flight
+                    reply = self._replan_request(opts, payload, source)
                 else:
-                    reply = self.upload(text, start=bool(opts.get("start", False)), source=source)
+                    try:  # size and encoding before anything reads the text (config [upload])
+                        text = decode_mission_bytes(payload, source, self.config.upload)
+                    except MissionError as err:
+                        reply = UploadReply(ok=False, error=str(err), field=err.field or None)
+                    else:
+                        reply = self.upload(text, start=bool(opts.get("start", False)), source=source)
         except Exception as err:  # a bug must still answer the client, not hang it
             log.exception("upload failed")
             reply = UploadReply(ok=False, error=f"internal error: {err}")
@@ -528,6 +536,201 @@ class GcsDaemon:
             reply.summary["start"] = self.command("start", existing.id)
             reply.summary["phase"] = self._active.phase
         return reply
+
+    # ================================================================ replanning in flight
+    def _replan_request(self, opts: dict[str, Any], payload: bytes, source: str) -> UploadReply:
+        """An upload query whose attachment asks for a replan (:mod:`columba.gcs.protocol`)."""
+        kind = str(opts.get("replan"))
+        mission_id = opts.get("mission_id")
+        mission_id = None if mission_id is None else str(mission_id)[:256]
+
+        def numbers(name: str, count: int) -> tuple[float, ...]:
+            value = opts.get(name)
+            if not isinstance(value, list) or len(value) != count or \
+                    not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in value):
+                raise MissionError(f"must be a list of {count} numbers, got {value!r}"[:300], source=source, field=name)
+            return tuple(float(v) for v in value)
+
+        try:
+            if kind == "obstacle":
+                return self.replan("obstacle", mission_id=mission_id, obstacle=numbers("obstacle", 3), source=source)
+            if kind == "goal":
+                return self.replan("goal", mission_id=mission_id, goal=numbers("goal", 2), source=source)
+            if kind == "mission":
+                text = decode_mission_bytes(payload, source, self.config.upload)
+                return self.replan("mission", mission_id=mission_id, text=text, source=source)
+            raise MissionError(f"unknown kind {kind[:40]!r}; one of obstacle, goal, mission", source=source,
+                               field="replan")
+        except MissionError as err:
+            return UploadReply(ok=False, mission_id=mission_id, error=str(err), field=err.field or None)
+
+    def replan(self, kind: str, *, mission_id: str | None = None, obstacle: tuple[float, ...] | None = None,
+               goal: tuple[float, ...] | None = None, text: str | None = None,
+               source: str = "<replan>") -> UploadReply:
+        """Change the current mission: add a disc ``obstacle`` (x, y, r), move the ``goal``
+        (x, y), or take a new mission ``text`` with the same id (also callable in-process).
+
+        In flight (flying or holding) the new tube starts around the vehicles where the
+        monitor has them (:mod:`columba.gcs.daemon.replan`), is stored as plan version v+1
+        and published; the agents switch as they fly.  Not in flight, the changed mission
+        is uploaded (planned from its start).  Invalid input: an error reply naming the
+        field, nothing changes.  No route from where the swarm is: the swarm holds, the
+        mission ends ``failed`` with the reason, the previous plan stays stored."""
+        from columba.gcs.daemon import replan as rp
+        from columba.gcs.daemon.compile import compile_replan
+        from columba.planner.mission.schema import loads_mission
+
+        with self._lock:
+            active = self._active
+            if active is None:
+                err = MissionError("no mission uploaded", source=source, field="mission_id")
+                return UploadReply(ok=False, mission_id=mission_id, error=str(err), field="mission_id")
+            if mission_id is not None and mission_id != active.id:
+                err = MissionError(f"unknown mission {mission_id!r} (the current mission is {active.id!r})",
+                                   source=source, field="mission_id")
+                return UploadReply(ok=False, mission_id=mission_id, error=str(err), field="mission_id")
+            base, phase, old_plan, from_version = active.record.toml, active.phase, active.plan, active.record.version
+        try:
+            limits = self.config.upload
+            if kind == "obstacle" and obstacle is not None:
+                update = rp.add_obstacle(base, source, *obstacle, limits=limits)
+            elif kind == "goal" and goal is not None:
+                update = rp.move_goal(base, source, *goal, limits=limits)
+            elif kind == "mission" and text is not None:
+                update = rp.new_file(text, source, loads_mission(base, active.id), limits=limits)
+            else:
+                raise MissionError(f"unknown kind {kind!r} or its argument missing; one of obstacle X Y R, goal X Y, "
+                                   "mission TEXT", source=source, field="replan")
+        except MissionError as err:
+            return UploadReply(ok=False, mission_id=active.id, error=str(err), field=err.field or None)
+        if phase == "landing":
+            err = MissionError("the mission is landing: nothing to replan", source=source, field="mission_id")
+            return UploadReply(ok=False, mission_id=active.id, error=str(err), field="mission_id")
+        if phase not in IN_FLIGHT:  # not flying: the changed mission, planned from its start
+            return self.upload(update.text, source=source)
+
+        positions, along = self._swarm_now(active)
+        t0 = self._clock.monotonic()
+        try:
+            compiled = compile_replan(update, old_plan, positions, along, issued_at=self._clock.wall(), source=source)
+        except MissionError as err:
+            return UploadReply(ok=False, mission_id=active.id, error=str(err), field=err.field or None)
+        except rp.NoRoute as err:
+            return self._no_route(active, update, err.reason, from_version, source)
+        plan_time_s = self._clock.monotonic() - t0
+        sha = hashlib.sha256(update.text.encode("utf-8")).hexdigest()
+        with self._lock:
+            if self._active is not active or active.record.version != from_version or active.phase not in IN_FLIGHT:
+                err = MissionError(f"the mission changed while replanning (phase {active.phase}, plan "
+                                   f"v{active.record.version}); send the update again", source=source, field="mission_id")
+                return UploadReply(ok=False, mission_id=active.id, error=str(err), field="mission_id")
+            summary = {**compiled.summary, "plan_time_s": round(plan_time_s, 4)}
+            version = self.store.save_replan(
+                mission_id=active.id, kind=update.kind, name=update.mission.name, toml=update.text, sha256=sha,
+                plan=compiled.plan.model_dump(mode="json"), summary=summary, from_version=from_version,
+                now=self._clock.wall(),
+            )
+            plan = compiled.plan.model_copy(update={"version": version})
+            self._switch = {"version": version, "plan_time_s": round(plan_time_s, 4), "requested": t0,
+                            "switched_after_s": None, "switched": []}
+            self._publish_plan(plan)  # first: the agents switch while the daemon adopts it
+            self._adopt_replan(active, plan, update)
+            self.fence.replan(self)
+            log.info("mission %s replanned (%s %s): v%d -> v%d in %.1f ms, tube %.1f m; hold first: %s", active.id,
+                     update.kind, update.detail, from_version, version, 1000 * plan_time_s, plan.tube.length_m,
+                     summary["hold"] or "none")
+            return UploadReply(ok=True, mission_id=active.id, version=version,
+                               summary={**summary, "phase": active.phase, "replanned": True})
+
+    def _swarm_now(self, active: _Active) -> tuple[dict[int, tuple[float, float]], dict[int, float]]:
+        """Where the monitor has every vehicle [m; plane], and the arc length on the
+        current tube of each one flying (not lost, in the air, not past the finish)."""
+        positions: dict[int, tuple[float, float]] = {}
+        along: dict[int, float] = {}
+        for sysid in active.sysids:
+            track = active.monitor.progress(sysid)
+            if track["xy"] is None:
+                continue
+            positions[sysid] = (float(track["xy"][0]), float(track["xy"][1]))
+            up = (track["altitude_m"] or 0.0) >= LANDED_ALTITUDE_M
+            if up and not track["finished"] and track["along_m"] is not None and sysid not in active.verdict.lost:
+                along[sysid] = float(track["along_m"])
+        return positions, along
+
+    def _adopt_replan(self, active: _Active, plan: SwarmPlan, update: Any) -> None:
+        """Track the new plan version: the monitor judges against it from now on."""
+        from columba.planner.mission.geometry import Obstacles
+
+        record = self.store.mission(active.id)
+        assert record is not None
+        active.record, active.plan = record, plan
+        active.tube, active.params = plan.tube.to_tube(), plan.controller.to_params()
+        outside = active.monitor.switch_plan(active.tube, Obstacles.from_environment(update.mission.environment),
+                                             version=plan.version, now_s=self._clock.wall())
+        if outside:
+            log.warning("mission %s v%d: vehicles %s start outside the new tube (their agents hold first)",
+                        active.id, plan.version, outside)
+        self._gate.set_limits(AdmissionLimits.for_plan(plan))
+        active.stall = StallWatch(self.config.stall_timeout_s)  # progress is along the new tube now
+        now = self._clock.monotonic()  # the time limit: what is flown so far plus the new plan's
+        active.verdict.time_limit_s = max(active.verdict.time_limit_s,
+                                          active.timer.flown_s(now) + time_limit_s(self.config, plan.controller))
+
+    def _no_route(self, active: _Active, update: Any, reason: str, from_version: int, source: str) -> UploadReply:
+        """An update that leaves no route: the swarm holds, the mission ends failed with the
+        reason, the previous plan stays stored and current."""
+        with self._lock:
+            wall = self._clock.wall()
+            self.store.note_replan_failure(mission_id=active.id, kind=update.kind, from_version=from_version,
+                                           reason=reason, detail=update.detail, toml=update.text, now=wall)
+            active.verdict.record(active.verdict.failure("no_route", wall, counts=True, reason=reason,
+                                                         update=update.kind, **update.detail))
+            log.error("mission %s: the %s update leaves no route: %s; the swarm holds, the mission fails (plan v%d "
+                      "stays)", active.id, update.kind, reason, from_version)
+            if active.phase == "flying":
+                self.command("hold", active.id)
+            else:
+                self._issue("hold", active.id)
+            result = self._result(active, wall, completed=False)
+            result["reason"] = f"no route: {reason}"
+            self._set_phase(active, "failed", wall, result=result)
+            active.monitor.deactivate()
+        err = MissionError(f"no route: {reason}; the swarm holds and mission {active.id!r} ended failed "
+                           f"(plan v{from_version} stays stored)", source=source, field="route")
+        return UploadReply(ok=False, mission_id=active.id, version=from_version, error=str(err), field="route",
+                           summary={"phase": "failed", "no_route": True, "reason": reason})
+
+    def _note_plan_flown(self, state: AgentState) -> None:
+        """Zenoh thread: the plan version an agent's state says it flies; the moment every
+        vehicle still flying says it flies the latest replan's version is its switch time."""
+        from columba.gcs.protocol import version_code
+
+        self._flown[state.sysid] = state.plan_code
+        switch, active = self._switch, self._active
+        if switch is None or switch["switched_after_s"] is not None or active is None:
+            return
+        code = version_code(switch["version"])
+        if state.plan_code == code and state.sysid not in switch["switched"]:
+            switch["switched"].append(state.sysid)
+        if all(i in switch["switched"] for i in active.verdict.flying()):
+            switch["switched_after_s"] = round(self._clock.monotonic() - switch["requested"], 4)
+            log.info("every agent flies plan v%d, %.0f ms after the update", switch["version"],
+                     1000 * switch["switched_after_s"])
+
+    def _replan_report(self) -> dict[str, Any]:
+        """The status's ``replan``: the plan version judged against, what each agent flies
+        (version codes, 1..255), the latest switch and the replan log."""
+        active = self._active
+        if active is None:
+            return {}
+        switch = self._switch
+        return {
+            "plan_version": active.plan.version,
+            "judged_version": active.monitor.plan_version,
+            "agents_version_code": {str(k): v for k, v in sorted(self._flown.items())},
+            "switch": None if switch is None else {k: v for k, v in switch.items() if k != "requested"},
+            "history": self.store.replans(active.id)[-10:],
+        }
 
     # ================================================================ commands
     def _on_command(self, query: Any) -> None:
@@ -660,6 +863,7 @@ class GcsDaemon:
             return
         if self._gate.admit(sender, state, self._clock.wall()) is None:
             self._presence.state(state, self._clock.monotonic())
+            self._note_plan_flown(state)
 
     def _on_mavlink(self, sysid: int, stamp_s: float, msg: Any) -> None:
         """The newest HEARTBEAT / LOCAL_POSITION_NED of a vehicle (from ``drain``)."""
@@ -852,6 +1056,7 @@ class GcsDaemon:
                 failures=active.verdict.failures, presence=self._presence, heartbeats=self._heartbeat,
             )
         report["geofence"] = self.fence.report()
+        report["replan"] = self._replan_report()
         return self._with_security(report)
 
     def _with_security(self, report: dict[str, Any]) -> dict[str, Any]:
