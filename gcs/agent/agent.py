@@ -437,13 +437,66 @@ class Agent:
             self.link.set_anchor(plan.anchor)  # telemetry reaches the plane through it (link.py)
         self._lost = frozenset()
         self._hierarchy = self._flight.hierarchy
+        replanned = current is not None and current.plan.mission_id == plan.mission_id
         log.info("agent %d: plan %s v%d", self.sysid, plan.mission_id, plan.version)
+        if replanned:
+            self._check_rejoin(self._flight)
 
     @property
     def plan(self) -> SwarmPlan | None:
         return self._flight.plan if self._flight else None
 
     @property
+    # ------------------------------------------------------------------ replan in flight
+    REJOIN_MARGIN_M = 0.05  # back inside when the disc is this far inside the new tube [m]
+    REJOIN_STOPPED_M_S = 0.2  # "held": slower than this [m/s]
+    REJOIN_SPEED_M_S = 0.5  # stepping back in, towards the nearest centre-line point [m/s]
+
+    def _check_rejoin(self, flight: Flight) -> None:
+        """A new plan version of the flying mission (a replan).  The blend is in the tube
+        (:mod:`columba.gcs.daemon.replan`: where the swarm is, the new tube is the old one),
+        so an agent whose disc is inside the new tube flies on with the law, not stopping.
+        One whose disc is not (a new obstacle's clearance reaches over it, or the new
+        route leaves the old tube before it) holds first: zero velocity until it is
+        slower than ``REJOIN_STOPPED_M_S``, then it steps straight towards its nearest
+        point of the new centre line at ``REJOIN_SPEED_M_S`` (its neighbours see its
+        state and command and keep off) and flies the law once its disc is
+        ``REJOIN_MARGIN_M`` inside."""
+        sample = self._last_sample
+        if sample is None or self.finished or self.phase not in ("ready", "flying"):
+            self._rejoin = None
+            return
+        p = np.asarray(sample.p_xy, dtype=float)
+        if not np.all(np.isfinite(p)):
+            return
+        gap = float(flight.tube.project(p).boundary_distance[0]) - flight.params.r_p
+        if gap >= 0.0:
+            self._rejoin = None
+            return
+        self._rejoin = "hold"
+        self.rejoins += 1
+        log.warning("agent %d: plan v%d: the vehicle's disc is %.2f m outside the new tube: holding first, then "
+                    "stepping back in", self.sysid, flight.plan.version, -gap)
+
+    def _rejoin_command(self, pending: PendingStep, law: np.ndarray) -> np.ndarray:
+        """The command while a replan's new tube does not hold this vehicle's disc."""
+        flight = pending.flight
+        assert flight is not None
+        proj = flight.tube.project(pending.p)
+        if float(proj.boundary_distance[0]) >= flight.params.r_p + self.REJOIN_MARGIN_M:
+            self._rejoin = None
+            log.info("agent %d: inside the new tube of plan v%d: flying it", self.sysid, flight.plan.version)
+            return law
+        if self._rejoin == "hold":
+            if float(np.hypot(*pending.v)) > self.REJOIN_STOPPED_M_S:
+                return np.zeros(2)
+            self._rejoin = "rejoin"
+        to = np.asarray(proj.foot[0]) - pending.p
+        d = float(np.hypot(*to))
+        if d < 1e-9:
+            return np.zeros(2)
+        return to / d * min(self.REJOIN_SPEED_M_S, flight.params.v_max, d / max(self._period, 1e-3))
+
     def flight(self) -> Flight | None:
         """The plan being flown, parsed (None before the first plan)."""
         return self._flight
@@ -595,9 +648,13 @@ class Agent:
             fault = self._step_fault(pending, v_cmd)
             climb = 0.0
             if fault is None:
-                if v_cmd is None or self.phase != "flying":
+                if v_cmd is None:
                     v_cmd = np.zeros(2)
+        After a replan that left this vehicle's disc outside the new tube, the law's
+        command gives way to :meth:`_rejoin_command` until it is back inside.
                 climb = self._climb(sample, flight)
+        if self._rejoin is not None and v_cmd is not None and self.phase == "flying" and pending.flight is not None:
+            v_cmd = self._rejoin_command(pending, v_cmd)
                 if not math.isfinite(climb):
                     fault = "non-finite climb command"
             if fault is not None:
@@ -715,7 +772,7 @@ class Agent:
     def _rebuild_hierarchy(self, flight: Flight, lost: frozenset[int]) -> None:
         h = self._plans.without(flight, lost)
         newly = sorted(lost - self._lost)
-        if newly and self.phase == "flying":
+        if newly and self.phase in ("ready", "flying"):
             mine = flight.hierarchy.leaders.get(self.sysid, ())
             gone = [j for j in newly if j in mine]
             if gone:
@@ -733,7 +790,8 @@ class Agent:
             f |= FLAG_HOLDING
         if self.phase == "landed":
             f |= FLAG_LANDED
-        return f
+        flight = self._flight
+        return AgentState.flags_with_plan(f, flight.plan.version if flight is not None else None)
 
     def _publish_state(
         self, xi: np.ndarray, v: np.ndarray, p: np.ndarray, along: float, v_cmd: np.ndarray
@@ -850,9 +908,6 @@ class Agent:
             link.send_velocity((0.0, 0.0), climb)
 
         await link.start_offboard(prime, rate_hz=self.config.rate_hz)
-        # "ready": in offboard, holding position while climbing (the step sends zero
-        # horizontal velocity) until everyone heard is in offboard too.  The fail-safe
-        # starts afresh (a resumed flight after a fail-safe hold).
         self._fault = None
         self._stalled_since = None
         self._left_offboard_since = None
