@@ -189,6 +189,8 @@ class LoopbackStack:
     router: bool = False
     secure: bool = True  # False: the lab-bench shortcut (--insecure everywhere)
     prefix: str = "columba"
+    web: bool = False  # the daemon's live web view on web_port (a free one); off: --no-web
+    web_port: int = 0
     procs: dict[str, _Proc] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
@@ -196,6 +198,8 @@ class LoopbackStack:
         self.base_port = self.base_port or free_udp_block(self.count)
         self.gcs_port = self.gcs_port or free_udp_port()
         self.zenoh_port = self.zenoh_port or free_tcp_port()
+        if self.web:
+            self.web_port = self.web_port or free_tcp_port()
         if self.agent_groups is None:
             self.agent_groups = [tuple(range(1, self.count + 1))]
 
@@ -278,6 +282,7 @@ class LoopbackStack:
         return self._launch("gcs", self._cli(
             "gcs", "serve", "--data-dir", str(self.data_dir), "--tlog-dir", str(self.tlog_dir),
             *zenoh, "--mavlink-port", str(self.gcs_port), *([] if self.secure else ["--insecure"]),
+            *(["--web-port", str(self.web_port)] if self.web else ["--no-web"]),
             *self.daemon_args,
             nice=self.yield_to_sim,
         ))
@@ -287,6 +292,27 @@ class LoopbackStack:
         self.procs["gcs"].kill()
         time.sleep(down_s)
         return self.start_daemon()
+
+    @property
+    def web_url(self) -> str:
+        return f"http://127.0.0.1:{self.web_port}/"
+
+    def web_token(self, timeout_s: float = 30.0) -> str:
+        """The operator token of the daemon's web view (from ``<data_dir>/web.json``, written
+        once it listens; a restarted daemon has a new one)."""
+        import json
+
+        path = self.data_dir / "web.json"
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            try:
+                info = json.loads(path.read_text(encoding="utf-8"))
+                if info.get("url") == self.web_url:
+                    return str(info["token"])
+            except (OSError, ValueError, KeyError):
+                pass
+            time.sleep(0.1)
+        raise RuntimeError(f"the daemon's web view did not come up on {self.web_url} within {timeout_s:g} s")
 
     @property
     def plan_path(self) -> Path:

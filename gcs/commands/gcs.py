@@ -39,6 +39,9 @@ def command() -> None:
               help="Seconds without progress along the tube before the mission ends as stalled (default 15).")
 @click.option("--insecure", is_flag=True, default=None,
               help="Lab bench only: no Zenoh authentication or access control, unsigned messages (logged).")
+@click.option("--web-port", type=int, help="Port of the live web view (default 8080; 0: a free port).")
+@click.option("--web-host", help="Address the web view listens on (default 127.0.0.1).")
+@click.option("--no-web", is_flag=True, default=None, help="Do not serve the live web view.")
 @invalid_input_exits_2
 def serve(
     config_file: Path | None,
@@ -54,8 +57,15 @@ def serve(
     lost_timeout_s: float | None,
     stall_timeout_s: float | None,
     insecure: bool | None,
+    web_port: int | None,
+    web_host: str | None,
+    no_web: bool | None,
 ) -> None:
-    """Serve missions over Zenoh and monitor the swarm's MAVLink telemetry."""
+    """Serve missions over Zenoh and monitor the swarm's MAVLink telemetry.
+
+    Also serves the operator's live view (http://127.0.0.1:8080 by default): viewing needs
+    nothing, its controls the operator token printed at start (or the operator password).
+    """
     from columba.gcs.daemon.config import load_config
     from columba.gcs.daemon.service import main
 
@@ -73,6 +83,7 @@ def serve(
         },
         "mavlink": {"port": mavlink_port, "bind": mavlink_bind},
         "security": {"enabled": False if insecure else None},
+        "web": {"enabled": False if no_web else None, "port": web_port, "host": web_host},
     }
     config = load_config(config_file, overrides)
     from columba.gcs.security import ensure_security_files
@@ -86,7 +97,7 @@ def serve(
 
     warm_up()  # the monitor projects every telemetry sample onto the tube
     try:
-        status = main(config)
+        status = main(config, on_web=_print_web)
     except OSError as err:  # e.g. the MAVLink port is taken by another ground station
         print(f"columba: error: cannot bind udp://{config.mavlink.bind}:{config.mavlink.port}: {err.strerror}",
               file=sys.stderr)
@@ -97,6 +108,11 @@ def serve(
         print(f"columba: error: cannot open the Zenoh session: {err}", file=sys.stderr)
         sys.exit(1)
     sys.exit(status)
+
+
+def _print_web(server: Any) -> None:
+    print(f"columba gcs: live view on {server.url} (viewing needs nothing); operator token for its controls: "
+          f"{server.auth.token} (also in DATA_DIR/web.json; or the operator password of credentials.json)", flush=True)
 
 
 @command.command(name="credentials")

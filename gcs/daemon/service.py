@@ -1066,8 +1066,9 @@ class GcsDaemon:
         return report
 
 
-def main(config: GcsConfig) -> int:
-    """Run the daemon until SIGINT or SIGTERM; returns the exit status."""
+def main(config: GcsConfig, *, on_web: Any = None) -> int:
+    """Run the daemon until SIGINT or SIGTERM; returns the exit status.  ``on_web(server)``:
+    called once the web view listens (see :meth:`GcsDaemon.run`)."""
     stop = threading.Event()
 
     def _signal(signum: int, _frame: Any) -> None:
@@ -1077,5 +1078,5 @@ def main(config: GcsConfig) -> int:
     signal.signal(signal.SIGINT, _signal)
     signal.signal(signal.SIGTERM, _signal)
     daemon = GcsDaemon(config)
-    daemon.run(stop)
+    daemon.run(stop, on_web=on_web)
     return 0
