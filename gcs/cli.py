@@ -20,6 +20,7 @@ SUBCOMMANDS = {
     "agent": "agent",
     "mission": "mission",
     "demo": "demo",
+    "paper": "paper",
 }
 
 
