@@ -416,6 +416,10 @@ class Agent:
         self._supervised_mono = clock.monotonic()  # the supervisor's latest tick
         self._resumed_mono = -math.inf  # when the process last ran again after being stopped
         self._left_offboard_since: float | None = None  # the vehicle seen out of offboard since
+        # a replan left this vehicle's disc outside the new tube: "hold" (braking), then
+        # "rejoin" (stepping back in); None: flying the law (see _check_rejoin)
+        self._rejoin: str | None = None
+        self.rejoins = 0  # times a replan found this vehicle outside its new tube
 
     # ------------------------------------------------------------------ inputs
     def set_plan(self, plan: SwarmPlan) -> None:
@@ -432,21 +436,16 @@ class Agent:
             self.resumes = 0
             if self.phase in ("landed", "failed"):
                 self.phase = "idle"
+        replanned = current is not None and current.plan.mission_id == plan.mission_id
         self._flight = Flight.from_plan(plan, self.sysid, self._plans)
+        if replanned:
+            self._check_rejoin(self._flight)
         if self.link is not None:  # (None: the law alone, in tests)
             self.link.set_anchor(plan.anchor)  # telemetry reaches the plane through it (link.py)
         self._lost = frozenset()
         self._hierarchy = self._flight.hierarchy
-        replanned = current is not None and current.plan.mission_id == plan.mission_id
         log.info("agent %d: plan %s v%d", self.sysid, plan.mission_id, plan.version)
-        if replanned:
-            self._check_rejoin(self._flight)
 
-    @property
-    def plan(self) -> SwarmPlan | None:
-        return self._flight.plan if self._flight else None
-
-    @property
     # ------------------------------------------------------------------ replan in flight
     REJOIN_MARGIN_M = 0.05  # back inside when the disc is this far inside the new tube [m]
     REJOIN_STOPPED_M_S = 0.2  # "held": slower than this [m/s]
@@ -497,6 +496,11 @@ class Agent:
             return np.zeros(2)
         return to / d * min(self.REJOIN_SPEED_M_S, flight.params.v_max, d / max(self._period, 1e-3))
 
+    @property
+    def plan(self) -> SwarmPlan | None:
+        return self._flight.plan if self._flight else None
+
+    @property
     def flight(self) -> Flight | None:
         """The plan being flown, parsed (None before the first plan)."""
         return self._flight
@@ -640,7 +644,11 @@ class Agent:
         """Hand the step's setpoint to the link (in offboard; zero unless flying).
 
         A faulty step (see :meth:`_step_fault`) sends zero velocity and zero climb.
+        After a replan that left this vehicle's disc outside the new tube, the law's
+        command gives way to :meth:`_rejoin_command` until it is back inside.
         """
+        if self._rejoin is not None and v_cmd is not None and self.phase == "flying" and pending.flight is not None:
+            v_cmd = self._rejoin_command(pending, v_cmd)
         sample, flight = pending.sample, pending.flight
         sent = np.zeros(2)  # not in offboard: the autopilot holds or lands (no horizontal command)
         now = self.clock.monotonic()
@@ -648,13 +656,9 @@ class Agent:
             fault = self._step_fault(pending, v_cmd)
             climb = 0.0
             if fault is None:
-                if v_cmd is None:
+                if v_cmd is None or self.phase != "flying":
                     v_cmd = np.zeros(2)
-        After a replan that left this vehicle's disc outside the new tube, the law's
-        command gives way to :meth:`_rejoin_command` until it is back inside.
                 climb = self._climb(sample, flight)
-        if self._rejoin is not None and v_cmd is not None and self.phase == "flying" and pending.flight is not None:
-            v_cmd = self._rejoin_command(pending, v_cmd)
                 if not math.isfinite(climb):
                     fault = "non-finite climb command"
             if fault is not None:
@@ -772,7 +776,7 @@ class Agent:
     def _rebuild_hierarchy(self, flight: Flight, lost: frozenset[int]) -> None:
         h = self._plans.without(flight, lost)
         newly = sorted(lost - self._lost)
-        if newly and self.phase in ("ready", "flying"):
+        if newly and self.phase == "flying":
             mine = flight.hierarchy.leaders.get(self.sysid, ())
             gone = [j for j in newly if j in mine]
             if gone:
@@ -908,6 +912,9 @@ class Agent:
             link.send_velocity((0.0, 0.0), climb)
 
         await link.start_offboard(prime, rate_hz=self.config.rate_hz)
+        # "ready": in offboard, holding position while climbing (the step sends zero
+        # horizontal velocity) until everyone heard is in offboard too.  The fail-safe
+        # starts afresh (a resumed flight after a fail-safe hold).
         self._fault = None
         self._stalled_since = None
         self._left_offboard_since = None
