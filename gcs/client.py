@@ -139,6 +139,53 @@ class GcsClient:
         raw = self._query(self.keys.upload, payload=payload, attachment=json.dumps(opts), timeout_s=timeout_s)
         return UploadReply.model_validate_json(raw)
 
+    def replan(
+        self,
+        *,
+        obstacle: tuple[float, float, float] | None = None,
+        goal: tuple[float, float] | None = None,
+        mission: str | Path | None = None,
+        mission_id: str | None = None,
+        source: str | None = None,
+        timeout_s: float = 60.0,
+    ) -> UploadReply:
+        """Change the current mission in flight: add a disc ``obstacle`` (x, y, r [m]),
+        move the ``goal`` (x, y [m]), or give a new ``mission`` (TOML text or a file path)
+        with the same id; exactly one of them.  ``mission_id``: only if it is the current
+        one.  Returns the daemon's :class:`UploadReply`: ``ok`` with the new plan
+        ``version`` and ``summary`` (``plan_time_s``, ``hold``, ...), or ``ok=False`` with
+        ``error`` and ``field`` (``route``: the update left no route, the mission failed)."""
+        given = [x is not None for x in (obstacle, goal, mission)]
+        if sum(given) != 1:
+            raise ValueError("give exactly one of obstacle, goal, mission")
+        opts: dict[str, Any] = {"mission_id": mission_id, "source": source or "<replan>"}
+        payload: str | bytes = b""
+        if obstacle is not None:
+            opts.update(replan="obstacle", obstacle=[float(v) for v in obstacle])
+        elif goal is not None:
+            opts.update(replan="goal", goal=[float(v) for v in goal])
+        else:
+            assert mission is not None
+            payload, name = self._mission_payload(mission)
+            opts.update(replan="mission", source=source or name)
+        raw = self._query(self.keys.upload, payload=payload, attachment=json.dumps(opts), timeout_s=timeout_s)
+        return UploadReply.model_validate_json(raw)
+
+    @staticmethod
+    def _mission_payload(mission: str | Path) -> tuple[str | bytes, str]:
+        """A mission's bytes (from a file path, bounded) or its text, and a name for errors."""
+        if isinstance(mission, Path) or ("\n" not in mission and len(mission) < 4096 and Path(mission).is_file()):
+            path = Path(mission)
+            try:
+                if path.stat().st_size > MAX_UPLOAD_BYTES:
+                    raise MissionError(f"{path.stat().st_size} bytes: too large to upload "
+                                       f"(more than {MAX_UPLOAD_BYTES} bytes)", source=str(path))
+                with path.open("rb") as f:
+                    return f.read(MAX_UPLOAD_BYTES + 1), str(path)
+            except OSError as err:
+                raise MissionError(f"cannot read: {err.strerror or err}", source=str(path)) from None
+        return str(mission), "<upload>"
+
     def status(self, *, timeout_s: float = 5.0) -> dict[str, Any]:
         return json.loads(self._query(self.keys.status, timeout_s=timeout_s))
 

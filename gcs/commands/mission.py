@@ -273,6 +273,82 @@ def plan(ctx: click.Context, out: Path | None) -> None:
         out.write_text(text + "\n", encoding="utf-8")
 
 
+# ---------------------------------------------------------------------------- replanning in flight
+def _replan(ctx: click.Context, as_json: bool, **change: Any) -> None:
+    """Send one change of the current mission; print the new plan version (or the error)."""
+    from columba.gcs.client import GcsUnreachable
+
+    client = _client(ctx)
+    try:
+        reply = client.replan(**change)
+    except GcsUnreachable as err:
+        _fail(str(err))
+    finally:
+        client.close()
+    if not reply.ok:
+        if as_json:
+            print(json.dumps(reply.model_dump(), indent=2))
+        internal = (reply.error or "").startswith("internal error")
+        # no route: a valid update the swarm cannot fly (it holds, the mission failed): 1;
+        # anything the update itself gets wrong: 2, and the mission flies on
+        _fail(reply.error or "update refused", EXIT_FAILED if internal or reply.field == "route" else EXIT_INVALID)
+    if as_json:
+        print(json.dumps(reply.model_dump(), indent=2))
+        return
+    s = reply.summary
+    if not s.get("replanned"):
+        _print_summary(reply.mission_id or "?", reply.version, s)
+        return
+    hold = s.get("hold") or []
+    print(f"mission {reply.mission_id} v{reply.version} replanned in flight ({s.get('kind')}): tube "
+          f"{s.get('tube_length_m', 0):.2f} m from the swarm, planned in {1000 * s.get('plan_time_s', 0):.0f} ms; "
+          + (f"vehicles {', '.join(map(str, hold))} hold first (outside the new tube)" if hold
+             else "every vehicle switches without stopping"))
+
+
+@command.group(name="obstacle")
+def obstacle() -> None:
+    """Change the obstacles of the current mission (in flight: replanned from where the swarm is)."""
+
+
+@obstacle.command(name="add")
+@click.argument("x", type=float)
+@click.argument("y", type=float)
+@click.argument("r", type=float)
+@click.option("--mission", "mission_id", help="Only if this is the current mission id.")
+@click.option("--json", "as_json", is_flag=True, help="The daemon's reply as JSON.")
+@click.pass_context
+def obstacle_add(ctx: click.Context, x: float, y: float, r: float, mission_id: str | None, as_json: bool) -> None:
+    """A disc obstacle at (X, Y) of radius R [m, mission plane] (use -- before negative numbers)."""
+    _replan(ctx, as_json, obstacle=(x, y, r), mission_id=mission_id, source="obstacle add")
+
+
+@command.command(name="goal")
+@click.argument("x", type=float)
+@click.argument("y", type=float)
+@click.option("--mission", "mission_id", help="Only if this is the current mission id.")
+@click.option("--json", "as_json", is_flag=True, help="The daemon's reply as JSON.")
+@click.pass_context
+def goal(ctx: click.Context, x: float, y: float, mission_id: str | None, as_json: bool) -> None:
+    """Move the goal of the current mission to (X, Y) [m, mission plane]."""
+    _replan(ctx, as_json, goal=(x, y), mission_id=mission_id, source="goal")
+
+
+@command.command(name="update")
+@click.argument("file", type=click.Path(path_type=Path))
+@click.option("--mission", "mission_id", help="Only if this is the current mission id.")
+@click.option("--json", "as_json", is_flag=True, help="The daemon's reply as JSON.")
+@click.pass_context
+@invalid_input_exits_2
+def update(ctx: click.Context, file: Path, mission_id: str | None, as_json: bool) -> None:
+    """A new mission FILE for the current mission (same id and swarm): replanned in flight."""
+    from columba.planner.mission.schema import MissionError
+
+    if not file.is_file():
+        raise MissionError("cannot read: no such file", source=str(file))
+    _replan(ctx, as_json, mission=file, mission_id=mission_id, source=str(file))
+
+
 # ---------------------------------------------------------------------------- commands
 def _command(ctx: click.Context, name: str, mission_id: str | None) -> None:
     from columba.gcs.client import GcsUnreachable
