@@ -17,8 +17,10 @@ the tube and no two centres come closer than the conflict distance ``d = 2 r_p``
   hexagonal packing).  Lanes two apart are level with each other and ``2 g`` apart,
   which needs ``g >= d / 2`` for ``k >= 3``;
 * *throughput*: ``k v_max / P`` vehicles per second, the best over ``k``;
-* the *minimum pass-through time* of ``N`` vehicles: the first can reach the section
-  no sooner than its straight-line distance at ``v_max``; the stream then crosses
+* the *minimum pass-through time* of ``N`` vehicles, of which ``M`` start before the
+  section (the others start past it and only the distance bound holds them): the first
+  of the ``M`` can reach the section no sooner than its straight-line distance at
+  ``v_max``; the ``M`` then cross
   lane by lane (two staggered groups of lanes, one every ``P / (2 v_max)``; one lane:
   one vehicle every ``P / v_max``); the last vehicle still has the section's distance
   to the finishing line to fly.  The bound is never below the distance bound.
@@ -110,6 +112,7 @@ class Capacity:
     """The capacity bound of one start (module docstring); times [s], lengths [m]."""
 
     n: int
+    crossing_n: int  # the vehicles that start before the narrowest section (the others are past it)
     v_max_m_s: float
     narrowest: Lanes  # the pattern at the narrowest section
     section_along_m: float  # where along the tube that section is
@@ -125,6 +128,7 @@ class Capacity:
         return {
             "bound_s": self.bound_s if math.isfinite(self.bound_s) else None,
             "lanes": self.narrowest.lanes,
+            "crossing_n": self.crossing_n,
             "vehicles_per_s": self.narrowest.vehicles_per_s,
             "width_m": self.narrowest.width_m,
             "band_m": self.narrowest.band_m,
@@ -164,9 +168,13 @@ def capacity_bound(tube: Tube, start: ArrayLike, v_max: float, r_p: float,
     k = int(np.argmin(tube.radius))
     lanes = lanes_across(2.0 * float(tube.radius[k]), r_p, v_max, spacing_m)
     narrow = _section(tube, k)
-    to_section = float(np.min(_to_segment(p, *narrow))) / v_max if (n and tube.s[k] > 0) else 0.0
+    # only the vehicles that start before the section cross it (a pack strung along a
+    # narrow tube may start partly beyond its waist)
+    before = p[tube.project(p).along < tube.s[k]] if n and tube.s[k] > 0 else p
+    m = before.shape[0]
+    to_section = float(np.min(_to_segment(before, *narrow))) / v_max if (m and tube.s[k] > 0) else 0.0
     mid = (narrow[0] + narrow[1]) / 2.0
     after = max(0.0, float(_to_segment(mid[None, :], *finish)[0]) - lanes.width_m / 2.0) / v_max
-    crossing = lanes.crossing_time_s(n, v_max)
-    bound = max(distance_bound, to_section + crossing + after)
-    return Capacity(n, float(v_max), lanes, float(tube.s[k]), to_section, crossing, after, distance_bound, bound)
+    crossing = lanes.crossing_time_s(m, v_max)
+    bound = max(distance_bound, to_section + crossing + after) if m else distance_bound
+    return Capacity(n, m, float(v_max), lanes, float(tube.s[k]), to_section, crossing, after, distance_bound, bound)

@@ -48,7 +48,7 @@ Definitions (positions are vehicle centres ``p``; ``r_p`` is the physical radius
   lines, because a vehicle may cut the inside of a bend):
   ``lower_bound_distance_s = max_i dist(p_i, finishing line) / v_max`` (the last
   vehicle's distance at full speed) and ``lower_bound_capacity_s``: every vehicle
-  must cross the narrowest cross-section (width ``w = 2 r_min``); discs kept ``2 r_p``
+  starting before the narrowest cross-section (width ``w = 2 r_min``) must cross it; discs kept ``2 r_p``
   apart can only cross it so fast (a packing bound, :func:`_crossing_time`); add the
   first vehicle's distance to that section and the section's distance to the
   finishing line.
@@ -103,6 +103,11 @@ def lower_bounds(tube: Tube, start: ArrayLike, v_max: float, r_p: float) -> tupl
     k = int(np.argmin(tube.radius))
     narrow = _section(tube, k)
     width = 2.0 * float(tube.radius[k])
+    if tube.s[k] > 0:  # only the vehicles that start before the section cross it
+        p = p[tube.project(p).along < tube.s[k]]
+        n = p.shape[0]
+        if n == 0:
+            return dist_bound, 0.0
     first = float(np.min(_distance_to_segment(p, *narrow))) if tube.s[k] > 0 else 0.0
     mid = (narrow[0] + narrow[1]) / 2.0
     last_leg = max(0.0, float(_distance_to_segment(mid[None, :], *finish)[0]) - width / 2.0)

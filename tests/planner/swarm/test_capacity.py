@@ -116,3 +116,21 @@ def test_simulate_json_carries_the_capacity_bound() -> None:
     assert out["capacity_bound_s"] == pytest.approx(cap["bound_s"]) and cap["lanes"] == 7
     assert out["capacity_bound_s"] >= out["lower_bound_distance_s"]
     assert "capacity bound" in summary(out)
+
+
+def test_vehicles_starting_past_the_waist_do_not_cross_it() -> None:
+    """A pack strung along the tube (Table 2's is): 7 vehicles before the waist at
+    x = 4.7 .. 3.5 (0.2 m apart: closer than 2 r_p, which the bound does not need),
+    3 past it at x = 6, 6.5, 7.  The first of the 7 reaches the waist in 0.1 s, they
+    cross in 6 x 0.5 / 3 = 1 s, the last flies 4.75 m on: 0.1 + 1.0 + 1.583 s, above
+    the distance bound 6.5 / 3."""
+    before = np.linspace(4.7, 3.5, 7)
+    start = np.column_stack([np.concatenate([before, [6.0, 6.5, 7.0]]), np.zeros(10)])
+    cap = capacity_bound(waist_tube(), start, V, R_P)
+    assert cap.n == 10 and cap.crossing_n == 7
+    assert cap.to_section_s == pytest.approx(0.3 / 3)
+    assert cap.crossing_s == pytest.approx(1.0)
+    assert cap.distance_bound_s == pytest.approx(6.5 / 3)
+    assert cap.bound_s == pytest.approx(0.1 + 1.0 + 4.75 / 3)
+    ahead = capacity_bound(waist_tube(), start[7:], V, R_P)  # all past it: only the distance bound
+    assert ahead.crossing_n == 0 and ahead.bound_s == pytest.approx(ahead.distance_bound_s) == pytest.approx(4.0 / 3)
