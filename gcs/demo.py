@@ -5,7 +5,9 @@ The processes are started and stopped by :class:`columba.gcs.harness.LoopbackSta
 to the daemon's verdict, prints the result table, writes figures (tube, flown
 trajectories, snapshots, minimum distances, boundary distances; from the vehicles' own
 telemetry in the .tlog files) and the .tlog files into ``<out>``, stops everything and
-returns 0 only if the mission completed with no conflict and no tube exit.
+returns 0 only if the mission completed with no conflict and no tube exit.  Beside the
+daemon's result it reports the offline pass-through of the same plan and its capacity
+bound, so the flown transit (take-off excluded) can be read against both.
 
 Missions are found as given, then among the configs shipped with the package
 (``columba/configs`` in an installed wheel), then in the source tree's ``configs/``, so
@@ -66,6 +68,10 @@ def resolve_mission(name: str | Path | None) -> Path:
 RESULT_ROWS = (
     ("completed", "completed"),
     ("pass_through_time_s", "pass-through time [s]"),
+    ("takeoff_time_s", "  take-off [s]"),
+    ("transit_time_s", "  transit [s]"),
+    ("offline_pass_through_time_s", "offline pass-through [s]"),
+    ("capacity_bound_s", "capacity bound [s]"),
     ("min_separation_m", "min separation [m]"),
     ("conflicts", "conflicts (< 2 r_p)"),
     ("min_boundary_clearance_m", "min boundary clearance [m]"),
@@ -102,6 +108,21 @@ def result_table(result: dict[str, Any], flown: dict[str, Any] | None = None, r_
         lines.append(f"(vehicle radius r_p = {r_p:g} m; a conflict is two centres closer than 2 r_p = {2 * r_p:g} m;"
                      " the disc rows measure each vehicle as a disc of radius r_p)")
     return "\n".join(lines)
+
+
+def offline_figures(mission: Any, plan: Any) -> dict[str, Any]:
+    """What the transit is measured against: the offline pass-through of the same plan
+    (``columba simulate``) and its capacity bound (:mod:`columba.planner.swarm.capacity`)."""
+    from columba.planner.swarm.capacity import capacity_bound
+    from columba.planner.swarm.simulation import simulate
+
+    tube = plan.tube.to_tube()
+    starts = [vp.start_xy for vp in plan.vehicles]  # where the daemon's plan starts them
+    cap = capacity_bound(tube, starts, plan.controller.v_max, plan.controller.r_p)
+    offline = simulate(mission, tube=tube, params=plan.controller.to_params(), start=starts,
+                       ids=[vp.sysid for vp in plan.vehicles], record=False).metrics
+    return {"offline_pass_through_time_s": offline["pass_through_time_s"],
+            "capacity_bound_s": cap.bound_s if cap.bound_s < float("inf") else None, "capacity": cap.to_dict()}
 
 
 def passed(result: dict[str, Any] | None) -> bool:
@@ -243,6 +264,12 @@ def run_demo(settings: DemoSettings, *, echo: Callable[[str], None] = print) -> 
         echo(f"columba demo: no result (phase {status.get('phase')})")
         return 1
     r_p = plan.controller.r_p if plan else None
+    if plan is not None:
+        try:
+            result = {**result, **offline_figures(mission, plan)}
+        except Exception as err:  # a report beside the verdict, not part of it
+            log.exception("offline figures failed")
+            echo(f"offline pass-through: not computed ({err})")
     echo(result_table(result, flown, r_p))
     (out / "result.json").write_text(json.dumps({"result": result, "tlog_replay": flown}, indent=1, default=str))
     tlogs = sorted(stack.tlog_dir.glob("*.tlog"))

@@ -91,6 +91,7 @@ FLEET_RATE_HZ = 5.0  # FleetReport publications while vehicles are lost
 STALL_CHECK_PERIOD_S = 0.5  # how often the progress of the swarm is looked at
 LINK_CHECK_PERIOD_S = 0.05  # how often a client daemon asks its session for a router (every tick)
 REPUBLISH_PERIOD_S = 1.0  # the latest swarm command is published again this often
+TAKEOFF_ALTITUDE_TOLERANCE_M = 0.3  # "at the mission altitude" (the agents' altitude_tolerance_m)
 
 
 @dataclass
@@ -415,7 +416,8 @@ class GcsDaemon:
         self._gate.set_limits(AdmissionLimits.for_plan(plan))
         monitor.plan_version = plan.version
         verdict = Verdict(self.config.failure, sysids, time_limit_s(self.config, plan.controller),
-                          failures=metrics.get("failures", []), lost=metrics.get("lost_sysids", []))
+                          failures=metrics.get("failures", []), lost=metrics.get("lost_sysids", []),
+                          takeoff_at=metrics.get("takeoff_at"))
         return _Active(record=record, plan=plan, tube=tube, monitor=monitor, verdict=verdict, timer=FlightTimer(),
                        stall=StallWatch(self.config.stall_timeout_s), params=plan.controller.to_params())
 
@@ -939,6 +941,8 @@ class GcsDaemon:
                     self._finish(active, wall)
                     if not self.config.land_on_completion:
                         self._issue("hold", active.id)  # a stated safe state either way
+            if active.phase == "flying" and verdict.takeoff_at is None:
+                verdict.airborne(self._airborne(active, verdict.flying()), wall)  # take-off / transit split
             if active.phase == "flying":
                 flying = verdict.flying()
                 passed = bool(flying) and m.finished(flying)
@@ -951,6 +955,18 @@ class GcsDaemon:
             if now - self._last_persist >= 1.0 / self.config.persist_rate_hz and active.phase in IN_FLIGHT:
                 self._last_persist = now
                 self.store.save_metrics(active.id, self._snapshot(active), now=wall)
+
+    def _airborne(self, active: _Active, flying: list[int]) -> bool:
+        """Every vehicle in ``flying`` in offboard at the mission altitude (within the
+        agents' 0.3 m), by its own telemetry: the take-off is over."""
+        offboard = FlightMode.OFFBOARD.custom_mode
+        for sysid in flying:
+            heartbeat = self._heartbeat.get(sysid)
+            altitude = active.monitor.progress(sysid)["altitude_m"]
+            if (heartbeat is None or heartbeat[1] != offboard or altitude is None
+                    or abs(altitude - active.plan.altitude_m) > TAKEOFF_ALTITUDE_TOLERANCE_M):
+                return False
+        return bool(flying)
 
     def _presence_trusted(self, now: float) -> bool:
         """Whether the agents' silence means anything: always for a router or a peer; for

@@ -13,6 +13,11 @@ logged failure counts, else ``completed``.
 
 Failures are stamped with wall time (they are reported next to the monitor's events);
 the flight time is measured on the monotonic clock (:class:`FlightTimer`).
+
+The result splits the flown pass-through time: ``takeoff_time_s`` from the start command
+to the first instant every vehicle not lost was at the mission altitude in offboard
+(:meth:`Verdict.airborne`, latched once), and ``transit_time_s`` from then to the last
+vehicle past the finishing line -- the part the offline ``columba simulate`` models.
 """
 
 from __future__ import annotations
@@ -82,12 +87,22 @@ class Verdict:
     """One mission's failure log and lost vehicles, and the rules that end it."""
 
     def __init__(self, policy: FailurePolicy, sysids: Iterable[int], time_limit_s: float, *,
-                 failures: Iterable[dict[str, Any]] = (), lost: Iterable[int] = ()) -> None:
+                 failures: Iterable[dict[str, Any]] = (), lost: Iterable[int] = (),
+                 takeoff_at: float | None = None) -> None:
         self.policy = policy
         self.sysids = [int(i) for i in sysids]
         self.time_limit_s = float(time_limit_s)
         self.failures: list[dict[str, Any]] = list(failures)
         self.lost: set[int] = set(lost)
+        self.takeoff_at = None if takeoff_at is None else float(takeoff_at)  # [wall s]
+
+    def airborne(self, ready: bool, t: float) -> bool:
+        """Latch the end of the take-off at ``t`` [wall s] the first time ``ready`` (every
+        vehicle not lost at the mission altitude in offboard); True when it latched now."""
+        if self.takeoff_at is None and ready:
+            self.takeoff_at = float(t)
+            return True
+        return False
 
     # ------------------------------------------------------------------ failures
     @staticmethod
@@ -162,12 +177,16 @@ class Verdict:
         """The mission's numbers, from the monitor's ``metrics``.
 
         ``pass_through_time_s``: from the start command to the last vehicle past the
-        finishing line, whenever they all passed, failed or not.  Times in wall s.
+        finishing line, whenever they all passed, failed or not; ``takeoff_time_s`` and
+        ``transit_time_s`` split it at :attr:`takeoff_at` (None while unknown).  Times in wall s.
         """
         through = round(passed_at - started_at, 3) if (passed_at is not None and started_at is not None) else None
+        up = self.takeoff_at
         return {
             "completed": completed,
             "pass_through_time_s": through,
+            "takeoff_time_s": round(up - started_at, 3) if (up is not None and started_at is not None) else None,
+            "transit_time_s": round(passed_at - up, 3) if (up is not None and passed_at is not None) else None,
             "elapsed_s": round(now - started_at, 3) if started_at is not None else None,
             "min_separation_m": metrics["min_separation_m"],
             "conflicts": metrics["conflicts"],
@@ -186,4 +205,4 @@ class Verdict:
 
     def snapshot(self, metrics: dict[str, Any]) -> dict[str, Any]:
         """The monitor's metrics plus the failure log and lost set (what a restart restores)."""
-        return {**metrics, "failures": self.failures, "lost_sysids": sorted(self.lost)}
+        return {**metrics, "failures": self.failures, "lost_sysids": sorted(self.lost), "takeoff_at": self.takeoff_at}
