@@ -180,6 +180,10 @@ class WebServer:
     async def _ws(self, request: web.Request) -> web.WebSocketResponse:
         ws = web.WebSocketResponse(heartbeat=10.0)
         await ws.prepare(request)
+        try:
+            self._update()  # the newest scene for the newcomer (others get it only if it changed)
+        except Exception:
+            log.exception("web feed update failed")
         await ws.send_str(dumps(self.feed.scene))
         self._clients[ws] = None
         try:

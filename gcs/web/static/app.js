@@ -1,7 +1,8 @@
 // Columba live view: the daemon's MAVLink monitor, drawn.  No framework, nothing fetched
 // from outside.  Messages (gcs/web/feed.py): "scene" on every change of the static things,
 // "frame" at the feed rate.  For tests and scripts the rendered state is window.columba:
-// scene, lastFrame, rendered (what the map drew: sysid, x, y [m], state), renderMs.
+// scene, lastFrame, rendered (what the map drew: sysid, x, y [m], state) and drawnFrame
+// (the frame it drew them from), renderMs (draw time per frame [ms]).
 "use strict";
 
 const LEVEL_COLOURS = ["#ffd166", "#4cc9f0", "#80ed99", "#c77dff", "#f78c6b", "#f15bb5", "#9ef01a", "#e0e0e0"];
@@ -269,6 +270,7 @@ function render() {
     ctx.textAlign = "start"; ctx.textBaseline = "alphabetic";
   }
   columba.rendered = rendered;
+  columba.drawnFrame = frame;
   const ms = performance.now() - t0;
   columba.renderMs.push(ms);
   if (columba.renderMs.length > 600) columba.renderMs.shift();
