@@ -466,6 +466,7 @@ class FenceBook:
         bounds = None if active is None else _mission_bounds(active.record.toml)
         if bounds is None:
             return
+        started = []
         with self._lock:
             key = self.key = (active.id, int(active.plan.version))
             self.outcomes, self._pending, self._progress = {}, {}, {}
@@ -480,7 +481,11 @@ class FenceBook:
                 self._progress[sysid] = 0
                 future = self._pool.submit(uploader.upload, sysid, address, list(self._items), self._progress)
                 self._pending[sysid] = future
-                future.add_done_callback(lambda f, k=key, s=sysid: self._done(k, s, f))
+                started.append((sysid, future))
+        # outside the lock: a transfer already done runs its callback here and now (4 items
+        # on loopback take a millisecond), and _done takes the lock
+        for sysid, future in started:
+            future.add_done_callback(lambda f, k=key, s=sysid: self._done(k, s, f))
 
     def asked(self, sysid: int) -> bool:
         """Has vehicle ``sysid`` asked for an item of its upload under way?"""

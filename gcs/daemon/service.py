@@ -637,12 +637,13 @@ class GcsDaemon:
                             "switched_after_s": None, "switched": []}
             self._publish_plan(plan)  # first: the agents switch while the daemon adopts it
             self._adopt_replan(active, plan, update)
-            self.fence.replan(self)
             log.info("mission %s replanned (%s %s): v%d -> v%d in %.1f ms, tube %.1f m; hold first: %s", active.id,
                      update.kind, update.detail, from_version, version, 1000 * plan_time_s, plan.tube.length_m,
                      summary["hold"] or "none")
-            return UploadReply(ok=True, mission_id=active.id, version=version,
-                               summary={**summary, "phase": active.phase, "replanned": True})
+            reply = UploadReply(ok=True, mission_id=active.id, version=version,
+                                summary={**summary, "phase": active.phase, "replanned": True})
+        self.fence.replan(self)  # in the background, not under the daemon's lock
+        return reply
 
     def _swarm_now(self, active: _Active) -> tuple[dict[int, tuple[float, float]], dict[int, float]]:
         """Where the monitor has every vehicle [m; plane], and the arc length on the
