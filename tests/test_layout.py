@@ -143,11 +143,13 @@ def test_the_cycle_finder_finds_cycles() -> None:
         ("columba.gcs.agent", ("columba.gcs.agent", "columba.planner", "columba.gcs.protocol",
                                "columba.gcs.security", "columba.gcs.admission",
                                "columba.gcs.clock", "columba.gcs.zenoh_session", "columba.gcs.logs")),
-        # the daemon knows nothing of the agent's internals
+        # the daemon knows nothing of the agent's internals (it serves the web view)
         ("columba.gcs.daemon", ("columba.gcs.daemon", "columba.planner", "columba.gcs.protocol",
                                 "columba.gcs.security", "columba.gcs.admission",
                                 "columba.gcs.clock", "columba.gcs.zenoh_session", "columba.gcs.mavlink",
-                                "columba.gcs.logs")),
+                                "columba.gcs.logs", "columba.gcs.web")),
+        # the web view observes the daemon through what it is handed, importing none of it
+        ("columba.gcs.web", ("columba.gcs.web", "columba.planner", "columba.gcs.mavlink")),
     ],
 )
 def test_dependencies_point_one_way(package: str, may_use: tuple[str, ...]) -> None:
