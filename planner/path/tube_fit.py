@@ -144,16 +144,13 @@ def chord_clearance(obstacles: Obstacles, curve: FloatArray) -> FloatArray:
 
 
 def _lipschitz_envelope(s: FloatArray, r: FloatArray, slope: float) -> FloatArray:
-    n = s.shape[0]
-    if n <= 4000:
-        return (r[None, :] + slope * np.abs(s[:, None] - s[None, :])).min(axis=1)
-    # Two sweeps suffice for a 1-D cone envelope.
-    out = r.copy()
-    for i in range(1, n):
-        out[i] = min(out[i], out[i - 1] + slope * (s[i] - s[i - 1]))
-    for i in range(n - 2, -1, -1):
-        out[i] = min(out[i], out[i + 1] + slope * (s[i + 1] - s[i]))
-    return out
+    """``min_j r_j + slope |s_i - s_j|`` for ascending ``s``, in O(n): the cones from
+    behind are ``slope s_i + min_{j <= i} (r_j - slope s_j)``, those from ahead
+    ``-slope s_i + min_{j >= i} (r_j + slope s_j)`` (running minima; the n x n form took
+    47 ms for a 58 m tube, the time budget of a whole replan)."""
+    behind = slope * s + np.minimum.accumulate(r - slope * s)
+    ahead = -slope * s + np.minimum.accumulate((r + slope * s)[::-1])[::-1]
+    return np.minimum(np.minimum(behind, ahead), r)
 
 
 def _window_min(r: FloatArray, half: int) -> FloatArray:

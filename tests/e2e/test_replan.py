@@ -12,6 +12,8 @@ variants (20 vehicles, 30 obstacles, repeated updates) are ``benchmarks/replan.p
 from __future__ import annotations
 
 import math
+import subprocess
+import sys
 
 import pytest
 
@@ -20,6 +22,13 @@ from columba.gcs.mavlink.modes import FlightMode
 from columba.gcs.protocol import version_code
 
 pytestmark = pytest.mark.timeout(180)
+
+
+def _cli(s, *args: str) -> subprocess.CompletedProcess:
+    """``columba mission ...`` against the stack, as an operator would type it."""
+    return subprocess.run([sys.executable, "-m", "columba.gcs.cli", "mission", "--connect", s.endpoint,
+                           "--credentials", str(s.credentials_path), *args],
+                          capture_output=True, text=True, timeout=60)
 
 
 def _along(status) -> list[float]:
@@ -43,6 +52,8 @@ def test_an_obstacle_ahead_and_a_moved_goal_are_flown_without_stopping(stack, e2
                           ({"goal": (16.0, 0.0), "mission_id": "no-such-mission"}, "mission_id")):
         reply = client.replan(**change)
         assert not reply.ok and reply.field == field, reply
+    cli = _cli(s, "obstacle", "add", "nan", "0", "1")
+    assert cli.returncode == 2 and "obstacle" in cli.stderr and len(cli.stderr.splitlines()) == 1, cli
     assert client.plan().version == plan.version and client.status()["phase"] == "flying"
 
     # an obstacle on the tube ahead: v2 from where the swarm is, every agent switches
@@ -80,8 +91,8 @@ def test_an_update_that_closes_every_route_holds_the_swarm_and_fails_cleanly(sta
     client, plan = e2e.fly(s)
     e2e.wait_for(lambda: client.status()["phase"] == "flying" and min(_along(client.status())) > 0.5, 60,
                  what="the swarm flying")
-    reply = client.replan(obstacle=(10.0, 0.0, 4.5))  # wall to wall across the corridor
-    assert not reply.ok and reply.field == "route" and "no route" in reply.error, reply
+    cli = _cli(s, "obstacle", "add", "10", "0", "4.5")  # wall to wall across the corridor
+    assert cli.returncode == 1 and "no route" in cli.stderr and "holds" in cli.stderr, cli
     status = client.status()
     assert status["phase"] == "failed" and "no route" in status["result"]["reason"], status
     assert any(f["kind"] == "no_route" for f in status["failures"]), status["failures"]
