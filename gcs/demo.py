@@ -167,6 +167,43 @@ def write_figures(out_dir: Path, mission, plan, tracks, *, t0: float, t1: float 
     return paths, flown_metrics
 
 
+def _tcp_port_free(port: int) -> bool:
+    import socket
+
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
+        try:
+            sock.bind(("127.0.0.1", port))
+        except OSError:
+            return False
+    return True
+
+
+def _mean_progress(status: dict[str, Any]) -> float:
+    vals = [v.get("progress") or 0.0 for v in status.get("vehicles", [])]
+    return sum(vals) / len(vals) if vals else 0.0
+
+
+def _screenshot_later(url: str, path: Path) -> Any:
+    """A thread taking a headless Chromium screenshot of the live view (the demo's flight
+    goes on meanwhile); its ``outcome`` is the file or a one-line reason there is none."""
+    import threading
+
+    from columba.gcs.web.browser import NoBrowser, screenshot
+
+    def run() -> None:
+        try:
+            thread.outcome = str(screenshot(url, path, nice=10))
+        except NoBrowser as why:
+            thread.outcome = f"not taken ({why})"
+        except Exception as err:  # a figure, not the verdict
+            thread.outcome = f"not taken ({type(err).__name__}: {err})"
+
+    thread = threading.Thread(target=run, name="web-screenshot", daemon=True)
+    thread.outcome = "not taken (still running)"
+    thread.start()
+    return thread
+
+
 @dataclass(frozen=True)
 class DemoSettings:
     mission: Path
@@ -175,6 +212,8 @@ class DemoSettings:
     land_wait_s: float = 15.0
     figures: bool = True
     agent_groups: Sequence[Sequence[int]] | None = None
+    web: bool = False  # the daemon's live web view up during the demo, a screenshot mid-flight
+    web_port: int = 8080  # taken if free, else a free one
 
 
 def run_demo(settings: DemoSettings, *, echo: Callable[[str], None] = print) -> int:
@@ -186,7 +225,10 @@ def run_demo(settings: DemoSettings, *, echo: Callable[[str], None] = print) -> 
     out = Path(settings.out_dir)
     count = mission.swarm.count
     echo(f"columba demo: {mission.id} ({count} vehicles) -> {out}")
-    stack = LoopbackStack(settings.mission, out, count, agent_groups=settings.agent_groups)
+    web_port = (settings.web_port if _tcp_port_free(settings.web_port) else 0) if settings.web else 0
+    stack = LoopbackStack(settings.mission, out, count, agent_groups=settings.agent_groups, web=settings.web,
+                          web_port=web_port)
+    shot: list[Any] = []
     result: dict[str, Any] | None = None
     status: dict[str, Any] = {}
     try:
@@ -204,6 +246,8 @@ def run_demo(settings: DemoSettings, *, echo: Callable[[str], None] = print) -> 
             echo(f"  daemon on {stack.endpoint}, vehicles on UDP {stack.base_port}..{stack.base_port + count - 1}, "
                  f"GCS stream on UDP {stack.gcs_port}")
             echo(f"  security on: Zenoh auth + access control, signed GCS messages; credentials {stack.credentials_path}")
+            if settings.web:
+                echo(f"  live view: {stack.web_url} (operator token {stack.web_token()})")
             reply = client.upload(settings.mission)
             if not reply.ok:
                 echo(f"columba demo: upload refused: {reply.error}")
@@ -217,8 +261,15 @@ def run_demo(settings: DemoSettings, *, echo: Callable[[str], None] = print) -> 
                 echo(f"columba demo: start refused: {ack}")
                 return 1
             last_print = [0.0]
+            start_progress: dict[str, float] = {}
 
             def progress(st: dict[str, Any]) -> None:
+                if settings.web and not shot and st.get("phase") == "flying":
+                    # mid-flight: 40 % of the way from where the swarm stood at the start command
+                    p = _mean_progress(st)
+                    p0 = start_progress.setdefault("p", p)
+                    if p >= p0 + 0.4 * (1.0 - p0):
+                        shot.append(_screenshot_later(stack.web_url, out / "figures" / "web_view.png"))
                 now = time.monotonic()
                 if now - last_print[0] >= 2.0:
                     last_print[0] = now
@@ -242,6 +293,8 @@ def run_demo(settings: DemoSettings, *, echo: Callable[[str], None] = print) -> 
             return 1
         finally:
             client.close()
+            if shot:
+                shot[0].join()
     # Everything is stopped: the tlogs are complete.
     echo("")
     flown = None
@@ -260,6 +313,8 @@ def run_demo(settings: DemoSettings, *, echo: Callable[[str], None] = print) -> 
         except Exception as err:  # figures are a report, not the verdict
             log.exception("figures failed")
             echo(f"figures: not written ({err})")
+    if settings.web:
+        echo(f"live view screenshot: {shot[0].outcome}" if shot else "live view screenshot: none (the flight ended first)")
     if result is None:
         echo(f"columba demo: no result (phase {status.get('phase')})")
         return 1

@@ -37,12 +37,13 @@ def _flags(width: int, height: int) -> list[str]:
 
 
 def screenshot(url: str, path: Path, *, width: int = 1600, height: int = 1000, wait_s: float = 3.0,
-               timeout_s: float = 60.0) -> Path:
+               timeout_s: float = 60.0, nice: int = 0) -> Path:
     """A PNG of the live page at ``url`` once it has run ``wait_s`` seconds (the feed has drawn).
 
     Drives the Chromium binary over its DevTools protocol (a WebSocket, with aiohttp): the
     page runs in real time, as an operator's does (``chromium --screenshot`` alone runs
-    it on virtual time, before the feed has arrived)."""
+    it on virtual time, before the feed has arrived).  ``nice``: the browser's niceness
+    (the demo's flight shares the cores with it)."""
     import asyncio
 
     binary = find_chromium()
@@ -53,6 +54,8 @@ def screenshot(url: str, path: Path, *, width: int = 1600, height: int = 1000, w
     with tempfile.TemporaryDirectory(prefix="columba-chromium-") as profile:
         argv = [binary, *_flags(width, height), f"--user-data-dir={profile}", "--remote-debugging-port=0",
                 "about:blank"]
+        if nice and shutil.which("nice"):
+            argv = ["nice", "-n", str(nice), *argv]
         proc = subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
         try:
             png = asyncio.run(asyncio.wait_for(_capture(Path(profile), url, wait_s), timeout_s))

@@ -79,12 +79,21 @@ def dumps(message: dict[str, Any]) -> str:
     return json.dumps(message, separators=(",", ":"), allow_nan=False)
 
 
-def _cm(values: Any) -> list[int | None]:
+def _cm(values: np.ndarray) -> list[int | None]:
     """Metres to whole centimetres (None for NaN)."""
-    out = []
-    for v in values:
-        out.append(None if not math.isfinite(v) else int(round(v * 100.0)))
+    values = np.asarray(values, dtype=float)
+    bad = ~np.isfinite(values)
+    out = np.round(np.where(bad, 0.0, values) * 100.0).astype(np.int64).tolist()
+    if bad.any():
+        for k in np.flatnonzero(bad).tolist():
+            out[k] = None
     return out
+
+
+def _ints(values: np.ndarray, scale: float, missing: int = -1) -> list[int]:
+    """``values * scale`` rounded, ``missing`` where not finite."""
+    values = np.asarray(values, dtype=float) * scale
+    return np.where(np.isfinite(values), np.round(np.nan_to_num(values)), missing).astype(np.int64).tolist()
 
 
 def _polyline(points: np.ndarray) -> list[list[float]]:
@@ -282,7 +291,7 @@ class Feed:
         if self.link is not None and wall - self._last_link >= 0.5:
             self._last_link = wall
             self._link = self.link.sample()
-        flags, modes, prog, age, lq, hz = [], [], [], [], [], []
+        flags, modes, lq, hz = [], [], [], []
         for t in tracks:
             i = t.sysid
             f = KNOWN if t.known else 0
@@ -300,11 +309,13 @@ class Feed:
                 f |= NOT_JUDGED
             flags.append(f)
             modes.append(MODE_INDEX.get(hb[1], -1) if hb is not None else -1)
-            prog.append(int(round(1000 * min(max(t.along_m / length, 0.0), 1.0))) if math.isfinite(t.along_m) else -1)
-            age.append(int(round(1000 * max(wall - t.stamp_s, 0.0))) if math.isfinite(t.stamp_s) else -1)
             q, rate = self._link.get(i, (math.nan, 0.0))
             lq.append(int(round(100 * q)) if math.isfinite(q) else -1)
             hz.append(int(round(rate)))
+        along = np.array([t.along_m for t in tracks], dtype=float)
+        stamps = np.array([t.stamp_s for t in tracks], dtype=float)
+        prog = _ints(np.clip(along / length, 0.0, 1.0), 1000.0)
+        age = _ints(np.maximum(wall - stamps, 0.0), 1000.0)
         metrics = monitor.metrics()
         sep = separation_now(np.column_stack([xy, alt])[known])
         if wall - self._last_history >= HISTORY_PERIOD_S and live.phase in ("flying", "holding"):

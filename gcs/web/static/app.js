@@ -2,7 +2,8 @@
 // from outside.  Messages (gcs/web/feed.py): "scene" on every change of the static things,
 // "frame" at the feed rate.  For tests and scripts the rendered state is window.columba:
 // scene, lastFrame, rendered (what the map drew: sysid, x, y [m], state) and drawnFrame
-// (the frame it drew them from), renderMs (draw time per frame [ms]).
+// (the frame it drew them from), renderMs (map draw time per frame [ms]), tableMs (table
+// and plot refresh, 4 Hz [ms]).
 "use strict";
 
 const LEVEL_COLOURS = ["#ffd166", "#4cc9f0", "#80ed99", "#c77dff", "#f78c6b", "#f15bb5", "#9ef01a", "#e0e0e0"];
@@ -11,7 +12,7 @@ const TRAIL_S = 3.0;
 const TABLE_PERIOD_MS = 250;
 
 const columba = window.columba = {
-  scene: null, lastFrame: null, frames: 0, scenes: 0, rendered: [], renderMs: [], history: [],
+  scene: null, lastFrame: null, frames: 0, scenes: 0, rendered: [], renderMs: [], tableMs: [], history: [],
   connected: false,
 };
 
@@ -275,7 +276,11 @@ function render() {
   columba.renderMs.push(ms);
   if (columba.renderMs.length > 600) columba.renderMs.shift();
   const now = performance.now();
-  if (now - lastTable >= TABLE_PERIOD_MS) { lastTable = now; updateTable(); drawPlot(); info(); }
+  if (now - lastTable >= TABLE_PERIOD_MS) {
+    lastTable = now; updateTable(); drawPlot(); info();
+    columba.tableMs.push(performance.now() - now);
+    if (columba.tableMs.length > 600) columba.tableMs.shift();
+  }
 }
 
 function colourOf(level, alpha) {
