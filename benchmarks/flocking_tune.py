@@ -12,8 +12,8 @@ default set as one member, fixed seed, no polish, one worker) over the 13 parame
 line are the pigeon agents', not searched).
 
 Fitness, over :func:`tuning_scenarios` (short and seeded: the first 15 m of the sine
-tube with 10 vehicles, Table 2's PIO tube with 20, a random tube with 20, each with
-start jitter): a *safe* set -- every scenario completed within its time limit, no pair
+tube with 10 vehicles and two random tubes with 20, with start jitter; ``--scenarios
+all`` puts Table 2's PIO tube in place of one, where no safe set was found): a *safe* set -- every scenario completed within its time limit, no pair
 of centres ever closer than 2 r_p (0 conflicts, min separation >= 2 r_p) and no disc
 ever outside the tube (0 disc exits, min disc clearance >= 0) -- scores the mean over the
 scenarios of pass-through time / capacity bound (< 10 for anything that completes);
@@ -62,8 +62,14 @@ NAMES = tuple(BOUNDS)
 BASE = dataclasses.replace(FLOCKING_DEFAULTS, v_max=DEFAULTS.v_max, exit_distance_m=DEFAULTS.exit_distance_m)
 
 
-def tuning_scenarios() -> list[Scenario]:
-    return [sine_short(10, seed=1), table2(20), random_tube(7, 20)]
+def tuning_scenarios(which: str = "tubes") -> list[Scenario]:
+    """``tubes``: the sine tube's first 15 m (N = 10) and two random tubes (N = 20), where
+    a safe flocking set exists; ``all``: the first, Table 2's PIO tube (N = 20) and one
+    random tube -- in Table 2's 0.8 m waist no set was found that keeps every disc
+    inside and 2 r_p apart (507 evaluations: best 1 conflict, 7 disc exits)."""
+    if which == "all":
+        return [sine_short(10, seed=1), table2(20), random_tube(7, 20)]
+    return [sine_short(10, seed=1), random_tube(0, 20), random_tube(15, 20)]
 
 
 def params_of(x: np.ndarray) -> FlockingParams:
@@ -124,9 +130,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--maxiter", type=int, default=12, help="generations")
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--out", type=Path, default=ROOT / "configs" / "flocking_tuned.toml")
+    ap.add_argument("--scenarios", choices=("tubes", "all"), default="tubes")
     args = ap.parse_args(argv)
 
-    scenarios = tuning_scenarios()
+    scenarios = tuning_scenarios(args.scenarios)
     bounds_t = [run(BASE, s)["capacity_bound_s"] for s in scenarios]
     limits = [3.0 * b + 5.0 for b in bounds_t]  # short: a safe set slower than this is no baseline
     x0 = np.array([getattr(BASE, k) for k in NAMES])
@@ -155,7 +162,7 @@ def main(argv: list[str] | None = None) -> int:
     fit, runs = evaluate(tuned, scenarios, limits)
     wall = time.monotonic() - t0
     note = (f"popsize {args.popsize}, maxiter {args.maxiter}, seed {args.seed}: {res.nfev} evaluations "
-            f"of {len(scenarios)} scenarios in {wall:.0f} s")
+            f"of {len(scenarios)} scenarios ({', '.join(s.name for s in scenarios)}) in {wall:.0f} s")
     print(f"\n{note}; fitness {fit:.4f} ({'safe' if fit < 10 else 'NOT safe'} on every scenario)\n")
     print("| parameter | default | tuned | search range |")
     print("|---|---:|---:|---|")
