@@ -12,6 +12,8 @@ condition:
 ``wind``       2 m/s steady + 0.5 m/s gusts, RTK noise
 ``loss20``     20 % loss on every link, RTK noise
 ``delay``      80 +/- 40 ms delay (normal jitter) on every link, RTK noise
+``wind_loss20`` wind and 20 % loss, RTK noise
+``wind_delay`` wind and 80 +/- 40 ms delay, RTK noise
 ``combined``   all of the above at RTK noise
 =============  ===================================================================
 
@@ -46,6 +48,9 @@ CONDITIONS: dict[str, tuple[str, ...]] = {
     "wind": (*RTK, "--wind", "1.2,1.6", "--gust", "0.5"),
     "loss20": (*RTK, "--loss", "0.2"),
     "delay": (*RTK, "--delay-ms", "80", "--jitter-ms", "40", "--jitter-dist", "normal"),
+    "wind_loss20": (*RTK, "--wind", "1.2,1.6", "--gust", "0.5", "--loss", "0.2"),
+    "wind_delay": (*RTK, "--wind", "1.2,1.6", "--gust", "0.5", "--delay-ms", "80", "--jitter-ms", "40",
+                   "--jitter-dist", "normal"),
     "combined": (*RTK, "--origin-offset", "20", "--wind", "1.2,1.6", "--gust", "0.5", "--loss", "0.2",
                  "--delay-ms", "80", "--jitter-ms", "40", "--jitter-dist", "normal"),
 }
@@ -64,6 +69,8 @@ DECLARED: dict[str, dict[str, float]] = {
     "wind": {**_RTK_DECL, **_WIND_DECL},
     "loss20": _RTK_DECL,
     "delay": _RTK_DECL,
+    "wind_loss20": {**_RTK_DECL, **_WIND_DECL},
+    "wind_delay": {**_RTK_DECL, **_WIND_DECL},
     "combined": {**_RTK_DECL, **_WIND_DECL},
 }
 

@@ -211,6 +211,9 @@ class Link(Protocol):
     async def wait_landed(self) -> bool: ...
 
 
+TAKEOFF_MODES = ("offboard", "autopilot")
+
+
 @dataclass(frozen=True)
 class AgentConfig:
     """Agent behaviour knobs (rates in Hz, times in s, speeds in m/s)."""
@@ -224,6 +227,11 @@ class AgentConfig:
     climb_gain: float = 1.0  # vertical loop: climb [m/s] per m of altitude error
     climb_max_m_s: float = 1.0
     altitude_tolerance_m: float = 0.3  # "at altitude" before going
+    # how the vehicle leaves the ground: "offboard" (default) switches to offboard on the
+    # ground and arms, so the law (holding station, keeping the neighbours apart) is in
+    # charge from the first centimetre; "autopilot": the autopilot's own take-off
+    # (MAV_CMD_NAV_TAKEOFF), offboard once in the air (see Agent._start)
+    takeoff: str = "offboard"
     go_timeout_s: float = 20.0  # stop waiting for the others after this long in offboard
     lifecycle_attempts: int = 6  # each start/hold/land step is tried this often (lossy links)
     lifecycle_retry_s: float = 0.5  # pause between two attempts
@@ -243,6 +251,8 @@ class AgentConfig:
     fault_hold_after_s: float = 0.5
 
     def __post_init__(self) -> None:
+        if self.takeoff not in TAKEOFF_MODES:
+            raise ValueError(f"takeoff: must be one of {', '.join(TAKEOFF_MODES)}, got {self.takeoff!r}")
         for name in ("rate_hz", "stale_after_s", "own_timeout_s", "stall_periods", "fault_hold_after_s"):
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
@@ -420,6 +430,7 @@ class Agent:
         # "rejoin" (stepping back in); None: flying the law (see _check_rejoin)
         self._rejoin: str | None = None
         self.rejoins = 0  # times a replan found this vehicle outside its new tube
+        self._hold_xy: np.ndarray | None = None  # ready: the station held until the go [m; plane]
 
     # ------------------------------------------------------------------ inputs
     def set_plan(self, plan: SwarmPlan) -> None:
@@ -582,7 +593,9 @@ class Agent:
         xi = p + v / gain_l
         if flight is not None and valid:
             self._track_progress(p, flight)
-        wants_law = fresh and self.phase == "flying" and flight is not None
+        # ready (climbing in offboard before the go): the law holds station at the lift-off
+        # point (no migration, no leader; neighbours, walls and margins as in flight)
+        wants_law = fresh and self.phase in ("ready", "flying") and flight is not None
         # Under the vehicle model xi' = v_c exactly.  The sample left the vehicle half a
         # round trip before it arrived, and the command computed now acts half a round
         # trip from now: the law's xi is the vehicle's when this command takes effect,
@@ -595,8 +608,11 @@ class Agent:
         arrived = sample.received_mono
         xi_now = xi + self._carried(arrived - rtt, now_mono)
         xi_pub = xi + self._carried(arrived - rtt, now_mono - 0.5 * rtt) if rtt > 0 else xi_now
+        hold_xy = None
+        if self.phase == "ready":  # no sample at offboard entry: hold where it is now
+            hold_xy = self._hold_xy if self._hold_xy is not None else p
         return PendingStep(self, sample, flight, xi_now, v, p, fresh, wants_law, max(self._hold_s, self._period),
-                           xi_pub=xi_pub)
+                           xi_pub=xi_pub, hold_xy=hold_xy)
 
     def _carried(self, since: float, until: float) -> np.ndarray:
         """How far the commands in effect between ``since`` and ``until`` [monotonic s]
@@ -656,7 +672,7 @@ class Agent:
             fault = self._step_fault(pending, v_cmd)
             climb = 0.0
             if fault is None:
-                if v_cmd is None or self.phase != "flying":
+                if v_cmd is None:
                     v_cmd = np.zeros(2)
                 climb = self._climb(sample, flight)
                 if not math.isfinite(climb):
@@ -776,7 +792,7 @@ class Agent:
     def _rebuild_hierarchy(self, flight: Flight, lost: frozenset[int]) -> None:
         h = self._plans.without(flight, lost)
         newly = sorted(lost - self._lost)
-        if newly and self.phase == "flying":
+        if newly and self.phase in ("ready", "flying"):
             mine = flight.hierarchy.leaders.get(self.sysid, ())
             gone = [j for j in newly if j in mine]
             if gone:
@@ -901,20 +917,30 @@ class Agent:
         flight = self._flight
         link = self.link
         self.phase = "starting"
-        if not link.in_air():
-            await link.wait_armable()
-            await link.arm()
-            await link.take_off(flight.plan.altitude_m)
 
         def prime() -> None:
             sample = self._last_sample
             climb = self._climb(sample, flight) if sample else 0.0
             link.send_velocity((0.0, 0.0), climb)
 
+        # "ready": in offboard, climbing and holding station where it entered offboard
+        # (the law with the hold as its task: a zero velocity setpoint would drift with
+        # every gust, and the pack stands at the start spacing) until everyone heard is in
+        # offboard too.  With the default take-off the vehicle enters offboard on the
+        # ground, disarmed, and the arming lifts it (PX4 takes off on a climb setpoint in
+        # offboard, as in its ROS 2 offboard example): the autopilot's take-off holds
+        # position without knowing the neighbours, and measured on the sine tube's 0.8 m
+        # grid in 2 m/s wind + 0.5 m/s gusts that hold let pairs close to 0.056 m while
+        # the agents waited for it to end (then offboard) over an 80 +/- 40 ms link.
+        sample = self._last_sample
+        self._hold_xy = None if sample is None else np.array(sample.p_xy, dtype=float)
+        in_air = link.in_air()
+        if not in_air:
+            await link.wait_armable()
+            if self.config.takeoff == "autopilot":
+                await link.arm()
+                await link.take_off(flight.plan.altitude_m)
         await link.start_offboard(prime, rate_hz=self.config.rate_hz)
-        # "ready": in offboard, holding position while climbing (the step sends zero
-        # horizontal velocity) until everyone heard is in offboard too.  The fail-safe
-        # starts afresh (a resumed flight after a fail-safe hold).
         self._fault = None
         self._stalled_since = None
         self._left_offboard_since = None
@@ -922,6 +948,7 @@ class Agent:
         self.phase = "ready"
         self._ready_since = self.clock.monotonic()
         log.info("agent %d: offboard", self.sysid)
+        await link.arm()  # armed already: nothing; in offboard on the ground: the climb setpoint lifts it
         while not self.may_go():
             await asyncio.sleep(self._period)
         self.flying_since = self.clock.monotonic()
@@ -1205,6 +1232,7 @@ class PendingStep:
     wants_law: bool  # flying on fresh telemetry: the law is due
     hold_s: float = 0.05  # how long this command will be held (the measured step interval) [s]
     xi_pub: np.ndarray | None = None  # own filtered position now, for the published state [m; plane]
+    hold_xy: np.ndarray | None = None  # ready: the station held until the go [m; plane]; None: flying
 
     @property
     def valid(self) -> bool:
@@ -1218,6 +1246,18 @@ class Fault:
 
     reason: str
     since: float
+
+
+def _hold_rows(steps: list[PendingStep]) -> np.ndarray | None:
+    """The stations held by the ready agents of a batch, NaN rows for those flying; None
+    when all fly."""
+    if all(st.hold_xy is None for st in steps):
+        return None
+    out = np.full((len(steps), 2), np.nan)
+    for r, st in enumerate(steps):
+        if st.hold_xy is not None:
+            out[r] = st.hold_xy
+    return out
 
 
 def step_commands(steps: list[PendingStep]) -> list[np.ndarray]:
@@ -1247,7 +1287,8 @@ def step_commands(steps: list[PendingStep]) -> list[np.ndarray]:
         cfg = agent.config
         view = heard_view(agent.heard, flight.ids, flight.starts, agent.clock.wall(),
                           stale_after_s=cfg.stale_after_s, coast_s=cfg.coast_s, gain_l=flight.params.gain_l)
-        params = degraded(flight.params, max(steps[k].hold_s for k in rows), view.max_fresh_age_s)
+        params = degraded(flight.params, max(steps[k].hold_s for k in rows), view.max_fresh_age_s,
+                          max(steps[k].agent.rtt_s for k in rows))
         owner: list[int] = []
         lead_rows: list[int] = []
         for r, k in enumerate(rows):
@@ -1265,6 +1306,7 @@ def step_commands(steps: list[PendingStep]) -> list[np.ndarray]:
             leaders_v=agent.heard.v[lead_ids],
             finished=np.array([steps[k].agent.finished for k in rows]),
             stationary_xi=view.stationary,
+            hold_xy=_hold_rows([steps[k] for k in rows]),
         )
         for r, k in enumerate(rows):
             out[k] = cmds[r]

@@ -34,6 +34,10 @@ def command() -> None:
 @click.option("--fault-hold-after", type=float, default=0.5, show_default=True,
               help="Fail-safe: a fault (law raised, control thread stalled, stale or non-finite inputs) gets "
                    "zero velocity at once and, lasting longer than this [s], a hold.")
+@click.option("--takeoff", type=click.Choice(["offboard", "autopilot"]), default="offboard", show_default=True,
+              help="offboard: switch to offboard on the ground and arm, the law (holding station, keeping the "
+                   "neighbours apart) climbing from the first centimetre; autopilot: the autopilot's own take-off "
+                   "(MAV_CMD_NAV_TAKEOFF, position hold without the neighbours), offboard once in the air.")
 @click.option("--stats", type=click.Path(dir_okay=False, path_type=Path), default=None,
               help="Write per-agent setpoint statistics (JSON) here on exit.")
 @click.option("--fault", "faults", multiple=True, metavar="KIND:AFTER_S[:SYSID]",
@@ -48,7 +52,8 @@ def command() -> None:
                    "columba-data/security/credentials.json.")
 @click.option("--insecure", is_flag=True, help="Lab bench only: connect without credentials, accept unsigned "
                                                "plans and commands (logged).")
-def run(sysid, sysids, base_port, connect, listen, zenoh_config, prefix, rate, stale_after, fault_hold_after, stats,
+def run(sysid, sysids, base_port, connect, listen, zenoh_config, prefix, rate, stale_after, fault_hold_after, takeoff,
+        stats,
         faults, credentials_path, insecure) -> None:
     """Run agents until interrupted (SIGINT/SIGTERM)."""
     from columba.gcs.agent.agent import AgentConfig
@@ -65,7 +70,8 @@ def run(sysid, sysids, base_port, connect, listen, zenoh_config, prefix, rate, s
     except ValueError as err:
         raise click.BadParameter(str(err), param_hint="--fault") from None
     try:
-        config = AgentConfig(rate_hz=rate, stale_after_s=stale_after, fault_hold_after_s=fault_hold_after)
+        config = AgentConfig(rate_hz=rate, stale_after_s=stale_after, fault_hold_after_s=fault_hold_after,
+                             takeoff=takeoff)
     except ValueError as err:
         name = str(err).split(":", 1)[0]
         hint = {"rate_hz": "--rate", "stale_after_s": "--stale-after", "fault_hold_after_s": "--fault-hold-after"}

@@ -111,6 +111,7 @@ from typing import TYPE_CHECKING, Any, Literal
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from columba.planner.swarm.dynamics import limit_norm
 from columba.planner.tube import Projection, Tube
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -263,6 +264,7 @@ class ControlParams:
 
 POSITION_SIGMAS = 2.0  # the position margin in standard deviations of the measured xi
 GUST_SIGMAS = 2.5  # the disturbance bound in gust standard deviations
+HOLD_GAIN = 0.95  # station keeping before the go [1/s]: PX4's MPC_XY_P
 
 
 def margins_for(conditions: "ConditionsSpec", gain_l: float) -> tuple[float, float]:
@@ -321,7 +323,7 @@ def _radius_slope(tube: Tube) -> FloatArray:
 def _law(
     xi: FloatArray, agent_id: NDArray[np.int64], proj: Projection, done: NDArray[np.bool_],
     follow: FloatArray, src: FloatArray, src_id: NDArray[np.int64], tube: Tube, params: ControlParams,
-    stationary: FloatArray | None = None,
+    stationary: FloatArray | None = None, hold: NDArray[np.bool_] | None = None,
 ) -> FloatArray:
     from columba.planner.swarm.detour import detour_terms
     from columba.planner.swarm.kernels import agent_commands
@@ -333,7 +335,9 @@ def _law(
     slope = np.interp(proj.s, tube.s, _radius_slope(tube))
     return agent_commands(
         np.ascontiguousarray(xi), agent_id, proj.along, proj.tangent, proj.normal, proj.lateral, proj.radius,
-        np.ascontiguousarray(done), np.ascontiguousarray(follow), np.ascontiguousarray(slope), side, np.ascontiguousarray(src, dtype=float),
+        np.ascontiguousarray(done), np.ascontiguousarray(follow),
+        np.zeros(len(xi), dtype=np.bool_) if hold is None else np.ascontiguousarray(hold, dtype=np.bool_),
+        np.ascontiguousarray(slope), side, np.ascontiguousarray(src, dtype=float),
         np.ascontiguousarray(src_id, dtype=np.int64), np.ascontiguousarray(tube.tangent[0]), tube.length,
         params.kernel_params,
     )
@@ -415,6 +419,8 @@ def local_commands(
     leaders_v: ArrayLike,
     finished: ArrayLike | None = None,
     stationary_xi: ArrayLike | None = None,
+    hold_xy: ArrayLike | None = None,
+    hold_gain: float = HOLD_GAIN,
 ) -> FloatArray:
     """Several agents' commands, each exactly :func:`pigeon_command` of its own inputs.
     [m/s; (N, 2)]
@@ -429,6 +435,13 @@ def local_commands(
     ``stationary_xi`` [m; (S, 2)]: vehicles standing still in the tube (holding, or
     silent and come to rest), also among the sources; every agent steps around them
     (:func:`columba.planner.swarm.detour.detour_terms`; an agent's own point is skipped).
+
+    ``hold_xy`` [m; (N, 2)], NaN rows for the agents that fly: an agent with a finite row
+    holds station there (an agent climbing to the mission altitude before the go): no
+    migration and no leader, its task is ``hold_gain (hold - p)`` (``p = xi - v / l``,
+    capped at ``v_max / 2``; PX4's position hold, MPC_XY_P 0.95), and the walls, the
+    neighbours, the margins' recovery and the safety filter act as in flight, so a pack
+    climbing in gusts is kept apart by the law rather than drifting on zero velocity.
     """
     xi = np.asarray(xi, dtype=float).reshape(-1, 2)
     v = np.asarray(v, dtype=float).reshape(-1, 2)
@@ -438,10 +451,17 @@ def local_commands(
     lx = np.asarray(leaders_xi, dtype=float).reshape(-1, 2)
     lv = np.asarray(leaders_v, dtype=float).reshape(-1, 2)
     follow = _follow(xi, v, lo, np.arange(len(lo)), lx, lv, done, params)
+    hold = None
+    if hold_xy is not None:
+        target = np.asarray(hold_xy, dtype=float).reshape(-1, 2)
+        hold = np.isfinite(target).all(axis=1)
+        if hold.any():
+            pull = hold_gain * (target[hold] - (xi[hold] - v[hold] / params.gain_l))
+            follow[hold] = limit_norm(pull, 0.5 * params.v_max)
     stationary = None if stationary_xi is None else np.asarray(stationary_xi, dtype=float).reshape(-1, 2)
     return _law(xi, np.asarray(agent_ids, dtype=np.int64).ravel(), proj, done, follow,
                 np.asarray(sources_xi, dtype=float).reshape(-1, 2),
-                np.asarray(sources_id, dtype=np.int64).ravel(), tube, params, stationary=stationary)
+                np.asarray(sources_id, dtype=np.int64).ravel(), tube, params, stationary=stationary, hold=hold)
 
 
 def _follow(

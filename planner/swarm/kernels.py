@@ -165,6 +165,7 @@ def agent_commands(
     radius: np.ndarray,  # (N,) [m]
     done: np.ndarray,  # (N,) bool: past the finishing line
     follow: np.ndarray,  # (N, 2) leader-follower term, already capped (0 when done) [m/s]
+    hold: np.ndarray,  # (N,) bool: holding station (no migration; ``follow`` is the hold pull)
     slope: np.ndarray,  # (N,) dr/ds of the tube's radius at each agent's foot [-]
     side_step: np.ndarray,  # (N, 2) detour around stationary vehicles (planner.swarm.detour) [m/s]
     src: np.ndarray,  # (M, 2) points the agents avoid [m]
@@ -209,7 +210,7 @@ def agent_commands(
         me = agent_id[i]
         active = not done[i]
         # -- migration (continues along the final tangent for exit_distance past the line)
-        running = active or (exit_distance > 0.0 and along[i] < length + exit_distance)
+        running = (active or (exit_distance > 0.0 and along[i] < length + exit_distance)) and not hold[i]
         mig_x = k1 * v_max * tangent[i, 0] if running else 0.0
         mig_y = k1 * v_max * tangent[i, 1] if running else 0.0
         rec_x = 0.0  # active recovery (margins on): away from walls and neighbours inside their hold band

@@ -256,7 +256,7 @@ def coast_points(
     return now_pt, soon, far
 
 
-def degraded(params: ControlParams, hold_s: float, state_age_s: float) -> ControlParams:
+def degraded(params: ControlParams, hold_s: float, state_age_s: float, unseen_s: float = 0.0) -> ControlParams:
     """The law's parameters for the loop as it runs, never less cautious than planned.
 
     The safety filter's bounds assume each command is held for ``dt`` and that the
@@ -267,17 +267,27 @@ def degraded(params: ControlParams, hold_s: float, state_age_s: float) -> Contro
     price of speed.  The speed limit shrinks by ``dt / hold`` too, so that a command
     held that long still moves a vehicle no further than one planned period at full
     speed: a loop that is late once is likely late again, and the wall and neighbour
-    terms can only correct once per step.  On time, ``params`` itself is returned.
+    terms can only correct once per step.
+
+    ``unseen_s`` [s]: how long the disturbance acts on a vehicle before the law sees it
+    (the own link's round trip: the sample's way down and the command's way up).  The
+    Smith predictor carries the commands over it, not the wind: a plan that declares a
+    disturbance ``w`` (``disturbance_m_s``) grows each vehicle's position margin by
+    ``w unseen_s`` (rounded up to 10 ms; measured: the sine tube in 2 m/s wind + 0.5 m/s
+    gusts over an 80 +/- 40 ms link had 3 conflicts, min 0.339 m, without it).  Calm
+    plans ignore it.  On time, ``params`` itself is returned.
     """
     dt = max(params.dt, math.ceil(hold_s / 0.005) * 0.005)
     lat = max(params.latency_margin_s, math.ceil(state_age_s / 0.005) * 0.005)
-    if dt == params.dt and lat == params.latency_margin_s:
+    unseen = math.ceil(max(unseen_s, 0.0) / 0.01) * 0.01 if params.disturbance_m_s > 0.0 else 0.0
+    if dt == params.dt and lat == params.latency_margin_s and unseen == 0.0:
         return params
-    return _replaced(params, round(dt, 3), round(lat, 3))
+    return _replaced(params, round(dt, 3), round(lat, 3), round(unseen, 2))
 
 
 @functools.lru_cache(maxsize=64)
-def _replaced(params: ControlParams, dt: float, latency_margin_s: float) -> ControlParams:
+def _replaced(params: ControlParams, dt: float, latency_margin_s: float, unseen_s: float = 0.0) -> ControlParams:
     """One parameter set per (plan, level of lateness): the kernels see few distinct ones."""
     return dataclasses.replace(params, dt=dt, latency_margin_s=latency_margin_s,
+                               position_margin_m=params.position_margin_m + params.disturbance_m_s * unseen_s,
                                v_max=params.v_max * min(1.0, params.dt / dt))
