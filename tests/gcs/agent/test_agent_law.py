@@ -155,3 +155,17 @@ def test_a_late_loop_makes_the_law_more_cautious_never_less() -> None:
     on_time = pigeon_command(xi, np.zeros(2), tube, DEFAULTS, neighbours_xi=nb, leaders_xi=none, leaders_v=none)
     slow = pigeon_command(xi, np.zeros(2), tube, late, neighbours_xi=nb, leaders_xi=none, leaders_v=none)
     assert 0 <= slow[0] < on_time[0]
+
+
+def test_the_disturbance_unseen_over_the_links_round_trip_grows_the_position_margin() -> None:
+    """The Smith predictor carries the own commands over the round trip, not the wind: a
+    plan that declares a disturbance keeps ``w x rtt`` more per vehicle (rounded up to
+    10 ms); a calm plan is unchanged by any round trip."""
+    import dataclasses
+
+    assert degraded(DEFAULTS, 0.05, 0.03, 0.4) is DEFAULTS  # calm: nothing to add
+    gusty = dataclasses.replace(DEFAULTS, position_margin_m=0.02, disturbance_m_s=1.25)
+    assert degraded(gusty, 0.05, 0.03, 0.0) is gusty
+    slow_link = degraded(gusty, 0.05, 0.03, 0.161)
+    assert slow_link.position_margin_m == pytest.approx(0.02 + 1.25 * 0.17)
+    assert slow_link.v_max == gusty.v_max and slow_link.dt == gusty.dt

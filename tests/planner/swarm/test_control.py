@@ -234,3 +234,37 @@ def test_stale_vehicles_as_obstacles_repel_like_neighbours() -> None:
                          leaders_v=np.empty((0, 2)))
     np.testing.assert_allclose(vec[0], one, atol=1e-12)
     assert vec[0, 0] < 0
+
+
+def test_an_agent_holding_station_before_the_go_is_pulled_back_and_kept_apart() -> None:
+    """``hold_xy`` (an agent climbing in offboard before the go): no migration, a pull back
+    to its station like PX4's position hold, and the neighbours, margins and filter as in
+    flight -- a pair pushed inside its hold band by a gust moves apart, it does not wait."""
+    import dataclasses
+
+    from columba.planner.swarm.control import HOLD_GAIN, local_commands
+
+    t = Tube.from_samples([[0.0, 0.0], [20.0, 0.0]], [3.0, 3.0])
+    none = np.zeros((0, 2))
+
+    def law(xi, stations, params=DEFAULTS, others=None):
+        xi = np.asarray(xi, dtype=float)
+        src = xi if others is None else others
+        return local_commands(xi, np.zeros_like(xi), t, params, agent_ids=np.arange(len(xi)), sources_xi=src,
+                              sources_id=np.arange(len(src)), leader_owner=np.zeros(0, dtype=np.intp),
+                              leaders_xi=none, leaders_v=none, hold_xy=stations)
+
+    # alone: on its station it stays (a flying agent would migrate at k1 v_max); off it, back
+    on = law([[2.0, 0.0]], [[2.0, 0.0]])[0]
+    flying = law([[2.0, 0.0]], [[np.nan, np.nan]])[0]
+    assert np.linalg.norm(on) < 1e-9 and flying[0] > 0.5 * DEFAULTS.k1 * DEFAULTS.v_max
+    off = law([[2.3, -0.2]], [[2.0, 0.0]])[0]
+    np.testing.assert_allclose(off, HOLD_GAIN * np.array([-0.3, 0.2]), atol=1e-9)
+    # a pair 0.55 m apart under the margins of 0.5 m/s gusts (hard limit 2 r_p + 2 m): apart
+    gusty = dataclasses.replace(DEFAULTS, position_margin_m=0.03, disturbance_m_s=1.25)
+    xi = np.array([[2.0, 0.0], [2.55, 0.0]])
+    cmd = law(xi, xi.copy(), gusty)
+    assert cmd[1, 0] - cmd[0, 0] > 0.5, cmd  # the gap opens at over 0.5 m/s
+    # the same pair, one holding and one flying towards it: the flying one may not close in
+    cmd = law(xi, np.array([[np.nan, np.nan], xi[1]]), gusty)
+    assert cmd[0, 0] <= 0.0, cmd
