@@ -221,8 +221,10 @@ def claims(runs: dict[str, dict[str, Any]]) -> list[dict[str, Any]]:
         "agrees": within(fl["pass_through_time_s"], PAPER_PASS_FLOCKING_S),
         "why": (f"baseline defaults: {fl['tube_exits']} tube exits, {fl['disc_exits']} disc exits, {fl['conflicts']} "
                 f"pair-events < 2 r_p (min {fl['min_separation_m']:.3f} m); "
-                + (f"tuned to the same safety: {ft['pass_through_time_s']:.2f} s, {ft['conflicts']} conflicts, "
-                   f"{ft['disc_exits']} disc exits (its parameters are ours to guess: the paper does not give them)"
+                + (f"tuned to the same safety: {ft['pass_through_time_s']:.2f} s "
+                   f"({'within' if within(ft['pass_through_time_s'], PAPER_PASS_FLOCKING_S) else 'not within'} "
+                   f"{AGREE_TIME:.0%} of the paper's), {ft['conflicts']} conflicts, {ft['disc_exits']} disc exits "
+                   f"(the paper does not give its flocking parameters)"
                    if ft else "no tuned set (benchmarks/flocking_tune.py)")),
     })
     out.append({
@@ -247,14 +249,15 @@ def claims(runs: dict[str, dict[str, Any]]) -> list[dict[str, Any]]:
         "id": "pass_table2", "figure": "15", "claim": "pigeon pass-through, Table 2 (20 vehicles)",
         "paper": f"about {PAPER_PASS_TABLE2_S:g} s",
         "ours_paper": tp["pass_through_time_s"], "ours_defaults": td["pass_through_time_s"], "unit": "s",
-        "agrees": within(td["pass_through_time_s"], PAPER_PASS_TABLE2_S),
+        "agrees": within(tp["pass_through_time_s"], PAPER_PASS_TABLE2_S),
         "why": (f"the PIO tube's waist is {c2['width_m']:.2f} m wide: {c2['lanes']} staggered lanes at 2 r_p, "
                 f"{c2['vehicles_per_s']:.1f} vehicles/s at v_max, so 20 vehicles need at least "
                 f"{td['capacity_bound_s']:.2f} s (capacity bound; distance bound {td['lower_bound_distance_s']:.2f} s): "
                 f"the paper's 4 s is {PAPER_PASS_TABLE2_S / td['capacity_bound_s']:.2f} x it; the paper's parameters "
                 f"here take {_num(tp['pass_through_time_s'])} s "
                 f"({_num(tp['ratio_to_capacity_bound'])} x the bound) with {tp['conflicts']} pair-events < 2 r_p "
-                f"(min {tp['min_separation_m']:.3f} m) and {tp['disc_exits']} disc exits; the defaults "
+                f"(min {tp['min_separation_m']:.3f} m) and {tp['disc_exits']} disc exits (discs overlapping and "
+                f"outside the tube); the defaults, which allow neither, "
                 f"{td['pass_through_time_s'] / td['capacity_bound_s']:.2f} x the bound with {td['conflicts']} conflicts "
                 f"(benchmarks/ablation.py: which safety layer costs it)"),
     })

@@ -56,7 +56,7 @@ def test_its_verdicts_and_explanations_hold(built: tuple[Path, dict]) -> None:
     # verdicts: times within 15 % of the paper's, thresholds exceeded
     t = m["sine_pigeon_paper"]["pass_through_time_s"]
     assert runs["pass_pigeon_5_1"]["agrees"] == (abs(t - paper.PAPER_PASS_PIGEON_S) <= 0.15 * paper.PAPER_PASS_PIGEON_S)
-    t = m["table2_pigeon_defaults"]["pass_through_time_s"]
+    t = m["table2_pigeon_paper"]["pass_through_time_s"]
     assert runs["pass_table2"]["agrees"] == (abs(t - 4.0) <= 0.6)
     assert runs["min_separation_5_1"]["agrees"] == (m["sine_pigeon_paper"]["min_separation_m"] > 0.25)
     assert runs["min_boundary_5_1"]["agrees"] == (m["sine_pigeon_paper"]["min_boundary_clearance_m"] > 0.4)
