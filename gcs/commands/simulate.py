@@ -71,10 +71,14 @@ def main(
     latency_s: float = 0.0,
     own_latency_s: float = 0.0,
     field: FieldSpec | None = None,
+    flocking_params: str | Path | None = None,
 ) -> dict[str, Any]:
     """Load, validate and simulate a mission; returns the ``--json`` object.
 
     ``field``: sensor noise, dropouts, wind and vehicle spread (None: calm).
+    ``flocking_params``: the flocking baseline's parameters: ``"tuned"``
+    (``configs/flocking_tuned.toml``) or a TOML file with a ``[flocking]`` table; None:
+    its defaults.  Either way at the mission's ``v_max`` and run-out.
 
     Raises :class:`MissionError` for invalid input (including a swarm that does not fit
     in the tube's start terminal).
@@ -85,9 +89,23 @@ def main(
         raise MissionError(f"unknown controller {controller!r}; choose pigeon or flocking",
                            source="columba simulate", field="--controller")
     mission = load_mission(mission_path)
+    flocking = None
+    if flocking_params is not None:
+        import dataclasses
+
+        from columba.planner.swarm.control import ControlParams
+        from columba.planner.swarm.flocking import load_params, tuned_file
+
+        path = tuned_file() if str(flocking_params) == "tuned" else Path(flocking_params)
+        try:
+            base = load_params(path)
+        except (OSError, ValueError) as err:
+            raise MissionError(str(err), source="columba simulate", field="--flocking-params") from None
+        law = ControlParams.for_mission(mission)
+        flocking = dataclasses.replace(base, v_max=law.v_max, exit_distance_m=law.exit_distance_m)
     try:
         result = simulate(mission, controller=controller, seed=seed, latency_s=latency_s,  # type: ignore[arg-type]
-                          own_latency_s=own_latency_s, record=plot_dir is not None, field=field)
+                          own_latency_s=own_latency_s, record=plot_dir is not None, field=field, flocking=flocking)
     except ValueError as err:
         if isinstance(err, MissionError):
             raise
@@ -144,13 +162,16 @@ def summary(r: dict[str, Any]) -> str:
               help="Age of the neighbour states the pigeon agents use (default 0).")
 @click.option("--own-latency-ms", "own_latency_ms", default=None, metavar="MS",
               help="Age of each agent's own state, used as it is (telemetry delay; default 0).")
+@click.option("--flocking-params", "flocking_params", default=None, metavar="tuned|FILE",
+              help="The flocking baseline's parameters: the tuned set or a TOML [flocking] table.")
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON object instead of a summary.")
 @click.option("--plot-dir", "plot_dir", default=None, metavar="DIR",
               help="Write PNGs like the paper's Figures 6-9 into DIR.")
 @field_options
 @invalid_input_exits_2
 def command(mission: str, controller: str | None, seed: str | None, latency_ms: str | None,
-            own_latency_ms: str | None, as_json: bool, plot_dir: str | None, **field: str | None) -> None:
+            own_latency_ms: str | None, flocking_params: str | None, as_json: bool, plot_dir: str | None,
+            **field: str | None) -> None:
     """Simulate MISSION's swarm passing through its virtual tube."""
     try:
         spec = field_spec(field)
@@ -159,7 +180,8 @@ def command(mission: str, controller: str | None, seed: str | None, latency_ms: 
     with no_traceback(mission), planning_failure_exits_1(mission):
         result = main(mission, controller=controller, seed=_parse_int(seed, "--seed"),
                       plot_dir=plot_dir, latency_s=_parse_latency(latency_ms),
-                      own_latency_s=_parse_latency(own_latency_ms, "--own-latency-ms"), field=spec)
+                      own_latency_s=_parse_latency(own_latency_ms, "--own-latency-ms"), field=spec,
+                      flocking_params=flocking_params)
     if as_json:
         click.echo(json.dumps(result))
     else:
