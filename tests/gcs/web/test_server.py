@@ -175,3 +175,31 @@ def test_the_feed_shows_a_vehicle_where_the_monitor_has_it(daemon: Any) -> None:
     assert frame["lq"][1] == 100 or frame["lq"][1] == -1
     status = d.status()
     assert frame["safety"]["count"] == status["monitor"]["count"] == 2
+
+
+def test_a_new_plan_version_is_on_the_page_within_one_update(daemon: Any) -> None:
+    import aiohttp
+
+    d, web = daemon
+    planned = (Path(__file__).resolve().parents[3] / "configs" / "paper_table2.toml").read_text()
+    assert d.upload(planned).ok  # a planned tube (a given one is not replanned)
+
+    async def watch() -> tuple[dict[str, Any], list[str], Any]:
+        async with aiohttp.ClientSession() as http, http.ws_connect(web.url + "ws") as ws:
+            first = json.loads((await ws.receive()).data)
+            assert first["version"] == 1
+            loop = asyncio.get_running_loop()
+            reply = await loop.run_in_executor(None, lambda: d.replan("obstacle", obstacle=(4.0, 8.6, 0.3)))
+            seen: list[str] = []
+            for _ in range(20):  # what the page gets after the daemon answered the update
+                msg = json.loads((await asyncio.wait_for(ws.receive(), 5.0)).data)
+                seen.append(msg["type"])
+                if msg["type"] == "scene" and msg["version"] == 2:
+                    return msg, seen, reply
+            raise AssertionError(f"no scene of v2 after {seen} ({reply})")
+
+    scene, seen, reply = asyncio.run(watch())
+    assert reply.ok and reply.version == 2, reply
+    assert seen.count("frame") <= 1, seen  # at most the update already on its way
+    assert [(t["version"], t["active"]) for t in scene["tubes"]] == [(2, True), (1, False)]  # v1 faded
+    assert [4.0, 8.6, 0.3] in scene["obstacles"]["discs"]
