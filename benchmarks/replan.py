@@ -1,6 +1,6 @@
 """Replanning in flight, measured: plan time and the time until every agent flies the new version.
 
-    python benchmarks/replan.py                      # 20 vehicles, 30 obstacles, ~20 updates in one flight
+    python benchmarks/replan.py                      # 20 vehicles, 30 obstacles, 12 updates 2 s apart in one flight
     python benchmarks/replan.py --updates 40 --period 0.8 --flights 2 --offline 500
 
 Two parts, one table:
@@ -145,11 +145,11 @@ def flown(text: str, count: int, updates: int, period_s: float, out: Path) -> di
     from columba.gcs.harness import LoopbackStack
     from columba.gcs.protocol import version_code
 
+    out.mkdir(parents=True, exist_ok=True)
     path = out / "replan-bench.toml"
     path.write_text(text)
     rows = {"plan_s": [], "switch_s": [], "daemon_switch_s": [], "kinds": [], "missed": 0, "no_route": 0}
-    with LoopbackStack(path, out / "stack", count) as s:
-        s.start()
+    with LoopbackStack(path, out / "stack", count) as s:  # started; stopped whatever happens
         client = s.client()
         reply = client.upload(path)
         assert reply.ok, reply.error
@@ -213,8 +213,8 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("-n", "--vehicles", type=int, default=20)
     ap.add_argument("--obstacles", type=int, default=30)
-    ap.add_argument("--updates", type=int, default=20, help="updates per flight")
-    ap.add_argument("--period", type=float, default=1.0, help="seconds between updates")
+    ap.add_argument("--updates", type=int, default=12, help="updates per flight")
+    ap.add_argument("--period", type=float, default=2.0, help="seconds between updates")
     ap.add_argument("--flights", type=int, default=1)
     ap.add_argument("--offline", type=int, default=200, help="offline replan compiles (0: none)")
     ap.add_argument("--seed", type=int, default=3)

@@ -290,6 +290,7 @@ class AgentRunner:
         self.keys = Keys(settings.prefix)
         self.heard = Heard()
         self.agents: dict[int, Agent] = {}
+        self._plans: ParsedPlans | None = None
         self._stop = asyncio.Event()
         self._session = None
         self._own_sessions: dict[int, object] = {}  # sysid -> the session authenticated as that agent
@@ -363,7 +364,22 @@ class AgentRunner:
         except Exception as err:
             log.warning("ignoring an invalid plan on %s: %s", sample.key_expr, err)
             return
+        self._warm(plan)
         self._loop.call_soon_threadsafe(self._apply_plan, plan)
+
+    def _warm(self, plan: SwarmPlan) -> None:
+        """Zenoh's thread: parse a new plan version into the agents' shared cache and build
+        its tube's projection grid here (80-100 ms for a 58 m tube on a loaded machine),
+        so that the switch on the asyncio loop (the watchdog's thread) and the first step
+        on the control thread find them ready: a replan in flight must not pause either."""
+        plans = self._plans
+        if plans is None:
+            return
+        try:
+            tube = plans.get(plan)[0]
+            tube.project(tube.centerline[:1])
+        except Exception:  # an unflyable plan is reported where it is adopted
+            log.debug("plan v%d not pre-parsed", plan.version, exc_info=True)
 
     def _on_command_sample(self, sample) -> None:
         if not self._signed(sample, "swarm command"):
@@ -478,7 +494,7 @@ class AgentRunner:
             log.warning("fault injection (a testing aid): %s %.2f s after flying, %s", spec.kind, spec.after_s, mine)
         control = ControlThread(s.faults)
         control.start()
-        plans = ParsedPlans()
+        plans = self._plans = ParsedPlans()  # shared by the agents here (and _warm)
         # MAVSDK instances shared by up to links_per_hub links each; every link keeps its
         # own connection, System and plugins
         per = max(1, s.links_per_hub)

@@ -22,6 +22,7 @@ if TYPE_CHECKING:  # pragma: no cover
     from columba.gcs.daemon.replan import Update
     from columba.planner.mission.geometry import Obstacles
     from columba.planner.mission.schema import UploadLimits
+    from columba.planner.tube import Tube
 
 _FIELD_PREFIX = re.compile(r"^([A-Za-z_][A-Za-z0-9_]*(?:\.[A-Za-z0-9_\[\]]+)*):? (.*)$")
 
@@ -132,7 +133,8 @@ def compile_mission(mission: Mission, source: str, *, issued_at: float) -> Compi
 
 
 def compile_replan(update: "Update", old: SwarmPlan, positions: dict[int, tuple[float, float]],
-                   along_m: dict[int, float], *, issued_at: float, source: str) -> Compiled:
+                   along_m: dict[int, float], *, issued_at: float, source: str,
+                   old_tube: "Tube | None" = None) -> Compiled:
     """The plan of a mission changed in flight (:mod:`columba.gcs.daemon.replan`): the tube
     from around the vehicles (``positions`` [m; plane] of every vehicle the monitor sees,
     ``along_m`` the arc lengths on ``old``'s tube of those not past its finishing line)
@@ -141,7 +143,7 @@ def compile_replan(update: "Update", old: SwarmPlan, positions: dict[int, tuple[
     or the flying one.  ``summary["hold"]``: the vehicles whose disc is outside the new
     tube (their agents hold first).  Raises :class:`MissionError` for what the update
     itself gets wrong and :class:`~columba.gcs.daemon.replan.NoRoute` when it leaves no
-    route from where the swarm is."""
+    route from where the swarm is.  ``old_tube``: ``old``'s tube already parsed (the daemon's)."""
     import numpy as np
 
     from columba.gcs.daemon.replan import REPLAN_ALGORITHM, NoRoute, outside, swarm_prefix
@@ -156,7 +158,7 @@ def compile_replan(update: "Update", old: SwarmPlan, positions: dict[int, tuple[
     if not along_m:
         raise MissionError("every vehicle is past the finishing line: nothing left to replan", source=source,
                            field="mission_id")
-    old_tube = old.tube.to_tube()
+    old_tube = old.tube.to_tube() if old_tube is None else old_tube
     obstacles = Obstacles.from_environment(mission.environment)
     clearance = mission.tube.min_radius_m
     prefix, s0, s1 = swarm_prefix(old_tube, obstacles, clearance, np.array(list(along_m.values())))

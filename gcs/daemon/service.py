@@ -592,6 +592,7 @@ class GcsDaemon:
                                    source=source, field="mission_id")
                 return UploadReply(ok=False, mission_id=mission_id, error=str(err), field="mission_id")
             base, phase, old_plan, from_version = active.record.toml, active.phase, active.plan, active.record.version
+            old_tube = active.tube
         try:
             limits = self.config.upload
             if kind == "obstacle" and obstacle is not None:
@@ -614,7 +615,8 @@ class GcsDaemon:
         positions, along = self._swarm_now(active)
         t0 = self._clock.monotonic()
         try:
-            compiled = compile_replan(update, old_plan, positions, along, issued_at=self._clock.wall(), source=source)
+            compiled = compile_replan(update, old_plan, positions, along, issued_at=self._clock.wall(), source=source,
+                                      old_tube=old_tube)
         except MissionError as err:
             return UploadReply(ok=False, mission_id=active.id, error=str(err), field=err.field or None)
         except rp.NoRoute as err:
