@@ -63,13 +63,19 @@ BASE = dataclasses.replace(FLOCKING_DEFAULTS, v_max=DEFAULTS.v_max, exit_distanc
 
 
 def tuning_scenarios(which: str = "tubes") -> list[Scenario]:
-    """``tubes``: the sine tube's first 15 m (N = 10) and two random tubes (N = 20), where
-    a safe flocking set exists; ``all``: the first, Table 2's PIO tube (N = 20) and one
+    """``robust`` (default): the sine tube's first 15 m (N = 10, 20) and random tubes at
+    N = 20 and 30; ``tubes``: the sine tube's first 15 m (N = 10) and two random tubes
+    (N = 20), where a safe flocking set exists; ``all``: the first, Table 2's PIO tube (N = 20) and one
     random tube -- in Table 2's 0.8 m waist no set was found that keeps every disc
     inside and 2 r_p apart (507 evaluations: best 1 conflict, 7 disc exits)."""
     if which == "all":
         return [sine_short(10, seed=1), table2(20), random_tube(7, 20)]
-    return [sine_short(10, seed=1), random_tube(0, 20), random_tube(15, 20)]
+    if which == "tubes":
+        return [sine_short(10, seed=1), random_tube(0, 20), random_tube(15, 20)]
+    # robust: more sizes and tubes (a set tuned on three scenarios was safe on 5 of the
+    # 20 runs of benchmarks/flocking_vs_pigeon.py)
+    return [sine_short(10, seed=1), sine_short(20, seed=3), random_tube(0, 20), random_tube(15, 20),
+            random_tube(5, 20), random_tube(13, 20), random_tube(15, 30), random_tube(0, 30), random_tube(5, 30)]
 
 
 def params_of(x: np.ndarray) -> FlockingParams:
@@ -130,19 +136,26 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--maxiter", type=int, default=12, help="generations")
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--out", type=Path, default=ROOT / "configs" / "flocking_tuned.toml")
-    ap.add_argument("--scenarios", choices=("tubes", "all"), default="tubes")
+    ap.add_argument("--scenarios", choices=("robust", "tubes", "all"), default="robust")
+    ap.add_argument("--start", choices=("defaults", "tuned"), default="defaults",
+                    help="the set put into the first population (tuned: configs/flocking_tuned.toml)")
     args = ap.parse_args(argv)
 
     scenarios = tuning_scenarios(args.scenarios)
     bounds_t = [run(BASE, s)["capacity_bound_s"] for s in scenarios]
     limits = [3.0 * b + 5.0 for b in bounds_t]  # short: a safe set slower than this is no baseline
-    x0 = np.array([getattr(BASE, k) for k in NAMES])
+    start = BASE
+    if args.start == "tuned":
+        from columba.planner.swarm.flocking import tuned_params
+
+        start = tuned_params(v_max=BASE.v_max, exit_distance_m=BASE.exit_distance_m)
+    x0 = np.array([getattr(start, k) for k in NAMES])
     lo = np.array([BOUNDS[k][0] for k in NAMES])
     hi = np.array([BOUNDS[k][1] for k in NAMES])
     x0 = np.clip(x0, lo, hi)
     base_fit, base_runs = evaluate(params_of(x0), scenarios, limits)
     print(f"scenarios: {', '.join(s.name for s in scenarios)}; time limits {', '.join(f'{x:.1f}' for x in limits)} s")
-    print(f"default set: fitness {base_fit:.3f}")
+    print(f"{args.start} set: fitness {base_fit:.3f}")
     evals = [0]
     best = [math.inf]
     t0 = time.monotonic()
@@ -161,18 +174,20 @@ def main(argv: list[str] | None = None) -> int:
     tuned = params_of(res.x)
     fit, runs = evaluate(tuned, scenarios, limits)
     wall = time.monotonic() - t0
-    note = (f"popsize {args.popsize}, maxiter {args.maxiter}, seed {args.seed}: {res.nfev} evaluations "
+    note = (f"popsize {args.popsize}, maxiter {args.maxiter}, seed {args.seed}, from the {args.start} set: "
+            f"{res.nfev} evaluations "
             f"of {len(scenarios)} scenarios ({', '.join(s.name for s in scenarios)}) in {wall:.0f} s")
     print(f"\n{note}; fitness {fit:.4f} ({'safe' if fit < 10 else 'NOT safe'} on every scenario)\n")
-    print("| parameter | default | tuned | search range |")
-    print("|---|---:|---:|---|")
+    print(f"| parameter | default | {args.start} start | tuned | search range |")
+    print("|---|---:|---:|---:|---|")
     for k in NAMES:
-        print(f"| {k} | {getattr(BASE, k):.3g} | {getattr(tuned, k):.3g} | {BOUNDS[k][0]:g}-{BOUNDS[k][1]:g} |")
+        print(f"| {k} | {getattr(BASE, k):.3g} | {getattr(start, k):.3g} | {getattr(tuned, k):.3g} "
+              f"| {BOUNDS[k][0]:g}-{BOUNDS[k][1]:g} |")
     print("\n| scenario | set | done | pass-through [s] | capacity bound [s] | ratio | min sep [m] | conflicts "
           "| min disc-wall [m] | disc exits |")
     print("|---|---|---|---:|---:|---:|---:|---:|---:|---:|")
     for s, a, b in zip(scenarios, base_runs, runs):
-        print(_row(f"{s.name} | default", a))
+        print(_row(f"{s.name} | {args.start}", a))
         print(_row(f"{s.name} | tuned", b))
     write_params(args.out, tuned, fit, note)
     print(f"\nwritten: {args.out}")
