@@ -147,6 +147,7 @@ def compile_replan(update: "Update", old: SwarmPlan, positions: dict[int, tuple[
     import numpy as np
 
     from columba.gcs.daemon.replan import REPLAN_ALGORITHM, NoRoute, outside, swarm_prefix
+    from columba.planner.mission.feasibility import check_tube_clear
     from columba.planner.mission.geometry import Obstacles
     from columba.planner.path.exact import NoRouteError
     from columba.planner.path.planning import PlanningError, plan_tube_from
@@ -172,6 +173,10 @@ def compile_replan(update: "Update", old: SwarmPlan, positions: dict[int, tuple[
     except ValueError as err:
         raise as_mission_error(err, source) from None
     tube = result.tube
+    try:  # the fit keeps every sample's disc clear by construction; a plan is checked all the same
+        check_tube_clear(tube, obstacles, "tube", source)
+    except MissionError as err:
+        raise NoRoute(f"the tube fitted from the swarm to the goal is not obstacle-free: {err.reason}") from None
     try:
         check_conditions(mission, source, tube)
         params = ControlParams.for_mission(mission) if update.kind == "mission" else old.controller.to_params()
