@@ -105,36 +105,40 @@ def offline(text: str, runs: int) -> list[float]:
 
 
 class StateWatch:
-    """The plan version code each agent's latest state carries, from our own subscription."""
+    """When each agent's published state first carried each plan version code, from our own
+    subscription (perf_counter s)."""
 
     def __init__(self, session, prefix: str = "columba") -> None:
         from columba.gcs.protocol import AgentState, Keys
 
-        self._codes: dict[int, int] = {}
+        self._first: dict[tuple[int, int], float] = {}
         self._cond = threading.Condition()
 
         def on_state(sample) -> None:
+            t = time.perf_counter()
             try:
                 st = AgentState.decode(sample.payload.to_bytes())
             except ValueError:
                 return
             with self._cond:
-                self._codes[st.sysid] = st.plan_code
-                self._cond.notify_all()
+                if (st.sysid, st.plan_code) not in self._first:
+                    self._first[(st.sysid, st.plan_code)] = t
+                    self._cond.notify_all()
 
         self._sub = session.declare_subscriber(Keys(prefix).state_any, on_state)
 
-    def wait_all(self, code: int, count: int, timeout_s: float) -> float | None:
-        """When [perf_counter s] every one of ``count`` agents carries ``code`` (None: timeout)."""
+    def wait_all(self, code: int, sysids: range, timeout_s: float) -> float | None:
+        """When [perf_counter s] the last of ``sysids`` first carried ``code`` (None: not within the timeout)."""
         deadline = time.perf_counter() + timeout_s
         with self._cond:
             while True:
-                if len(self._codes) >= count and all(c == code for c in self._codes.values()):
-                    return time.perf_counter()
+                seen = [self._first.get((i, code)) for i in sysids]
+                if all(t is not None for t in seen):
+                    return max(seen)  # type: ignore[type-var]
                 left = deadline - time.perf_counter()
-                if left <= 0 or not self._cond.wait(left):
-                    if left <= 0:
-                        return None
+                if left <= 0:
+                    return None
+                self._cond.wait(left)
 
     def close(self) -> None:
         self._sub.undeclare()
@@ -189,7 +193,7 @@ def flown(text: str, count: int, updates: int, period_s: float, out: Path) -> di
                     if r.field == "route":
                         break
                     continue
-                done = watch.wait_all(version_code(r.version), count, timeout_s=5.0)
+                done = watch.wait_all(version_code(r.version), range(1, count + 1), timeout_s=5.0)
                 rows["plan_s"].append(float(r.summary["plan_time_s"]))
                 rows["kinds"].append(kind)
                 if done is None:

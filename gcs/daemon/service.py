@@ -582,6 +582,7 @@ class GcsDaemon:
         from columba.gcs.daemon.compile import compile_replan
         from columba.planner.mission.schema import loads_mission
 
+        arrived = self._clock.monotonic()
         with self._lock:
             active = self._active
             if active is None:
@@ -635,7 +636,7 @@ class GcsDaemon:
                 now=self._clock.wall(),
             )
             plan = compiled.plan.model_copy(update={"version": version})
-            self._switch = {"version": version, "plan_time_s": round(plan_time_s, 4), "requested": t0,
+            self._switch = {"version": version, "plan_time_s": round(plan_time_s, 4), "requested": arrived,
                             "switched_after_s": None, "switched": []}
             self._publish_plan(plan)  # first: the agents switch while the daemon adopts it
             self._adopt_replan(active, plan, update)
