@@ -290,6 +290,7 @@ class LoopbackStack:
     def restart_daemon(self, down_s: float = 0.0) -> _Proc:
         """``kill -9`` the daemon, wait ``down_s``, start it again on the same data directory."""
         self.procs["gcs"].kill()
+        (self.data_dir / "web.json").unlink(missing_ok=True)  # its web view's token dies with it
         time.sleep(down_s)
         return self.start_daemon()
 
