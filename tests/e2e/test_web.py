@@ -143,6 +143,15 @@ def test_the_page_shows_the_monitor_and_hold_needs_the_token(tmp_path: Path) -> 
         assert int(breaches) == status["geofence"]["breaches"] == 0
         rows = driver.find_elements(By.CSS_SELECTOR, "#vehicles tbody tr")
         assert sorted(r.get_attribute("data-state") for r in rows) == ["holding"] * COUNT
+
+        # a bad mission file uploaded from the page: the daemon's error, naming the field; the swarm holds on
+        bad = tmp_path / "bad.toml"
+        bad.write_text(_mission(tmp_path).read_text().replace("[swarm]", "[swarm]\ncolour = 'red'"))
+        driver.find_element(By.ID, "mission-file").send_keys(str(bad))
+        driver.find_element(By.ID, "btn-upload").click()
+        _wait(lambda: message.get_attribute("data-kind") == "error", 20, "the upload's refusal shown")
+        assert "swarm.colour" in message.text and "bad.toml" in message.text, message.text
+        assert client.status()["phase"] == "holding"
         assert stack.dead() == []
     finally:
         driver.quit()

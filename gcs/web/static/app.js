@@ -350,19 +350,32 @@ function buildTable(scene) {
 }
 
 function text(td, s) { if (td.textContent !== s) td.textContent = s; }
+function cls(el, c) { if (el.className !== c) el.className = c; }
+
+function visibleRows(count) {
+  // the rows in the table's viewport (and a few around): only their cells are redrawn
+  const wrap = document.querySelector(".table-wrap"), first = rows.values().next().value;
+  if (!first || !count) return [0, count];
+  const h = first.tr.offsetHeight || 20;
+  const top = Math.max(0, Math.floor(wrap.scrollTop / h) - 5);
+  return [top, Math.min(count, top + Math.ceil(wrap.clientHeight / h) + 10)];
+}
 
 function updateTable() {
   const scene = columba.scene, frame = columba.lastFrame;
   if (!scene || !scene.vehicles || !frame || !frame.x) return;
+  const [lo, hi] = visibleRows(scene.vehicles.length);
   scene.vehicles.forEach((v, k) => {
     const row = rows.get(v.sysid);
     if (!row) return;
     const c = row.cells, tr = row.tr, f = frame.f[k], state = stateOf(f), known = frame.x[k] !== null;
+    // every row's data attributes (what scripts and tests read); the cells of the rows in view
     tr.dataset.state = state;
     tr.dataset.x = known ? (frame.x[k] / 100).toFixed(2) : "";
     tr.dataset.y = known ? (frame.y[k] / 100).toFixed(2) : "";
+    if (k < lo || k >= hi) return;
     text(c.state, f & FLAG.notJudged ? "no origin" : state);
-    c.state.className = `state-${state}`;
+    cls(c.state, `state-${state}`);
     const mode = frame.m[k] >= 0 ? scene.modes[frame.m[k]] : "—";
     text(c.mode, mode);
     text(c.armed, f & FLAG.armed ? "yes" : "no");
@@ -370,14 +383,15 @@ function updateTable() {
     text(c.speed, known ? (Math.hypot(frame.vx[k], frame.vy[k]) / 100).toFixed(2) : "—");
     const p = frame.p[k];
     const bar = c.progress.firstChild.firstChild, label = c.progress.lastChild;
-    bar.style.width = p >= 0 ? `${p / 10}%` : "0%";
+    const width = p >= 0 ? `${p / 10}%` : "0%";
+    if (bar.style.width !== width) bar.style.width = width;
     text(label, p >= 0 ? `${(p / 10).toFixed(0)} %` : "—");
     const age = frame.age[k];
     text(c.age, age < 0 ? "never" : age < 10000 ? `${(age / 1000).toFixed(2)} s` : `${(age / 1000).toFixed(0)} s`);
-    c.age.className = age < 0 || age > 2000 ? "age-dead" : age > 500 ? "age-old" : "";
+    cls(c.age, age < 0 || age > 2000 ? "age-dead" : age > 500 ? "age-old" : "");
     const lq = frame.lq[k];
     text(c.link, lq < 0 ? "—" : `${lq} %  ${frame.hz[k]} Hz`);
-    c.link.className = lq < 0 ? "" : lq < 80 ? "lq-bad" : lq < 95 ? "lq-warn" : "";
+    cls(c.link, lq < 0 ? "" : lq < 80 ? "lq-bad" : lq < 95 ? "lq-warn" : "");
     text(c.xy, known ? `${(frame.x[k] / 100).toFixed(2)}, ${(frame.y[k] / 100).toFixed(2)}` : "—");
   });
 }
@@ -466,7 +480,9 @@ function init() {
   $("confirm-cancel").addEventListener("click", () => { $("confirm").hidden = true; say("", "abort cancelled"); });
   $("confirm-ok").addEventListener("click", () => { $("confirm").hidden = true; command("abort"); });
   window.addEventListener("resize", () => { dirty = true; });
+  document.querySelector(".table-wrap").addEventListener("scroll", () => { lastTable = 0; dirty = true; });
   connect();
+  setInterval(info, 500);  // the link indicator turns stale / offline even when no frame comes
   requestAnimationFrame(render);
 }
 

@@ -203,3 +203,22 @@ def test_a_new_plan_version_is_on_the_page_within_one_update(daemon: Any) -> Non
     assert seen.count("frame") <= 1, seen  # at most the update already on its way
     assert [(t["version"], t["active"]) for t in scene["tubes"]] == [(2, True), (1, False)]  # v1 faded
     assert [4.0, 8.6, 0.3] in scene["obstacles"]["discs"]
+
+
+def test_a_taken_web_port_leaves_the_daemon_serving_without_the_view(tmp_path: Path,
+                                                                    caplog: pytest.LogCaptureFixture) -> None:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as taken:
+        taken.bind(("127.0.0.1", 0))
+        taken.listen()
+        port = taken.getsockname()[1]
+        d = GcsDaemon(load_config(overrides={
+            "data_dir": str(tmp_path / "data"), "zenoh": {"listen": [f"tcp/127.0.0.1:{free_tcp_port()}"]},
+            "mavlink": {"port": 0}, "web": {"port": port},
+        }))
+        d.start()
+        try:
+            assert d.start_web() is None
+            assert f"cannot listen on http://127.0.0.1:{port}" in caplog.text
+            assert d.upload(MISSION).ok  # the daemon itself serves on
+        finally:
+            d.stop()
