@@ -11,7 +11,7 @@
    (``window.columba.renderMs`` / ``tableMs``: median, p99), the frames it received per
    second, and the browser processes' CPU.
 
-    flock /tmp/columba-flight.lock python benchmarks/web_view.py [--vehicles 20 250] [--seconds 8]
+    flock /tmp/columba-flight.lock python benchmarks/web_view.py [--vehicles 20 250] [--seconds 8] [--repeats 3]
 """
 
 from __future__ import annotations
@@ -155,8 +155,9 @@ def _children_cpu_s(pid: int) -> float:
     return total
 
 
-def daemon_run(n: int, mode: str, seconds: float) -> dict[str, float]:
-    """``mode``: off | idle (web on, nobody watching) | viewer (one headless Chromium)."""
+def daemon_run(n: int, mode: str, seconds: float, screenshot: Path | None = None) -> dict[str, float]:
+    """``mode``: off | idle (web on, nobody watching) | viewer (one headless Chromium, whose
+    page is saved as ``screenshot`` at the end if given)."""
     from columba.gcs.daemon.config import load_config
     from columba.gcs.daemon.service import GcsDaemon
     from columba.gcs.harness import free_tcp_port
@@ -194,6 +195,8 @@ def daemon_run(n: int, mode: str, seconds: float) -> dict[str, float]:
             if web is not None:
                 built = web.frames_built - frames0
                 out["feed_hz"] = built / wall
+            if driver is not None and screenshot is not None:
+                driver.save_screenshot(str(screenshot))
             if driver is not None:
                 out["browser_cpu_pct"] = 100.0 * (_children_cpu_s(driver.service.process.pid) - browser_cpu0) / wall
                 page = driver.execute_script("return {r: window.columba.renderMs, t: window.columba.tableMs,"
@@ -216,8 +219,15 @@ def main(argv: list[str] | None = None) -> None:
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--vehicles", type=int, nargs="+", default=[20, 250], metavar="N")
     parser.add_argument("--seconds", type=float, default=8.0, metavar="S", help="measured load per run (default 8)")
+    parser.add_argument("--repeats", type=int, default=3, metavar="K", help="runs per mode, medians (default 3)")
     parser.add_argument("--no-daemon", action="store_true", help="only the feed alone (1)")
+    parser.add_argument("--screenshot", type=Path, metavar="DIR", help="save the viewer's page as DIR/web_view_N.png")
     args = parser.parse_args(argv)
+    if args.screenshot:
+        args.screenshot.mkdir(parents=True, exist_ok=True)
+    import logging
+
+    logging.basicConfig(level=logging.ERROR)  # the daemon's own notes (no geofence without vehicles, ...)
     print(f"load average at start: {' '.join(f'{x:.2f}' for x in os.getloadavg())} (2 cores)")
     print("\nFeed messages (JSON; static things only in the scene)")
     print("| N | frame [bytes] | scene [bytes] | build + encode [ms] median | p99 |")
@@ -227,17 +237,23 @@ def main(argv: list[str] | None = None) -> None:
         print(f"| {n} | {r['frame_bytes']:,.0f} | {r['scene_bytes']:,.0f} | {r['encode_ms']:.2f} | {r['encode_p99_ms']:.2f} |")
     if args.no_daemon:
         return
-    print(f"\nDaemon process CPU [% of one core] under synthetic MAVLink load ({args.seconds:g} s each)")
+    print(f"\nDaemon process CPU [% of one core] under synthetic MAVLink load ({args.seconds:g} s each, "
+          f"median of {args.repeats})")
     print("| N | web off | web on, no viewer | web on, 1 viewer | extra for the viewer | feed [Hz] |")
     print("|---|---|---|---|---|---|")
     pages = {}
     for n in args.vehicles:
-        off = daemon_run(n, "off", args.seconds)
-        idle = daemon_run(n, "idle", args.seconds)
-        viewer = daemon_run(n, "viewer", args.seconds)
+        runs: dict[str, list[dict[str, float]]] = {"off": [], "idle": [], "viewer": []}
+        for _ in range(args.repeats):  # interleaved, so a busy spell of the machine hits all three
+            for mode in runs:
+                shot = args.screenshot / f"web_view_{n}.png" if args.screenshot and mode == "viewer" else None
+                runs[mode].append(daemon_run(n, mode, args.seconds, shot))
+        cpu = {m: statistics.median(r["cpu_pct"] for r in rs) for m, rs in runs.items()}
+        viewer = min(runs["viewer"], key=lambda r: abs(r["cpu_pct"] - cpu["viewer"]))  # the median run
         pages[n] = viewer
-        print(f"| {n} | {off['cpu_pct']:.1f} | {idle['cpu_pct']:.1f} | {viewer['cpu_pct']:.1f} "
-              f"| {viewer['cpu_pct'] - off['cpu_pct']:+.1f} | {viewer.get('feed_hz', 0):.1f} |")
+        spread = max(r["cpu_pct"] for r in runs["off"]) - min(r["cpu_pct"] for r in runs["off"])
+        print(f"| {n} | {cpu['off']:.1f} | {cpu['idle']:.1f} | {cpu['viewer']:.1f} "
+              f"| {cpu['viewer'] - cpu['off']:+.1f} (off spread {spread:.1f}) | {viewer.get('feed_hz', 0):.1f} |")
     print("\nThe page in headless Chromium (one viewer)")
     print("| N | drawn | frames received [Hz] | map draw [ms] median | p99 | table + plot [ms] median | p99 "
           "| browser CPU [% of one core] |")

@@ -8,4 +8,9 @@
 * :mod:`columba.gcs.web.server`: the aiohttp application in a thread of its own (its own
   asyncio loop) inside the daemon process: the page, the WebSocket feed, the controls.
 * ``static/``: the page itself (vanilla JavaScript on a canvas; nothing fetched from outside).
+* :mod:`columba.gcs.web.browser`: a headless Chromium for screenshots (``columba demo
+  --web``), the browser tests and ``benchmarks/web_view.py``.
+
+The web view imports nothing of the daemon: :meth:`columba.gcs.daemon.service.GcsDaemon.start_web`
+hands it the daemon, whose ``live()``, ``status()``, ``command()`` and ``upload()`` it calls.
 """
