@@ -124,6 +124,10 @@ class VehiclePlan(_Msg):
     level: int = Field(ge=0)
     leaders: list[int] = Field(default_factory=list)
     start_xy: tuple[float, float]
+    # a replan in flight whose tube does not hold this vehicle's disc: the point [m; plane]
+    # of its centre line the vehicle reaches in a straight line clear of every obstacle, to
+    # step back in after holding; None: inside (or no such way: it holds where it is)
+    rejoin_xy: tuple[float, float] | None = None
 
 
 _Positive = Annotated[float, Field(gt=0)]

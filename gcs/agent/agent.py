@@ -429,6 +429,7 @@ class Agent:
         # a replan left this vehicle's disc outside the new tube: "hold" (braking), then
         # "rejoin" (stepping back in); None: flying the law (see _check_rejoin)
         self._rejoin: str | None = None
+        self._rejoin_xy: np.ndarray | None = None  # where it steps back in (the plan's rejoin_xy)
         self.rejoins = 0  # times a replan found this vehicle outside its new tube
         self._hold_xy: np.ndarray | None = None  # ready: the station held until the go [m; plane]
 
@@ -468,10 +469,11 @@ class Agent:
         so an agent whose disc is inside the new tube flies on with the law, not stopping.
         One whose disc is not (a new obstacle's clearance reaches over it, or the new
         route leaves the old tube before it) holds first: zero velocity until it is
-        slower than ``REJOIN_STOPPED_M_S``, then it steps straight towards its nearest
-        point of the new centre line at ``REJOIN_SPEED_M_S`` (its neighbours see its
-        state and command and keep off) and flies the law once its disc is
-        ``REJOIN_MARGIN_M`` inside."""
+        slower than ``REJOIN_STOPPED_M_S``, then it steps straight towards its plan's
+        ``rejoin_xy`` at ``REJOIN_SPEED_M_S`` (the daemon's nearest centre-line point whose
+        straight way keeps clear of every obstacle; its neighbours see its state and
+        command and keep off) and flies the law once its disc is ``REJOIN_MARGIN_M``
+        inside.  Without a ``rejoin_xy`` it holds where it is."""
         sample = self._last_sample
         if sample is None or self.finished or self.phase not in ("ready", "flying"):
             self._rejoin = None
@@ -484,6 +486,9 @@ class Agent:
             self._rejoin = None
             return
         self._rejoin = "hold"
+        mine = next((vp for vp in flight.plan.vehicles if vp.sysid == self.sysid), None)
+        way = None if mine is None else mine.rejoin_xy
+        self._rejoin_xy = None if way is None else np.asarray(way, dtype=float)
         self.rejoins += 1
         log.warning("agent %d: plan v%d: the vehicle's disc is %.2f m outside the new tube: holding first, then "
                     "stepping back in", self.sysid, flight.plan.version, -gap)
@@ -501,10 +506,13 @@ class Agent:
             if float(np.hypot(*pending.v)) > self.REJOIN_STOPPED_M_S:
                 return np.zeros(2)
             self._rejoin = "rejoin"
-        to = np.asarray(proj.foot[0]) - pending.p
-        d = float(np.hypot(*to))
-        if d < 1e-9:
+        if self._rejoin_xy is None:  # no straight way back clear of the obstacles: stay held
             return np.zeros(2)
+        to = self._rejoin_xy - pending.p
+        d = float(np.hypot(*to))
+        if d < 0.05:  # on the new centre line: the law from here
+            self._rejoin = None
+            return law
         return to / d * min(self.REJOIN_SPEED_M_S, flight.params.v_max, d / max(self._period, 1e-3))
 
     @property

@@ -134,19 +134,22 @@ def compile_mission(mission: Mission, source: str, *, issued_at: float) -> Compi
 
 def compile_replan(update: "Update", old: SwarmPlan, positions: dict[int, tuple[float, float]],
                    along_m: dict[int, float], *, issued_at: float, source: str,
-                   old_tube: "Tube | None" = None) -> Compiled:
+                   old_tube: "Tube | None" = None,
+                   stops: dict[int, tuple[float, float]] | None = None) -> Compiled:
     """The plan of a mission changed in flight (:mod:`columba.gcs.daemon.replan`): the tube
     from around the vehicles (``positions`` [m; plane] of every vehicle the monitor sees,
     ``along_m`` the arc lengths on ``old``'s tube of those not past its finishing line)
     to the new goal, the same vehicles, roles and anchor, each vehicle's ``start_xy``
     where it is now; the controller is the new file's (``update`` of kind ``mission``)
     or the flying one.  ``summary["hold"]``: the vehicles whose disc is outside the new
-    tube (their agents hold first).  Raises :class:`MissionError` for what the update
+    tube (their agents hold first), each given its ``rejoin_xy``: the nearest centre-line
+    point it reaches in a straight line clear of every obstacle from ``stops`` (where it
+    comes to rest, p + v / l; default its position).  Raises :class:`MissionError` for what the update
     itself gets wrong and :class:`~columba.gcs.daemon.replan.NoRoute` when it leaves no
     route from where the swarm is.  ``old_tube``: ``old``'s tube already parsed (the daemon's)."""
     import numpy as np
 
-    from columba.gcs.daemon.replan import REPLAN_ALGORITHM, NoRoute, outside, swarm_prefix
+    from columba.gcs.daemon.replan import REPLAN_ALGORITHM, NoRoute, outside, rejoin_points, swarm_prefix
     from columba.planner.mission.feasibility import check_tube_clear
     from columba.planner.mission.geometry import Obstacles
     from columba.planner.path.exact import NoRouteError
@@ -162,9 +165,9 @@ def compile_replan(update: "Update", old: SwarmPlan, positions: dict[int, tuple[
     old_tube = old.tube.to_tube() if old_tube is None else old_tube
     obstacles = Obstacles.from_environment(mission.environment)
     clearance = mission.tube.min_radius_m
-    prefix, s0, s1 = swarm_prefix(old_tube, obstacles, clearance, np.array(list(along_m.values())))
+    prefix, prefix_radius, s0, s1 = swarm_prefix(old_tube, obstacles, clearance, np.array(list(along_m.values())))
     try:
-        result = plan_tube_from(mission, prefix, algorithm=REPLAN_ALGORITHM)
+        result = plan_tube_from(mission, prefix, algorithm=REPLAN_ALGORITHM, prefix_radius=prefix_radius)
     except NoRouteError as err:
         raise NoRoute(f"no route from the swarm (the current tube at s = {s1:.1f} m) to the goal keeps "
                       f"tube.min_radius_m = {clearance:g} m from every obstacle ({err})") from None
@@ -184,14 +187,18 @@ def compile_replan(update: "Update", old: SwarmPlan, positions: dict[int, tuple[
         raise
     except ValueError as err:
         raise as_mission_error(err, source) from None
-    vehicles = [vp.model_copy(update={"start_xy": tuple(float(c) for c in positions[vp.sysid])})
-                if vp.sysid in positions else vp for vp in old.vehicles]
+    flying = {i: positions[i] for i in along_m if i in positions}
+    stops = {i: (stops or {}).get(i, p) for i, p in flying.items()}
+    hold = sorted(set(outside(tube, flying, params.r_p)) | set(outside(tube, stops, params.r_p)))
+    ways = rejoin_points(tube, obstacles, {i: stops[i] for i in hold}, params.r_p, mission.environment.bounds)
+    vehicles = [vp.model_copy(update={"start_xy": tuple(float(c) for c in positions[vp.sysid]),
+                                      "rejoin_xy": ways.get(vp.sysid)})
+                if vp.sysid in positions else vp.model_copy(update={"rejoin_xy": None}) for vp in old.vehicles]
     plan = SwarmPlan(
         mission_id=old.mission_id, version=old.version + 1, issued_at=issued_at,
         altitude_m=mission.swarm.altitude_m, tube=TubeMessage.from_tube(tube),
         controller=ControllerMessage.from_params(params), vehicles=vehicles, anchor=old.anchor,
     )
-    flying = {i: positions[i] for i in along_m if i in positions}
     summary = {
         "name": mission.name,
         "vehicles": len(vehicles),
@@ -203,7 +210,8 @@ def compile_replan(update: "Update", old: SwarmPlan, positions: dict[int, tuple[
         "prefix_m": [round(s0, 3), round(s1, 3)],  # the stretch of the old tube the new one begins along
         "path_length_m": round(float(result.path_length_m), 4),
         "planner": result.planner,
-        "hold": outside(tube, flying, params.r_p),
+        "hold": hold,
+        "no_way_back": [i for i in hold if ways.get(i) is None],  # these hold where they are
         "r_p": params.r_p,
     }
     return Compiled(plan, summary)

@@ -225,10 +225,11 @@ def new_file(text: str, source: str, current: Mission, limits: "UploadLimits | N
 
 # ------------------------------------------------------------------ the new tube
 def swarm_prefix(tube: "Tube", obstacles: "Obstacles", clearance_m: float,
-                 along_m: np.ndarray) -> tuple[np.ndarray, float, float]:
+                 along_m: np.ndarray) -> tuple[np.ndarray, np.ndarray, float, float]:
     """The stretch of ``tube`` the new tube begins along (see the module docstring):
-    ``(polyline [m; (K, 2)], s0, s1)`` in arc length of ``tube``; ``along_m``: the arc
-    lengths of the vehicles not yet past the finishing line.  Raises :class:`NoRoute`."""
+    ``(polyline [m; (K, 2)], tube's radius there [m; (K,)], s0, s1)`` in arc length of
+    ``tube``; ``along_m``: the arc lengths of the vehicles not yet past the finishing
+    line.  Raises :class:`NoRoute`."""
     along = np.asarray(along_m, dtype=float)
     lo = max(0.0, float(along.min()) - BEHIND_M)
     hi = min(tube.length, float(along.max()) + AHEAD_M)
@@ -258,11 +259,12 @@ def swarm_prefix(tube: "Tube", obstacles: "Obstacles", clearance_m: float,
     a, b = max(runs, key=holds)
     s0, s1 = float(s[a]), float(s[b])
     if s1 - s0 < 1e-6:
-        return tube.point_at(np.array([s0])), s0, s1
-    ks = np.append(np.arange(s0, s1, PREFIX_STEP_M), s1)
-    if ks.shape[0] > 2 and ks[-1] - ks[-2] < 0.25 * PREFIX_STEP_M:
-        ks = np.delete(ks, -2)
-    return tube.point_at(ks), s0, s1
+        ks = np.array([s0])
+    else:
+        ks = np.append(np.arange(s0, s1, PREFIX_STEP_M), s1)
+        if ks.shape[0] > 2 and ks[-1] - ks[-2] < 0.25 * PREFIX_STEP_M:
+            ks = np.delete(ks, -2)
+    return tube.point_at(ks), tube.radius_at(ks), s0, s1
 
 
 def outside(tube: "Tube", positions: dict[int, tuple[float, float]], r_p: float) -> list[int]:
@@ -277,3 +279,36 @@ def outside(tube: "Tube", positions: dict[int, tuple[float, float]], r_p: float)
     d, k = cKDTree(tube.centerline).query(np.array([positions[i] for i in ids], dtype=float))
     bd = tube.radius[k] - d
     return [i for i, gap in zip(ids, bd.tolist()) if gap < r_p]
+
+
+REJOIN_CLEARANCE_M = 0.1  # a way back keeps this much beyond r_p from every obstacle [m]
+REJOIN_CANDIDATES = 400  # the nearest centre-line points tried for a way back
+
+
+def rejoin_points(tube: "Tube", obstacles: "Obstacles", stops: dict[int, tuple[float, float]], r_p: float,
+                  bounds: tuple[float, float, float, float] | None = None) -> dict[int, tuple[float, float] | None]:
+    """For each vehicle of ``stops`` (where it comes to rest when it holds now: p + v / l
+    [m; plane]), the nearest point of ``tube``'s centre line it can reach in a straight
+    line keeping ``r_p + REJOIN_CLEARANCE_M`` from every obstacle (or, for one already
+    nearer, never coming nearer than it is), inside ``bounds``;
+    None if none of the nearest ``REJOIN_CANDIDATES`` is (it then holds where it is)."""
+    out: dict[int, tuple[float, float] | None] = {}
+    c = tube.centerline[tube.radius >= r_p + 0.05]
+    if c.shape[0] == 0:
+        return {i: None for i in stops}
+    if bounds is not None:
+        inside = (c[:, 0] >= bounds[0]) & (c[:, 0] <= bounds[1]) & (c[:, 1] >= bounds[2]) & (c[:, 1] <= bounds[3])
+        c = c[inside]
+    for sysid, stop in stops.items():
+        p = np.asarray(stop, dtype=float)
+        d = np.hypot(*(c - p).T)
+        order = np.argsort(d)[:REJOIN_CANDIDATES]
+        cand = c[order]
+        if obstacles.count:  # never nearer an obstacle than the vehicle already is (or r_p + the margin)
+            need = min(r_p + REJOIN_CLEARANCE_M, float(obstacles.distance(p)[0])) - 1e-6
+            clear = obstacles.segment_clearance(np.broadcast_to(p, cand.shape), cand) >= need
+        else:
+            clear = np.ones(len(cand), dtype=bool)
+        ok = np.flatnonzero(clear)
+        out[sysid] = (float(cand[ok[0], 0]), float(cand[ok[0], 1])) if ok.size else None
+    return out

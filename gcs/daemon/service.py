@@ -613,11 +613,11 @@ class GcsDaemon:
         if phase not in IN_FLIGHT:  # not flying: the changed mission, planned from its start
             return self.upload(update.text, source=source)
 
-        positions, along = self._swarm_now(active)
+        positions, along, stops = self._swarm_now(active)
         t0 = self._clock.monotonic()
         try:
             compiled = compile_replan(update, old_plan, positions, along, issued_at=self._clock.wall(), source=source,
-                                      old_tube=old_tube)
+                                      old_tube=old_tube, stops=stops)
         except MissionError as err:
             return UploadReply(ok=False, mission_id=active.id, error=str(err), field=err.field or None)
         except rp.NoRoute as err:
@@ -648,11 +648,15 @@ class GcsDaemon:
         self.fence.replan(self)  # in the background, not under the daemon's lock
         return reply
 
-    def _swarm_now(self, active: _Active) -> tuple[dict[int, tuple[float, float]], dict[int, float]]:
-        """Where the monitor has every vehicle [m; plane], and the arc length on the
-        current tube of each one flying (not lost, in the air, not past the finish)."""
+    def _swarm_now(self, active: _Active) -> tuple[dict[int, tuple[float, float]], dict[int, float],
+                                                   dict[int, tuple[float, float]]]:
+        """Where the monitor has every vehicle [m; plane]; the arc length on the current
+        tube of each one flying (not lost, in the air, not past the finish), and where
+        each of those comes to rest if it holds now (p + v / l, the vehicle model)."""
         positions: dict[int, tuple[float, float]] = {}
         along: dict[int, float] = {}
+        stops: dict[int, tuple[float, float]] = {}
+        gain_l = active.plan.controller.gain_l
         for sysid in active.sysids:
             track = active.monitor.progress(sysid)
             if track["xy"] is None:
@@ -661,7 +665,9 @@ class GcsDaemon:
             up = (track["altitude_m"] or 0.0) >= LANDED_ALTITUDE_M
             if up and not track["finished"] and track["along_m"] is not None and sysid not in active.verdict.lost:
                 along[sysid] = float(track["along_m"])
-        return positions, along
+                vx, vy = active.monitor.tracks[sysid].v_xy
+                stops[sysid] = (positions[sysid][0] + vx / gain_l, positions[sysid][1] + vy / gain_l)
+        return positions, along, stops
 
     def _adopt_replan(self, active: _Active, plan: SwarmPlan, update: Any) -> None:
         """Track the new plan version: the monitor judges against it from now on."""

@@ -231,7 +231,8 @@ def plan_mission(mission: Mission, *, algorithm: str | None = None, seed: int | 
 
 
 def plan_tube_from(
-    mission: Mission, prefix: ArrayLike, *, algorithm: str | None = None, seed: int | None = None
+    mission: Mission, prefix: ArrayLike, *, algorithm: str | None = None, seed: int | None = None,
+    prefix_radius: ArrayLike | None = None,
 ) -> PlanResult:
     """A tube that first follows ``prefix`` and then goes on to the mission's goal (a replan
     in flight: :mod:`columba.gcs.daemon.replan`).
@@ -241,7 +242,11 @@ def plan_tube_from(
     ``tube.min_radius_m`` from every obstacle (the caller checks it).  The path from its
     last point to ``route.goal`` is planned with the mission's planner and seed at the
     same clearance (``route.start`` is not used), and one tube is fitted around the whole
-    polyline, as :func:`plan_mission` fits one.  Missions that give their tube
+    polyline, as :func:`plan_mission` fits one.  ``prefix_radius`` [m; (K,)]: the radius
+    the tube already has at each prefix point (the current tube's); along the prefix the
+    new radius is then raised back to it wherever the true clearance allows (and
+    slope-limited again), so the fit's smoothing of the new route ahead does not narrow
+    the tube where the swarm flies.  Missions that give their tube
     (``tube.given`` / ``tube.sine``) have nothing to replan: ``ValueError`` naming ``tube``.
 
     Raises :class:`~columba.planner.path.exact.NoRouteError` if no path keeps the
@@ -273,6 +278,8 @@ def plan_tube_from(
     obstacles = near_path(Obstacles.from_environment(mission.environment), whole, spec.max_radius_m + TUBE_REACH_M)
     tube = fit_tube(whole, obstacles, min_radius_m=spec.min_radius_m, max_radius_m=spec.max_radius_m,
                     smoothing_m=spec.smoothing)
+    if prefix_radius is not None and head.shape[0] > 1:
+        tube = _keep_prefix_radius(tube, head, np.asarray(prefix_radius, dtype=float), obstacles)
     tail = path_length(path) if path.shape[0] > 1 else 0.0
     return PlanResult(
         planner=algo,
@@ -286,3 +293,25 @@ def plan_tube_from(
         feasible=feasible,
         tube=tube,
     )
+
+
+#: The prefix's last stretch [m] where the fitted corner into the new route may leave it.
+PREFIX_CORNER_M = 0.5
+
+
+def _keep_prefix_radius(tube: Tube, head: FloatArray, head_radius: FloatArray, obstacles: Obstacles,
+                        max_slope: float = 0.5) -> Tube:
+    """``tube`` with its radius along ``head`` (but its last :data:`PREFIX_CORNER_M`) at
+    least ``head_radius`` where the chord clearance allows, then slope-limited: never
+    above the true clearance, never below the fitted radius."""
+    from columba.planner.path.tube_fit import chord_clearance, smooth_radius
+
+    sp = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(head, axis=0), axis=1))])
+    keep = np.where(tube.s <= sp[-1] - PREFIX_CORNER_M, np.interp(tube.s, sp, head_radius), 0.0)
+    if obstacles.count:
+        keep = np.minimum(keep, chord_clearance(obstacles, tube.centerline))
+    raised = np.maximum(tube.radius, keep)
+    if not np.any(raised > tube.radius):
+        return tube
+    radius = np.maximum(smooth_radius(tube.s, raised, smoothing_m=0.0, max_slope=max_slope), tube.radius)
+    return Tube.from_samples(tube.centerline, radius, spacing=None)

@@ -34,6 +34,11 @@ def flying():
     return mission, plan, tube, positions, along
 
 
+def t2_radius_holds(tube, xy, r_p: float) -> bool:
+    """The disc of radius ``r_p`` at ``xy`` is inside ``tube``."""
+    return bool(tube.project(np.array(xy)).boundary_distance[0] >= r_p)
+
+
 def _clear(tube, obstacles: Obstacles) -> float:
     """The smallest gap between a centre-line sample's disc of its radius and an obstacle."""
     return float(np.min(obstacles.distance(tube.centerline) - tube.radius))
@@ -126,6 +131,10 @@ def test_a_moved_goal_gives_a_tube_to_the_new_goal(flying) -> None:
     update = replan.move_goal(CORRIDOR, "cli", 16.0, 2.5)
     t2 = compile_replan(update, plan, positions, along, issued_at=1.0, source="cli").plan.tube.to_tube()
     assert np.allclose(t2.end, (16.0, 2.5), atol=1e-3)
+    # where the swarm is the radius is the old one: the new route's fit does not narrow it
+    for p in positions.values():
+        proj = t2.project(np.array(p))
+        assert proj.radius[0] >= tube.project(np.array(p)).radius[0] - 1e-3
     assert all(t2.project(np.array(p)).boundary_distance[0] > plan.controller.r_p for p in positions.values())
 
 
@@ -137,7 +146,14 @@ def test_a_vehicle_inside_the_new_obstacles_clearance_holds_first(flying) -> Non
     update = replan.add_obstacle(CORRIDOR, "cli", x3, y3 - 0.73, 0.5)
     new = compile_replan(update, plan, positions, along, issued_at=1.0, source="cli")
     assert 3 in new.summary["hold"] and 1 not in new.summary["hold"]
-    assert _clear(new.plan.tube.to_tube(), Obstacles.from_environment(update.mission.environment)) >= -1e-6
+    obstacles = Obstacles.from_environment(update.mission.environment)
+    assert _clear(new.plan.tube.to_tube(), obstacles) >= -1e-6
+    # its way back in: a centre-line point of the new tube, reached clear of every obstacle
+    way = {v.sysid: v.rejoin_xy for v in new.plan.vehicles}
+    assert way[1] is None and way[3] is not None and new.summary["no_way_back"] == []
+    start = float(obstacles.distance(np.array(positions[3]))[0])  # the disc overlaps it by 2 cm ...
+    assert start < 0.25 and float(obstacles.segment_clearance(np.array(positions[3]), np.array(way[3]))) >= start - 1e-6
+    assert t2_radius_holds(new.plan.tube.to_tube(), way[3], 0.25)  # ... the way leads onto the centre line
 
 
 def test_an_update_that_closes_every_route_is_no_route(flying) -> None:
