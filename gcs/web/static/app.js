@@ -170,7 +170,7 @@ function drawStatic(scene, w, h) {
   }
   for (let y = Math.ceil(y0 / step) * step; y <= y1; y += step) {
     ctx.beginPath(); ctx.moveTo(v.sx(x0), v.sy(y)); ctx.lineTo(v.sx(x1), v.sy(y)); ctx.stroke();
-    ctx.fillText(`${y}`, v.sx(x0) + 2 * dpr, v.sy(y) - 2 * dpr);
+    if (y > y0) ctx.fillText(`${y}`, v.sx(x0) + 2 * dpr, v.sy(y) - 2 * dpr);  // the corner is the x axis's
   }
   // bounds
   ctx.strokeStyle = "#3b4a5c"; ctx.lineWidth = 1.5 * dpr; ctx.setLineDash([6 * dpr, 4 * dpr]);
