@@ -462,6 +462,7 @@ class Agent:
     REJOIN_MARGIN_M = 0.05  # back inside when the disc is this far inside the new tube [m]
     REJOIN_STOPPED_M_S = 0.2  # "held": slower than this [m/s]
     REJOIN_SPEED_M_S = 0.5  # stepping back in, towards the nearest centre-line point [m/s]
+    REJOIN_YIELD_M = 1.0  # ... but not towards a vehicle nearer than this [m]
 
     def _check_rejoin(self, flight: Flight) -> None:
         """A new plan version of the flying mission (a replan).  The blend is in the tube
@@ -471,7 +472,8 @@ class Agent:
         route leaves the old tube before it) holds first: zero velocity until it is
         slower than ``REJOIN_STOPPED_M_S``, then it steps straight towards its plan's
         ``rejoin_xy`` at ``REJOIN_SPEED_M_S`` (the daemon's nearest centre-line point whose
-        straight way keeps clear of every obstacle; its neighbours see its state and
+        straight way keeps clear of every obstacle; it waits while a vehicle it hears is
+        within ``REJOIN_YIELD_M`` in that direction, and its neighbours see its state and
         command and keep off) and flies the law once its disc is ``REJOIN_MARGIN_M``
         inside.  Without a ``rejoin_xy`` it holds where it is."""
         sample = self._last_sample
@@ -513,6 +515,14 @@ class Agent:
         if d < 0.05:  # on the new centre line: the law from here
             self._rejoin = None
             return law
+        # it yields: no step towards a vehicle heard (fresh) within REJOIN_YIELD_M
+        others = flight.others
+        near = self.heard.xi[others] - pending.xi
+        dist = np.hypot(near[:, 0], near[:, 1])
+        ahead = (dist < self.REJOIN_YIELD_M) & (near @ to > 0.0) & \
+            self.heard.fresh(others, self.clock.wall(), self.config.stale_after_s)
+        if np.any(ahead):
+            return np.zeros(2)
         return to / d * min(self.REJOIN_SPEED_M_S, flight.params.v_max, d / max(self._period, 1e-3))
 
     @property
