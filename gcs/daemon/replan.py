@@ -58,7 +58,11 @@ BEHIND_M = 1.0  # the new tube begins this far behind the rearmost vehicle [m of
 AHEAD_M = 2.0  # ... and follows the old centre line this far ahead of the foremost [m]
 SAMPLE_M = 0.1  # the old centre line is checked for clearance at this spacing [m]
 PREFIX_STEP_M = 0.5  # the prefix polyline's point spacing [m]
-CLEAR_MARGIN_M = 0.02  # a prefix point keeps this much beyond tube.min_radius_m [m]
+# A prefix point must keep tube.min_radius_m from every obstacle, no more: a planned tube's
+# centre line keeps exactly that (plus the fit's 1 mm repair) where it passes obstacles,
+# and a margin here cut the prefix at every tight passage of the current tube (a 20-vehicle
+# benchmark flight: the leaders left outside the new tube by 3 m)
+CLEAR_MARGIN_M = 0.0
 
 KINDS = ("obstacle", "goal", "mission")
 #: A replan in flight plans with the exact planner (the shortest path at the clearance,
