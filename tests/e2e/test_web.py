@@ -49,23 +49,39 @@ def _page(driver: Any) -> dict[str, Any]:
                                  " rendered: window.columba.rendered};")
 
 
-def _positions_match(page: dict[str, Any], status: dict[str, Any], *, moving: bool) -> float:
-    """The largest distance between where the page drew each vehicle and where the monitor
-    has it (status).  ``moving``: the page's position is carried to the status's instant
-    with the vehicle's own telemetry velocity (both stamped by the daemon's clock)."""
+def _drawn(page: dict[str, Any]) -> dict[int, tuple[float, float]]:
+    """Where the page drew each vehicle [m], checked against the frame it drew."""
     frame, scene = page["frame"], page["scene"]
     drawn = {r["sysid"]: (r["x"], r["y"]) for r in page["rendered"]}
     assert sorted(drawn) == list(range(1, COUNT + 1)), drawn
-    worst = 0.0
     for k, v in enumerate(scene["vehicles"]):
-        x, y = drawn[v["sysid"]]
-        assert (x, y) == (frame["x"][k] / 100, frame["y"][k] / 100)  # the map drew the frame
-        if moving:
-            dt = status["gcs_time"] - frame["t"]
-            x, y = x + frame["vx"][k] / 100 * dt, y + frame["vy"][k] / 100 * dt
-        sx, sy = next(s["xy"] for s in status["vehicles"] if s["sysid"] == v["sysid"])
-        worst = max(worst, math.dist((x, y), (sx, sy)))
-    return worst
+        assert drawn[v["sysid"]] == (frame["x"][k] / 100, frame["y"][k] / 100)  # the map drew the frame
+    return drawn
+
+
+def _monitor(status: dict[str, Any]) -> dict[int, tuple[float, float]]:
+    return {v["sysid"]: tuple(v["xy"]) for v in status["vehicles"]}
+
+
+def _positions_match(page: dict[str, Any], status: dict[str, Any]) -> float:
+    """The largest distance between where the page drew a vehicle and where the monitor has it."""
+    drawn, monitor = _drawn(page), _monitor(status)
+    return max(math.dist(drawn[i], monitor[i]) for i in drawn)
+
+
+def _segment_distance(p: tuple[float, float], a: tuple[float, float], b: tuple[float, float]) -> float:
+    ab = (b[0] - a[0], b[1] - a[1])
+    t = ((p[0] - a[0]) * ab[0] + (p[1] - a[1]) * ab[1]) / max(ab[0] ** 2 + ab[1] ** 2, 1e-12)
+    t = min(max(t, 0.0), 1.0)
+    return math.dist(p, (a[0] + t * ab[0], a[1] + t * ab[1]))
+
+
+def _positions_match_moving(before: dict[str, Any], status: dict[str, Any], after: dict[str, Any]) -> float:
+    """In flight: the monitor's position of each vehicle at the status query lies on what the
+    page drew, between the frame it drew before the query and the one after (both frames
+    read the monitor's tracks, the first before the status did, the second after)."""
+    a, b, monitor = _drawn(before), _drawn(after), _monitor(status)
+    return max(_segment_distance(monitor[i], a[i], b[i]) for i in monitor)
 
 
 def test_the_page_shows_the_monitor_and_hold_needs_the_token(tmp_path: Path) -> None:
@@ -88,7 +104,7 @@ def test_the_page_shows_the_monitor_and_hold_needs_the_token(tmp_path: Path) -> 
         # parked in the start formation: exactly where the monitor has them
         _wait(lambda: len(_page(driver)["rendered"]) == COUNT, 20, "every vehicle drawn")
         page, status = _page(driver), client.status()
-        parked = _positions_match(page, status, moving=False)
+        parked = _positions_match(page, status)
         assert parked <= 0.1, parked
 
         assert client.command("start", "web-view")["ok"]
@@ -97,10 +113,11 @@ def test_the_page_shows_the_monitor_and_hold_needs_the_token(tmp_path: Path) -> 
         # in flight: each vehicle where the monitor has it; the figures the status's, in order
         before = _page(driver)
         status = client.status()
-        after = _page(driver)
+        after = _wait(lambda: (lambda p: p if p["frame"]["t"] > status["gcs_time"] + 0.05 else None)(_page(driver)),
+                      5, "a frame after the status")
         assert before["frame"]["phase"] == "flying"
         assert all(math.hypot(vx, vy) > 30 for vx, vy in zip(before["frame"]["vx"], before["frame"]["vy"]))
-        flying = _positions_match(before, status, moving=True)
+        flying = _positions_match_moving(before, status, after)
         assert flying <= 0.1, flying
         b, s, a = before["frame"]["safety"], status["monitor"], after["frame"]["safety"]
         assert b["min_separation_m"] >= s["min_separation_m"] >= a["min_separation_m"]
@@ -133,7 +150,7 @@ def test_the_page_shows_the_monitor_and_hold_needs_the_token(tmp_path: Path) -> 
         assert driver.find_element(By.ID, "phase").get_attribute("data-phase") == "holding"
         time.sleep(0.5)
         page, status = _page(driver), client.status()
-        held = _positions_match(page, status, moving=False)
+        held = _positions_match(page, status)
         assert held <= 0.1, held
         print(f"page vs monitor: parked {parked:.3f} m, flying {flying:.3f} m, held {held:.3f} m")
         for key in SAFETY:  # the figures on the page are the status's
