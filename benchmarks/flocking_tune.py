@@ -187,7 +187,7 @@ def main(argv: list[str] | None = None) -> int:
           "| min disc-wall [m] | disc exits |")
     print("|---|---|---|---:|---:|---:|---:|---:|---:|---:|")
     for s, a, b in zip(scenarios, base_runs, runs):
-        print(_row(f"{s.name} | {args.start}", a))
+        print(_row(f"{s.name} | start ({args.start})", a))
         print(_row(f"{s.name} | tuned", b))
     write_params(args.out, tuned, fit, note)
     print(f"\nwritten: {args.out}")
