@@ -265,10 +265,11 @@ def run_demo(settings: DemoSettings, *, echo: Callable[[str], None] = print) -> 
 
             def progress(st: dict[str, Any]) -> None:
                 if settings.web and not shot and st.get("phase") == "flying":
-                    # mid-flight: 40 % of the way from where the swarm stood at the start command
+                    # mid-flight: a fifth of the way from where the swarm stood at the start command
+                    # (the screenshot itself takes a few seconds more)
                     p = _mean_progress(st)
                     p0 = start_progress.setdefault("p", p)
-                    if p >= p0 + 0.4 * (1.0 - p0):
+                    if p >= p0 + 0.2 * (1.0 - p0):
                         shot.append(_screenshot_later(stack.web_url, out / "figures" / "web_view.png"))
                 now = time.monotonic()
                 if now - last_print[0] >= 2.0:
