@@ -87,7 +87,7 @@ def declared_mission(path: Path, condition: str, out_dir: Path) -> Path:
     return out
 
 
-def fly(mission: str, condition: str, out_dir: Path, seed: int) -> dict[str, Any]:
+def fly(mission: str, condition: str, out_dir: Path, seed: int, agent_args: tuple[str, ...] = ()) -> dict[str, Any]:
     from columba.gcs.harness import LoopbackStack, UploadRefused, fly_under_fault
     from columba.planner.mission.loading import load_mission
 
@@ -95,7 +95,8 @@ def fly(mission: str, condition: str, out_dir: Path, seed: int) -> dict[str, Any
     path = declared_mission(here / "configs" / f"{mission}.toml", condition, out_dir / "missions")
     count = load_mission(path, check_geometry=False).swarm.count
     seeds = ("--field-seed", str(seed), "--link-seed", str(seed), "--origin-seed", str(seed))
-    stack = LoopbackStack(path, out_dir / f"{mission}-{condition}", count, sim_args=(*CONDITIONS[condition], *seeds))
+    stack = LoopbackStack(path, out_dir / f"{mission}-{condition}", count, sim_args=(*CONDITIONS[condition], *seeds),
+                          agent_args=agent_args)
     row: dict[str, Any] = {"mission": mission, "condition": condition, "declared": DECLARED[condition]}
     t0 = time.monotonic()
     try:
@@ -132,6 +133,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--out", type=Path, default=Path("/tmp/columba-field-flown"))
     ap.add_argument("--json", type=Path, default=None)
+    ap.add_argument("--agent-arg", action="append", default=[],
+                    help="passed to every `columba agent run`, e.g. --agent-arg=--takeoff --agent-arg=autopilot")
     args = ap.parse_args(argv)
     print(f"load before: {os.getloadavg()[0]:.2f}")
     cols = ("mission", "condition", "phase", "finished", "pass_s", "min_sep_m", "conflicts", "disc_obstacle_gap_m",
@@ -140,7 +143,7 @@ def main(argv: list[str] | None = None) -> int:
     rows = []
     for mission in args.mission or DEFAULT_MISSIONS:
         for condition in args.condition or tuple(c for c in CONDITIONS if c != "calm"):
-            row = fly(mission, condition, args.out, args.seed)
+            row = fly(mission, condition, args.out, args.seed, tuple(args.agent_arg))
             rows.append(row)
             print(" | ".join(_f(row.get(c)) for c in cols) + (f"  ({row['error']})" if row.get("error") else ""),
                   flush=True)

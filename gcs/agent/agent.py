@@ -947,17 +947,17 @@ class Agent:
         # offboard too.  With the default take-off the vehicle enters offboard on the
         # ground, disarmed, and the arming lifts it (PX4 takes off on a climb setpoint in
         # offboard, as in its ROS 2 offboard example): the autopilot's take-off holds
-        # position without knowing the neighbours, and measured on the sine tube's 0.8 m
-        # grid in 2 m/s wind + 0.5 m/s gusts that hold let pairs close to 0.056 m while
-        # the agents waited for it to end (then offboard) over an 80 +/- 40 ms link.
-        sample = self._last_sample
-        self._hold_xy = None if sample is None else np.array(sample.p_xy, dtype=float)
-        in_air = link.in_air()
-        if not in_air:
-            await link.wait_armable()
+        # position without knowing the neighbours (measured on the sine tube's 0.8 m grid
+        # in 2 m/s wind + 0.5 m/s gusts over an 80 +/- 40 ms link: 2 conflicts, 0.493 m,
+        # in that hold; zero velocity in ready instead of the station: 0.056 m).
+        if not link.in_air():
+            await link.wait_armable()  # the frame known: samples are in the plane
+            self._hold_xy = self._station()
             if self.config.takeoff == "autopilot":
                 await link.arm()
                 await link.take_off(flight.plan.altitude_m)
+        else:
+            self._hold_xy = self._station()  # a resumed flight: where it is
         await link.start_offboard(prime, rate_hz=self.config.rate_hz)
         self._fault = None
         self._stalled_since = None
@@ -972,6 +972,11 @@ class Agent:
         self.flying_since = self.clock.monotonic()
         self.phase = "flying"
         log.info("agent %d: flying", self.sysid)
+
+    def _station(self) -> np.ndarray | None:
+        """Where the vehicle is now [m; plane] (None before its first sample)."""
+        sample = self._last_sample
+        return None if sample is None else np.array(sample.p_xy, dtype=float)
 
     def may_go(self) -> bool:
         """In ``ready``: at the mission altitude and every live agent's vehicle heard in

@@ -440,8 +440,11 @@ def local_commands(
     holds station there (an agent climbing to the mission altitude before the go): no
     migration and no leader, its task is ``hold_gain (hold - p)`` (``p = xi - v / l``,
     capped at ``v_max / 2``; PX4's position hold, MPC_XY_P 0.95), and the walls, the
-    neighbours, the margins' recovery and the safety filter act as in flight, so a pack
-    climbing in gusts is kept apart by the law rather than drifting on zero velocity.
+    margins' recovery and the safety filter act as in flight, so a pack climbing in
+    gusts is kept apart by the law rather than drifting on zero velocity.  The comfort
+    repulsion between neighbours (``k3``) does not act: the pack stands at its formation
+    spacing, denser than ``2 r_s``, and pushed apart against the hold it would reach the
+    go spread out (Table 2 then jammed three abreast at its narrowing).
     """
     xi = np.asarray(xi, dtype=float).reshape(-1, 2)
     v = np.asarray(v, dtype=float).reshape(-1, 2)

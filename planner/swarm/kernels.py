@@ -259,9 +259,13 @@ def agent_commands(
                         continue
                     dist = math.sqrt(d2)
                     inv = 1.0 / max(dist, 1e-12)
-                    pm = k3 * min(_barrier(dist - pair_offset - 2.0 * m_p, r_c, gap_floor), cap3)
-                    mut_x += pm * rx * inv
-                    mut_y += pm * ry * inv
+                    if not hold[i]:
+                        # the comfort repulsion: not while holding station (a pack stands
+                        # denser than 2 r_s; pushed apart and pulled back it would reach the
+                        # go spread out, not in its formation); the hard limit below holds
+                        pm = k3 * min(_barrier(dist - pair_offset - 2.0 * m_p, r_c, gap_floor), cap3)
+                        mut_x += pm * rx * inv
+                        mut_y += pm * ry * inv
                     if gamma > 0.0:
                         # a neighbour clearly behind along the tube yields (it keeps 2 r_s
                         # from this one); this agent may come as close as the discs plus
