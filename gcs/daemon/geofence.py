@@ -417,6 +417,7 @@ class FenceBook:
         active = daemon._active
         if active is None or active.phase != "planned":
             return
+        started: list[tuple[int, Future[FenceOutcome]]] = []
         with self._lock:
             key = (active.id, int(active.plan.version))
             if key != self.key:
@@ -437,7 +438,11 @@ class FenceBook:
                 self._progress[sysid] = 0
                 future = self._pool.submit(uploader.upload, sysid, address, list(self._items), self._progress)
                 self._pending[sysid] = future
-                future.add_done_callback(lambda f, k=key, s=sysid: self._done(k, s, f))
+                started.append((sysid, future))
+        # outside the lock: a transfer already done (an immediate socket error) runs its
+        # callback here and now, and _done takes the lock
+        for sysid, future in started:
+            future.add_done_callback(lambda f, k=key, s=sysid: self._done(k, s, f))
 
     def _done(self, key: tuple[str, int], sysid: int, future: Future[FenceOutcome]) -> None:
         try:
