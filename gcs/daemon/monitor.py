@@ -35,7 +35,11 @@ Three pieces, one per concern:
 
   - separation in 3-D: in flight every vehicle is at the mission altitude, so this is
     the paper's planar distance; a vehicle that landed (e.g. after an offboard-loss
-    failsafe) is not a conflict for the ones flying over it;
+    failsafe) is not a conflict for the ones flying over it; two vehicles both standing on
+    the ground are not
+    judged against each other (:data:`GROUND_M` above its own EKF origin, which PX4 sets
+    where the vehicle was switched on): parked vehicles do not collide, and under sensor noise
+    their telemetry would say they do; a pair with one off the ground is judged;
   - one instant: the vehicles' latest samples are taken at slightly different times
     (30 Hz streams, decoded at the monitor rate); :meth:`evaluate` brings each to the
     evaluation time with its own reported velocity (at most ``MAX_EXTRAPOLATION_S``);
@@ -81,6 +85,11 @@ log = logging.getLogger(__name__)
 MAX_EVENTS = 200  # events kept for the status reply; counters keep counting past it
 MAX_EXTRAPOLATION_S = 0.1  # older samples are judged where they were last seen
 MAX_GAP_S = 0.5  # a vehicle unseen this long that reappears past the finishing line: crossing not seen
+# a vehicle lower than this above its own EKF origin (PX4 sets it at the first fix, on the
+# ground where the vehicle was switched on) stands on the ground: a pair of two such is not
+# judged (parked vehicles do not collide; under RTK noise a parked 0.55 m pack once
+# measured 0.493 m on the ground before the take-off); one off the ground is [m]
+GROUND_M = 0.2
 
 
 Address = tuple[str, int]
@@ -191,6 +200,7 @@ class VehicleTrack:
     sysid: int
     xy: tuple[float, float] = (math.nan, math.nan)  # plane [m]
     altitude_m: float = math.nan  # up [m]
+    height_m: float = math.nan  # above its own EKF origin (set on the ground where it booted) [m, up]
     v_xy: tuple[float, float] = (0.0, 0.0)  # plane [m/s]
     stamp_s: float = -math.inf  # receive time [Unix s]
     along_m: float = math.nan
@@ -327,6 +337,7 @@ class SafetyMonitor:
             track.stamp_s = stamp
             track.xy = (x, y)
             track.altitude_m = up
+            track.height_m = -down
             track.v_xy = (v_east, v_north)
 
     def frame(self, sysid: int) -> LocalFrame | None:
@@ -369,8 +380,10 @@ class SafetyMonitor:
             step = None
             if self.active:
                 rows = np.array([self._row[t.sysid] for t in tracks], dtype=np.intp)
+                height = np.array([t.height_m for t in tracks])
                 pts3 = np.column_stack([pts, [t.altitude_m for t in tracks]])
-                step = self.passage.observe(now_s, pts, rows=rows, points=pts3, stamps=stamps)
+                step = self.passage.observe(now_s, pts, rows=rows, points=pts3, stamps=stamps,
+                                            grounded=height < GROUND_M)
                 proj = step.projection
             else:
                 proj = self.tube.project(pts)

@@ -441,10 +441,11 @@ def local_commands(
     migration and no leader, its task is ``hold_gain (hold - p)`` (``p = xi - v / l``,
     capped at ``v_max / 2``; PX4's position hold, MPC_XY_P 0.95), and the walls, the
     margins' recovery and the safety filter act as in flight, so a pack climbing in
-    gusts is kept apart by the law rather than drifting on zero velocity.  The comfort
-    repulsion between neighbours (``k3``) does not act: the pack stands at its formation
-    spacing, denser than ``2 r_s``, and pushed apart against the hold it would reach the
-    go spread out (Table 2 then jammed three abreast at its narrowing).
+    gusts is kept apart by the law rather than drifting on zero velocity.  In still air
+    (no declared disturbance) the comfort repulsion between neighbours (``k3``) does not
+    act: the pack stands at its formation spacing, denser than ``2 r_s``, and keeps it to
+    the go; under a declared disturbance it does, spreading the pack while it climbs (the
+    sine tube in gusts over an 80 +/- 40 ms link: 0 conflicts with it, 4 without).
     """
     xi = np.asarray(xi, dtype=float).reshape(-1, 2)
     v = np.asarray(v, dtype=float).reshape(-1, 2)

@@ -259,10 +259,11 @@ def agent_commands(
                         continue
                     dist = math.sqrt(d2)
                     inv = 1.0 / max(dist, 1e-12)
-                    if not hold[i]:
-                        # the comfort repulsion: not while holding station (a pack stands
-                        # denser than 2 r_s; pushed apart and pulled back it would reach the
-                        # go spread out, not in its formation); the hard limit below holds
+                    if not hold[i] or w_d > 0.0:
+                        # the comfort repulsion: not while holding station in still air (a
+                        # pack stands denser than 2 r_s; pushed apart and pulled back it
+                        # would reach the go spread out, not in its formation); under a
+                        # declared disturbance it acts, spreading a pack climbing in gusts
                         pm = k3 * min(_barrier(dist - pair_offset - 2.0 * m_p, r_c, gap_floor), cap3)
                         mut_x += pm * rx * inv
                         mut_y += pm * ry * inv

@@ -238,6 +238,7 @@ class PassageMetrics:
         rows: NDArray[np.intp] | None = None,
         points: FloatArray | None = None,
         stamps: FloatArray | None = None,
+        grounded: NDArray[np.bool_] | None = None,
     ) -> PassageStep:
         """Record the vehicles at time ``t`` [s].
 
@@ -247,6 +248,10 @@ class PassageMetrics:
             points: the coordinates [m; (M, d)] separation is measured on; default ``xy``.
             stamps: when each position was measured [s; (M,)] (default ``t``): what
                 the gap rule of the module docstring compares.
+            grounded: which vehicles stand on the ground [(M,)] (flown: the daemon's
+                monitor); a pair of two such is not judged (parked vehicles do not
+                collide, and their position noise would say they do), a pair with one
+                vehicle off the ground is.
         """
         rows = self._all if rows is None else np.asarray(rows, dtype=np.intp)
         points = xy if points is None else points
@@ -291,19 +296,24 @@ class PassageMetrics:
         gap_now, gaps, contacts = self._obstacles(t, xy, rows)
         sep = math.inf
         conflicts: list[tuple[int, int]] = []
-        if len(rows) > 1:
+        ground = None if grounded is None or not np.any(grounded) else np.asarray(grounded, dtype=bool)
+        air = np.arange(len(rows)) if ground is None else np.flatnonzero(~ground)
+        if len(rows) > 1 and air.size:
             tree = cKDTree(points)
-            d, nn = tree.query(points, k=2)
+            d, nn = tree.query(points[air] if ground is not None else points, k=2)
             i = int(np.argmin(d[:, 1]))
             sep = float(d[i, 1])
             if sep < self.min_separation_m:
-                a, b = self.ids[rows[i]], self.ids[rows[int(nn[i, 1])]]
+                a, b = self.ids[rows[air[i]]], self.ids[rows[int(nn[i, 1])]]
                 self.min_separation_m, self.min_separation_time_s = sep, t
                 self.min_separation_pair = (min(a, b), max(a, b))
             if sep < 2.0 * self.r_p:
-                conflicts = self._count_conflicts(tree, rows, sep)
+                on_ground = None if ground is None else set(rows[ground].tolist())
+                conflicts = self._count_conflicts(tree, rows, sep, on_ground)
             else:
                 self._in_2rp, self._in_rp = set(), set()
+        else:
+            self._in_2rp, self._in_rp = set(), set()
         return PassageStep(sep, clearance, proj, exits, conflicts, gap_now, disc_exits, contacts, gaps)
 
     def _transitions(self, bd: FloatArray, at: NDArray[np.intp], state: NDArray[np.bool_],
@@ -355,10 +365,15 @@ class PassageMetrics:
             self._in_contact = now | kept
         return gap, gaps, contacts
 
-    def _count_conflicts(self, tree: cKDTree, rows: NDArray[np.intp], sep: float) -> list[tuple[int, int]]:
-        """Pairs closer than 2 r_p (and than r_p) now; count those that were not already."""
+    def _count_conflicts(self, tree: cKDTree, rows: NDArray[np.intp], sep: float,
+                         on_ground: set[int] | None = None) -> list[tuple[int, int]]:
+        """Pairs closer than 2 r_p (and than r_p) now, but for pairs of two rows
+        ``on_ground``; count those that were not already."""
         close = _pairs_closer_than(tree, rows, 2.0 * self.r_p)
         close_rp = _pairs_closer_than(tree, rows, self.r_p) if sep < self.r_p else set()
+        if on_ground:
+            close = {q for q in close if not (q[0] in on_ground and q[1] in on_ground)}
+            close_rp = {q for q in close_rp if not (q[0] in on_ground and q[1] in on_ground)}
         new = close - self._in_2rp
         self.conflicts += len(new)
         self.conflicts_rp += len(close_rp - self._in_rp)

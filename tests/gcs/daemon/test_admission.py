@@ -98,7 +98,9 @@ def test_strangers_are_dropped_counted_and_never_recorded_or_judged(tmp_path: Pa
             assert wait_for(all_counted, 10.0), (book.dropped, before, sent)
             metrics = monitor.metrics()
             assert metrics["conflicts"] == 0 and metrics["tube_exits"] == 0 and metrics["obstacle_contacts"] == 0
-            assert metrics["min_separation_m"] == pytest.approx(2.0, abs=0.01)
+            # both vehicles stand on the ground, so their pair is not judged; vehicle 2's
+            # sysid spoofed 2 m up at (3, 4) would have been (and a conflict-free 1.4 m)
+            assert metrics["min_separation_m"] is None
             assert math.dist(monitor.progress(2)["xy"], STARTS[2]) < 0.01  # vehicle 2 is where it is
             assert book.origin_of(2) == sim.telemetry.ekf_origin[1]  # its origin was not replaced
             report = metrics["admission"]

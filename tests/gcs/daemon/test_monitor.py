@@ -64,6 +64,28 @@ def test_conflict_counts_once_per_close_approach() -> None:
     assert [e["sysids"] for e in metrics["events"] if e["kind"] == "conflict"] == [[1, 2], [1, 2]]
 
 
+def test_two_vehicles_on_the_ground_are_not_judged_one_off_it_is() -> None:
+    """Parked vehicles do not collide, and under sensor noise their telemetry says they do
+    (a 0.55 m pack measured 0.493 m on the ground under RTK noise): a pair of two standing
+    on the ground (below GROUND_M above their own EKF origin) is not judged; once one of
+    them lifts off, the pair is, and a drift into a parked neighbour is a conflict."""
+    from columba.gcs.daemon.monitor import GROUND_M
+
+    m = SafetyMonitor(straight_tube(), r_p=R_P, sysids=[1, 2, 3])
+    m.activate()
+    m.observe(3, 0.0, north_m=0.0, east_m=8.0, down_m=-5.0)
+    for k, (gap, height) in enumerate([(0.45, 0.0), (0.40, 0.5 * GROUND_M), (0.45, 0.0)]):
+        m.observe(1, float(k), north_m=0.0, east_m=2.0, down_m=0.0)
+        m.observe(2, float(k), north_m=0.0, east_m=2.0 + gap, down_m=-height)
+        m.evaluate(float(k))
+    assert m.metrics()["conflicts"] == 0
+    m.observe(2, 3.0, north_m=0.0, east_m=2.3, down_m=-1.5 * GROUND_M)  # lifting off, beside 1
+    m.evaluate(3.0)
+    metrics = m.metrics()
+    assert metrics["conflicts"] == 1 and [e["sysids"] for e in metrics["events"] if e["kind"] == "conflict"] == [[1, 2]]
+    assert metrics["min_separation_m"] == pytest.approx(math.hypot(0.3, 1.5 * GROUND_M), abs=1e-4)
+
+
 def test_tube_exits_count_vehicles_and_log_every_exit() -> None:
     m = SafetyMonitor(straight_tube(radius=1.5), r_p=R_P, sysids=[1, 2])
     m.activate()
