@@ -8,6 +8,10 @@ stated safe state (every vehicle landed or holding, with the daemon's reasons), 
 daemon's status answered within 2 s throughout (deliberate outages of the daemon or
 the router aside), and nothing stored lost (the mission, its plan, start command,
 final phase, result and metrics, a tlog per vehicle).
+
+The daemon's kill -9 and restart is the matrix's ``daemon-kill`` row only (36 s here);
+``tests/e2e/test_failures.py`` kills and restarts the daemon mid-flight and checks the
+completed verdict against the tlogs.
 """
 
 from __future__ import annotations
@@ -60,19 +64,6 @@ def test_law_exception_in_one_agent_holds_it_and_ends_safe(stack) -> None:
     s = stack(MISSION, agent_args=("--fault", f"law-raise:2:{VICTIM}"))  # in vehicle 9's agent only
     flight = fly_under_fault(s, timeout_s=FLIGHT_TIMEOUT_S)
     assert_row_as_expected(flight, must_complete=False)
-
-
-def test_daemon_kill_9_and_restart_on_the_same_data_dir_completes(stack) -> None:
-    def fault(st: LoopbackStack, watch: StatusWatch) -> str:
-        with watch.outage():
-            st.restart_daemon()
-            st.client(timeout_s=60.0).close()
-        return "daemon kill -9 and restart"
-
-    s = stack(MISSION)
-    flight = fly_under_fault(s, fault, timeout_s=FLIGHT_TIMEOUT_S)
-    assert flight.fault_note.startswith("daemon kill -9")
-    assert_row_as_expected(flight, must_complete=True)
 
 
 def test_router_restart_mid_flight_the_mission_completes_or_ends_safe(stack) -> None:
