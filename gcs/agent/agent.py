@@ -432,6 +432,7 @@ class Agent:
         self._rejoin_xy: np.ndarray | None = None  # where it steps back in (the plan's rejoin_xy)
         self.rejoins = 0  # times a replan found this vehicle outside its new tube
         self._hold_xy: np.ndarray | None = None  # ready: the station held until the go [m; plane]
+        self._avg_xy: tuple[float, float] | None = None  # the own position, averaged (_average_position)
 
     # ------------------------------------------------------------------ inputs
     def set_plan(self, plan: SwarmPlan) -> None:
@@ -550,6 +551,7 @@ class Agent:
         self._last_sample = sample
         t = sample.received_mono
         gap = t - self._last_arrival_mono
+        self._average_position(sample, gap)
         self._last_arrival_mono = t
         if 0.0 < gap < 1.0:
             self._telemetry_period += 0.1 * (gap - self._telemetry_period)
@@ -952,12 +954,12 @@ class Agent:
         # in that hold; zero velocity in ready instead of the station: 0.056 m).
         if not link.in_air():
             await link.wait_armable()  # the frame known: samples are in the plane
-            self._hold_xy = self._station()
+            self._hold_xy = self._station(standing=True)
             if self.config.takeoff == "autopilot":
                 await link.arm()
                 await link.take_off(flight.plan.altitude_m)
         else:
-            self._hold_xy = self._station()  # a resumed flight: where it is
+            self._hold_xy = self._station(standing=False)  # a resumed flight: where it is
         await link.start_offboard(prime, rate_hz=self.config.rate_hz)
         self._fault = None
         self._stalled_since = None
@@ -973,10 +975,31 @@ class Agent:
         self.phase = "flying"
         log.info("agent %d: flying", self.sysid)
 
-    def _station(self) -> np.ndarray | None:
-        """Where the vehicle is now [m; plane] (None before its first sample)."""
+    STATION_TAU_S = 0.5  # the position average a station is taken from [s]
+    STATION_RESET_M = 0.3  # a sample this far from the average restarts it (the vehicle moved) [m]
+
+    def _average_position(self, sample: Telemetry, gap: float) -> None:
+        """The own position averaged over the last ``STATION_TAU_S`` (MAVSDK thread)."""
+        p = sample.p_xy
+        avg = self._avg_xy
+        if avg is None or not 0.0 < gap < 1.0 or math.hypot(p[0] - avg[0], p[1] - avg[1]) > self.STATION_RESET_M:
+            self._avg_xy = (float(p[0]), float(p[1]))
+            return
+        a = 1.0 - math.exp(-gap / self.STATION_TAU_S)
+        self._avg_xy = (avg[0] + a * (p[0] - avg[0]), avg[1] + a * (p[1] - avg[1]))
+
+    def _station(self, *, standing: bool) -> np.ndarray | None:
+        """The station to hold until the go [m; plane] (None before the first sample):
+        standing on the ground, the position averaged over ``STATION_TAU_S`` (one noisy
+        sample would put the station up to 2 sigma off: under RTK noise a pair of
+        Table 2's 0.55 m pack held stations 0.05 m closer, a conflict at 0.499 m); in the
+        air (a resumed flight), where it is now."""
         sample = self._last_sample
-        return None if sample is None else np.array(sample.p_xy, dtype=float)
+        if sample is None:
+            return None
+        if standing and self._avg_xy is not None:
+            return np.array(self._avg_xy, dtype=float)
+        return np.array(sample.p_xy, dtype=float)
 
     def may_go(self) -> bool:
         """In ``ready``: at the mission altitude and every live agent's vehicle heard in

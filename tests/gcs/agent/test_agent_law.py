@@ -169,3 +169,25 @@ def test_the_disturbance_unseen_over_the_links_round_trip_grows_the_position_mar
     slow_link = degraded(gusty, 0.05, 0.03, 0.161)
     assert slow_link.position_margin_m == pytest.approx(0.02 + 1.25 * 0.17)
     assert slow_link.v_max == gusty.v_max and slow_link.dt == gusty.dt
+
+
+def test_the_station_held_before_the_go_is_the_averaged_position_not_one_noisy_sample() -> None:
+    """Standing on the ground, the station is the position averaged over 0.5 s: one sample
+    of 0.02 m noise put stations of Table 2's 0.55 m pack up to 0.05 m closer (a conflict
+    at 0.499 m while climbing).  A vehicle that moved restarts the average; in the air (a
+    resumed flight) the station is where it is."""
+    rng = np.random.default_rng(4)
+    clock = ManualClock(wall_s=NOW)
+    agent = Agent(1, None, Heard(), lambda _b: None, AgentConfig(), clock=clock)
+    agent.stepper = lambda _a: None
+    truth = np.array([3.0, 4.0])
+    last = None
+    for k in range(60):  # 2 s at 30 Hz
+        last = truth + rng.normal(scale=0.02, size=2)
+        agent.on_telemetry(Telemetry(tuple(last), (0.0, 0.0), 0.0, 0.0, k / 30.0))
+    station = agent._station(standing=True)
+    assert np.linalg.norm(station - truth) < 0.01
+    np.testing.assert_allclose(agent._station(standing=False), last)
+    moved = truth + [1.0, 0.0]
+    agent.on_telemetry(Telemetry(tuple(moved), (0.0, 0.0), 0.0, 0.0, 61 / 30.0))
+    np.testing.assert_allclose(agent._station(standing=True), moved)
