@@ -102,22 +102,21 @@ def table2(n: int = 20, *, jitter_m: float | None = None, seed: int | None = Non
 
 
 def _random_tube(rng: np.random.Generator, length_m: float, r_mean: float, r_amp: float) -> Tube:
-    r_max = r_mean + r_amp
-    if rng.random() < 0.5:
-        wavelength = rng.uniform(10.0, 30.0)
-        a_max = (wavelength / (2 * np.pi)) ** 2 / (1.5 * r_max)
-        return Tube.from_sine(SineTube(
-            length_m=length_m, amplitude_m=rng.uniform(0.0, min(3.0, a_max)), wavelength_m=wavelength,
-            radius_mean_m=r_mean, radius_amplitude_m=r_amp, radius_wavelength_m=rng.uniform(8.0, 20.0),
-        ))
-    x = np.linspace(0.0, length_m, int(length_m / 0.02) + 1)
-    k = rng.uniform(2 * np.pi / 30.0, 2 * np.pi / 8.0, 3)
-    a = rng.uniform(0.0, 1.0, 3) / (k**2 * 1.5 * r_max) / 3.0
-    phase = rng.uniform(0.0, 2 * np.pi, 3)
-    y = (a[:, None] * np.sin(k[:, None] * x[None, :] + phase[:, None])).sum(axis=0)
-    y -= y[0]
-    r = r_mean + r_amp * np.sin(2 * np.pi * x / rng.uniform(8.0, 20.0) + rng.uniform(0, 2 * np.pi))
-    return Tube.from_samples(np.column_stack([x, y]), r)
+    """The randomised safety test's tube generator (tests/planner/swarm/test_safety_montecarlo.py),
+    so the benchmarks fly the tubes the suite proves safety on."""
+    return _safety_cases().random_tube(rng, length_m, r_mean, r_amp)
+
+
+@lru_cache(maxsize=1)
+def _safety_cases() -> Any:
+    import importlib.util
+
+    path = ROOT / "tests" / "planner" / "swarm" / "test_safety_montecarlo.py"
+    spec = importlib.util.spec_from_file_location("safety_cases", path)
+    assert spec is not None and spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
 
 
 def random_tube(seed: int, n: int, *, length_m: float = 12.0) -> Scenario:

@@ -119,23 +119,10 @@ class GcsClient:
         Returns the daemon's :class:`UploadReply` (``ok=False`` with ``error`` and
         ``field`` for an invalid mission).  An unreadable file raises :class:`MissionError`.
         """
-        payload: str | bytes
-        if isinstance(mission, Path) or ("\n" not in mission and len(mission) < 4096 and Path(mission).is_file()):
-            path = Path(mission)
-            try:
-                if path.stat().st_size > MAX_UPLOAD_BYTES:
-                    raise MissionError(f"{path.stat().st_size} bytes: too large to upload "
-                                       f"(more than {MAX_UPLOAD_BYTES} bytes)", source=str(path))
-                with path.open("rb") as f:  # bounded even for a pipe
-                    payload = f.read(MAX_UPLOAD_BYTES + 1)
-            except OSError as err:
-                raise MissionError(f"cannot read: {err.strerror or err}", source=str(path)) from None
-            source = source or str(mission)
-        else:
-            payload = str(mission)
+        payload, name = self._mission_payload(mission)
         # The bytes go as they are: the daemon checks their size, encoding and counts
         # against its own [upload] limits and names the one a mission breaks.
-        opts = {"start": start, "source": source or "<upload>"}
+        opts = {"start": start, "source": source or name}
         raw = self._query(self.keys.upload, payload=payload, attachment=json.dumps(opts), timeout_s=timeout_s)
         return UploadReply.model_validate_json(raw)
 
@@ -180,7 +167,7 @@ class GcsClient:
                 if path.stat().st_size > MAX_UPLOAD_BYTES:
                     raise MissionError(f"{path.stat().st_size} bytes: too large to upload "
                                        f"(more than {MAX_UPLOAD_BYTES} bytes)", source=str(path))
-                with path.open("rb") as f:
+                with path.open("rb") as f:  # bounded even for a pipe
                     return f.read(MAX_UPLOAD_BYTES + 1), str(path)
             except OSError as err:
                 raise MissionError(f"cannot read: {err.strerror or err}", source=str(path)) from None

@@ -429,18 +429,26 @@ class FenceBook:
                 done = self.outcomes.get(sysid)
                 if sysid in self._pending or (done is not None and (done.ok or not retry_failed)):
                     continue
-                address = daemon.vehicles.address_of(sysid)
-                if address is None:
-                    continue
-                if self._pool is None:
-                    self._pool = ThreadPoolExecutor(max_workers=MAX_PARALLEL, thread_name_prefix="gcs-fence")
-                uploader = FenceUploader(bind=daemon.config.mavlink.bind, signing_key=daemon.vehicles.signing_key)
-                self._progress[sysid] = 0
-                future = self._pool.submit(uploader.upload, sysid, address, list(self._items), self._progress)
-                self._pending[sysid] = future
-                started.append((sysid, future))
-        # outside the lock: a transfer already done (an immediate socket error) runs its
-        # callback here and now, and _done takes the lock
+                self._submit(daemon, sysid, started)
+        self._watch(key, started)
+
+    def _submit(self, daemon: Any, sysid: int, started: list[tuple[int, Future[FenceOutcome]]]) -> None:
+        """Start vehicle ``sysid``'s upload of ``self._items`` if it is heard (under the lock)."""
+        address = daemon.vehicles.address_of(sysid)
+        if address is None:
+            return
+        if self._pool is None:
+            self._pool = ThreadPoolExecutor(max_workers=MAX_PARALLEL, thread_name_prefix="gcs-fence")
+        uploader = FenceUploader(bind=daemon.config.mavlink.bind, signing_key=daemon.vehicles.signing_key)
+        self._progress[sysid] = 0
+        future = self._pool.submit(uploader.upload, sysid, address, list(self._items), self._progress)
+        self._pending[sysid] = future
+        started.append((sysid, future))
+
+    def _watch(self, key: tuple[str, int], started: list[tuple[int, Future[FenceOutcome]]]) -> None:
+        """Record each started upload's outcome when it ends.  Called outside the lock: a
+        transfer already done (an immediate socket error; 4 items on loopback take a
+        millisecond) runs its callback here and now, and _done takes the lock."""
         for sysid, future in started:
             future.add_done_callback(lambda f, k=key, s=sysid: self._done(k, s, f))
 
@@ -471,26 +479,14 @@ class FenceBook:
         bounds = None if active is None else _mission_bounds(active.record.toml)
         if bounds is None:
             return
-        started = []
+        started: list[tuple[int, Future[FenceOutcome]]] = []
         with self._lock:
             key = self.key = (active.id, int(active.plan.version))
             self.outcomes, self._pending, self._progress = {}, {}, {}
             self._items = fence_items([bounds_polygon_xy(bounds, finish_allowance_m(active.plan))], active.plan.anchor)
             for sysid in active.sysids:
-                address = daemon.vehicles.address_of(sysid)
-                if address is None:
-                    continue
-                if self._pool is None:
-                    self._pool = ThreadPoolExecutor(max_workers=MAX_PARALLEL, thread_name_prefix="gcs-fence")
-                uploader = FenceUploader(bind=daemon.config.mavlink.bind, signing_key=daemon.vehicles.signing_key)
-                self._progress[sysid] = 0
-                future = self._pool.submit(uploader.upload, sysid, address, list(self._items), self._progress)
-                self._pending[sysid] = future
-                started.append((sysid, future))
-        # outside the lock: a transfer already done runs its callback here and now (4 items
-        # on loopback take a millisecond), and _done takes the lock
-        for sysid, future in started:
-            future.add_done_callback(lambda f, k=key, s=sysid: self._done(k, s, f))
+                self._submit(daemon, sysid, started)
+        self._watch(key, started)
 
     def asked(self, sysid: int) -> bool:
         """Has vehicle ``sysid`` asked for an item of its upload under way?"""

@@ -143,12 +143,14 @@ class Capacity:
         }
 
 
-def _section(tube: Tube, k: int) -> tuple[FloatArray, FloatArray]:
+def section(tube: Tube, k: int) -> tuple[FloatArray, FloatArray]:
+    """End points of the cross-section at centre-line sample ``k``."""
     off = tube.normal[k] * tube.radius[k]
     return tube.centerline[k] + off, tube.centerline[k] - off
 
 
-def _to_segment(p: FloatArray, a: FloatArray, b: FloatArray) -> FloatArray:
+def distance_to_segment(p: FloatArray, a: FloatArray, b: FloatArray) -> FloatArray:
+    """Distance of each point of ``p`` [(N, 2)] to the segment ``a``-``b``."""
     ab = b - a
     u = np.clip(((p - a) @ ab) / float(ab @ ab), 0.0, 1.0)
     return np.linalg.norm(p - (a + u[:, None] * ab), axis=1)
@@ -163,18 +165,18 @@ def capacity_bound(tube: Tube, start: ArrayLike, v_max: float, r_p: float,
     """
     p = np.asarray(start, dtype=float).reshape(-1, 2)
     n = p.shape[0]
-    finish = _section(tube, len(tube.s) - 1)
-    distance_bound = float(np.max(_to_segment(p, *finish))) / v_max if n else 0.0
+    finish = section(tube, len(tube.s) - 1)
+    distance_bound = float(np.max(distance_to_segment(p, *finish))) / v_max if n else 0.0
     k = int(np.argmin(tube.radius))
     lanes = lanes_across(2.0 * float(tube.radius[k]), r_p, v_max, spacing_m)
-    narrow = _section(tube, k)
+    narrow = section(tube, k)
     # only the vehicles that start before the section cross it (a pack strung along a
     # narrow tube may start partly beyond its waist)
     before = p[tube.project(p).along < tube.s[k]] if n and tube.s[k] > 0 else p
     m = before.shape[0]
-    to_section = float(np.min(_to_segment(before, *narrow))) / v_max if (m and tube.s[k] > 0) else 0.0
+    to_section = float(np.min(distance_to_segment(before, *narrow))) / v_max if (m and tube.s[k] > 0) else 0.0
     mid = (narrow[0] + narrow[1]) / 2.0
-    after = max(0.0, float(_to_segment(mid[None, :], *finish)[0]) - lanes.width_m / 2.0) / v_max
+    after = max(0.0, float(distance_to_segment(mid[None, :], *finish)[0]) - lanes.width_m / 2.0) / v_max
     crossing = lanes.crossing_time_s(m, v_max)
     bound = max(distance_bound, to_section + crossing + after) if m else distance_bound
     return Capacity(n, m, float(v_max), lanes, float(tube.s[k]), to_section, crossing, after, distance_bound, bound)

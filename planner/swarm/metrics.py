@@ -75,42 +75,30 @@ from numpy.typing import ArrayLike, NDArray
 from scipy.spatial import cKDTree
 
 from columba.planner.mission.geometry import Obstacles
-from columba.planner.swarm.capacity import capacity_bound
+from columba.planner.swarm.capacity import capacity_bound, distance_to_segment, section
 from columba.planner.tube import Projection, Tube
 
 FloatArray = NDArray[np.float64]
-
-
-def _section(tube: Tube, k: int) -> tuple[FloatArray, FloatArray]:
-    """End points of the cross-section at centre-line sample ``k``."""
-    off = tube.normal[k] * tube.radius[k]
-    return tube.centerline[k] + off, tube.centerline[k] - off
-
-
-def _distance_to_segment(p: FloatArray, a: FloatArray, b: FloatArray) -> FloatArray:
-    ab = b - a
-    u = np.clip(((p - a) @ ab) / float(ab @ ab), 0.0, 1.0)
-    return np.linalg.norm(p - (a + u[:, None] * ab), axis=1)
 
 
 def lower_bounds(tube: Tube, start: ArrayLike, v_max: float, r_p: float) -> tuple[float, float]:
     """(distance bound, capacity bound) of the pass-through time [s] (module docstring)."""
     p = np.asarray(start, dtype=float).reshape(-1, 2)
     n = p.shape[0]
-    finish = _section(tube, len(tube.s) - 1)
-    to_finish = _distance_to_segment(p, *finish)
+    finish = section(tube, len(tube.s) - 1)
+    to_finish = distance_to_segment(p, *finish)
     dist_bound = float(np.max(to_finish)) / v_max
     k = int(np.argmin(tube.radius))
-    narrow = _section(tube, k)
+    narrow = section(tube, k)
     width = 2.0 * float(tube.radius[k])
     if tube.s[k] > 0:  # only the vehicles that start before the section cross it
         p = p[tube.project(p).along < tube.s[k]]
         n = p.shape[0]
         if n == 0:
             return dist_bound, 0.0
-    first = float(np.min(_distance_to_segment(p, *narrow))) if tube.s[k] > 0 else 0.0
+    first = float(np.min(distance_to_segment(p, *narrow))) if tube.s[k] > 0 else 0.0
     mid = (narrow[0] + narrow[1]) / 2.0
-    last_leg = max(0.0, float(_distance_to_segment(mid[None, :], *finish)[0]) - width / 2.0)
+    last_leg = max(0.0, float(distance_to_segment(mid[None, :], *finish)[0]) - width / 2.0)
     cap_bound = (first + last_leg) / v_max + _crossing_time(n, width, v_max, 2.0 * r_p)
     return dist_bound, cap_bound
 
