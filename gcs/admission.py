@@ -36,13 +36,15 @@ import threading
 from collections.abc import Iterable
 from dataclasses import dataclass
 
+from columba.planner.mission.ids import MAX_VID
+
 AREA_MARGIN_M = 20.0
 SPEED_FACTOR = 1.5
 SPEED_SLACK_M_S = 1.0
 FUTURE_TOLERANCE_S = 1.0
 JUMP_SLACK_M = 1.0
 TRACK_RESET_S = 2.0
-MAX_SYSID = 254
+MAX_SYSID = MAX_VID  # vehicle ids (planner/mission/ids.py), not one network's sysids
 
 REASONS = ("malformed", "key_mismatch", "not_in_plan", "non_finite", "out_of_area", "too_fast",
            "future_stamp", "not_newer", "teleport")

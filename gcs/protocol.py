@@ -45,12 +45,16 @@ from typing import TYPE_CHECKING, Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationInfo, field_validator, model_validator
 
+from columba.planner.mission.ids import MAX_VID
+
 if TYPE_CHECKING:  # pragma: no cover - the planner (numpy, scipy) loads only when a plan is used
     from columba.planner.swarm.control import ControlParams
     from columba.planner.tube import Tube
 
 DEFAULT_PREFIX = "columba"
-MAX_SYSID = 255  # MAVLink system ids are one byte; 0 is broadcast
+# a vehicle id (vid): 1..MAX_VID; the MAVLink sysid only in a mission of one network
+# (planner/mission/ids.py: more than 254 vehicles are several MAVLink networks)
+MAX_SYSID = MAX_VID
 
 
 class Keys:

@@ -21,7 +21,8 @@ key prefix (``columba``):
 * ``gcs`` (the daemon): publish plans, swarm commands and the fleet report, declare the
   GCS queryables and answer them, its liveliness token.  When the daemon hosts the
   router it *is* the router; the identity is used when it joins an external one.
-* ``agent-<sysid>`` (one per MAVLink system id, 1-254): publish its own state key and its
+* ``agent-<vid>`` (one per vehicle id, :mod:`columba.planner.mission.ids`; 1-254 by default,
+  ``[security] agents`` more for a mission of several MAVLink networks): publish its own state key and its
   own liveliness token, query the current plan and swarm command, subscribe.
 * ``operator`` (the CLI): query ``mission/upload``, ``mission/status``,
   ``mission/command``, the current plan and swarm command, subscribe.
@@ -57,9 +58,14 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from columba.planner.mission.ids import MAX_VID, NETWORK_SIZE
+
 log = logging.getLogger(__name__)
 
-MAX_AGENT_SYSID = 254  # one MAVLink network: system ids 1-254 (255 is for ground stations)
+# agent identities are by vehicle id (planner/mission/ids.py), not by one network's sysid:
+# DEFAULT_AGENTS (one MAVLink network's 254) are generated unless more are asked for
+MAX_AGENT_SYSID = MAX_VID
+DEFAULT_AGENTS = NETWORK_SIZE
 GCS_USER = "gcs"
 OPERATOR_USER = "operator"
 CREDENTIALS_FILE = "credentials.json"
@@ -200,10 +206,11 @@ class SecurityFiles:
         return Signer.from_pem(self.signing_key_pem)
 
 
-def ensure_security_files(directory: str | Path, prefix: str = "columba") -> SecurityFiles:
+def ensure_security_files(directory: str | Path, prefix: str = "columba", agents: int = DEFAULT_AGENTS) -> SecurityFiles:
     """Load the security files in ``directory``, generating whatever is missing (every
     identity's password, the signing key; atomically, under a lock, so two processes
-    starting at once agree).  ``router.json5`` is rewritten for ``prefix``."""
+    starting at once agree).  ``router.json5`` is rewritten for ``prefix``.  ``agents``: the
+    identities ``agent-1`` .. ``agent-<agents>`` exist afterwards (vehicle ids; others kept)."""
     from cryptography.hazmat.primitives import serialization
     from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey
 
@@ -232,7 +239,7 @@ def ensure_security_files(directory: str | Path, prefix: str = "columba") -> Sec
             users = dict(existing.users)
             if existing.gcs_public_key != public:
                 log.warning("security: %s held another signing key; rewritten with %s's", cred_path, key_path)
-        wanted = [GCS_USER, OPERATOR_USER, *(agent_user(i) for i in range(1, MAX_AGENT_SYSID + 1))]
+        wanted = [GCS_USER, OPERATOR_USER, *(agent_user(i) for i in range(1, min(int(agents), MAX_AGENT_SYSID) + 1))]
         missing = [u for u in wanted if u not in users]
         for user in missing:
             users[user] = secrets.token_urlsafe(24)  # [A-Za-z0-9_-]: no ':' for the dictionary

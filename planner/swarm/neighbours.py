@@ -40,6 +40,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from columba.planner.mission.ids import MAX_VID
 from columba.planner.swarm.dynamics import step
 
 if TYPE_CHECKING:
@@ -48,7 +49,7 @@ if TYPE_CHECKING:
 FloatArray = NDArray[np.float64]
 IdArray = NDArray[np.intp]
 
-MAX_SYSID = 255
+MAX_SYSID = MAX_VID  # rows by vehicle id (planner/mission/ids.py; vid == sysid up to 254)
 SEEN_FRESH_S = 1.0  # the ground station's word on a silent vehicle is used this long [s]
 STANDING_M_S = 0.3  # a vehicle out of offboard slower than this stands still [m/s]
 REST_AFTER_S = 1.0  # a silent vehicle is at rest this long after its coast ends [s] (4 / l at l = 4)
