@@ -42,6 +42,8 @@ from concurrent.futures import Executor
 from dataclasses import dataclass
 
 from columba.gcs.clock import SYSTEM_CLOCK, Clock
+from columba.planner.mission import ids
+from columba.planner.mission.ids import NETWORK_SIZE, PORT_STRIDE
 from columba.planner.mission.frames import (
     DEFAULT_ANCHOR,
     Geodetic,
@@ -95,9 +97,11 @@ class LinkError(RuntimeError):
     """A lifecycle step failed (timeout, denied command); the message says which."""
 
 
-def vehicle_port(base_port: int, sysid: int) -> int:
-    """The UDP port vehicle ``sysid`` sends its offboard-API stream to."""
-    return base_port + sysid - 1
+def vehicle_port(base_port: int, sysid: int, network_size: int = NETWORK_SIZE, stride: int = PORT_STRIDE) -> int:
+    """The UDP port vehicle ``sysid`` (its vehicle id) sends its offboard-API stream to:
+    ``base_port + sysid - 1`` in a mission of one MAVLink network; network k's block is
+    ``k * stride`` higher (:func:`columba.planner.mission.ids.port`)."""
+    return ids.port(base_port, sysid, network_size, stride)
 
 
 def quiet_mavsdk_logs() -> None:
@@ -202,10 +206,13 @@ class VehicleLink:
         executor: Executor | None = None,
         hub: MavsdkHub | None = None,
         clock: Clock = SYSTEM_CLOCK,
+        network_size: int = NETWORK_SIZE,
+        network_stride: int = PORT_STRIDE,
     ) -> None:
-        self.sysid = sysid
+        self.sysid = sysid  # the vehicle id; on the wire (its own network) mavlink_sysid
+        self.mavlink_sysid = ids.split(sysid, network_size).sysid
         self._clock = clock
-        self.url = f"udpin://{host}:{vehicle_port(base_port, sysid)}"
+        self.url = f"udpin://{host}:{vehicle_port(base_port, sysid, network_size, network_stride)}"
         self._executor = executor
         self._hub = hub
         self._connection = None  # the hub's connection handle
@@ -239,7 +246,7 @@ class VehicleLink:
         from mavsdk.plugins.telemetry import Telemetry as MavTelemetry
 
         if self._hub is not None:
-            system, self._connection = await self._hub.attach(self.url, self.sysid, timeout_s)
+            system, self._connection = await self._hub.attach(self.url, self.mavlink_sysid, timeout_s)
         else:
             from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
 
@@ -249,7 +256,7 @@ class VehicleLink:
             if system is None:
                 raise LinkError(f"vehicle {self.sysid}: no autopilot heartbeat on {self.url} within {timeout_s:.0f} s")
             found = await system.get_system_id()
-            if found != self.sysid:
+            if found != self.mavlink_sysid:
                 raise LinkError(f"vehicle {self.sysid}: the autopilot on {self.url} has sysid {found}")
         self._system = system
         # One plugin instance each, on the underlying native system: offboard start is

@@ -60,12 +60,14 @@ from columba.gcs.clock import SYSTEM_CLOCK, Clock
 from columba.gcs.protocol import DEFAULT_PREFIX, MAX_SYSID, FleetReport, Keys, SwarmCommand, SwarmPlan
 from columba.gcs.security import INSECURE_WARNING, Credentials, SecurityError, Verifier, agent_user
 from columba.gcs.zenoh_session import DEFAULT_ENDPOINT, ZenohSettings, open_session
+from columba.planner.mission.ids import NETWORK_SIZE, PORT_STRIDE, split
 
 log = logging.getLogger(__name__)
 
 
 def parse_sysids(text: str) -> tuple[int, ...]:
-    """``"3"``, ``"1-20"`` or ``"1-4,7,9-10"`` -> sorted unique sysids (1..255)."""
+    """``"3"``, ``"1-20"`` or ``"1-4,7,9-10"`` -> sorted unique vehicle ids (1..8128: more
+    than 254 are several MAVLink networks, planner/mission/ids.py)."""
     out: set[int] = set()
     for part in str(text).split(","):
         part = part.strip()
@@ -180,6 +182,9 @@ class RunnerSettings:
     # telemetry callback of its links on one thread, which must take the GIL for each:
     # too many links per instance and it falls behind and MAVSDK drops samples.
     links_per_hub: int = 25
+    # vehicles per MAVLink network and the port stride between networks (planner/mission/ids.py)
+    network_size: int = NETWORK_SIZE
+    network_stride: int = PORT_STRIDE
     faults: tuple[FaultSpec, ...] = ()  # injected on purpose (a testing aid; see FaultSpec)
     # Zenoh identities of these agents and the GCS's public key (columba.gcs.security);
     # None is allowed only with insecure (the lab-bench shortcut)
@@ -497,10 +502,20 @@ class AgentRunner:
         plans = self._plans = ParsedPlans()  # shared by the agents here (and _warm)
         # MAVSDK instances shared by up to links_per_hub links each; every link keeps its
         # own connection, System and plugins
+        # (a hub tells its systems apart by MAVLink sysid: never two networks in one hub)
         per = max(1, s.links_per_hub)
-        hubs = [MavsdkHub() for _ in range(0, len(s.sysids), per)]
-        links = {i: VehicleLink(i, base_port=s.base_port, executor=self._executor, hub=hubs[k // per], clock=self.clock)
-                 for k, i in enumerate(s.sysids)}
+        hub_of: dict[int, int] = {}
+        hub, in_hub, hub_network = -1, per, -1
+        for i in s.sysids:
+            network = split(i, s.network_size).network
+            if in_hub >= per or network != hub_network:
+                hub, in_hub, hub_network = hub + 1, 0, network
+            hub_of[i] = hub
+            in_hub += 1
+        hubs = [MavsdkHub() for _ in range(hub + 1)]
+        links = {i: VehicleLink(i, base_port=s.base_port, executor=self._executor, hub=hubs[hub_of[i]], clock=self.clock,
+                                network_size=s.network_size, network_stride=s.network_stride)
+                 for i in s.sysids}
         for i, link in links.items():
             pub = own.get(i, session).declare_publisher(keys.state(i))
             self._declared.append(pub)
