@@ -20,6 +20,7 @@ from pathlib import Path
 from typing import Literal
 
 from columba.planner.mission.frames import DEFAULT_ANCHOR, Geodetic
+from columba.planner.mission.ids import NETWORK_SIZE
 from columba.planner.swarm.field import CALM, FieldSpec
 
 # PX4 SITL's default home (Zurich), so clients that show a map see something familiar;
@@ -256,9 +257,11 @@ class SimConfig:
     # ---- end field conditions -----------------------------------------------------
 
     def __post_init__(self) -> None:
-        if not (1 <= self.count <= 255):
-            # vehicle i is MAVLink system i, and a system id is one byte
-            raise ConfigError(f"count: must be between 1 and 255 (MAVLink system ids), got {self.count}")
+        if not (1 <= self.count <= NETWORK_SIZE):
+            # vehicle i is MAVLink system i of this network (a system id is one byte; 255 is
+            # a ground station's): more vehicles are more networks, one simulator each
+            raise ConfigError(f"count: must be between 1 and {NETWORK_SIZE} (the MAVLink system ids of one network; "
+                              f"more vehicles: several networks, planner/mission/ids.py), got {self.count}")
         for name in ("base_port", "local_base_port"):
             port = getattr(self, name)
             if not (0 <= port <= 65535) or (name == "base_port" and port == 0):
@@ -466,12 +469,21 @@ def initial_positions_from_mission(mission: object, count: int) -> tuple[tuple[f
     return positions_from_plane(xy)
 
 
-def initial_positions_from_plan(starts: Mapping[int, Sequence[float]]) -> tuple[tuple[float, float, float], ...]:
-    """Ground NED start positions of vehicles 1..N from a plan's ``{sysid: (x, y)}``.
+def initial_positions_from_plan(starts: Mapping[int, Sequence[float]], network: int = 0,
+                                network_size: int = NETWORK_SIZE) -> tuple[tuple[float, float, float], ...]:
+    """Ground NED start positions of one MAVLink network's vehicles from a plan's
+    ``{vid: (x, y)}``: sysids 1..n of network ``network`` are the vehicle ids
+    ``network * network_size + 1 ..`` (:mod:`columba.planner.mission.ids`).
 
-    Raises ConfigError unless the sysids are exactly 1..N (vehicle i is system id i).
+    Raises ConfigError unless the vehicle ids are exactly 1..N and the network has vehicles.
     """
+    from columba.planner.mission.ids import network_vids, networks
+
     ids = sorted(starts)
     if ids != list(range(1, len(ids) + 1)):
-        raise ConfigError(f"plan: vehicles must be system ids 1..N, got {ids[:10]}{'...' if len(ids) > 10 else ''}")
-    return positions_from_plane([starts[i] for i in ids])
+        raise ConfigError(f"plan: vehicles must be ids 1..N, got {ids[:10]}{'...' if len(ids) > 10 else ''}")
+    mine = network_vids(network, len(ids), network_size)
+    if not mine:
+        raise ConfigError(f"network: the plan's {len(ids)} vehicles are networks 0-{networks(len(ids), network_size) - 1} "
+                          f"of {network_size}, not {network}")
+    return positions_from_plane([starts[i] for i in mine])

@@ -17,9 +17,14 @@ def command() -> None:
 
 @command.command(name="run")
 @click.option("--sysid", type=int, default=None, help="One vehicle (MAVLink system id).")
-@click.option("--sysids", default=None, help="Several vehicles in this process, e.g. 1-20 or 1-4,7.")
+@click.option("--sysids", default=None, help="Several vehicles in this process, e.g. 1-20 or 1-4,7 (vehicle ids: "
+                                              "past 254, several MAVLink networks, see --network-size).")
 @click.option("--base-port", type=int, default=DEFAULT_BASE_PORT, show_default=True,
               help="Vehicle i's offboard link is udpin://127.0.0.1:(base-port + i - 1).")
+@click.option("--network-size", type=click.IntRange(1, 254), default=254, show_default=True,
+              help="Vehicles per MAVLink network: vehicle id V is sysid (V-1) % SIZE + 1 of network (V-1) // SIZE.")
+@click.option("--network-stride", type=click.IntRange(1, 65535), default=1000, show_default=True,
+              help="Network k's ports are network 0's + k * STRIDE (vehicle V: base-port + k*STRIDE + sysid - 1).")
 @click.option("--zenoh", "connect", multiple=True, default=(DEFAULT_ENDPOINT,), show_default=True,
               help="Zenoh router endpoint(s) to connect to (the GCS daemon's).")
 @click.option("--listen", multiple=True, default=(),
@@ -52,7 +57,7 @@ def command() -> None:
                    "columba-data/security/credentials.json.")
 @click.option("--insecure", is_flag=True, help="Lab bench only: connect without credentials, accept unsigned "
                                                "plans and commands (logged).")
-def run(sysid, sysids, base_port, connect, listen, zenoh_config, prefix, rate, stale_after, fault_hold_after, takeoff,
+def run(sysid, sysids, base_port, network_size, network_stride, connect, listen, zenoh_config, prefix, rate, stale_after, fault_hold_after, takeoff,
         stats,
         faults, credentials_path, insecure) -> None:
     """Run agents until interrupted (SIGINT/SIGTERM)."""
@@ -83,7 +88,8 @@ def run(sysid, sysids, base_port, connect, listen, zenoh_config, prefix, rate, s
     except SecurityError as err:
         raise click.UsageError(str(err)) from None
     settings = RunnerSettings(
-        sysids=ids, base_port=base_port, connect=tuple(connect), listen=tuple(listen), prefix=prefix,
+        sysids=ids, base_port=base_port, network_size=network_size, network_stride=network_stride,
+        connect=tuple(connect), listen=tuple(listen), prefix=prefix,
         agent=config, stats_path=stats, zenoh_config=zenoh_config, faults=specs, credentials=creds,
         insecure=insecure,
     )

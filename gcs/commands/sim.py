@@ -9,6 +9,14 @@ Link impairments (``--loss``, ``--loss-burst``, ``--delay-ms``, ``--jitter-ms``,
 ``--duplicate``, ``--blackout``) are applied by the simulator itself, per vehicle and per
 direction: see :mod:`columba.vehicle_sim.impairment`.
 
+More than ``--network-size`` (254) vehicles are several MAVLink networks
+(:mod:`columba.planner.mission.ids`): vehicle id V is sysid ``(V-1) % size + 1`` of network
+``(V-1) // size``, and network k's ports are network 0's plus ``k * --network-stride``
+(1000).  ``--network K`` runs network K alone; without it a fleet of several networks is
+one child process per network (each ``--network K``), stopped together.  Per-vehicle options
+(``--vehicle-limit``, ``--impair-sysids``, ``--blackout``, ``--vehicle-origin``,
+``--vehicle-signing-key``) name vehicle ids; each network's process takes its own.
+
 Field conditions (``--sensor``, ``--pos-noise``, ``--vel-noise``, ``--dropout``, ``--wind N,E``,
 ``--gust``, ``--gain-spread``, ``--vmax-spread``, ``--field-seed``, ...; the same options and
 models as ``columba simulate``): see :mod:`columba.gcs.commands.field_options`.
@@ -299,6 +307,32 @@ def _origin_summary(config: object) -> str:
 # ---- end EKF origins -----------------------------------------------------------------------
 
 
+def _to_network(by_vid: dict, network: int, size: int) -> dict:
+    """Per-vehicle options keyed by vehicle id -> those of ``network``, keyed by its sysids."""
+    from columba.planner.mission.ids import split
+
+    return {split(v, size).sysid: x for v, x in by_vid.items() if split(v, size).network == network}
+
+
+def _spawn_networks(nets: int) -> None:
+    """One ``columba sim spawn ... --network K`` child per network; SIGINT/SIGTERM stop them
+    all; exits with the worst child's status."""
+    import subprocess
+
+    argv = [sys.executable, "-m", "columba.gcs.cli", *sys.argv[1:]]
+    children = [subprocess.Popen([*argv, "--network", str(k)]) for k in range(nets)]
+
+    def _stop(signum: int, frame: FrameType | None) -> None:
+        for child in children:
+            if child.poll() is None:
+                child.send_signal(signal.SIGTERM)
+
+    signal.signal(signal.SIGINT, _stop)
+    signal.signal(signal.SIGTERM, _stop)
+    codes = [child.wait() for child in children]
+    sys.exit(max(codes, key=abs))
+
+
 def _optional_seconds(value: float) -> float | None:
     return None if value < 0 else value
 
@@ -330,6 +364,13 @@ def command() -> None:
 @click.option("-n", "--count", type=int, default=None, help="Number of vehicles [default: the plan's or the mission's, else 1].")
 @click.option("--base-port", type=int, default=14540, show_default=True, help="Vehicle i streams to BASE_PORT + i - 1.")
 @click.option("--gcs-port", type=int, default=14550, show_default=True, help="Ground station port (0: none).")
+@click.option("--network", type=click.IntRange(0, 31), default=None,
+              help="Run this MAVLink network's vehicles only (vehicle ids K*SIZE+1..); default: every network, "
+                   "one process each.")
+@click.option("--network-size", type=click.IntRange(1, 254), default=254, show_default=True,
+              help="Vehicles per MAVLink network.")
+@click.option("--network-stride", type=click.IntRange(1, 65535), default=1000, show_default=True,
+              help="Network K's ports (vehicle, GCS, local) are network 0's + K * STRIDE.")
 @click.option("--mission", "mission_path", type=click.Path(dir_okay=False, path_type=Path), default=None,
               help="Mission TOML with a given or sinusoidal tube: vehicles start in its start-terminal formation.")
 @click.option("--plan", "plan_path", type=click.Path(dir_okay=False, path_type=Path), default=None,
@@ -387,7 +428,8 @@ def command() -> None:
 @geofence_options  # --geofence-action, --geofence-margin
 @invalid_input_exits_2
 def spawn(
-    count: int | None, base_port: int, gcs_port: int, mission_path: Path | None, plan_path: Path | None,
+    count: int | None, base_port: int, gcs_port: int, network: int | None, network_size: int, network_stride: int,
+    mission_path: Path | None, plan_path: Path | None,
     origin: str | None,
     target_host: str, bind_address: str, local_base_port: int, takeoff_alt: float, offboard_loss_timeout: float,
     failsafe_land_delay: float, disarm_after_land: float, disarm_preflight: float, v_max: float, a_max: float,
@@ -419,7 +461,6 @@ def spawn(
             if count is not None and count != len(starts):
                 raise ConfigError(f"{plan_path}: the plan has {len(starts)} vehicles, -n asked for {count}")
             count = len(starts)
-            initial = initial_positions_from_plan(starts)
         if mission_path is not None:
             from columba.planner.mission.loading import load_mission
             from columba.planner.mission.schema import MissionError
@@ -437,15 +478,47 @@ def spawn(
         geofence_fields = _geofence_fields(field_opts)  # type: ignore[arg-type]
         limits = VehicleLimits(v_max_m_s=v_max, a_max_m_s2=a_max or None, gain_l=gain_l)
         count = 1 if count is None else count
+        from columba.planner.mission.ids import MAX_VID, network_vids, networks
+
+        if not 1 <= count <= MAX_VID:
+            raise ConfigError(f"count: must be between 1 and {MAX_VID} (vehicle ids), got {count}")
+        nets = networks(count, network_size)
+        if nets > 1 and network is None:
+            _spawn_networks(nets)  # one process per network, each of them this command with --network K
+        net = 0 if network is None else network
+        if net >= nets:
+            raise ConfigError(f"--network: {count} vehicles in networks of {network_size} are networks 0-{nets - 1}, "
+                              f"not {net}")
+        vids = network_vids(net, count, network_size)
+        if plan_path is not None:
+            initial = initial_positions_from_plan(starts, net, network_size)
+        elif initial is not None:
+            initial = initial[vids[0] - 1: vids[-1]]
+        elif nets > 1:  # the default grid of the whole fleet, so the networks do not overlap
+            from columba.vehicle_sim.config import default_grid_ned
+
+            initial = default_grid_ned(count, spacing)[vids[0] - 1: vids[-1]]
         link_fields = _link_options(count, loss, loss_burst, delay_ms, jitter_ms, jitter_dist, duplicate,
                                     impair_direction, impair_sysids, blackouts, link_seed)
+        shift = net * network_stride
+        if nets > 1:
+            import dataclasses
+
+            link_fields["vehicle_links"] = _to_network(link_fields["vehicle_links"], net, network_size)  # type: ignore[arg-type]
+            link_fields["blackouts"] = tuple(
+                dataclasses.replace(b, sysid=sysid) for b in link_fields["blackouts"]  # type: ignore[union-attr]
+                for sysid in _to_network({b.sysid: 0}, net, network_size))
+            origin_fields["vehicle_origins"] = _to_network(origin_fields["vehicle_origins"], net, network_size)  # type: ignore[arg-type]
+            if stats_file is not None:
+                stats_file = stats_file.with_name(f"{stats_file.stem}-network-{net}{stats_file.suffix}")
+        n_here = len(vids)
         config = SimConfig(
-            count=count,
-            base_port=base_port,
-            gcs_port=gcs_port or None,
+            count=n_here,
+            base_port=base_port + shift,
+            gcs_port=gcs_port + shift if gcs_port else None,
             target_host=target_host,
             bind_address=bind_address,
-            local_base_port=local_base_port,
+            local_base_port=local_base_port + shift if local_base_port else 0,
             origin=world,
             initial_positions_ned=initial,
             grid_spacing_m=spacing,
@@ -455,8 +528,8 @@ def spawn(
             disarm_after_land_s=_optional_seconds(disarm_after_land),
             disarm_preflight_s=_optional_seconds(disarm_preflight),
             limits=limits,
-            vehicle_limits=_parse_vehicle_limits(vehicle_limits, limits),  # type: ignore[arg-type]
-            vehicle_signing_keys=_parse_vehicle_keys(vehicle_keys),
+            vehicle_limits=_to_network(_parse_vehicle_limits(vehicle_limits, limits), net, network_size),  # type: ignore[arg-type]
+            vehicle_signing_keys=_to_network(_parse_vehicle_keys(vehicle_keys), net, network_size),
             rates_hz=_parse_rates(rates),
             physics_rate_hz=physics_rate,
             signing_key=None if signing_key is None else load_signing_key(signing_key),
@@ -494,9 +567,10 @@ def spawn(
     signed = ", signed" if config.signing_key or config.vehicle_signing_keys else ""
     local = (f"{first[0]}:{first[1]}-{last[1]}" if local_base_port
              else f"{first[0]}, ephemeral ports (vehicle 1: {first[1]})")
+    where = f"network {net}: vehicles {vids[0]}-{vids[-1]}, " if nets > 1 else ""
     print(
-        f"columba sim: {n} vehicle{'s' if n != 1 else ''} ready: sysid 1-{n} -> {target_host}:"
-        f"{base_port}-{base_port + n - 1}{gcs}; sockets on {local}{signed}{_link_summary(config)}{_field_summary(config)}"
+        f"columba sim: {where}{n} vehicle{'s' if n != 1 else ''} ready: sysid 1-{n} -> {target_host}:"
+        f"{config.base_port}-{config.base_port + n - 1}{gcs}; sockets on {local}{signed}{_link_summary(config)}{_field_summary(config)}"
         f"{_origin_summary(config)}",
         flush=True,
     )
