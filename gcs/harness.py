@@ -158,6 +158,36 @@ session.close()
 """
 
 
+def free_udp_blocks(sizes: Sequence[int], stride: int, *, attempts: int = 200) -> int:
+    """A base port such that ``base + k * stride .. + sizes[k] - 1`` are free for every k
+    (one MAVLink network's port block each, :mod:`columba.planner.mission.ids`)."""
+    if len(sizes) == 1:
+        return free_udp_block(sizes[0])
+    top = (len(sizes) - 1) * stride + max(sizes)
+    try:  # below the ephemeral range, as free_udp_block
+        eph_low = int(Path("/proc/sys/net/ipv4/ip_local_port_range").read_text().split()[0])
+    except (OSError, ValueError, IndexError):
+        eph_low = 32768
+    if eph_low - top <= 10000 + sizes[0]:
+        raise RuntimeError(f"{len(sizes)} port blocks {stride} apart do not fit below the ephemeral ports ({eph_low})")
+    for _ in range(attempts):
+        base = free_udp_block(sizes[0], low=10000, high=eph_low - top)
+        socks = []
+        try:
+            for k, size in enumerate(sizes):
+                for p in range(base + k * stride, base + k * stride + size):
+                    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+                    socks.append(s)
+                    s.bind(("127.0.0.1", p))
+            return base
+        except OSError:
+            continue
+        finally:
+            for s in socks:
+                s.close()
+    raise RuntimeError(f"no {len(sizes)} blocks of free UDP ports {stride} apart found")
+
+
 @dataclass
 class LoopbackStack:
     """Daemon + simulator + agents as separate processes on free loopback ports.
@@ -191,12 +221,21 @@ class LoopbackStack:
     prefix: str = "columba"
     web: bool = False  # the daemon's live web view on web_port (a free one); off: --no-web
     web_port: int = 0
+    # vehicles per MAVLink network and the port stride between networks (planner/mission/ids.py):
+    # more than network_size vehicles are one simulator process per network ("sim", "sim-1", ...)
+    network_size: int = 254
+    network_stride: int = 1000
     procs: dict[str, _Proc] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         self.out_dir = Path(self.out_dir)
-        self.base_port = self.base_port or free_udp_block(self.count)
-        self.gcs_port = self.gcs_port or free_udp_port()
+        from columba.planner.mission.ids import network_vids, networks
+
+        self.networks = networks(self.count, self.network_size)
+        sizes = [len(network_vids(k, self.count, self.network_size)) for k in range(self.networks)]
+        self.base_port = self.base_port or free_udp_blocks(sizes, self.network_stride)
+        self.gcs_port = self.gcs_port or (free_udp_port() if self.networks == 1
+                                          else free_udp_blocks([1] * self.networks, self.network_stride))
         self.zenoh_port = self.zenoh_port or free_tcp_port()
         if self.web:
             self.web_port = self.web_port or free_tcp_port()
@@ -230,7 +269,7 @@ class LoopbackStack:
         an insecure stack, whose GCS still signs)."""
         from columba.gcs.security import ensure_security_files
 
-        ensure_security_files(self.security_dir, self.prefix)
+        ensure_security_files(self.security_dir, self.prefix, max(254, self.count))
 
     def client_options(self) -> dict[str, Any]:
         """How a client of this stack authenticates: ``GcsClient.connect(endpoint, **options)``
@@ -282,6 +321,7 @@ class LoopbackStack:
         return self._launch("gcs", self._cli(
             "gcs", "serve", "--data-dir", str(self.data_dir), "--tlog-dir", str(self.tlog_dir),
             *zenoh, "--mavlink-port", str(self.gcs_port), *([] if self.secure else ["--insecure"]),
+            *self._network_args(), "--networks", str(self.networks), "--agents", str(max(254, self.count)),
             *(["--web-port", str(self.web_port)] if self.web else ["--no-web"]),
             *self.daemon_args,
             nice=self.yield_to_sim,
@@ -334,11 +374,21 @@ class LoopbackStack:
         finally:
             client.close()
 
+    def _network_args(self) -> list[str]:
+        return ["--network-size", str(self.network_size), "--network-stride", str(self.network_stride)]
+
+    @staticmethod
+    def sim_name(network: int) -> str:
+        return "sim" if network == 0 else f"sim-{network}"
+
     def start_sim(self) -> _Proc:
-        return self._launch("sim", self._cli(
+        """The simulator: one process per MAVLink network (``sim``, ``sim-1``, ...); returns network 0's."""
+        procs = [self._launch(self.sim_name(k), self._cli(
             "sim", "spawn", "-n", str(self.count), "--plan", str(self.plan_path),
             "--base-port", str(self.base_port), "--gcs-port", str(self.gcs_port), *self.sim_args,
-        ))
+            *(self._network_args() + ["--network", str(k)] if self.networks > 1 else []),
+        )) for k in range(self.networks)]
+        return procs[0]
 
     @staticmethod
     def group_name(group: Sequence[int]) -> str:
@@ -350,6 +400,7 @@ class LoopbackStack:
         extra = [a for sysid in sorted(group) for a in self.agent_args_for.get(sysid, ())]
         return self._cli(
             "agent", "run", "--sysids", ids, "--base-port", str(self.base_port), "--zenoh", self.endpoint,
+            *(self._network_args() if self.networks > 1 else []),
             *self._security_args(), *self.agent_args, *extra, nice=self.yield_to_sim,
         )
 
@@ -401,7 +452,8 @@ class LoopbackStack:
 
     def stop(self) -> None:
         """Agents first (vehicles then fail safe), then simulator, then daemon."""
-        order = [n for n in self.procs if n.startswith("agents")] + ["sim", "gcs", "router"]
+        order = ([n for n in self.procs if n.startswith("agents")] + [n for n in self.procs if n.startswith("sim")]
+                 + ["gcs", "router"])
         for name in order:
             proc = self.procs.get(name)
             if proc is not None:

@@ -33,6 +33,12 @@ def command() -> None:
 @click.option("--zenoh-config", type=click.Path(path_type=Path), help="Zenoh JSON5 config file.")
 @click.option("--mavlink-port", type=int, help="UDP port of the vehicles' GCS stream (default 14550).")
 @click.option("--mavlink-bind", help="Address to bind the MAVLink port (default 127.0.0.1).")
+@click.option("--network-size", type=int, help="Vehicles per MAVLink network (default 254; more vehicles: more networks).")
+@click.option("--network-stride", type=int,
+              help="Network K's vehicles send to MAVLINK_PORT + K * STRIDE (default 1000).")
+@click.option("--networks", type=int, help="MAVLink networks listened to from the start (default 1; a plan "
+                                           "needing more opens their ports).")
+@click.option("--agents", type=int, help="Agent identities agent-1..agent-N in the credentials (default 254).")
 @click.option("--tlog-dir", type=click.Path(path_type=Path), help="Where .tlog files go (default DATA_DIR/tlogs).")
 @click.option("--lost-timeout", "lost_timeout_s", type=float, help="Seconds of silence before a vehicle is lost.")
 @click.option("--stall-timeout", "stall_timeout_s", type=float,
@@ -53,6 +59,10 @@ def serve(
     zenoh_config: Path | None,
     mavlink_port: int | None,
     mavlink_bind: str | None,
+    network_size: int | None,
+    network_stride: int | None,
+    networks: int | None,
+    agents: int | None,
     tlog_dir: Path | None,
     lost_timeout_s: float | None,
     stall_timeout_s: float | None,
@@ -81,14 +91,15 @@ def serve(
             "connect": list(zenoh_connect) or None,
             "config_file": str(zenoh_config) if zenoh_config else None,
         },
-        "mavlink": {"port": mavlink_port, "bind": mavlink_bind},
-        "security": {"enabled": False if insecure else None},
+        "mavlink": {"port": mavlink_port, "bind": mavlink_bind, "network_size": network_size,
+                    "network_stride": network_stride, "networks": networks},
+        "security": {"enabled": False if insecure else None, "agents": agents},
         "web": {"enabled": False if no_web else None, "port": web_port, "host": web_host},
     }
     config = load_config(config_file, overrides)
     from columba.gcs.security import ensure_security_files
 
-    files = ensure_security_files(config.resolved_security_dir, config.prefix)  # as the daemon's start would
+    files = ensure_security_files(config.resolved_security_dir, config.prefix, config.security.agents)  # as the daemon's start would
     if config.security.enabled:
         print(f"columba gcs: security on (Zenoh auth + access control, signed messages); credentials for the agents "
               f"and the CLI: {files.credentials_path} (one vehicle's: columba gcs credentials --agent N --out FILE); "

@@ -16,6 +16,7 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
 from columba.gcs.protocol import MAX_SYSID, ControllerMessage, SwarmPlan, TubeMessage, VehiclePlan
+from columba.planner.mission.ids import MAX_NETWORKS, NETWORK_SIZE
 from columba.planner.mission.schema import Mission, MissionError
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -78,9 +79,9 @@ def compile_mission(mission: Mission, source: str, *, issued_at: float) -> Compi
     from columba.planner.swarm.hierarchy import Hierarchy
 
     count = mission.swarm.count
-    if count > MAX_SYSID - 1:
-        raise MissionError(f"at most {MAX_SYSID - 1} vehicles (MAVLink system ids), got {count}",
-                           source=source, field="swarm.count")
+    if count > MAX_SYSID:  # 254 a MAVLink network, up to MAX_NETWORKS networks (planner/mission/ids.py)
+        raise MissionError(f"at most {MAX_SYSID} vehicles ({MAX_NETWORKS} MAVLink networks of {NETWORK_SIZE}), "
+                           f"got {count}", source=source, field="swarm.count")
     try:
         result = plan_mission(mission)
         tube = result.tube

@@ -21,6 +21,8 @@ Example (``configs/gcs.toml``)::
     [mavlink]
     port = 14550
     bind = "127.0.0.1"
+    network_size = 254  # vehicles per MAVLink network (more vehicles: more networks)
+    network_stride = 1000  # network k listens on port + k * network_stride
 
     [upload]            # the defaults
     max_bytes = 1048576
@@ -46,6 +48,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_valida
 
 from columba.gcs.protocol import DEFAULT_PREFIX
 from columba.gcs.zenoh_session import DEFAULT_ENDPOINT, ZenohSettings
+from columba.planner.mission.ids import MAX_NETWORKS, NETWORK_SIZE, PORT_STRIDE
 from columba.planner.mission.schema import MissionError, UploadLimits
 
 
@@ -103,6 +106,19 @@ class MavlinkConfig(_Section):
 
     port: int = Field(default=14550, ge=0, le=65535)  # 0: pick a free port (tests)
     bind: str = "127.0.0.1"
+    # More than network_size vehicles are several MAVLink networks (planner/mission/ids.py):
+    # network k's vehicles send to port + k * network_stride.  networks: how many ports
+    # open at start (a plan needing more opens the rest when it becomes active).
+    network_size: int = Field(default=NETWORK_SIZE, ge=1, le=NETWORK_SIZE)
+    network_stride: int = Field(default=PORT_STRIDE, ge=1, le=65535)
+    networks: int = Field(default=1, ge=1, le=MAX_NETWORKS)
+
+    @model_validator(mode="after")
+    def _ports_fit(self) -> MavlinkConfig:
+        if self.port and self.port + (self.networks - 1) * self.network_stride > 65535:
+            raise ValueError(f"networks: {self.networks} networks from port {self.port} every "
+                             f"{self.network_stride} exceed port 65535")
+        return self
 
 
 class SecurityConfig(_Section):
@@ -115,6 +131,9 @@ class SecurityConfig(_Section):
 
     enabled: bool = True
     dir: Path | None = None
+    # agent identities agent-1..agent-<agents> (vehicle ids): a mission of more vehicles
+    # (several MAVLink networks) needs as many; the router's access control lists each
+    agents: int = Field(default=NETWORK_SIZE, ge=1, le=MAX_NETWORKS * NETWORK_SIZE)
 
 
 class WebConfig(_Section):

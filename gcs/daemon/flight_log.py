@@ -11,6 +11,7 @@ part of it: nothing here runs while vehicles fly.
 from __future__ import annotations
 
 import glob
+import re
 from pathlib import Path
 
 import numpy as np
@@ -23,7 +24,12 @@ FloatArray = NDArray[np.float64]
 
 def read_tlogs(directory: str | Path,
                anchor: Geodetic | tuple[float, float, float] | None = None) -> dict[int, FloatArray]:
-    """sysid -> rows ``(unix_time_s, x, y, altitude_m, vx, vy)`` in the plane, by time.
+    """vid -> rows ``(unix_time_s, x, y, altitude_m, vx, vy)`` in the plane, by time.
+
+    A file ``vehicle-<vid>.tlog`` is that vehicle's (the daemon records one file per
+    vehicle id: in a mission of several MAVLink networks the frames' sysid is the one in
+    its network, :mod:`columba.planner.mission.ids`); another file's frames are keyed by
+    their MAVLink sysid.
 
     Each vehicle's LOCAL_POSITION_NED is about its own EKF origin: it is mapped through
     the GPS_GLOBAL_ORIGIN recorded in the same tlog (the latest before the sample, or
@@ -36,6 +42,8 @@ def read_tlogs(directory: str | Path,
     a = DEFAULT_ANCHOR if anchor is None else anchor if isinstance(anchor, Geodetic) else Geodetic(*anchor)
     out: dict[int, list[tuple[float, ...]]] = {}
     for path in sorted(glob.glob(str(Path(directory) / "*.tlog"))):
+        named = re.fullmatch(r"vehicle-(\d+)\.tlog", Path(path).name)
+        file_vid = int(named.group(1)) if named else None
         conn = mavutil.mavlink_connection(path)
         raw: dict[int, list[tuple[float, ...]]] = {}
         frames: dict[int, LocalFrame] = {}
@@ -45,7 +53,7 @@ def read_tlogs(directory: str | Path,
                 msg = conn.recv_match(type=["LOCAL_POSITION_NED", "GPS_GLOBAL_ORIGIN"])
                 if msg is None:
                     break
-                sysid = msg.get_srcSystem()
+                sysid = msg.get_srcSystem() if file_vid is None else file_vid
                 if msg.get_type() == "GPS_GLOBAL_ORIGIN":
                     try:
                         frames[sysid] = LocalFrame(Geodetic.from_mavlink(msg.latitude, msg.longitude, msg.altitude), a)

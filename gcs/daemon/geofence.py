@@ -78,6 +78,8 @@ from typing import Any
 
 import numpy as np
 
+from columba.planner.mission.ids import NETWORK_SIZE, split
+
 log = logging.getLogger("columba.gcs.geofence")
 
 MAV_MISSION_TYPE_FENCE = 1
@@ -273,9 +275,12 @@ class FenceUploader:
         return dict(sorted(out.items()))
 
     def upload(self, sysid: int, address: tuple[str, int], items: Sequence[FenceItem],
-               progress: dict[int, int] | None = None) -> FenceOutcome:
+               progress: dict[int, int] | None = None, mavlink_sysid: int | None = None) -> FenceOutcome:
         """One vehicle's fence transfer, with retries; never raises for what the link does.
-        ``progress[sysid]``: how many items the vehicle has asked for so far (updated live)."""
+        ``progress[sysid]``: how many items the vehicle has asked for so far (updated live).
+        ``sysid`` is the vehicle id; ``mavlink_sysid`` its sysid in its own MAVLink network
+        (default: the same, a mission of one network)."""
+        target = sysid if mavlink_sysid is None else mavlink_sysid
         from pymavlink.dialects.v20 import common as mavlink
 
         t0 = time.monotonic()
@@ -293,7 +298,7 @@ class FenceUploader:
                 mav.signing.timestamp = int((time.time() - 1420070400) * 100_000)
             while attempt < self.attempts and time.monotonic() < deadline:
                 attempt += 1
-                result = self._transfer(sock, mav, mavlink, sysid, address, items, deadline, progress)
+                result = self._transfer(sock, mav, mavlink, sysid, address, items, deadline, progress, target)
                 if result == 0:
                     return FenceOutcome(sysid, True, len(items), None, attempt, time.monotonic() - t0, time.time())
                 if isinstance(result, int):
@@ -307,12 +312,14 @@ class FenceUploader:
         return FenceOutcome(sysid, False, len(items), error, attempt, time.monotonic() - t0, time.time())
 
     def _transfer(self, sock: socket.socket, mav: Any, mavlink: Any, sysid: int, address: tuple[str, int],
-                  items: Sequence[FenceItem], deadline: float, progress: dict[int, int] | None) -> int | str:
-        """One transfer: the MISSION_ACK result, or why it stalled."""
+                  items: Sequence[FenceItem], deadline: float, progress: dict[int, int] | None,
+                  target: int) -> int | str:
+        """One transfer: the MISSION_ACK result, or why it stalled (``target``: the vehicle's
+        MAVLink sysid in its network; ``sysid``: its vehicle id)."""
         def send(msg: Any) -> None:
             sock.sendto(msg.pack(mav), address)
 
-        count_msg = mavlink.MAVLink_mission_count_message(sysid, 1, len(items), MAV_MISSION_TYPE_FENCE)
+        count_msg = mavlink.MAVLink_mission_count_message(target, 1, len(items), MAV_MISSION_TYPE_FENCE)
         send(count_msg)
         requested = False
         last_progress = last_item_t = time.monotonic()
@@ -328,7 +335,7 @@ class FenceUploader:
             first_sent.setdefault(seq, time.monotonic())
             sends[seq] = sends.get(seq, 0) + 1
             send(mavlink.MAVLink_mission_item_int_message(
-                sysid, 1, seq, MAV_FRAME_GLOBAL_INT, it.command, 0, 0, it.param1, 0.0, 0.0, 0.0,
+                target, 1, seq, MAV_FRAME_GLOBAL_INT, it.command, 0, 0, it.param1, 0.0, 0.0, 0.0,
                 it.lat_e7, it.lon_e7, 0.0, MAV_MISSION_TYPE_FENCE))
 
         while True:
@@ -358,7 +365,7 @@ class FenceUploader:
             except Exception:  # pymavlink's MAVError and friends: a damaged datagram
                 continue
             for m in msgs:
-                if m.get_srcSystem() != sysid or getattr(m, "mission_type", None) != MAV_MISSION_TYPE_FENCE:
+                if m.get_srcSystem() != target or getattr(m, "mission_type", None) != MAV_MISSION_TYPE_FENCE:
                     continue
                 kind = m.get_type()
                 if kind in ("MISSION_REQUEST_INT", "MISSION_REQUEST") and 0 <= m.seq < len(items):
@@ -396,8 +403,9 @@ class FenceBook:
     """The daemon's record of the fence: each vehicle's upload (done in the background as
     soon as the vehicle is heard while the mission is planned), outcome and breach count."""
 
-    def __init__(self) -> None:
+    def __init__(self, network_size: int = NETWORK_SIZE) -> None:
         self._lock = threading.Lock()
+        self.network_size = network_size  # a vehicle id's sysid in its MAVLink network (planner/mission/ids.py)
         self.mission_id: str | None = None
         self.key: tuple[str, int] | None = None  # (mission id, plan version) of the outcomes
         self.outcomes: dict[int, FenceOutcome] = {}
@@ -441,7 +449,8 @@ class FenceBook:
             self._pool = ThreadPoolExecutor(max_workers=MAX_PARALLEL, thread_name_prefix="gcs-fence")
         uploader = FenceUploader(bind=daemon.config.mavlink.bind, signing_key=daemon.vehicles.signing_key)
         self._progress[sysid] = 0
-        future = self._pool.submit(uploader.upload, sysid, address, list(self._items), self._progress)
+        target = split(sysid, self.network_size).sysid  # the address is its network's; this is its sysid there
+        future = self._pool.submit(uploader.upload, sysid, address, list(self._items), self._progress, target)
         self._pending[sysid] = future
         started.append((sysid, future))
 

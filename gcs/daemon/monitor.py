@@ -59,6 +59,14 @@ Three pieces, one per concern:
   its :class:`VehicleBook` admit them, hands every admitted frame's raw bytes to a
   :class:`~columba.gcs.daemon.tlog.TlogRecorder` and positions, heartbeats and origins to
   a callback; it also sends to a vehicle's pinned address (:meth:`MavlinkListener.send_to`).
+
+* :class:`MavlinkNetworks`: more than 254 vehicles are several MAVLink networks
+  (:mod:`columba.planner.mission.ids`), each on its own GCS port (network 0's port + k
+  * stride); one listener per network, and a frame's network is the port it came in on.
+  Each listener turns the frame's (network, sysid) into the vehicle id (vid) at once, so
+  the book, the tlogs, the monitor and the daemon see vids only (sysids repeat across
+  networks); what is sent to a vehicle goes out of its network's socket addressed to its
+  sysid.  A frame whose sysid is beyond the network size is ``unknown_sysid``.
 """
 
 from __future__ import annotations
@@ -77,6 +85,7 @@ import numpy as np
 from columba.gcs.daemon.tlog import TlogRecorder
 from columba.planner.mission.frames import DEFAULT_ANCHOR, Geodetic, LocalFrame
 from columba.planner.mission.geometry import Obstacles
+from columba.planner.mission.ids import NETWORK_SIZE, PORT_STRIDE, network_port, networks, split
 from columba.planner.swarm.metrics import PassageMetrics
 from columba.planner.tube import Tube
 
@@ -103,8 +112,9 @@ class VehicleBook:
     other parts of the daemon read :meth:`address_of` (to send to a vehicle).
     """
 
-    def __init__(self, *, signing_key: bytes | None = None) -> None:
+    def __init__(self, *, signing_key: bytes | None = None, network_size: int = NETWORK_SIZE) -> None:
         self._lock = threading.Lock()
+        self.network_size = network_size  # vids <-> (network, sysid) (planner/mission/ids.py)
         self._admitted: frozenset[int] = frozenset()
         self._pinned: dict[int, Address] = {}
         self._origins: dict[int, Geodetic] = {}
@@ -164,6 +174,10 @@ class VehicleBook:
 
     def undecodable(self, count: int = 1) -> None:
         self.dropped["undecodable"] += count
+
+    def mavlink_id(self, vid: int) -> tuple[int, int]:
+        """Vehicle ``vid``'s (network, sysid) on the wire."""
+        return split(vid, self.network_size)
 
     def address_of(self, sysid: int) -> Address | None:
         """The UDP address vehicle ``sysid`` was first heard from (None: not yet, or not
@@ -607,9 +621,16 @@ class MavlinkListener:
         recorder: TlogRecorder | None = None,
         clock: Callable[[], float] = time.time,
         book: VehicleBook | None = None,
+        network: int = 0,
+        network_size: int = NETWORK_SIZE,
+        last_seen: dict[int, float] | None = None,
     ) -> None:
         """``book``: admission and origins (:class:`VehicleBook`); without one every
-        sender is taken (the framing tests, a benchmark) and no origin is asked for."""
+        sender is taken (the framing tests, a benchmark) and no origin is asked for.
+
+        ``network`` (0..) of ``network_size`` vehicles: a frame's sysid ``s`` is vehicle
+        ``network * network_size + s`` from here on (see :class:`MavlinkNetworks`);
+        ``last_seen``: a dict shared with the other networks' listeners."""
         from columba.gcs.mavlink.codec import FrameEncoder, LinkCounters, MessageCodec, split_frames
 
         self._bind = bind
@@ -625,8 +646,11 @@ class MavlinkListener:
         self._latest: dict[tuple[int, int], tuple[float, bytes]] = {}
         self._latest_lock = threading.Lock()
         self.counters = LinkCounters()
-        self.last_seen: dict[int, float] = {}
+        self.last_seen: dict[int, float] = {} if last_seen is None else last_seen  # vid -> receive stamp
         self.book = book
+        self.network = int(network)
+        self.network_size = int(network_size)
+        self._vid_offset = self.network * self.network_size
         # the GCS's own MAVLink identity for what it sends (255: a ground station, 190:
         # MAV_COMP_ID_MISSIONPLANNER)
         self._encoder = FrameEncoder(255, 190, None)
@@ -699,18 +723,23 @@ class MavlinkListener:
         if book is not None:
             bad_before = counters.rx_bad_crc + counters.rx_truncated + counters.rx_unknown_msgid
             frames = 0
+        offset, size = self._vid_offset, self.network_size
         for raw in self._split(data, counters):
+            vid = raw.sysid + offset  # the vehicle id: (network, sysid) -> vid
             if book is not None:
                 frames += 1
-                if book.check(raw.sysid, address, raw.data) is not None:
+                if raw.sysid > size:  # not a vehicle of this network (255: a ground station)
+                    book._drop("unknown_sysid", vid)  # noqa: SLF001 - the book counts its drops
+                    continue
+                if book.check(vid, address, raw.data) is not None:
                     continue
             counters.rx_frames += 1
-            self.last_seen[raw.sysid] = stamp
+            self.last_seen[vid] = stamp
             if recorder is not None:
-                recorder.record(raw.sysid, raw.data, stamp)
+                recorder.record(vid, raw.data, stamp)
             if raw.msgid in self.FORWARDED:
                 with self._latest_lock:
-                    self._latest[(raw.sysid, raw.msgid)] = (stamp, raw.data)
+                    self._latest[(vid, raw.msgid)] = (stamp, raw.data)
         if book is not None:
             bad = counters.rx_bad_crc + counters.rx_truncated + counters.rx_unknown_msgid - bad_before
             if bad or not frames:  # damaged frames, or a datagram with none at all
@@ -761,7 +790,8 @@ class MavlinkListener:
         """Send COMMAND_LONG ``command`` (up to 7 params) to vehicle ``sysid``'s autopilot."""
         p = (list(params) + [0.0] * 7)[:7]
         spec = self._codec.spec("COMMAND_LONG")
-        frame = self._encoder.encode(spec, (sysid, 1, command, 0, *p), 0.0)
+        target = sysid - self._vid_offset  # ``sysid`` is the vid; on the wire its network's sysid
+        frame = self._encoder.encode(spec, (target, 1, command, 0, *p), 0.0)
         return self.send_to(sysid, frame)
 
     def _ask_origins(self) -> None:
@@ -769,8 +799,109 @@ class MavlinkListener:
         if book is None:
             return
         now = time.monotonic()
+        first, last = self._vid_offset + 1, self._vid_offset + self.network_size
         for sysid in book.admitted:
-            if book.origin_of(sysid) is None and book.address_of(sysid) is not None \
+            if first <= sysid <= last and book.origin_of(sysid) is None and book.address_of(sysid) is not None \
                     and now - self._origin_asked.get(sysid, -math.inf) >= ORIGIN_REQUEST_PERIOD_S:
                 self._origin_asked[sysid] = now
                 self.command_long(sysid, 512, (float(MSGID_GPS_GLOBAL_ORIGIN),))  # MAV_CMD_REQUEST_MESSAGE
+
+
+class MavlinkNetworks:
+    """The daemon's MAVLink input: one :class:`MavlinkListener` per MAVLink network.
+
+    Network ``k`` listens on ``port + k * stride`` (``port`` 0: a free port each, for
+    tests); every listener shares the book, the recorder, the callback and ``last_seen``,
+    and speaks vids (see the module docstring).  Networks 0..``count - 1`` open at
+    :meth:`start`; :meth:`cover` opens the ones a plan needs beyond them.  It offers what
+    the daemon used of a single listener (``port`` is network 0's).
+    """
+
+    def __init__(self, bind: str, port: int, *, on_message: PositionCallback, recorder: TlogRecorder | None = None,
+                 clock: Callable[[], float] = time.time, book: VehicleBook | None = None,
+                 network_size: int = NETWORK_SIZE, stride: int = PORT_STRIDE, count: int = 1) -> None:
+        self._bind, self._port, self._stride = bind, int(port), int(stride)
+        self._kw: dict[str, Any] = {"on_message": on_message, "recorder": recorder, "clock": clock, "book": book}
+        self.network_size = int(network_size)
+        self.book = book
+        self.last_seen: dict[int, float] = {}
+        self.listeners: list[MavlinkListener] = []
+        self._initial = max(1, int(count))
+        self._lock = threading.Lock()
+        self.failed: dict[int, str] = {}  # network -> why its port could not be opened
+
+    def requested_port(self, network: int) -> int:
+        return network_port(self._port, network, self._stride) if self._port else 0
+
+    def start(self) -> None:
+        self._open(self._initial, raise_errors=True)
+
+    def _open(self, count: int, *, raise_errors: bool) -> None:
+        with self._lock:
+            for k in range(len(self.listeners), count):
+                listener = MavlinkListener(self._bind, self.requested_port(k), network=k,
+                                           network_size=self.network_size, last_seen=self.last_seen, **self._kw)
+                try:
+                    listener.start()
+                except OSError as err:
+                    if raise_errors:
+                        raise
+                    reason = f"cannot bind udp://{self._bind}:{self.requested_port(k)}: {err.strerror or err}"
+                    if self.failed.get(k) != reason:
+                        log.error("MAVLink network %d: %s", k, reason)
+                    self.failed[k] = reason
+                    return
+                self.failed.pop(k, None)
+                self.listeners.append(listener)
+
+    def cover(self, vids: Iterable[int]) -> None:
+        """Listen on every network the vehicles ``vids`` are in (cheap when already so)."""
+        top = max(vids, default=0)
+        if top > len(self.listeners) * self.network_size:
+            self._open(networks(top, self.network_size), raise_errors=False)
+
+    def stop(self) -> None:
+        with self._lock:
+            for listener in self.listeners:
+                listener.stop()
+            self.listeners = []
+
+    @property
+    def port(self) -> int:
+        """Network 0's port."""
+        if not self.listeners:
+            raise RuntimeError("listener not started")
+        return self.listeners[0].port
+
+    @property
+    def ports(self) -> list[int]:
+        """Each open network's port, network 0 first."""
+        return [listener.port for listener in self.listeners]
+
+    @property
+    def frames(self) -> int:
+        return sum(listener.frames for listener in self.listeners)
+
+    def listener_of(self, vid: int) -> MavlinkListener | None:
+        network = split(vid, self.network_size).network
+        listeners = self.listeners
+        return listeners[network] if network < len(listeners) else None
+
+    def drain(self) -> int:
+        return sum(listener.drain() for listener in list(self.listeners))
+
+    def address_of(self, vid: int) -> Address | None:
+        return self.book.address_of(vid) if self.book is not None else None
+
+    def send_to(self, vid: int, frame: bytes) -> bool:
+        listener = self.listener_of(vid)
+        return listener is not None and listener.send_to(vid, frame)
+
+    def command_long(self, vid: int, command: int, params: tuple[float, ...] = ()) -> bool:
+        listener = self.listener_of(vid)
+        return listener is not None and listener.command_long(vid, command, params)
+
+    def report(self) -> dict[str, Any]:
+        """JSON-ready: the network size and stride, each network's port, ports that failed."""
+        return {"network_size": self.network_size, "stride": self._stride, "ports": self.ports,
+                "failed": {str(k): v for k, v in self.failed.items()}}

@@ -50,7 +50,7 @@ from columba.gcs.daemon import phases
 from columba.gcs.daemon.compile import compile_mission, mission_obstacles, read_mission
 from columba.gcs.daemon.config import GcsConfig
 from columba.gcs.daemon.geofence import FenceBook, start_gate
-from columba.gcs.daemon.monitor import NOISY_SMOOTHING_S, MavlinkListener, SafetyMonitor, VehicleBook
+from columba.gcs.daemon.monitor import NOISY_SMOOTHING_S, MavlinkNetworks, SafetyMonitor, VehicleBook
 from columba.gcs.daemon.phases import FINAL, IN_FLIGHT, CommandRefused
 from columba.gcs.daemon.presence import Presence
 from columba.gcs.daemon.stall import StallWatch, explain
@@ -150,7 +150,7 @@ class GcsDaemon:
         self._session: Any = None
         self._decls: list[Any] = []
         self._executor: ThreadPoolExecutor | None = None
-        self._listener: MavlinkListener | None = None
+        self._listener: MavlinkNetworks | None = None  # one MAVLink listener per network
         self._recorder: TlogRecorder | None = None
         self._ticker: threading.Thread | None = None
         self._stopping = threading.Event()
@@ -159,8 +159,8 @@ class GcsDaemon:
         self._presence = Presence(config.lost_timeout_s)
         self._heartbeat: dict[int, tuple[int, int]] = {}  # sysid -> (base_mode, custom_mode)
         # the MAVLink monitor's admission (the active plan's sysids, pinned addresses) and origins
-        self.vehicles = VehicleBook()
-        self.fence = FenceBook()  # the tube as every vehicle's geofence (geofence.py)
+        self.vehicles = VehicleBook(network_size=config.mavlink.network_size)
+        self.fence = FenceBook(config.mavlink.network_size)  # the tube as every vehicle's geofence (geofence.py)
         self._last_persist = -float("inf")  # [monotonic s]
         self._last_fleet = -float("inf")  # [monotonic s]
         self._last_stall_check = -float("inf")  # [monotonic s]
@@ -209,9 +209,10 @@ class GcsDaemon:
 
             recorder = self.link_meter = LinkMeter(self._recorder)
         # wall stamps: the tlogs and the monitor's events are read against Unix time
-        self._listener = MavlinkListener(
-            cfg.mavlink.bind, cfg.mavlink.port, on_message=self._on_mavlink, recorder=recorder,
-            clock=self._clock.wall, book=self.vehicles,
+        m = cfg.mavlink
+        self._listener = MavlinkNetworks(
+            m.bind, m.port, on_message=self._on_mavlink, recorder=recorder, clock=self._clock.wall,
+            book=self.vehicles, network_size=m.network_size, stride=m.network_stride, count=m.networks,
         )
         self._sample_kind_put = zenoh.SampleKind.PUT  # before the history callbacks fire
         try:
@@ -252,7 +253,7 @@ class GcsDaemon:
         cfg = self.config
         settings = cfg.zenoh.settings()
         # the GCS signs what it says even on a lab bench: agents with its key still check
-        files = self.security = ensure_security_files(cfg.resolved_security_dir, cfg.prefix)
+        files = self.security = ensure_security_files(cfg.resolved_security_dir, cfg.prefix, cfg.security.agents)
         self._signer = files.signer()
         if not cfg.security.enabled:
             log.warning("GCS daemon: %s ([security] enabled = false / --insecure); GCS messages still signed (%s)",
@@ -921,6 +922,8 @@ class GcsDaemon:
                 self._put(self.keys.swarm_command, self._last_command.model_dump_json(), block=False)
             active = self._active
             self.vehicles.admit(() if active is None else active.sysids)  # the monitor hears only these
+            if active is not None and self._listener is not None:
+                self._listener.cover(active.sysids)  # every network of the plan has its port
             if active is None:
                 return
             active.monitor.evaluate(wall)
@@ -1080,12 +1083,15 @@ class GcsDaemon:
                 wall=wall, now=now, command=self._last_command, mavlink_port=port, record=active.record,
                 sysids=active.sysids, tube_length_m=active.tube.length, monitor=active.monitor,
                 failures=active.verdict.failures, presence=self._presence, heartbeats=self._heartbeat,
+                network_size=self.config.mavlink.network_size,
             )
         report["geofence"] = self.fence.report()
         report["replan"] = self._replan_report()
         return self._with_security(report)
 
     def _with_security(self, report: dict[str, Any]) -> dict[str, Any]:
+        listener = self._listener
+        report["mavlink"] = listener.report() if listener is not None else None  # every network's port
         report["dropped_states"] = self._gate.snapshot()  # per sender (its key's sysid) and reason
         report["security"] = {"enabled": self.config.security.enabled,
                               "credentials": str(self.security.credentials_path) if self.security else None}

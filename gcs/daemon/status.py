@@ -5,7 +5,9 @@ Keys: ``gcs_time`` [Unix s], ``command`` (the latest SwarmCommand), ``mavlink_po
 ``name``, ``version``, ``started_at`` [Unix s], ``elapsed_s`` (in flight),
 ``tube_length_m``, ``vehicles_up``, ``vehicles_lost``, ``events`` (the last 20
 conflicts/exits) and ``failures``.  Each of ``vehicles`` (one per planned vehicle):
-``sysid``, ``up`` (liveliness token present), ``lost``, ``lost_reason``, ``state_age_s``,
+``sysid`` (the vehicle id, :mod:`columba.planner.mission.ids`; the MAVLink sysid in a
+mission of one network), ``label`` (``"17"``, or ``"2:17"`` -- network 2, sysid 17 --
+in a mission of several MAVLink networks), ``network`` and ``mavlink_sysid``, ``up`` (liveliness token present), ``lost``, ``lost_reason``, ``state_age_s``,
 ``telemetry_age_s``, ``armed`` / ``custom_mode`` (latest HEARTBEAT), from the monitor
 ``xy`` [m], ``altitude_m``, ``along_m``, ``progress`` (0..1), ``boundary_distance_m``,
 ``finished``, and ``agent`` (what the agent reports, not used for safety, or None).
@@ -29,6 +31,7 @@ from columba.gcs.daemon.phases import IN_FLIGHT
 from columba.gcs.daemon.presence import Presence
 from columba.gcs.daemon.store import MissionRecord
 from columba.gcs.protocol import SwarmCommand
+from columba.planner.mission.ids import NETWORK_SIZE, label, split
 
 ARMED = 128  # MAV_MODE_FLAG_SAFETY_ARMED in HEARTBEAT.base_mode
 EVENTS_SHOWN = 20
@@ -53,10 +56,14 @@ def mission_report(
     failures: list[dict[str, Any]],
     presence: Presence,
     heartbeats: Mapping[int, tuple[int, int]],
+    network_size: int = NETWORK_SIZE,
 ) -> dict[str, Any]:
     """The reply for the current mission; ``wall`` [Unix s] for stamps, ``now``
     [monotonic s] for the ages."""
-    vehicles = [_vehicle(sysid, now, monitor, presence, heartbeats.get(sysid)) for sysid in sysids]
+    sysids = list(sysids)
+    count = max(sysids, default=0)
+    vehicles = [_vehicle(sysid, now, monitor, presence, heartbeats.get(sysid), count, network_size)
+                for sysid in sysids]
     metrics = monitor.metrics()
     started = record.started_at
     return {
@@ -87,12 +94,16 @@ def _base(wall: float, command: SwarmCommand | None, mavlink_port: int | None) -
 
 
 def _vehicle(sysid: int, now: float, monitor: SafetyMonitor, presence: Presence,
-             heartbeat: tuple[int, int] | None) -> dict[str, Any]:
+             heartbeat: tuple[int, int] | None, count: int, network_size: int) -> dict[str, Any]:
     state_age = presence.state_age_s(sysid, now)
     telemetry_age = presence.telemetry_age_s(sysid, now)
     state = presence.last_state(sysid)
+    network, mavlink_sysid = split(sysid, network_size)
     return {
         "sysid": sysid,
+        "label": label(sysid, count, network_size),
+        "network": network,
+        "mavlink_sysid": mavlink_sysid,
         "up": presence.up(sysid),
         "lost": presence.lost(sysid, now),
         "lost_reason": presence.lost_reason(sysid, now),

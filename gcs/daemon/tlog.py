@@ -3,8 +3,11 @@
 The format is the one MAVProxy, QGroundControl and pymavlink use: each record is an
 8-byte big-endian Unix timestamp in microseconds followed by one raw MAVLink frame.
 ``pymavlink.mavutil.mavlink_connection("vehicle-003.tlog")`` and ``mavlogdump.py`` read
-it back.  One file per vehicle (``vehicle-<sysid, 3 digits>.tlog``) in the tlog
-directory; a restarted daemon appends to the same files.
+it back.  One file per vehicle (``vehicle-<vid, at least 3 digits>.tlog``) in the tlog
+directory; a restarted daemon appends to the same files.  The vid is the vehicle id
+(:mod:`columba.planner.mission.ids`): in a mission of one MAVLink network the sysid; in
+one of several, the frames inside carry the sysid of the vehicle's own network
+(``vehicle-300.tlog`` of a 254-vehicle network is network 1's sysid 46).
 
 Records are buffered per vehicle and written with one ``write`` of whole records at
 least every ``flush_interval_s`` (or every 64 KiB), so a killed daemon loses at most that
@@ -25,8 +28,8 @@ _STAMP = struct.Struct(">Q")
 _FLUSH_BYTES = 64 * 1024
 
 
-def tlog_name(sysid: int) -> str:
-    return f"vehicle-{sysid:03d}.tlog"
+def tlog_name(vid: int) -> str:
+    return f"vehicle-{vid:03d}.tlog"
 
 
 class TlogRecorder:
