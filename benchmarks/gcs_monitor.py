@@ -130,7 +130,7 @@ from columba.gcs.security import Credentials
 creds = Credentials.load(sys.argv[7])  # the synthetic load speaks for every agent: the gcs identity may
 settings = ZenohSettings.client_of(endpoint).with_auth("gcs", creds.password("gcs"))
 session = open_session(settings) if ("s" in parts or "q" in parts) else None
-pubs = [session.declare_publisher(Keys().state(i)) for i in range(1, n + 1)] if session else []
+pubs = [session.declare_publisher(Keys().state(i, "0_0")) for i in range(1, n + 1)] if session else []
 cycles = [frames_for(i) for i in range(1, n + 1)]  # 48 frames = one second of stream
 socks = [socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(n)]
 ticks = int(duration * 20)

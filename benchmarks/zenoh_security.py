@@ -66,8 +66,8 @@ def run(n: int, secure: bool, seconds: float) -> dict[str, float]:
             with lock:
                 ages.append(time.time() - stamp)
 
-        sub = listener.declare_subscriber("columba/state/*", on_state)
-        pubs = [s.declare_publisher(f"columba/state/{i}") for i, s in enumerate(sessions, start=1)]
+        sub = listener.declare_subscriber("columba/state/*/*", on_state)
+        pubs = [s.declare_publisher(f"columba/state/0_0/{i}") for i, s in enumerate(sessions, start=1)]
         time.sleep(0.5)
         ages.clear()
         cpu0, wall0 = _cpu_s(), time.perf_counter()

@@ -22,8 +22,12 @@ Key expressions (``prefix`` defaults to ``columba``):
 ``{prefix}/plan/{mission_id}/v{version}``      publication (GCS): each new plan version
 ``{prefix}/swarm/command``                     publication + queryable (GCS): the latest
                                                JSON :class:`SwarmCommand` (sequence-numbered)
-``{prefix}/state/{sysid}``                     publication (agent): binary
-                                               :class:`AgentState` at the control rate
+``{prefix}/state/{cell}/{sysid}``              publication (agent): binary
+                                               :class:`AgentState` at the control rate,
+                                               under the grid cell of its position
+                                               (:func:`state_cell`); for 0.5 s after a
+                                               cell change also a copy on
+                                               ``{prefix}/state/{old cell}/moved/{sysid}``
 ``{prefix}/alive/agent/{sysid}``               liveliness token (agent)
 ``{prefix}/alive/gcs``                         liveliness token (GCS daemon)
 =============================================  =======================================
@@ -40,6 +44,7 @@ edge (x -> east, y -> north).
 
 from __future__ import annotations
 
+import math
 import struct
 from typing import TYPE_CHECKING, Annotated, Any, Literal
 
@@ -90,12 +95,31 @@ class Keys:
     def swarm_command(self) -> str:
         return f"{self.prefix}/swarm/command"
 
-    def state(self, sysid: int) -> str:
-        return f"{self.prefix}/state/{sysid}"
+    def state(self, sysid: int, cell: str) -> str:
+        """Where vehicle ``sysid`` publishes its state while in ``cell`` (:func:`state_cell`)."""
+        return f"{self.prefix}/state/{cell}/{sysid}"
+
+    def state_at(self, sysid: int, p: tuple[float, float]) -> str:
+        """The state key of vehicle ``sysid`` at position ``p`` [m; plane]."""
+        return self.state(sysid, state_cell(p))
+
+    def state_moved(self, sysid: int, cell: str) -> str:
+        """A copy of a state, in the cell ``sysid`` just left (so that who listens there
+        only learns it moved on, instead of taking it for silent: gcs/agent/interest.py)."""
+        return f"{self.prefix}/state/{cell}/moved/{sysid}"
+
+    def state_in(self, cell: str) -> str:
+        """Every state in ``cell``, and the copies of those that just left it."""
+        return f"{self.prefix}/state/{cell}/**"
+
+    def state_of(self, sysid: int) -> str:
+        """Vehicle ``sysid``'s states wherever it is (a leader followed)."""
+        return f"{self.prefix}/state/*/{sysid}"
 
     @property
     def state_any(self) -> str:
-        return f"{self.prefix}/state/*"
+        """Every vehicle's state, in every cell (without the copies of :meth:`state_moved`)."""
+        return f"{self.prefix}/state/*/*"
 
     def agent_alive(self, sysid: int) -> str:
         return f"{self.prefix}/alive/agent/{sysid}"
@@ -117,6 +141,25 @@ class Keys:
     def sysid_of(key: str) -> int:
         """The trailing vehicle id of a state or liveliness key."""
         return int(str(key).rsplit("/", 1)[1])
+
+
+# The state key space is partitioned by a square grid over the mission plane, so that an
+# agent can subscribe only to the cells near its vehicles (gcs/agent/interest.py).  The
+# grid is part of the protocol, not of a plan: every publisher and subscriber must agree
+# on it across plan versions.  8 m is about the distance within which one vehicle's state
+# can matter to another's law with the default parameters (interest.subscription_radius_m).
+STATE_CELL_M = 8.0
+
+
+def state_cell_index(p: tuple[float, float]) -> tuple[int, int]:
+    """The grid cell (ix, iy) of position ``p`` [m; plane]."""
+    return math.floor(p[0] / STATE_CELL_M), math.floor(p[1] / STATE_CELL_M)
+
+
+def state_cell(p: tuple[float, float]) -> str:
+    """The key chunk of the grid cell of position ``p`` [m; plane], e.g. ``"3_-1"``."""
+    ix, iy = state_cell_index(p)
+    return f"{ix}_{iy}"
 
 
 class _Msg(BaseModel):

@@ -22,7 +22,8 @@ key prefix (``columba``):
   GCS queryables and answer them, its liveliness token.  When the daemon hosts the
   router it *is* the router; the identity is used when it joins an external one.
 * ``agent-<vid>`` (one per vehicle id, :mod:`columba.planner.mission.ids`; 1-254 by default,
-  ``[security] agents`` more for a mission of several MAVLink networks): publish its own state key and its
+  ``[security] agents`` more for a mission of several MAVLink networks): publish its own state keys (in
+  any grid cell, ``state/*/<vid>`` and the copies ``state/*/moved/<vid>``) and its
   own liveliness token, query the current plan and swarm command, subscribe.
 * ``operator`` (the CLI): query ``mission/upload``, ``mission/status``,
   ``mission/command``, the current plan and swarm command, subscribe.
@@ -296,7 +297,8 @@ def access_control(prefix: str, users: Iterable[str]) -> dict[str, Any]:
     for user in agents:
         sysid = user.split("-", 1)[1]
         rules.append({"id": f"own-{sysid}", "messages": ["put", "liveliness_token"], "flows": ["ingress"],
-                      "permission": "allow", "key_exprs": [f"{p}/state/{sysid}", f"{p}/alive/agent/{sysid}"]})
+                      "permission": "allow",
+                      "key_exprs": [f"{p}/state/*/{sysid}", f"{p}/state/*/moved/{sysid}", f"{p}/alive/agent/{sysid}"]})
         subjects.append({"id": user, "usernames": [user]})
         policies.append({"rules": [f"own-{sysid}"], "subjects": [user]})
     return {"enabled": True, "default_permission": "deny", "rules": rules, "subjects": subjects,

@@ -159,6 +159,17 @@ class Heard(HeardTable):
         """Judge states against this plan's area, speeds and vehicles from now on."""
         self.gate.set_limits(AdmissionLimits.for_plan(plan))
 
+    #: what this process listens to, with a partitioned state key space
+    #: (:class:`columba.gcs.agent.interest.Interest`); None: every state (all-to-all)
+    interest = None
+
+    def far(self, ids: np.ndarray, starts: np.ndarray, now: float, stale_after_s: float,
+            strict: bool = False) -> np.ndarray | None:
+        """Per vehicle of ``ids``: out of this process's reach (None: all-to-all, none)."""
+        if self.interest is None:
+            return None
+        return self.interest.far(self, ids, starts, now, stale_after_s=stale_after_s, strict=strict)
+
     def record_bytes(self, payload: bytes, key_sysid: int) -> str | None:
         """A publication on ``state/<key_sysid>``: decoded, admitted by :attr:`gate` and
         stored; returns why it was dropped, or None."""
@@ -1020,6 +1031,10 @@ class Agent:
         alive = heard.alive[ids]
         fresh = heard.fresh(ids, self.clock.wall(), self.config.stale_after_s)
         ready = fresh & (heard.offboard[ids] | heard.finished[ids])
+        far = heard.far(ids, flight.starts[flight.ids != self.sysid], self.clock.wall(), self.config.stale_after_s,
+                        strict=True) if isinstance(heard, Heard) else None
+        if far is not None:  # a partitioned key space: those within reach (gcs/agent/interest.py)
+            alive = alive & ~far
         return bool(np.all(ready[alive]))
 
     async def _hold(self) -> None:
@@ -1331,15 +1346,22 @@ def step_commands(steps: list[PendingStep]) -> list[np.ndarray]:
         agent, flight = first.agent, first.flight
         assert flight is not None
         cfg = agent.config
-        view = heard_view(agent.heard, flight.ids, flight.starts, agent.clock.wall(),
-                          stale_after_s=cfg.stale_after_s, coast_s=cfg.coast_s, gain_l=flight.params.gain_l)
+        heard = agent.heard
+        now = agent.clock.wall()
+        far = heard.far(flight.ids, flight.starts, now, cfg.stale_after_s) if isinstance(heard, Heard) else None
+        view = heard_view(heard, flight.ids, flight.starts, now,
+                          stale_after_s=cfg.stale_after_s, coast_s=cfg.coast_s, gain_l=flight.params.gain_l, far=far)
         params = degraded(flight.params, max(steps[k].hold_s for k in rows), view.max_fresh_age_s,
                           max(steps[k].agent.rtt_s for k in rows))
         owner: list[int] = []
         lead_rows: list[int] = []
         for r, k in enumerate(rows):
             a = steps[k].agent
-            for le in a.leaders_now(flight, view.lost):
+            leaders = a.leaders_now(flight, view.lost)
+            if far is not None:  # a leader not heard yet (just promoted) is not followed until it is
+                heard.interest.follow(a.sysid, leaders)
+                leaders = [le for le in leaders if not far[flight.row[le]]]
+            for le in leaders:
                 owner.append(r)
                 lead_rows.append(flight.row[le])
         lead_ids = flight.ids[lead_rows] if lead_rows else np.zeros(0, dtype=np.intp)

@@ -15,8 +15,10 @@ grow with the number of agents:
   they keep hearing each other while the daemon restarts); that mode is opt-in because
   a peer's first declarations may not reach the router; within one process agents
   hear each other through the session in either mode;
-* one subscription to every vehicle's state, decoded once into a :class:`Heard` table
-  that every agent reads (the agents of one process hear exactly the same messages);
+* one set of state subscriptions, decoded once into a :class:`Heard` table that every
+  agent reads (the agents of one process hear exactly the same messages): the grid cells
+  near its vehicles and their leaders (:mod:`columba.gcs.agent.interest`), or with
+  ``state_keys = "all"`` every vehicle's state;
 * one liveliness subscription, one plan subscription, one swarm-command subscription;
 * one ``Mavsdk`` instance per ``links_per_hub`` links (:class:`~columba.gcs.agent.link.MavsdkHub`):
   an instance costs CPU by itself, whatever it serves;
@@ -55,6 +57,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from columba.gcs.agent.agent import Agent, AgentConfig, Heard, ParsedPlans, PendingStep, step_commands
+from columba.gcs.agent.interest import Interest, StatePublisher
 from columba.gcs.agent.link import DEFAULT_BASE_PORT, MavsdkHub, VehicleLink, quiet_mavsdk_logs
 from columba.gcs.clock import SYSTEM_CLOCK, Clock
 from columba.gcs.protocol import DEFAULT_PREFIX, MAX_SYSID, FleetReport, Keys, SwarmCommand, SwarmPlan
@@ -190,6 +193,9 @@ class RunnerSettings:
     # None is allowed only with insecure (the lab-bench shortcut)
     credentials: Credentials | None = None
     insecure: bool = False
+    # which states the process hears (gcs/agent/interest.py): "cells", those near its
+    # vehicles and their leaders; "all", every vehicle's (all-to-all: benchmarks, fallback)
+    state_keys: str = "cells"
 
 
 class ControlThread:
@@ -417,6 +423,9 @@ class AgentRunner:
 
     def _apply_plan(self, plan: SwarmPlan) -> None:
         self.heard.set_plan(plan)
+        if self.heard.interest is not None:
+            self.heard.interest.set_plan(plan, stale_after_s=self.settings.agent.stale_after_s,
+                                         coast_s=self.settings.agent.coast_s)
         for agent in self.agents.values():
             agent.set_plan(plan)
 
@@ -487,7 +496,12 @@ class AgentRunner:
                 sender = 0
             heard.record_bytes(smp.payload.to_bytes(), sender)
 
-        self._declared.append(session.declare_subscriber(keys.state_any, on_state))
+        if s.state_keys == "cells":  # the cells near these vehicles, and their leaders
+            interest = heard.interest = Interest(session, keys, heard, s.sysids, wall=self.clock.wall)
+            self._declared.append(interest)
+        else:
+            interest = None
+            self._declared.append(session.declare_subscriber(keys.state_any, on_state))
         self._declared.append(session.liveliness().declare_subscriber(keys.agent_alive_any, self._on_liveliness, history=True))
         self._declared.append(session.declare_subscriber(keys.plan_any, self._on_plan_sample))
         self._declared.append(session.declare_subscriber(keys.swarm_command, self._on_command_sample))
@@ -517,7 +531,8 @@ class AgentRunner:
                                 network_size=s.network_size, network_stride=s.network_stride)
                  for i in s.sysids}
         for i, link in links.items():
-            pub = own.get(i, session).declare_publisher(keys.state(i))
+            pub = StatePublisher(own.get(i, session), keys, i, on_move=interest and interest.moved,
+                                 monotonic=self.clock.monotonic)
             self._declared.append(pub)
             self.agents[i] = Agent(i, link, heard, pub.put, s.agent, clock=self.clock, plans=plans)
             self.agents[i].stepper = control.request

@@ -55,11 +55,15 @@ def command() -> None:
               help="Zenoh credentials of these vehicles' agents (the daemon writes DATA_DIR/security/credentials.json; "
                    "one vehicle's: columba gcs credentials --agent N).  Default: $COLUMBA_CREDENTIALS, else "
                    "columba-data/security/credentials.json.")
+@click.option("--state-keys", type=click.Choice(["cells", "all"]), default="cells", show_default=True,
+              help="Which vehicle states this process hears: cells, those in the grid cells near its vehicles and "
+                   "the leaders they follow (the state key space is partitioned by position); all, every vehicle's "
+                   "(all-to-all, N^2 deliveries: the fallback).")
 @click.option("--insecure", is_flag=True, help="Lab bench only: connect without credentials, accept unsigned "
                                                "plans and commands (logged).")
 def run(sysid, sysids, base_port, network_size, network_stride, connect, listen, zenoh_config, prefix, rate, stale_after, fault_hold_after, takeoff,
         stats,
-        faults, credentials_path, insecure) -> None:
+        faults, credentials_path, state_keys, insecure) -> None:
     """Run agents until interrupted (SIGINT/SIGTERM)."""
     from columba.gcs.agent.agent import AgentConfig
     from columba.gcs.agent.runner import RunnerSettings, exit_hard, main, parse_fault, parse_sysids
@@ -91,6 +95,6 @@ def run(sysid, sysids, base_port, network_size, network_stride, connect, listen,
         sysids=ids, base_port=base_port, network_size=network_size, network_stride=network_stride,
         connect=tuple(connect), listen=tuple(listen), prefix=prefix,
         agent=config, stats_path=stats, zenoh_config=zenoh_config, faults=specs, credentials=creds,
-        insecure=insecure,
+        insecure=insecure, state_keys=state_keys,
     )
     exit_hard(main(settings))

@@ -155,9 +155,13 @@ def heard_view(
     stale_after_s: float,
     coast_s: float,
     gain_l: float,
+    far: NDArray[np.bool_] | None = None,
 ) -> HeardView:
     """The plan vehicles ``ids`` (plan starts ``starts`` [m; (K, 2)]) as points to avoid
     at ``now`` [s, the stamps' time base], by the module docstring's rules.
+
+    ``far`` (per vehicle of ``ids``): out of this listener's reach (a partitioned state
+    key space, gcs/agent/interest.py): no point, not lost, not in ``max_fresh_age_s``.
 
     ``gain_l`` [1/s] is the vehicle model's velocity-tracking gain, ``coast_s`` [s] how
     long a vehicle whose agent fell silent flies on its last command.
@@ -171,13 +175,14 @@ def heard_view(
     age = np.clip(now - stamp, 0.0, stale_after_s)
     rate = np.where(table.offboard[ids][:, None], table.v_cmd[ids], table.v[ids])
     xi_now = table.xi[ids] + rate * np.where(fresh, age, 0.0)[:, None]
-    silent = ever & ~fresh
+    keep = np.ones(len(ids), dtype=bool) if far is None else ~np.asarray(far, dtype=bool)
+    silent = ever & ~fresh & keep
     seen = silent & (now - table.seen_stamp[ids] <= SEEN_FRESH_S)
     landed = (fresh & table.landed[ids]) | (seen & table.seen_landed[ids])
     points = np.where(fresh[:, None], xi_now, starts)
     point_ids = ids
     slow = np.linalg.norm(table.v[ids], axis=1) < STANDING_M_S
-    standing = fresh & ~table.offboard[ids] & slow & ~table.finished[ids] & ~landed
+    standing = fresh & ~table.offboard[ids] & slow & ~table.finished[ids] & ~landed & keep
     stationary = [xi_now[standing]]
     if np.any(silent):
         s_ids = ids[silent]
@@ -203,13 +208,14 @@ def heard_view(
             at_rest[s_seen] = np.linalg.norm(table.seen_v[s_ids[s_seen]], axis=1) < STANDING_M_S
         at_rest &= ~landed[silent]
         stationary.append(now_pt[at_rest])
-    if np.any(landed):  # on the ground: nothing to avoid at flight altitude
-        keep = ~np.isin(point_ids, ids[landed])
-        points, point_ids = points[keep], point_ids[keep]
+    gone = landed | ~keep  # on the ground: nothing to avoid at flight altitude; far: nothing to avoid
+    if np.any(gone):
+        kept = ~np.isin(point_ids, ids[gone])
+        points, point_ids = points[kept], point_ids[kept]
     return HeardView(
         xi_now=xi_now, points=points, point_ids=point_ids,
-        lost=frozenset(int(j) for j in ids[~fresh | landed | (fresh & table.holding[ids])]),
-        max_fresh_age_s=float(age[fresh].max()) if np.any(fresh) else 0.0,
+        lost=frozenset(int(j) for j in ids[(~fresh | landed | (fresh & table.holding[ids])) & keep]),
+        max_fresh_age_s=float(age[fresh & keep].max()) if np.any(fresh & keep) else 0.0,
         stationary=np.vstack(stationary),
     )
 

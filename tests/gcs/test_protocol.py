@@ -34,7 +34,10 @@ def test_truncated_state_is_refused_with_its_size() -> None:
 
 def test_keys_and_sysid_parsing() -> None:
     keys = Keys("fleet/a")
-    assert keys.state(7) == "fleet/a/state/7"
+    assert keys.state(7, "3_-1") == "fleet/a/state/3_-1/7"
+    assert keys.state_at(7, (25.0, -0.5)) == "fleet/a/state/3_-1/7"  # 8 m cells
+    assert Keys.sysid_of(keys.state_at(7, (1.0, 1.0))) == 7
+    assert Keys.sysid_of(keys.state_moved(7, "0_0")) == 7
     assert Keys.sysid_of(keys.agent_alive(42)) == 42
     assert keys.plan_version("m1", 3) == "fleet/a/plan/m1/v3"
 

@@ -56,7 +56,7 @@ class GcsSide:
         self.session.put(self.keys.swarm_command, body, **self._signed(self.keys.swarm_command, body))
 
     def put_state(self, st: AgentState) -> None:
-        self.session.put(self.keys.state(st.sysid), st.encode())
+        self.session.put(self.keys.state_at(st.sysid, st.p), st.encode())
 
     def close(self) -> None:
         for d in self._decl:

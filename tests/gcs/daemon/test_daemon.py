@@ -400,7 +400,7 @@ sysid = int(sys.argv[2])
 creds = Credentials.load(sys.argv[3])
 session = open_session(ZenohSettings.client_of(sys.argv[1]).with_auth(f"agent-{sysid}", creds.password(f"agent-{sysid}")))
 token = session.liveliness().declare_token(Keys().agent_alive(sysid))
-pub = session.declare_publisher(Keys().state(sysid))
+pub = session.declare_publisher(Keys().state_at(sysid, (0.5, 0.0)))
 print("ready", flush=True)
 while True:
     pub.put(AgentState(sysid, time.time(), (0.5, 0.0), (0.0, 0.0), (0.5, 0.0)).encode())
@@ -442,7 +442,7 @@ def test_a_silent_vehicle_is_lost_after_the_timeout(gcs: Gcs, client: GcsClient)
 
     def put_state() -> None:
         put_at.append(time.monotonic())
-        session.put(Keys().state(3), AgentState(3, time.time(), (1, 0), (0, 0), (1, 0)).encode())
+        session.put(Keys().state_at(3, (1, 0)), AgentState(3, time.time(), (1, 0), (0, 0), (1, 0)).encode())
 
     def v3() -> dict[str, Any]:
         return next(v for v in client.status()["vehicles"] if v["sysid"] == 3)

@@ -102,8 +102,9 @@ def test_an_agents_credentials_speak_only_for_that_agent(served) -> None:
     now = time.time()
     own = _STATE.pack(5, 2, now, 1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.5, 0.0, 0.0)
     forged = _STATE.pack(14, 2, now + 86400.0, 50.0, 50.0, 0.0, 0.0, 50.0, 50.0, 0.0, 0.0, 0.0)
-    insider.put("columba/state/5", own)  # its own key: allowed
-    insider.put("columba/state/14", forged)  # another vehicle's: denied by the router
+    insider.put("columba/state/0_0/5", own)  # its own key (any cell): allowed
+    insider.put("columba/state/6_6/14", forged)  # another vehicle's: denied by the router
+    insider.put("columba/state/6_6/moved/14", forged)  # nor its handover copy
     insider.put("columba/alive/agent/14", b"")  # (a put there is no token either)
     hold = {"seq": 2**62, "mission_id": "line", "command": "hold", "issued_at": now}
     insider.put("columba/swarm/command", json.dumps(hold))
@@ -116,8 +117,8 @@ def test_an_agents_credentials_speak_only_for_that_agent(served) -> None:
         "columba/mission/status", lambda q: q.reply(str(q.key_expr), json.dumps({"phase": "completed"})))
     time.sleep(0.5)
     keys = [k for k, _ in seen]
-    assert "columba/state/5" in keys  # the positive control: the router carries what is allowed
-    assert "columba/state/14" not in keys
+    assert "columba/state/0_0/5" in keys  # the positive control: the router carries what is allowed
+    assert not any(k.endswith("/14") and k.startswith("columba/state/") for k in keys)
     commands = [SwarmCommand.model_validate_json(b) for k, b in seen if k == "columba/swarm/command"]
     assert all(c.seq <= seq_before for c in commands)  # only the daemon's own, republished each second
     assert not any(k.startswith("columba/plan/") for k in keys)
@@ -183,16 +184,16 @@ def test_states_the_daemon_refuses_are_counted_per_sender_and_reason(served, wai
     now = time.time()
     nan = float("nan")
     good = AgentState(3, now, (1.0, 0.0), (0.5, 0.0), (1.0, 0.0), 1.0).encode()
-    agent.put("columba/state/3", good)
+    agent.put("columba/state/0_0/3", good)
     time.sleep(0.2)
-    agent.put("columba/state/3", _STATE.pack(3, 0, now + 0.1, *([nan] * 9)))
-    agent.put("columba/state/3", AgentState(3, now + 3600, (1.0, 0.0), (0.5, 0.0), (1.0, 0.0)).encode())
-    agent.put("columba/state/3", AgentState(3, now + 0.2, (1.0, 0.0), (90.0, 0.0), (1.0, 0.0)).encode())
-    agent.put("columba/state/3", AgentState(3, now + 0.3, (300.0, 0.0), (0.5, 0.0), (300.0, 0.0)).encode())
-    agent.put("columba/state/3", AgentState(3, now + 0.4, (9.0, 4.0), (0.5, 0.0), (9.0, 4.0)).encode())
-    agent.put("columba/state/3", AgentState(4, now + 0.5, (1.0, 0.0), (0.5, 0.0), (1.0, 0.0)).encode())
-    agent.put("columba/state/3", good)  # a replay of the first
-    agent.put("columba/state/3", b"\x00" * 7)
+    agent.put("columba/state/0_0/3", _STATE.pack(3, 0, now + 0.1, *([nan] * 9)))
+    agent.put("columba/state/0_0/3", AgentState(3, now + 3600, (1.0, 0.0), (0.5, 0.0), (1.0, 0.0)).encode())
+    agent.put("columba/state/0_0/3", AgentState(3, now + 0.2, (1.0, 0.0), (90.0, 0.0), (1.0, 0.0)).encode())
+    agent.put("columba/state/0_0/3", AgentState(3, now + 0.3, (300.0, 0.0), (0.5, 0.0), (300.0, 0.0)).encode())
+    agent.put("columba/state/0_0/3", AgentState(3, now + 0.4, (9.0, 4.0), (0.5, 0.0), (9.0, 4.0)).encode())
+    agent.put("columba/state/0_0/3", AgentState(4, now + 0.5, (1.0, 0.0), (0.5, 0.0), (1.0, 0.0)).encode())
+    agent.put("columba/state/0_0/3", good)  # a replay of the first
+    agent.put("columba/state/0_0/3", b"\x00" * 7)
 
     def counts():
         return daemon.status()["dropped_states"].get("3", {})
