@@ -236,11 +236,14 @@ def status(ctx: click.Context, as_json: bool) -> None:
         print("  dropped MAVLink: " + ", ".join(f"{k} {v}" for k, v in sorted(admission["dropped"].items()) if v))
     if (st.get("security") or {}).get("enabled") is False:
         print("  security: OFF (lab bench: no Zenoh authentication or access control)")
-    print(f"  {'sysid':>5} {'up':>3} {'lost':>4} {'progress':>8} {'boundary_m':>10}"
+    # several MAVLink networks: each vehicle also by (network, sysid), e.g. 2:17 (planner/mission/ids.py)
+    networks = any(v.get("label", str(v["sysid"])) != str(v["sysid"]) for v in st.get("vehicles", []))
+    print(f"  {'sysid':>5}{' net:sysid' if networks else ''} {'up':>3} {'lost':>4} {'progress':>8} {'boundary_m':>10}"
           f" {'state_age_s':>11} {'tele_age_s':>10}")
     for v in st.get("vehicles", []):
         print(
-            f"  {v['sysid']:>5} {'yes' if v['up'] else 'no':>3} {'yes' if v['lost'] else 'no':>4}"
+            f"  {v['sysid']:>5}{' ' + format(v.get('label', ''), '>9') if networks else ''}"
+            f" {'yes' if v['up'] else 'no':>3} {'yes' if v['lost'] else 'no':>4}"
             f" {_fmt(v.get('progress')):>8} {_fmt(v.get('boundary_distance_m')):>10}"
             f" {_fmt(v.get('state_age_s')):>11} {_fmt(v.get('telemetry_age_s')):>10}"
         )

@@ -70,7 +70,7 @@ import math
 import socket
 import threading
 import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from concurrent.futures import Future, ThreadPoolExecutor
 from concurrent.futures import wait as futures_wait
 from dataclasses import asdict, dataclass
@@ -406,6 +406,7 @@ class FenceBook:
     def __init__(self, network_size: int = NETWORK_SIZE) -> None:
         self._lock = threading.Lock()
         self.network_size = network_size  # a vehicle id's sysid in its MAVLink network (planner/mission/ids.py)
+        self.name: Callable[[int], str] = str  # how logs name a vehicle (the daemon's VehicleBook.name)
         self.mission_id: str | None = None
         self.key: tuple[str, int] | None = None  # (mission id, plan version) of the outcomes
         self.outcomes: dict[int, FenceOutcome] = {}
@@ -468,10 +469,10 @@ class FenceBook:
             log.exception("geofence: upload to vehicle %d failed", sysid)
             o = FenceOutcome(sysid, False, len(self._items), f"internal error: {err}", at=time.time())
         if o.ok:
-            log.info("geofence: vehicle %d accepted %d items (%d attempt(s), %.2f s)", sysid, o.items, o.attempts,
+            log.info("geofence: vehicle %s accepted %d items (%d attempt(s), %.2f s)", self.name(sysid), o.items, o.attempts,
                      o.seconds)
         else:
-            log.error("geofence: vehicle %d: %s (%d attempt(s), %.2f s)", sysid, o.error, o.attempts, o.seconds)
+            log.error("geofence: vehicle %s: %s (%d attempt(s), %.2f s)", self.name(sysid), o.error, o.attempts, o.seconds)
         with self._lock:
             if key == self.key:
                 self.outcomes[sysid] = o
@@ -526,7 +527,7 @@ class FenceBook:
             self._healthy[sysid] = healthy
             if was and not healthy:
                 self.breaches[sysid] = self.breaches.get(sysid, 0) + 1
-                log.warning("geofence: vehicle %d reports a breach (%d so far)", sysid, self.breaches[sysid])
+                log.warning("geofence: vehicle %s reports a breach (%d so far)", self.name(sysid), self.breaches[sysid])
         if daemon is not None:
             self.ensure(daemon, [sysid])
 

@@ -155,7 +155,7 @@ class VehicleBook:
             with self._lock:
                 pinned = self._pinned.setdefault(sysid, address)
             if pinned == address:
-                log.info("MAVLink monitor: vehicle %d pinned to %s:%d", sysid, *address)
+                log.info("MAVLink monitor: vehicle %s pinned to %s:%d", self.name(sysid), *address)
         if pinned == address:
             return None
         if self._verifier is not None:
@@ -175,6 +175,14 @@ class VehicleBook:
     def undecodable(self, count: int = 1) -> None:
         self.dropped["undecodable"] += count
 
+    def name(self, vid: int) -> str:
+        """How logs name vehicle ``vid``: ``"17"``, or ``"300 (1:46)"`` (network 1, sysid
+        46) when the admitted vehicles span more than one MAVLink network."""
+        if max(self._admitted, default=0) <= self.network_size:
+            return str(vid)
+        n, s = split(vid, self.network_size)
+        return f"{vid} ({n}:{s})"
+
     def mavlink_id(self, vid: int) -> tuple[int, int]:
         """Vehicle ``vid``'s (network, sysid) on the wire."""
         return split(vid, self.network_size)
@@ -189,7 +197,7 @@ class VehicleBook:
             old = self._origins.get(sysid)
             self._origins[sysid] = origin
         if old != origin:
-            log.info("MAVLink monitor: vehicle %d EKF origin %.7f, %.7f, %.2f m%s", sysid, origin.lat_deg,
+            log.info("MAVLink monitor: vehicle %s EKF origin %.7f, %.7f, %.2f m%s", self.name(sysid), origin.lat_deg,
                      origin.lon_deg, origin.alt_m, "" if old is None else f" (was {old})")
 
     def origin_of(self, sysid: int) -> Geodetic | None:

@@ -57,6 +57,7 @@ from columba.gcs.daemon.stall import StallWatch, explain
 from columba.gcs.daemon.status import ARMED, idle_report, mission_report
 from columba.gcs.daemon.store import MissionRecord, Store
 from columba.gcs.daemon.tlog import TlogRecorder
+from columba.planner.mission.ids import NETWORK_SIZE
 from columba.gcs.daemon.verdict import FlightTimer, Verdict, time_limit_s
 from columba.gcs.mavlink.modes import FlightMode
 from columba.gcs.protocol import (
@@ -136,6 +137,7 @@ class LiveView(NamedTuple):
     geofence_breaches: int
     elapsed_s: float | None
     wall: float  # [Unix s]
+    network_size: int = NETWORK_SIZE  # vehicles per MAVLink network (the labels "network:sysid")
 
 
 class GcsDaemon:
@@ -161,6 +163,7 @@ class GcsDaemon:
         # the MAVLink monitor's admission (the active plan's sysids, pinned addresses) and origins
         self.vehicles = VehicleBook(network_size=config.mavlink.network_size)
         self.fence = FenceBook(config.mavlink.network_size)  # the tube as every vehicle's geofence (geofence.py)
+        self.fence.name = self.vehicles.name
         self._last_persist = -float("inf")  # [monotonic s]
         self._last_fleet = -float("inf")  # [monotonic s]
         self._last_stall_check = -float("inf")  # [monotonic s]
@@ -366,7 +369,7 @@ class GcsDaemon:
                 monitor=active.monitor, toml=record.toml, lost=lost, heartbeats=dict(self._heartbeat),
                 geofence_breaches=breaches,
                 elapsed_s=round(wall - started, 3) if started is not None and record.phase in IN_FLIGHT else None,
-                wall=wall,
+                wall=wall, network_size=self.config.mavlink.network_size,
             )
 
     def __enter__(self) -> "GcsDaemon":
@@ -937,7 +940,8 @@ class GcsDaemon:
             up = {i for i in active.sysids if self._presence.up(i)}
             for failure in verdict.presence(lost_now, up, wall):
                 failure["reason"] = self._presence.lost_reason(failure["sysid"], now)
-                log.warning("vehicle %d lost during mission %s: %s", failure["sysid"], active.id, failure["reason"])
+                log.warning("vehicle %s lost during mission %s: %s", self.vehicles.name(failure["sysid"]), active.id,
+                            failure["reason"])
                 self._fail(active, failure)
             if lost_now and now - self._last_fleet >= 1.0 / FLEET_RATE_HZ:
                 self._last_fleet = now

@@ -11,7 +11,8 @@ Two JSON messages, both ``{"type": ...}``:
   ``obstacles`` (``discs`` [[x, y, r]], ``polygons`` [[[x, y], ...]]), ``tubes`` (the
   active plan's and up to :data:`OLD_VERSIONS` older versions of the same mission, each
   ``version``, ``active``, ``left`` / ``right`` boundary polylines [m, cm-rounded]),
-  ``r_p``, ``conflict_m`` (2 r_p), ``vehicles`` (``sysid``, hierarchy ``level``, in frame
+  ``r_p``, ``conflict_m`` (2 r_p), ``vehicles`` (``sysid``, ``label`` -- ``"17"``, or
+  ``"2:17"`` (network 2, sysid 17) in a mission of several MAVLink networks --, hierarchy ``level``, in frame
   order), ``modes`` (PX4 mode names by index) and ``history`` (the min-separation plot so far).
 * ``frame``, at the feed rate: ``t`` [Unix s, the daemon's clock], ``version``, ``phase``,
   ``elapsed_s``, the per-vehicle arrays in scene order -- ``x``, ``y``, ``z`` (altitude)
@@ -40,6 +41,7 @@ from typing import Any
 import numpy as np
 
 from columba.gcs.mavlink.modes import AutoSubMode, FlightMode, MainMode, encode_custom_mode
+from columba.planner.mission.ids import NETWORK_SIZE, label
 
 OLD_VERSIONS = 4  # older plan versions of the mission shown (faded)
 MAX_TUBE_POINTS = 600  # per boundary polyline
@@ -222,13 +224,14 @@ class Feed:
             if old is not None:
                 tubes.append(old)
         levels = {v.sysid: v.level for v in plan.vehicles}
+        count, size = max(monitor.tracks, default=0), getattr(live, "network_size", NETWORK_SIZE)
         return {
             "type": "scene", "mission_id": live.mission_id, "name": live.name, "version": plan.version,
             "bounds": bounds, "obstacles": {"discs": discs, "polygons": polygons},
             "tubes": [{**t, "active": t["version"] == plan.version} for t in tubes],
             "r_p": plan.controller.r_p, "conflict_m": 2.0 * plan.controller.r_p,
             "altitude_m": plan.altitude_m, "tube_length_m": round(live.tube.length, 3),
-            "vehicles": [{"sysid": i, "level": levels.get(i, 0)} for i in monitor.tracks],
+            "vehicles": [{"sysid": i, "label": label(i, count, size), "level": levels.get(i, 0)} for i in monitor.tracks],
             "modes": MODE_NAMES,
         }
 

@@ -266,7 +266,7 @@ function render() {
         ctx.strokeStyle = "#f85149"; ctx.lineWidth = 2 * dpr; const d = r * 0.7;
         ctx.beginPath(); ctx.moveTo(cx - d, cy - d); ctx.lineTo(cx + d, cy + d); ctx.moveTo(cx + d, cy - d); ctx.lineTo(cx - d, cy + d); ctx.stroke();
       }
-      if (r >= 7 * dpr && state !== "lost") { ctx.fillStyle = "#0b0f14"; ctx.fillText(String(veh.sysid), cx, cy + 0.5); }
+      if (r >= 7 * dpr && state !== "lost") { ctx.fillStyle = "#0b0f14"; ctx.fillText(String(veh.label ?? veh.sysid), cx, cy + 0.5); }
     });
     ctx.textAlign = "start"; ctx.textBaseline = "alphabetic";
   }
@@ -339,7 +339,7 @@ function buildTable(scene) {
     }
     cells.id.className = "id";
     const dot = document.createElement("span"); dot.className = "dot"; dot.style.background = colourOf(v.level, 1);
-    cells.id.appendChild(dot); cells.id.appendChild(document.createTextNode(String(v.sysid)));
+    cells.id.appendChild(dot); cells.id.appendChild(document.createTextNode(String(v.label ?? v.sysid)));
     cells.level.textContent = v.level === 0 ? "leader" : String(v.level);
     const bar = document.createElement("span"); bar.className = "bar-cell"; bar.appendChild(document.createElement("i"));
     const label = document.createElement("span"); label.textContent = "—";
