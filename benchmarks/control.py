@@ -93,8 +93,9 @@ def step_times() -> None:
 
 def sim_speed() -> None:
     print("## 2. Simulated seconds per wall-clock second\n")
-    print("| scenario | N | control dt [s] | physics dt [s] | simulated [s] | wall [s] | sim s / wall s |")
-    print("|---|---:|---:|---:|---:|---:|---:|")
+    print("| scenario | N | control dt [s] | physics dt [s] | simulated [s] | wall [s] | sim s / wall s "
+          "| wall per control step [ms] |")
+    print("|---|---:|---:|---:|---:|---:|---:|---:|")
     rows: list[tuple[str, dict[str, Any]]] = []
     fig6 = load_mission(ROOT / "configs" / "paper_fig6.toml")
     sine = load_mission(ROOT / "configs" / "sine_tube.toml")
@@ -109,7 +110,9 @@ def sim_speed() -> None:
         wall = time.perf_counter() - t0
         sim_t = r.metrics["simulated_time_s"]
         h = r.series_time_s[1] - r.series_time_s[0]
-        print(f"| {label} | {r.n:,} | {r.params.dt:g} | {h:g} | {sim_t:.2f} | {wall:.2f} | {sim_t / wall:.1f} |")
+        step_ms = 1e3 * wall / max(1.0, sim_t / r.params.dt)  # the law, the physics in between, the metrics
+        print(f"| {label} | {r.n:,} | {r.params.dt:g} | {h:g} | {sim_t:.2f} | {wall:.2f} | {sim_t / wall:.1f} "
+              f"| {step_ms:.2f} |")
     print()
 
 

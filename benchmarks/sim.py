@@ -6,8 +6,10 @@ for real and nothing else competes for the CPU), plus a 20 Hz velocity-setpoint 
 per vehicle, as the agents send.  Measured: the loop thread's CPU time per wall second
 (1.0 = one core), the achieved LOCAL_POSITION_NED and HEARTBEAT rates per vehicle, and
 the loop stalls (steps integrated late).  "holds" = CPU < 0.9 of a core and every rate within 5% of
-nominal.  Usage: python benchmarks/sim.py [--seconds 4] [--sizes 10,50,100,200,250,255]
-(255 is the most one process can serve: vehicle i is MAVLink system i, one byte.)
+nominal.  Usage: python benchmarks/sim.py [--seconds 4] [--sizes 10,50,100,200,250,254]
+(254 is the most one process serves: it is one MAVLink network, vehicle i its system i.)
+``--networks K --network-vehicles N``: K simulator processes of N vehicles each at once (a
+mission of K * N vehicles as K MAVLink networks, planner/mission/ids.py), one row each.
 """
 
 from __future__ import annotations
@@ -166,10 +168,44 @@ def encode_rates(repeats: int = 5, count: int = 20_000) -> tuple[float, float]:
     return float(np.median(theirs)), float(np.median(ours))
 
 
+def _run_network(out: Any, j: int, n: int, seconds: float, setpoints: bool) -> None:
+    out.put((j, run(n, seconds, setpoints)))
+
+
+def _networks(k: int, n: int, seconds: float, setpoints: bool, lpn_nominal: float) -> int:
+    """K simulator processes of n vehicles at once; one row per network and the total."""
+    import os
+
+    print(f"{k} simulator processes (MAVLink networks) of {n} vehicles at once = {k * n} vehicles on "
+          f"{os.cpu_count()} cores; load average {' '.join(f'{x:.2f}' for x in os.getloadavg())}")
+    print(f"{'network':>7} {'N':>5} {'CPU [core]':>10} {'msgs/s':>9} {'LPN min Hz':>11} {'LPN med Hz':>11} "
+          f"{'LPN rx Hz':>10} {'SP in/s':>8} {'stalls':>7}")
+    ctx = multiprocessing.get_context("fork")
+    out = ctx.Queue()
+    procs = [ctx.Process(target=_run_network, args=(out, j, n, seconds, setpoints)) for j in range(k)]
+    for proc in procs:  # each its own process, as columba sim spawn runs them
+        proc.start()
+    rows = [r for _, r in sorted(out.get(timeout=seconds + 120) for _ in procs)]
+    for proc in procs:
+        proc.join()
+    for j, r in enumerate(rows):
+        print(f"{j:>7} {n:>5} {r['cpu_core']:>10.2f} {r['msgs_per_s']:>9.0f} {r['lpn_min_hz']:>11.1f} "
+              f"{r['lpn_median_hz']:>11.1f} {r['lpn_received_hz']:>10.1f} {r['setpoints_in']:>8.0f} "
+              f"{r['dropped_ticks']:>7d}")
+    total = sum(r["cpu_core"] for r in rows)
+    worst = min(r["lpn_min_hz"] for r in rows)
+    print(f"{'all':>7} {k * n:>5} {total:>10.2f} {sum(r['msgs_per_s'] for r in rows):>9.0f} {worst:>11.1f}"
+          f"   (nominal LOCAL_POSITION_NED {lpn_nominal:.0f} Hz)")
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=4.0)
-    ap.add_argument("--sizes", default="10,50,100,200,250,255")
+    ap.add_argument("--sizes", default="10,50,100,200,250,254")
+    ap.add_argument("--networks", type=int, default=0, metavar="K",
+                    help="instead: K simulator processes at once (K MAVLink networks)")
+    ap.add_argument("--network-vehicles", type=int, default=250, metavar="N", help="vehicles per process with --networks")
     ap.add_argument("--no-setpoints", action="store_true")
     args = ap.parse_args(argv)
     theirs, ours = encode_rates()
@@ -180,6 +216,8 @@ def main(argv: list[str] | None = None) -> int:
     per_vehicle = sum(cfg.rate_hz(m) for m in STREAMS)
     print(f"default rates: {per_vehicle:.1f} messages/s per vehicle (LOCAL_POSITION_NED {lpn_nominal:.0f} Hz), "
           f"each sent to 2 destinations; setpoints in: {'none' if args.no_setpoints else '20 Hz per vehicle'}")
+    if args.networks:
+        return _networks(args.networks, args.network_vehicles, args.seconds, not args.no_setpoints, lpn_nominal)
     print(f"{'N':>5} {'CPU [core]':>10} {'ms CPU/veh/s':>13} {'msgs/s':>9} {'LPN min Hz':>11} "
           f"{'LPN med Hz':>11} {'LPN rx Hz':>10} {'HB min Hz':>10} {'SP in/s':>8} {'stalls':>7} {'holds':>6}")
     largest = 0
@@ -203,7 +241,7 @@ def main(argv: list[str] | None = None) -> int:
         slope, intercept = np.polyfit(ns, cpu, 1)
         print(f"marginal CPU per vehicle: {1000 * slope:.2f} ms per second ({slope * 100:.3f}% of a core); "
               f"fixed: {intercept:.2f} core; one core would hold ~{(0.9 - intercept) / slope:.0f} vehicles "
-              f"(MAVLink system ids stop at 255 per process)")
+              f"(one process is one MAVLink network: 254 vehicles)")
     print(f"largest N holding the default rates on one core (of those tried): {largest}")
     return 0
 
