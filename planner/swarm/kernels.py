@@ -51,6 +51,11 @@ class LawParams(NamedTuple):
     pos_margin: float  # position-uncertainty margin per vehicle [m] (0: off)
     disturbance: float  # disturbance-speed bound per vehicle [m/s] (0: off)
 
+# Two neighbour constraints whose directions are within this of opposite are merged
+# into one slab (see the safety filter in :func:`agent_commands`) [deg]
+OPPOSED_DEG = 8.0
+OPPOSED_COS = math.cos(math.radians(OPPOSED_DEG))
+
 # --------------------------------------------------------------------------- law
 
 
@@ -363,6 +368,29 @@ def agent_commands(
                     cb[nk] = bound
                     ckey[nk] = 8.0 + 2.0 * bound / v_max
                     nk += 1
+            # Two neighbours on opposite sides (this agent between them, all three in a
+            # line): their half-planes meet in a wedge as wide as the line is bent, and
+            # which way it opens -- forwards, or only backwards -- is decided by position
+            # noise a few millimetres wide (PX4's 1e-7 degree EKF origin alone), so the
+            # sweeps below find no forward motion and the pack jams.  The two become one
+            # slab about their mean line: motion along the line's normal stays free.  The
+            # approach it allows towards either is at most |u| sin(OPPOSED_DEG / 2), and
+            # only while the line stays that straight, which the motion itself ends: at
+            # most d w^2 / 2 in all (w = OPPOSED_DEG in radians), 0.5 cm at d = 0.55 m.
+            for k in range(nk):
+                if ckey[k] >= 8.0:  # the walls and the start terminal keep their own
+                    continue
+                for j in range(k + 1, nk):
+                    if ckey[j] >= 8.0:
+                        continue
+                    if cu[k, 0] * cu[j, 0] + cu[k, 1] * cu[j, 1] < -OPPOSED_COS:
+                        mx = cu[k, 0] - cu[j, 0]
+                        my = cu[k, 1] - cu[j, 1]
+                        mn = math.sqrt(mx * mx + my * my)
+                        cu[k, 0] = mx / mn
+                        cu[k, 1] = my / mn
+                        cu[j, 0] = -mx / mn
+                        cu[j, 1] = -my / mn
             violated = False
             for k in range(nk):
                 if ox * cu[k, 0] + oy * cu[k, 1] > cb[k] + 1e-12:
