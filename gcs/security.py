@@ -262,8 +262,14 @@ _ALL_MESSAGES = ["put", "delete", "query", "reply", "declare_queryable", "declar
                  "liveliness_token", "declare_liveliness_subscriber", "liveliness_query"]
 
 
-def access_control(prefix: str, users: Iterable[str]) -> dict[str, Any]:
-    """Zenoh's ``access_control`` block (default deny) for the identities in ``users``."""
+def access_control(prefix: str, users: Iterable[str], upstream: Iterable[str] = ()) -> dict[str, Any]:
+    """Zenoh's ``access_control`` block (default deny) for the identities in ``users``.
+
+    ``upstream``: the Zenoh ids of the routers this one connects to (a router mesh).  A
+    router that connects out authenticates itself (as ``gcs``, :func:`router_auth`), but
+    Zenoh's user/password check is one-way: the router it reached is known to it only
+    by its id, so that id is granted what ``gcs`` may do (it forwards the others' words,
+    already checked where they entered the mesh)."""
     p = prefix.rstrip("/")
     users = sorted(users)
     agents = sorted((u for u in users if u.startswith("agent-")), key=lambda u: int(u.split("-", 1)[1]))
@@ -291,6 +297,10 @@ def access_control(prefix: str, users: Iterable[str]) -> dict[str, Any]:
         {"rules": ["gcs"], "subjects": ["gcs"]},
         {"rules": ["operator-queries"], "subjects": ["operator"]},
     ]
+    upstream = sorted(upstream)
+    if upstream:
+        subjects.append({"id": "upstream-routers", "zids": upstream})
+        policies.append({"rules": ["subscribe", "receive", "gcs"], "subjects": ["upstream-routers"]})
     if agents:
         subjects.append({"id": "agents", "usernames": agents})
         policies.append({"rules": ["agent-queries"], "subjects": ["agents"]})
@@ -311,22 +321,31 @@ def router_auth(files: SecurityFiles) -> dict[str, Any]:
             "dictionary_file": str(files.dictionary_path.resolve())}
 
 
-def secured_router(settings: Any, files: SecurityFiles, prefix: str = "columba") -> Any:
+def secured_router(settings: Any, files: SecurityFiles, prefix: str = "columba", upstream: Iterable[str] = ()) -> Any:
     """A router's :class:`~columba.gcs.zenoh_session.ZenohSettings` that requires
-    Columba's credentials and applies its access control."""
+    Columba's credentials and applies its access control (``upstream``: the ids of the
+    routers it connects to, :func:`access_control`)."""
     return dataclasses.replace(settings, router_auth=router_auth(files),
-                               access_control=access_control(prefix, files.credentials.users))
+                               access_control=access_control(prefix, files.credentials.users, upstream))
 
 
-def router_config(files: SecurityFiles, prefix: str, listen: list[str]) -> dict[str, Any]:
-    """A whole Zenoh router configuration with Columba's auth and access control."""
-    return {
+def router_config(files: SecurityFiles, prefix: str, listen: list[str], *, connect: Iterable[str] = (),
+                  upstream: Iterable[str] = (), zid: str | None = None) -> dict[str, Any]:
+    """A whole Zenoh router configuration with Columba's auth and access control; for a
+    router of a mesh, the routers it connects to (``connect`` endpoints, ``upstream`` their
+    Zenoh ids) and its own fixed id ``zid`` (for the routers that connect to it)."""
+    conf: dict[str, Any] = {
         "mode": "router",
         "listen": {"endpoints": listen or ["tcp/127.0.0.1:7447"]},
         "scouting": {"multicast": {"enabled": False}},
         "transport": {"auth": {"usrpwd": router_auth(files)}},
-        "access_control": access_control(prefix, files.credentials.users),
+        "access_control": access_control(prefix, files.credentials.users, upstream),
     }
+    if connect:
+        conf["connect"] = {"endpoints": list(connect)}
+    if zid is not None:
+        conf["id"] = zid
+    return conf
 
 
 # ----------------------------------------------------------------------- signatures
