@@ -315,12 +315,26 @@ def _to_network(by_vid: dict, network: int, size: int) -> dict:
 
 
 def _spawn_networks(nets: int) -> None:
-    """One ``columba sim spawn ... --network K`` child per network; SIGINT/SIGTERM stop them
-    all; exits with the worst child's status."""
+    """One ``columba sim spawn ... --network K`` child per network (this command line again,
+    from ``sys.argv``); SIGINT/SIGTERM stop them all, and a parent that dies (even by
+    SIGKILL) takes them along (Linux: PR_SET_PDEATHSIG); exits with the worst child's status."""
     import subprocess
 
+    from columba.vehicle_sim.config import ConfigError
+
+    if "spawn" not in sys.argv:
+        raise ConfigError(f"--network: {nets} networks need --network K when not run from the command line")
     argv = [sys.executable, "-m", "columba.gcs.cli", *sys.argv[1:]]
-    children = [subprocess.Popen([*argv, "--network", str(k)]) for k in range(nets)]
+
+    def _die_with_parent() -> None:
+        try:
+            import ctypes
+
+            ctypes.CDLL(None).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
+        except (OSError, AttributeError):
+            pass
+
+    children = [subprocess.Popen([*argv, "--network", str(k)], preexec_fn=_die_with_parent) for k in range(nets)]
 
     def _stop(signum: int, frame: FrameType | None) -> None:
         for child in children:
