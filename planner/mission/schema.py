@@ -369,8 +369,8 @@ class UploadLimits(_Model):
     before any geometry or planning).  Every refusal is a :class:`MissionError` naming the
     limit and the value, e.g. ``big.toml: environment.obstacles: 100004 obstacles (discs and
     polygons), over the limit max_obstacles = 2000``.  The CLI uses the defaults; the daemon takes them
-    from its config's ``[upload]`` section.  (Vehicles: at most ``MAX_SYSID - 1``, the
-    MAVLink system ids, checked by the daemon's compile.)
+    from its config's ``[upload]`` section.  (Vehicles: at most ``ids.MAX_VID`` = 8,128, 32
+    MAVLink networks of 254 (:mod:`columba.planner.mission.ids`), checked by the daemon's compile.)
     """
 
     max_bytes: int = Field(default=1 << 20, ge=1)  # the mission text, UTF-8 encoded
