@@ -470,6 +470,12 @@ class GcsDaemon:
             mission = read_mission(text, source, self.config.upload)
         except MissionError as err:
             return UploadReply(ok=False, error=str(err), field=err.field or None)
+        agents = self.config.security.agents
+        if self.config.security.enabled and mission.swarm.count > agents:
+            # agents past the identities could never authenticate (the router's access control is fixed at start)
+            return UploadReply(ok=False, field="swarm.count", error=(
+                f"{source}: swarm.count: {mission.swarm.count} vehicles, but the credentials hold agent identities "
+                f"agent-1..agent-{agents} only ([security] agents = {agents}, --agents; restart the daemon with more)"))
         sha = hashlib.sha256(text.encode("utf-8")).hexdigest()
 
         with self._lock:

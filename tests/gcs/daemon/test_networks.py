@@ -69,6 +69,9 @@ def test_two_networks_with_the_same_sysids_are_kept_apart(tmp_path: Path) -> Non
     client = None
     try:
         client = GcsClient.connect(endpoint, credentials=config.resolved_security_dir / "credentials.json")
+        # more vehicles than agent identities ([security] agents, 254 by default): refused, naming both
+        big = client.upload(MISSION.replace(f"count = {COUNT}", "count = 300"), source="big.toml")
+        assert not big.ok and big.field == "swarm.count" and "agents = 254" in big.error, big
         assert client.upload(MISSION, source="two.toml").ok
         def both_ports():
             s = client.status()
