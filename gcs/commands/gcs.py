@@ -152,7 +152,7 @@ def credentials(config_file: Path | None, data_dir: Path | None, agents: tuple[s
         users.append(OPERATOR_USER)
     if not users:
         raise click.UsageError("name at least one identity: --agent SYSIDS or --operator")
-    files = ensure_security_files(config.resolved_security_dir, config.prefix)
+    files = ensure_security_files(config.resolved_security_dir, config.prefix, config.security.agents)
     try:
         subset = files.credentials.subset(users)
     except SecurityError as err:
