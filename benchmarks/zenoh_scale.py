@@ -123,6 +123,7 @@ def worker(args: dict) -> None:
     while time.time() < t_go:
         time.sleep(0.005)
     measuring = False
+    cpu0 = 0.0
     while True:
         now = time.time()
         if now >= t_end:
@@ -131,6 +132,7 @@ def worker(args: dict) -> None:
             for sink in sinks.values():
                 sink.measuring = True
             measuring = True
+            cpu0 = sum(os.times()[:2])
         for i in vids:
             x = (i - 1) / args["density"] + SPEED_M_S * (now - t_go)
             p = (x, lateral[i])
@@ -140,7 +142,7 @@ def worker(args: dict) -> None:
     for sink in sinks.values():
         sink.measuring = False
     window = t_end - t_measure
-    out = {"counts": [sinks[i].count / window for i in vids],
+    out = {"cpu_s": sum(os.times()[:2]) - cpu0, "counts": [sinks[i].count / window for i in vids],
            "ages": [a for i in vids for a in sinks[i].ages],
            "redeclared": [interests[i].redeclared for i in interests],
            "cells": [len(interests[i].cells) for i in interests]}
@@ -219,12 +221,14 @@ def run(n: int, mode: str, *, seconds: float, warmup: float, density: float, per
     counts = [c for r in results for c in r["counts"]]
     ages = sorted(a for r in results for a in r["ages"])
     cells = [c for r in results for c in r["cells"]]
+    workers_cpu = sum(r["cpu_s"] for r in results) / seconds
     redeclared = [c for r in results for c in r["redeclared"]]
     q = (lambda f: ages[min(len(ages) - 1, int(f * len(ages)))] * 1e3) if ages else (lambda f: math.nan)
     return {"n": n, "mode": mode, "per_agent_per_s": sum(counts) / len(counts),
             "min_per_agent_per_s": min(counts), "max_per_agent_per_s": max(counts),
             "offered_per_agent_per_s": n * RATE_HZ if mode == "all" else math.nan,
             "router_cpu_pct": 100.0 * (c1 - c0) / os.sysconf("SC_CLK_TCK") / (w1 - w0),
+            "agents_cpu_pct": 100.0 * workers_cpu,
             "age_p50_ms": q(0.5), "age_p99_ms": q(0.99),
             "cells_mean": sum(cells) / len(cells) if cells else math.nan,
             "redeclared_mean": sum(redeclared) / len(redeclared) if redeclared else math.nan}
@@ -254,11 +258,11 @@ def main(argv: list[str] | None = None) -> int:
                 rows.append(r)
                 print(json.dumps(r), file=sys.stderr, flush=True)
     print(f"{'N':>5} {'keys':>6} {'heard/agent/s':>13} {'(min..max)':>13} {'offered':>8} {'router CPU %':>12} "
-          f"{'age p50 ms':>10} {'age p99 ms':>10} {'cells':>6} {'redeclared':>10}")
+          f"{'agents CPU %':>12} {'age p50 ms':>10} {'age p99 ms':>10} {'cells':>6} {'redeclared':>10}")
     for r in rows:
         print(f"{r['n']:>5} {r['mode']:>6} {r['per_agent_per_s']:>13.0f} "
               f"{r['min_per_agent_per_s']:>6.0f}..{r['max_per_agent_per_s']:<6.0f} {r['offered_per_agent_per_s']:>8.0f} "
-              f"{r['router_cpu_pct']:>12.0f} {r['age_p50_ms']:>10.1f} {r['age_p99_ms']:>10.1f} "
+              f"{r['router_cpu_pct']:>12.0f} {r['agents_cpu_pct']:>12.0f} {r['age_p50_ms']:>10.1f} {r['age_p99_ms']:>10.1f} "
               f"{r['cells_mean']:>6.1f} {r['redeclared_mean']:>10.1f}")
     print(f"load average after: {os.getloadavg()[0]:.2f}")
     return 0

@@ -25,8 +25,8 @@ Key expressions (``prefix`` defaults to ``columba``):
 ``{prefix}/state/{cell}/{sysid}``              publication (agent): binary
                                                :class:`AgentState` at the control rate,
                                                under the grid cell of its position
-                                               (:func:`state_cell`); for 0.5 s after a
-                                               cell change also a copy on
+                                               (:func:`state_cell`); the 3 states after
+                                               a cell change also as a copy on
                                                ``{prefix}/state/{old cell}/moved/{sysid}``
 ``{prefix}/alive/agent/{sysid}``               liveliness token (agent)
 ``{prefix}/alive/gcs``                         liveliness token (GCS daemon)

@@ -30,8 +30,8 @@ anchor, moved to the vehicle when it is ``HYSTERESIS_M`` away, so a vehicle is a
 covered to ``radius`` and re-declares only every ``HYSTERESIS_M`` of travel.  New
 subscribers are declared before the old ones are undeclared.
 
-**Moving across a boundary**: for ``MOVED_LINGER_S`` after a change of cell, each state
-is also put under ``{prefix}/state/{old cell}/moved/{sysid}``.  A listener that hears
+**Moving across a boundary**: the ``MOVED_COPIES`` states after a change of cell are
+also put under ``{prefix}/state/{old cell}/moved/{sysid}``.  A listener that hears
 the old cell but not the new one thus learns that the vehicle moved on (its latest
 state lies in a cell it does not listen to) instead of taking its silence for a vehicle
 that stopped there.  A listener of both drops the copy (the state arrives on its cell).
@@ -77,7 +77,7 @@ log = logging.getLogger(__name__)
 
 STATE_KEYS = ("cells", "all")  # --state-keys: partitioned (default) or every agent hears every state
 HYSTERESIS_M = 2.0  # a vehicle's cells are re-computed after this much travel [m]
-MOVED_LINGER_S = 0.5  # states are copied into the cell just left this long [s]
+MOVED_COPIES = 3  # states copied into the cell just left, after a change of cell (at the control rate: 150 ms)
 SETTLE_S = 0.1  # a new subscription counts as listening this long after its declaration [s]
 _CODE = 1 << 32  # a cell (ix, iy) as one int64: ix * 2^32 + iy
 
@@ -119,50 +119,49 @@ class StatePublisher:
     with.  ``on_move(sysid, p)`` hears every position published (an :class:`Interest`)."""
 
     def __init__(self, session: Any, keys: Keys, sysid: int, *,
-                 on_move: Callable[[int, tuple[float, float]], None] | None = None,
-                 monotonic: Callable[[], float] = time.monotonic) -> None:
+                 on_move: Callable[[int, tuple[float, float]], None] | None = None) -> None:
         self._session = session
         self._keys = keys
         self.sysid = sysid
         self._on_move = on_move
-        self._mono = monotonic
         self._lock = threading.Lock()
-        self._pubs: dict[str, Any] = {}  # cell -> declared publisher (the current one and the last)
+        self._pub: Any = None  # the declared publisher of the current cell
         self.cell: str | None = None
-        self._left: str | None = None  # the cell just left, copied into until _left_until
-        self._left_until = -math.inf
-
-    def _publisher(self, cell: str) -> Any:
-        pub = self._pubs.get(cell)
-        if pub is None:
-            pub = self._pubs[cell] = self._session.declare_publisher(self._keys.state(self.sysid, cell))
-        return pub
+        self._moved: Any = None  # the declared publisher of the copies into the cell just left
+        self._copies = 0  # copies still to send there
 
     def put(self, data: bytes) -> None:
         p = AgentState.decode(data).p
-        now = self._mono()
         with self._lock:
             cell = state_cell(p)
             if cell != self.cell:
-                if self.cell is not None:
-                    self._left, self._left_until = self.cell, now + MOVED_LINGER_S
+                # publishers are declared once per cell (a put on an undeclared key costs
+                # tens of microseconds: it is resolved every time)
+                old, self._pub = self._pub, self._session.declare_publisher(self._keys.state(self.sysid, cell))
+                if self._moved is not None:
+                    self._moved.undeclare()
+                self._moved = None
+                if old is not None:
+                    old.undeclare()
+                    self._moved = self._session.declare_publisher(self._keys.state_moved(self.sysid, self.cell))
+                    self._copies = MOVED_COPIES
                 self.cell = cell
-                for old in [c for c in self._pubs if c not in (cell, self._left)]:
-                    self._pubs.pop(old).undeclare()
-            self._publisher(cell).put(data)
-            if self._left is not None and now < self._left_until and self._left != cell:
-                self._session.put(self._keys.state_moved(self.sysid, self._left), data)
+            self._pub.put(data)
+            if self._copies > 0:
+                self._copies -= 1
+                self._moved.put(data)
         if self._on_move is not None:
             self._on_move(self.sysid, p)
 
     def undeclare(self) -> None:
         with self._lock:
-            for pub in self._pubs.values():
+            for pub in (self._pub, self._moved):
                 try:
-                    pub.undeclare()
+                    if pub is not None:
+                        pub.undeclare()
                 except Exception:  # a closing session
                     pass
-            self._pubs.clear()
+            self._pub = self._moved = None
 
 
 class _Snapshot:

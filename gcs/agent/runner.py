@@ -531,8 +531,7 @@ class AgentRunner:
                                 network_size=s.network_size, network_stride=s.network_stride)
                  for i in s.sysids}
         for i, link in links.items():
-            pub = StatePublisher(own.get(i, session), keys, i, on_move=interest and interest.moved,
-                                 monotonic=self.clock.monotonic)
+            pub = StatePublisher(own.get(i, session), keys, i, on_move=interest and interest.moved)
             self._declared.append(pub)
             self.agents[i] = Agent(i, link, heard, pub.put, s.agent, clock=self.clock, plans=plans)
             self.agents[i].stepper = control.request

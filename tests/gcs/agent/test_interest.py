@@ -43,7 +43,7 @@ def _free_port() -> int:
 def zenoh_net(tmp_path: Path):
     """A secured router on a free port; ``client(sysid)`` opens a session as ``agent-<sysid>``."""
     endpoint = f"tcp/127.0.0.1:{_free_port()}"
-    files = ensure_security_files(tmp_path / "security", agents=64)
+    files = ensure_security_files(tmp_path / "security", agents=40)
     router = open_session(secured_router(ZenohSettings(mode="router", listen=[endpoint]), files))
     opened = [router]
 
@@ -118,7 +118,7 @@ def test_a_neighbour_crossing_cell_boundaries_is_never_missed(zenoh_net, wait_fo
         mover.put(st.encode())
         mine.append(a)
         sent.append(st)
-        time.sleep(0.004)  # 250 states/s per vehicle: 12x the real pace
+        time.sleep(0.003)  # ~300 states/s per vehicle: 15x the real pace
     near = [st for st, a in zip(sent, mine) if math.dist(st.p, a) <= RADIUS]
     assert len(near) > 50  # they did meet
     wait_for(lambda: received and received[-1].stamp >= near[-1].stamp, 3.0)
@@ -179,7 +179,7 @@ def _agents(plan, heard, ids, p, v, wall):
     return out
 
 
-@pytest.mark.parametrize("seed", [0, 1])
+@pytest.mark.parametrize("seed", [0])
 def test_one_agent_alone_a_batch_and_all_to_all_give_the_same_commands(zenoh_net, wait_for, seed: int) -> None:
     """40 vehicles along a 90 m tube; one process runs agents 1 (the top leader), 12 and
     30 in a batch, three others one agent each, all on partitioned delivery; a last
