@@ -249,3 +249,47 @@ def test_one_agent_alone_a_batch_and_all_to_all_give_the_same_commands(zenoh_net
         pub.undeclare()
     for it in interests:
         it.undeclare()
+
+
+class _FakeSession:
+    """Declarations only (the rules of ``Interest.far`` need no network)."""
+
+    class _Decl:
+        def undeclare(self) -> None:
+            pass
+
+    def declare_subscriber(self, key, callback):
+        return self._Decl()
+
+
+def test_who_is_out_of_reach() -> None:
+    """The rules of ``Interest.far`` case by case, around vehicle 1 at the origin."""
+    t0 = 1_700_000_000.0
+    heard = Heard()
+    it = Interest(_FakeSession(), Keys(), heard, [1], wall=lambda: t0)
+    it.radius_m = RADIUS
+    it.moved(1, (0.0, 0.0))  # listening from t0 + SETTLE_S
+    now = t0 + 2.0
+    near, away = (2.0, 0.0), (60.0, 0.0)
+
+    def state(i, stamp, p):
+        heard.record_state(AgentState(i, stamp, p, (0.0, 0.0), p, 0.0, FLAG_OFFBOARD))
+
+    state(4, now - 0.05, near)  # fresh, near
+    state(5, t0 - 1.0, near)  # last heard before this process listened there, now silent: it may be anywhere
+    state(6, t0 + 1.0, near)  # spoke while listened to, then fell silent: a real silence
+    state(7, now - 0.05, away)  # fresh, but in a cell not listened to (a copy from the cell it left)
+    state(8, t0 - 1.0, near)  # silent, and the daemon's telemetry has it near
+    heard.observe(8, now - 0.2, p=(1.0, 1.0), landed=False)
+    state(9, t0 + 1.0, away)  # fell silent where this process does not listen
+    for i in (2, 4, 5, 6, 7, 8, 9):
+        heard.set_alive(i, True)  # 3 has no agent
+    ids = np.arange(1, 10)
+    starts = np.array([(0.0, 0.0), (1.0, 0.0), (1.0, 0.0), *[(1.0, 0.0)] * 6])
+    far = dict(zip(ids.tolist(), it.far(heard, ids, starts, now, stale_after_s=0.5).tolist()))
+    assert far == {1: False,  # hosted here
+                   2: True,  # never heard with a live agent: not at its start, or it would be heard
+                   3: False,  # never heard, no agent: an obstacle at its plan start, as ever
+                   4: False, 5: True, 6: False, 7: True, 8: False, 9: True}
+    strict = it.far(heard, ids, starts, now, stale_after_s=0.5, strict=True)
+    assert strict[1] == False  # noqa: E712 -- the go waits for vehicle 2, whose start is listened to
