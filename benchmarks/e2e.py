@@ -26,6 +26,11 @@ as a table per process and thread class; with ``--profile-rate HZ`` also a Pytho
 of the GIL holder over the window (``py-spy record --gil``; ``<name>.gil.raw``).  Native
 sampling of every thread (``--native`` record) starves this machine; the dump does not.
 
+With ``--starve``: an unrelated busy process (``taskset -c CORE python -c 'while 1: pass'``)
+holds one core from before the stack starts until the window ends, so the stack runs
+starved of CPU (issue 15: the agents' degraded loop must keep the vehicles apart, slower);
+the row says ``starved`` = that core.
+
 Targets (issue 5): 100 vehicles at 20 Hz with p99 gap < 100 ms on 2 cores, 250 as the
 goal; latency p99 < 20 ms.  The machine is shared: run it when it is quiet.
 """
@@ -96,6 +101,18 @@ def thread_cpu(pid: int) -> dict[int, float]:
     return out
 
 
+def thread_names(pid: int) -> dict[int, str]:
+    """The kernel's name (``comm``) of every thread of ``pid``, digits dropped (a native
+    thread that Python does not know, e.g. MAVSDK's, is classed by it)."""
+    out: dict[int, str] = {}
+    for task in Path(f"/proc/{pid}/task").glob("*"):
+        try:
+            out[int(task.name)] = re.sub(r"[0-9]+", "N", (task / "comm").read_text().strip())
+        except (OSError, ValueError):
+            continue
+    return out
+
+
 # A thread is classed by the first pattern found in its stack (a native dump at the end
 # of the window: an idle thread's stack still names the loop it runs).
 THREAD_CLASSES: tuple[tuple[str, str], ...] = (
@@ -158,14 +175,16 @@ def dump_threads(pids: dict[str, int], out: Path) -> dict[str, str]:
 
 
 def profile_table(pids: dict[str, int], t0: dict[str, dict[int, float]], t1: dict[str, dict[int, float]],
-                  elapsed: float, dumps: dict[str, str]) -> str:
-    """CPU [% of one core] per process and thread class over the window."""
+                  elapsed: float, dumps: dict[str, str], names: dict[str, dict[int, str]] | None = None) -> str:
+    """CPU [% of one core] per process and thread class over the window (a thread the
+    Python dump does not show: ``native <its comm name>``)."""
     rows: dict[tuple[str, str], list[float]] = {}
     for name in pids:
         classes = classify_threads(dumps.get(name, ""))
+        comm = (names or {}).get(name, {})
         for tid, c1 in t1[name].items():
             cpu = (c1 - t0[name].get(tid, 0.0)) / elapsed
-            cls = classes.get(tid, "unclassed")
+            cls = classes.get(tid) or (f"native {comm[tid]}" if tid in comm else "unclassed")
             r = rows.setdefault((name, cls), [0.0, 0])
             r[0] += cpu
             r[1] += 1
@@ -176,6 +195,34 @@ def profile_table(pids: dict[str, int], t0: dict[str, dict[int, float]], t1: dic
     return "\n".join(lines)
 
 
+class BusyCore:
+    """An unrelated busy process pinned to one core (``taskset``), for the starved rows."""
+
+    def __init__(self, core: int | None) -> None:
+        self.core = core
+        self.proc: subprocess.Popen | None = None
+
+    def __enter__(self) -> "BusyCore":
+        if self.core is not None:
+            taskset = shutil.which("taskset")
+            cmd = [sys.executable, "-c", "while 1: pass"]
+            if taskset is None:
+                raise RuntimeError("--starve needs taskset (util-linux)")
+            self.proc = subprocess.Popen([taskset, "-c", str(self.core), *cmd],
+                                         stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        return self
+
+    def __exit__(self, *exc) -> None:
+        if self.proc is not None:
+            self.proc.terminate()
+            try:
+                self.proc.wait(5)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait(5)
+            self.proc = None
+
+
 def pct(values: list[float] | np.ndarray, q: float) -> float:
     return float(np.percentile(values, q)) if len(values) else float("nan")
 
@@ -183,6 +230,7 @@ def pct(values: list[float] | np.ndarray, q: float) -> float:
 def run_one(
     n: int, *, window_s: float, agent_procs: int, rate_hz: float, work: Path,
     profile: Path | None = None, profile_rate_hz: int = 0, sim_args: tuple[str, ...] = (),
+    starve_core: int | None = None,
 ) -> dict:
     out = work / f"n{n}"
     out.mkdir(parents=True, exist_ok=True)
@@ -205,8 +253,11 @@ def run_one(
 
     stack.agent_command = agent_command  # type: ignore[method-assign]
     row: dict = {"n": n, "agent_procs": len(groups)}
+    if starve_core is not None:
+        row["starved"] = starve_core
     t_setup = time.monotonic()
-    with stack:
+    busy = BusyCore(starve_core)
+    with busy, stack:
         client = stack.client(timeout_s=60)
         reply = client.upload(mission)
         assert reply.ok, reply.error
@@ -236,6 +287,7 @@ def run_one(
         elapsed = time.monotonic() - t0
         if profile is not None:
             threads1 = {name: thread_cpu(pid) for name, pid in pids.items()}
+            names = {name: thread_names(pid) for name, pid in pids.items()}
             dumps = dump_threads(pids, prof_dir)
         row["load_1min"] = round(os.getloadavg()[0], 1)  # the machine is shared: say how busy it was
         st = client.status()
@@ -247,6 +299,7 @@ def run_one(
         row["obstacle_contacts"] = mon.get("obstacle_contacts")
         row["min_disc_obstacle_gap_m"] = mon.get("min_disc_obstacle_gap_m")
         row["lost"] = len(st.get("vehicles_lost", []))
+        busy.__exit__()  # the window is over: the abort and the shutdown run unstarved
         try:
             client.command("abort", reply.mission_id)
         except Exception:
@@ -261,7 +314,7 @@ def run_one(
                 spy.wait(30)
             except subprocess.TimeoutExpired:
                 spy.kill()
-        row["profile"] = profile_table(pids, threads0, threads1, elapsed, dumps)
+        row["profile"] = profile_table(pids, threads0, threads1, elapsed, dumps, names)
         (prof_dir / "threads.md").write_text(row["profile"] + "\n")
     cpu = {name: (cpu1[name] - cpu0[name]) / elapsed for name in pids}
     row["cpu_total_pct"] = round(100 * sum(cpu.values()), 1)
@@ -288,9 +341,22 @@ def run_one(
     row["gap_p99_ms"] = round(1000 * pct(gaps, 99), 1)
     row["gap_max_ms"] = round(1000 * max(gaps), 1) if gaps else None
     lat: list[float] = []
+    phases: dict[str, int] = {}
+    faults = stalls = batches = steps = 0
     for f in out.glob("agents-*-stats.json"):
-        for a in json.loads(f.read_text())["agents"].values():
+        stats = json.loads(f.read_text())
+        for a in stats["agents"].values():
             lat.extend(a["latency_s"][-int(window_s * rate_hz * 2):])
+            phases[a["phase"]] = phases.get(a["phase"], 0) + 1
+            faults += a.get("fault_episodes", 0)
+            stalls += a.get("stall_episodes", 0)
+        control = stats.get("control") or {}
+        batches += control.get("batches", 0)
+        steps += control.get("steps", 0)
+    # the agents' own account of the flight: fail-safe episodes, phases at the end, batching
+    row["fault_episodes"], row["stall_episodes"] = faults, stalls
+    row["phases"] = phases
+    row["steps_per_batch"] = round(steps / batches, 1) if batches else None
     row["latency_p50_ms"] = round(1000 * pct(lat, 50), 2)
     row["latency_p99_ms"] = round(1000 * pct(lat, 99), 2)
     return row
@@ -303,7 +369,7 @@ COLUMNS = [
     ("cpu_per_vehicle_pct", "CPU/veh [%core]"), ("cpu_agents_pct", "agents [%]"), ("cpu_sim_pct", "sim [%]"),
     ("cpu_gcs_pct", "gcs [%]"), ("min_separation_m", "min sep [m]"), ("conflicts", "conflicts"),
     ("tube_exits", "exits"), ("disc_exits", "disc exits"), ("min_disc_obstacle_gap_m", "disc-obstacle [m]"),
-    ("obstacle_contacts", "contacts"), ("lost", "lost"), ("load_1min", "load"),
+    ("obstacle_contacts", "contacts"), ("lost", "lost"), ("starved", "starved core"), ("load_1min", "load"),
 ]
 
 
@@ -329,6 +395,9 @@ def main() -> None:
                     help="with --profile: also sample the GIL holder's Python stack this often [Hz] (0: off)")
     ap.add_argument("--sim-arg", action="append", default=[], metavar="ARG",
                     help="extra argument for `columba sim spawn` (repeatable), e.g. --sim-arg=--rate=ATTITUDE=0")
+    ap.add_argument("--starve", type=int, nargs="?", const=1, default=None, metavar="CORE",
+                    help="run every size with an unrelated busy process pinned to CORE (default 1) until the "
+                         "window ends: the stack starved of CPU")
     ap.add_argument("--json", type=Path, default=None, help="also write the rows here")
     args = ap.parse_args()
     counts = args.n or [10, 50, 100, 250]
@@ -339,7 +408,7 @@ def main() -> None:
                 procs = args.agent_procs or (1 if n < 50 else 2)
                 row = run_one(n, window_s=args.window, agent_procs=procs, rate_hz=args.rate, work=Path(tmp),
                               profile=args.profile, profile_rate_hz=args.profile_rate,
-                              sim_args=tuple(args.sim_arg))
+                              sim_args=tuple(args.sim_arg), starve_core=args.starve)
             except Exception as err:  # one failed size must not hide the others
                 row = {"n": n, "agent_procs": args.agent_procs, "error": str(err)}
                 print(f"N={n}: {err}", file=sys.stderr)

@@ -34,8 +34,11 @@ same in every NED frame; a position would go through :meth:`VehicleLink.to_local
 from __future__ import annotations
 
 import asyncio
+import ctypes
 import logging
 import math
+import struct
+import threading
 import time
 from collections.abc import Callable
 from concurrent.futures import Executor
@@ -91,6 +94,30 @@ class Telemetry:
             x, y, up = frame.to_plane(*position_ned)
         vx, vy, climb = ned_scalars_to_plane(*velocity_ned)
         return cls((x, y), (vx, vy), up, climb, received_mono)
+
+
+_PV_UNPACK = struct.Struct("6f").unpack  # MAVSDK's PositionVelocityNed: (north, east, down) [m], then [m/s], float32
+_THREADS_KEPT: set[int] = set()  # native threads (MAVSDK's) that keep a Python thread state
+_KEPT_LOCK = threading.Lock()
+
+
+def keep_thread_state() -> None:
+    """Keep this native thread's Python thread state from one callback to the next.
+
+    ctypes runs a callback from a thread Python did not start (MAVSDK's user-callback
+    thread) under ``PyGILState_Ensure``/``Release``: without a thread state of its own
+    the thread gets a new one for every call and loses it at the end -- 8 us of a 9 us
+    callback (measured here; a sample per vehicle per control step).  One extra
+    ``PyGILState_Ensure``, never released, keeps it: every later callback on that thread
+    only takes the GIL (0.5 us).  The thread lives as long as its ``Mavsdk`` instance;
+    the kept state (a few hundred bytes) is the cost.
+    """
+    ident = threading.get_ident()
+    if ident not in _THREADS_KEPT:
+        with _KEPT_LOCK:
+            if ident not in _THREADS_KEPT:
+                _THREADS_KEPT.add(ident)
+                ctypes.pythonapi.PyGILState_Ensure()
 
 
 class LinkError(RuntimeError):
@@ -242,7 +269,8 @@ class VehicleLink:
     async def connect(self, timeout_s: float = 30.0) -> None:
         """Listen on the vehicle's port and wait for its autopilot HEARTBEAT."""
         from mavsdk.plugins.action import Action
-        from mavsdk.plugins.offboard import Offboard, VelocityNedYaw
+        from mavsdk.plugins.offboard import Offboard
+        from mavsdk.plugins.offboard.offboard import VelocityNedYawCStruct
         from mavsdk.plugins.telemetry import Telemetry as MavTelemetry
 
         if self._hub is not None:
@@ -266,8 +294,8 @@ class VehicleLink:
         self._action = Action(raw)
         self._offboard = Offboard(raw)
         self._telemetry = MavTelemetry(raw)
-        self._velocity_cls = VelocityNedYaw
-        self._telemetry.subscribe_position_velocity_ned(self._on_position_velocity)
+        self._velocity_cls = VelocityNedYawCStruct  # (north, east, down [m/s], yaw [deg])
+        self._subscribe_position_velocity()
         log.info("vehicle %d: connected on %s", self.sysid, self.url)
         self._origin_task = asyncio.get_running_loop().create_task(self._learn_origin())
 
@@ -356,16 +384,41 @@ class VehicleLink:
         """Call ``callback(sample)`` on MAVSDK's thread for every position/velocity sample."""
         self._on_telemetry = callback
 
-    def _on_position_velocity(self, pv, _user_data) -> None:
+    def _subscribe_position_velocity(self) -> None:
+        """MAVSDK's position/velocity subscription, with a lean callback of our own.
+
+        The binding's own (``Telemetry.subscribe_position_velocity_ned``) builds three
+        Python objects and makes one more native call per sample; this one reads the
+        struct MAVSDK hands over in one unpack, on a thread that keeps its Python
+        thread state (:func:`keep_thread_state`).  The subscription is registered with
+        the plugin like the binding's own, so ``destroy()`` unsubscribes it and keeps
+        the trampoline alive until then.
+        """
+        from mavsdk.plugins.telemetry.telemetry import PositionVelocityNedCallback
+
+        plugin = self._telemetry
+        lib = plugin._lib
+        trampoline = PositionVelocityNedCallback(self._on_position_velocity_raw)
+        handle = lib.mavsdk_telemetry_subscribe_position_velocity_ned(plugin._require_handle(), trampoline, None)
+        plugin._subscriptions[handle] = (trampoline, lib.mavsdk_telemetry_unsubscribe_position_velocity_ned)
+
+    def _on_position_velocity_raw(self, c_data, _user_data) -> None:
+        try:
+            keep_thread_state()
+            self._on_position_velocity(*_PV_UNPACK(c_data))
+        except Exception:  # nothing may escape into MAVSDK's thread
+            log.exception("vehicle %d: telemetry sample not handled", self.sysid)
+
+    def _on_position_velocity(self, north_m: float, east_m: float, down_m: float,
+                              north_m_s: float, east_m_s: float, down_m_s: float) -> None:
+        """One LOCAL_POSITION_NED sample (the vehicle's local NED) into the plane."""
         now = self._clock.monotonic()
         frame = self.frame
         if frame is None:  # local NED means nothing in the plane without the vehicle's origin
             self.samples_unmapped += 1
             return
-        pos, vel = pv.position, pv.velocity
-        sample = Telemetry.from_ned(
-            (pos.north_m, pos.east_m, pos.down_m), (vel.north_m_s, vel.east_m_s, vel.down_m_s), now, frame
-        )
+        x, y, up = frame.to_plane(north_m, east_m, down_m)
+        sample = Telemetry((x, y), (east_m_s, north_m_s), up, -down_m_s, now)
         self.last = sample
         callback = self._on_telemetry
         if callback is not None and not self._closed:
@@ -443,7 +496,15 @@ class VehicleLink:
         if not (math.isfinite(x) and math.isfinite(y) and math.isfinite(up)):
             raise ValueError(f"vehicle {self.sysid}: non-finite velocity setpoint ({x}, {y}, {up}) not sent")
         north, east, down = plane_scalars_to_ned(x, y, up)
-        self._offboard.set_velocity_ned(self._velocity_cls(north, east, down, 0.0))
+        # Offboard.set_velocity_ned's own native call, without its two wrapper objects
+        # and result enum per setpoint (the hot path: one per vehicle per control step)
+        plugin = self._offboard
+        code = plugin._lib.mavsdk_offboard_set_velocity_ned(plugin._require_handle(),
+                                                            self._velocity_cls(north, east, down, 0.0))
+        if code != 1:  # OffboardResult.SUCCESS
+            from mavsdk.plugins.offboard import OffboardError, OffboardResult
+
+            raise OffboardError(OffboardResult(code), "set_velocity_ned()", (north, east, down, 0.0))
 
     async def start_offboard(self, prime: Callable[[], None], *, rate_hz: float = 20.0, prime_s: float = 0.5) -> None:
         """Stream ``prime()`` setpoints for ``prime_s`` then switch to OFFBOARD.

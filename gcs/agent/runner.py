@@ -185,6 +185,8 @@ class RunnerSettings:
     # telemetry callback of its links on one thread, which must take the GIL for each:
     # too many links per instance and it falls behind and MAVSDK drops samples.
     links_per_hub: int = 25
+    # how long a due step waits for others to join its batch [s] (see ControlThread)
+    batch_window_s: float = 0.004
     # vehicles per MAVLink network and the port stride between networks (planner/mission/ids.py)
     network_size: int = NETWORK_SIZE
     network_stride: int = PORT_STRIDE
@@ -206,15 +208,28 @@ class ControlThread:
     and sends each one's setpoint.  When it falls behind, batches grow (and cost less per
     agent) and samples that were overtaken are simply never used (no queue of stale
     samples builds up anywhere).
+
+    ``batch_window_s``: a step waits at most this long after it became due for others
+    to join its batch.  A batch's fixed cost (the heard table turned into obstacle
+    points, one law call) is about ten agents' own (measured with 250 vehicles heard:
+    240 us for a batch of one, 30 us per agent in a batch of 125), and the samples of
+    a process's vehicles arrive spread over the control period: stepping each alone
+    on an idle machine cost most of this thread's CPU.  The window adds at most that
+    long to the sample-to-setpoint latency, never to the setpoint interval.
     """
 
-    def __init__(self, faults: tuple[FaultSpec, ...] = ()) -> None:
+    def __init__(self, faults: tuple[FaultSpec, ...] = (), *, batch_window_s: float = 0.0) -> None:
         self._due: dict[int, Agent] = {}
+        self._first_due = 0.0  # when the oldest step now due became due [monotonic s]
+        self._idle = False  # waiting for a first step to become due (request() wakes it)
         self._cond = threading.Condition()
         self._stop = False
         self._stopped = threading.Event()
         self._faults = FaultInjector(faults) if faults else None
         self._batch_warned = False
+        self.batch_window_s = max(0.0, float(batch_window_s))
+        self.batches = 0  # batches run (benchmarks: steps per batch)
+        self.steps = 0
         self._thread = threading.Thread(target=self._run, name="control", daemon=True)
 
     def start(self) -> None:
@@ -222,14 +237,18 @@ class ControlThread:
 
     def request(self, agent: Agent) -> None:
         with self._cond:
+            if not self._due:
+                self._first_due = time.monotonic()
             self._due[agent.sysid] = agent
-            self._cond.notify()
+            if self._idle:  # only the first step due wakes the thread (one wake-up per batch)
+                self._idle = False
+                self._cond.notify()
 
     def stop(self) -> None:
         self._stopped.set()
         with self._cond:
             self._stop = True
-            self._cond.notify()
+            self._cond.notify_all()
         self._thread.join(timeout=5.0)
 
     def _law(self, steps: list[PendingStep]) -> list:
@@ -241,10 +260,19 @@ class ControlThread:
         while True:
             with self._cond:
                 while not self._due and not self._stop:
+                    self._idle = True
                     self._cond.wait()
+                self._idle = False
                 if self._stop:
                     return
+                wait_s = self._first_due + self.batch_window_s - time.monotonic()
+            if wait_s > 0.0:  # let the steps that become due meanwhile join this batch
+                if self._stopped.wait(wait_s):
+                    return
+            with self._cond:
                 due, self._due = self._due, {}
+            self.batches += 1
+            self.steps += len(due)
             if self._faults is not None and self._faults.stalls(due.values()):
                 log.warning("control: injected fault control-stall: the control thread blocks until the process stops")
                 self._stopped.wait()
@@ -310,6 +338,7 @@ class AgentRunner:
         self.unsigned_dropped = 0
         self._declared: list = []
         self._loop: asyncio.AbstractEventLoop | None = None
+        self._control: ControlThread | None = None
         self._executor = ThreadPoolExecutor(max_workers=min(64, 4 + 2 * len(settings.sysids)), thread_name_prefix="mavsdk")
         self.started_mono = clock.monotonic()
 
@@ -511,7 +540,8 @@ class AgentRunner:
             mine = "every agent here" if spec.sysid is None else \
                 f"agent {spec.sysid}" if spec.sysid in s.sysids else f"vehicle {spec.sysid}: not flown here, none"
             log.warning("fault injection (a testing aid): %s %.2f s after flying, %s", spec.kind, spec.after_s, mine)
-        control = ControlThread(s.faults)
+        control = ControlThread(s.faults, batch_window_s=s.batch_window_s)
+        self._control = control
         control.start()
         plans = self._plans = ParsedPlans()  # shared by the agents here (and _warm)
         # MAVSDK instances shared by up to links_per_hub links each; every link keeps its
@@ -624,6 +654,7 @@ class AgentRunner:
         path = self.settings.stats_path
         if path is None:
             return
+        c = self._control
         data = {
             str(i): {"setpoints": a.stats.setpoints, "latency_s": a.stats.latency_s, "phase": a.phase,
                      "stall_episodes": a.stall_episodes, "fault_episodes": a.fault_episodes, "error": a.error}
@@ -631,7 +662,8 @@ class AgentRunner:
         }
         Path(path).write_text(json.dumps({"elapsed_s": self.clock.monotonic() - self.started_mono, "agents": data,
                                           "dropped_states": self.heard.gate.snapshot(),
-                                          "unsigned_dropped": self.unsigned_dropped}))
+                                          "unsigned_dropped": self.unsigned_dropped,
+                                          "control": {"batches": c.batches, "steps": c.steps} if c else None}))
 
 
 def main(settings: RunnerSettings) -> int:
