@@ -147,7 +147,8 @@ class Keys:
 # agent can subscribe only to the cells near its vehicles (gcs/agent/interest.py).  The
 # grid is part of the protocol, not of a plan: every publisher and subscriber must agree
 # on it across plan versions.  8 m is about the distance within which one vehicle's state
-# can matter to another's law with the default parameters (interest.subscription_radius_m).
+# can matter to another's law with the default parameters (9.25 m:
+# interest.subscription_radius_m).
 STATE_CELL_M = 8.0
 
 

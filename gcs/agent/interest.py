@@ -24,8 +24,9 @@ puts points into a listener's view at most ``v_max (max(stale, coast) + 2 / l)``
 points within ``reach`` of its filtered position (the law's neighbour range, or the
 detour's look-ahead around a standing vehicle), itself within ``v_max / l`` of its
 position; plus ``v_max * stale`` for a cell that starts being heard.  With the default
-parameters this is 8.3 m; ``STATE_CELL_M`` is of that size so that 3 x 3 cells or so
-cover it.  **Hysteresis**: the cells are those within ``radius + HYSTERESIS_M`` of an
+parameters this is 9.25 m; with ``STATE_CELL_M`` of about that size some 13 cells cover
+it and its hysteresis (smaller cells fit the disc closer but cost more subscribers and
+more re-declarations).  **Hysteresis**: the cells are those within ``radius + HYSTERESIS_M`` of an
 anchor, moved to the vehicle when it is ``HYSTERESIS_M`` away, so a vehicle is always
 covered to ``radius`` and re-declares only every ``HYSTERESIS_M`` of travel.  New
 subscribers are declared before the old ones are undeclared.
