@@ -31,7 +31,8 @@ from columba.vehicle_sim.server import SimServer
 def test_parse_sysids() -> None:
     assert parse_sysids("3") == (3,)
     assert parse_sysids("1-4,7,9-10") == (1, 2, 3, 4, 7, 9, 10)
-    for bad in ("", "0", "256", "4-2", "a", "1-x"):
+    assert parse_sysids("254-256") == (254, 255, 256)  # vehicle ids past one MAVLink network
+    for bad in ("", "0", "8129", "4-2", "a", "1-x"):
         with pytest.raises(ValueError, match="sysids"):
             parse_sysids(bad)
 
