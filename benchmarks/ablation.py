@@ -1,20 +1,21 @@
 """What costs the time: Columba's safety layer against the paper's gains, one change at a
 time, offline; prints a table per tube.
 
-    nice -n 15 python benchmarks/ablation.py                 # Table 2 and the sine tube
-    nice -n 15 python benchmarks/ablation.py --latency-ms 50 # with 50 ms old neighbour states
+    nice -n 15 python benchmarks/ablation.py                  # Table 2 and the sine tube
+    nice -n 15 python benchmarks/ablation.py --latency-ms 50  # with 50 ms old neighbour states
+    nice -n 15 python benchmarks/ablation.py --random 5       # and five seeded random tubes (N = 20)
 
-Rows: Columba's defaults (:data:`columba.planner.swarm.control.DEFAULTS`), then each
-safety layer turned off or changed on its own (safety discs r_s, the wall offset of xi,
-the discrete safety filter and its rate, the leader pull cap, the pair cap, the wall
-step, the latency margin, the influence bands r_c / r_d, the barriers, the saturation,
-the hierarchy), then the paper's preset (:data:`~columba.planner.swarm.control.PAPER`) at
+Rows: Columba's defaults (:data:`columba.planner.swarm.control.DEFAULTS`), the defaults
+before issue 14 (:data:`PREVIOUS`), then each part of the safety layer changed on its own
+(safety discs r_s, the wall offset of xi and its bend margin, the discrete safety filter,
+its rate and how a pair shares a gap, the leader pull cap, the pair cap, the wall step,
+the latency margin, the influence bands r_c / r_d, the barriers, the saturation, the
+hierarchy), then the paper's preset (:data:`~columba.planner.swarm.control.PAPER`) at
 Columba's 20 Hz control with and without the filter.  Columns: pass-through, its ratio
 to the capacity bound (:mod:`columba.planner.swarm.capacity`), min separation and
 pair-events < 2 r_p, min disc-wall clearance, disc exits, obstacle contacts.  "safe"
-means completed, 0 conflicts, no disc outside the tube and no obstacle contact.
-
-The defaults are the lead's decision (issue 14): this measures, it changes nothing.
+means completed, 0 conflicts, no disc outside the tube and no obstacle contact (on this
+one run; the defaults are chosen on the randomised safety tests too, see ``DEFAULTS``).
 """
 
 from __future__ import annotations
@@ -27,11 +28,17 @@ from pathlib import Path
 from typing import Any
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from scenarios import Scenario, sine, table2  # noqa: E402
+from scenarios import Scenario, random_tube, sine, table2  # noqa: E402
 
 from columba.planner.swarm.control import DEFAULTS, PAPER, ControlParams  # noqa: E402
 from columba.planner.swarm.hierarchy import Hierarchy  # noqa: E402
 from columba.planner.swarm.simulation import simulate  # noqa: E402
+
+
+# The defaults before issue 14: wider safety discs and bands, the filter at half its rate
+# with every gap shared evenly, the leader pull capped, no bend margin.
+PREVIOUS = dataclasses.replace(DEFAULTS, r_s=0.35, r_c=0.8, r_d=0.6, follow_cap=1.5, filter_gamma=0.5,
+                               ahead_share=0.5, side_share=0.5, bend_margin=0.0)
 
 
 def variants() -> list[tuple[str, ControlParams, str | None]]:
@@ -40,24 +47,27 @@ def variants() -> list[tuple[str, ControlParams, str | None]]:
     r = dataclasses.replace
     return [
         ("defaults", d, None),
+        ("previous defaults (before issue 14)", PREVIOUS, None),
+        ("gaps shared evenly (ahead 0.5, side 0.5)", r(d, ahead_share=0.5, side_share=0.5), None),
+        ("ahead share 0.5 (side 0.25)", r(d, ahead_share=0.5), None),
+        ("side share 0.5 (ahead 0.8)", r(d, side_share=0.5), None),
+        ("ahead share 0.9", r(d, ahead_share=0.9), None),
         ("safety discs off (r_s = r_p = 0.25)", r(d, r_s=d.r_p), None),
-        ("r_s = 0.30", r(d, r_s=0.30), None),
+        ("r_s = 0.35", r(d, r_s=0.35), None),
         ("wall offset = r_p (0.25)", r(d, wall_offset_m=d.r_p), None),
+        ("bend margin off", r(d, bend_margin=0.0), None),
+        ("bend margin 1.0 (the whole steady cut)", r(d, bend_margin=1.0), None),
         ("discrete filter off", r(d, filter_gamma=None), None),
-        ("filter gamma = 1.0", r(d, filter_gamma=1.0), None),
-        ("leader pull cap off", r(d, follow_cap=None), None),
-        ("leader pull cap = 3.0 (v_max)", r(d, follow_cap=3.0), None),
+        ("filter gamma = 0.5", r(d, filter_gamma=0.5), None),
+        ("leader pull cap = 1.5", r(d, follow_cap=1.5), None),
         ("no leaders (hierarchy none)", d, "none"),
         ("pair cap off", r(d, pair_cap=None), None),
         ("wall step off", r(d, wall_step=None), None),
         ("latency margin 0", r(d, latency_margin_s=0.0), None),
         ("bands r_c = r_d = 0.4 (paper)", r(d, r_c=0.4, r_d=0.4), None),
+        ("bands r_c = 0.8, r_d = 0.6 (previous)", r(d, r_c=0.8, r_d=0.6), None),
         ("k1 = 1.5 (migration)", r(d, k1=1.5), None),
         ("saturation clip (paper)", r(d, saturation="clip"), None),
-        ("r_s = 0.30, filter gamma 1.0, pull cap off", r(d, r_s=0.30, filter_gamma=1.0, follow_cap=None), None),
-        ("r_s = 0.30, gamma 1.0, r_c = r_d = 0.3", r(d, r_s=0.30, filter_gamma=1.0, r_c=0.3, r_d=0.3), None),
-        ("r_s = r_p, gamma 1.0, r_c = r_d = 0.3, pull cap off",
-         r(d, r_s=d.r_p, filter_gamma=1.0, r_c=0.3, r_d=0.3, follow_cap=None), None),
         ("paper preset, dt = 0.05", r(PAPER, dt=d.dt, time_limit_s=d.time_limit_s,
                                       exit_distance_m=d.exit_distance_m), None),
         ("paper preset, dt = 0.05, + filter", r(PAPER, dt=d.dt, time_limit_s=d.time_limit_s,
@@ -98,9 +108,10 @@ def table(scenario: Scenario, latency_s: float) -> None:
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--latency-ms", type=float, default=0.0)
+    ap.add_argument("--random", type=int, default=0, metavar="K", help="also K seeded random tubes, N = 20")
     args = ap.parse_args(argv)
     t0 = time.monotonic()
-    for s in (table2(20), sine(10, jitter_m=0.0)):
+    for s in (table2(20), sine(10, jitter_m=0.0), *(random_tube(seed, 20) for seed in range(args.random))):
         table(s, args.latency_ms / 1000.0)
     print(f"({time.monotonic() - t0:.0f} s)")
     return 0

@@ -155,6 +155,9 @@ class ControlParams:
     latency_margin_s: float = 0.0  # assumed age of neighbour states for the filter [s]
     position_margin_m: float = 0.0  # position uncertainty per vehicle the law keeps clear of [m]
     disturbance_m_s: float = 0.0  # disturbance speed per vehicle the filter absorbs [m/s]
+    ahead_share: float = 0.5  # the filter's share of a pair's gap taken by the one behind [0.5, 1)
+    side_share: float = 0.5  # each one's share of it when neither is clearly ahead (0, 0.5]
+    bend_margin: float = 0.0  # xi keeps this fraction of the bend cut (|v|^2 / (2 l^2 R)) more from an inner wall
 
     def __post_init__(self) -> None:
         for name in ("r_p", "r_s", "r_c", "r_d", "v_max", "gain_l", "dt", "time_limit_s", "gap_floor_m"):
@@ -162,7 +165,7 @@ class ControlParams:
             if not (np.isfinite(value) and value > 0):
                 raise ValueError(f"controller.{name} must be a positive number, got {value!r}")
         for name in ("k1", "k2", "k3", "k4", "k5", "wall_offset_m", "exit_distance_m", "position_margin_m",
-                     "disturbance_m_s"):
+                     "disturbance_m_s", "bend_margin"):
             value = getattr(self, name)
             if not (np.isfinite(value) and value >= 0):
                 raise ValueError(f"controller.{name} must be a non-negative number, got {value!r}")
@@ -176,6 +179,10 @@ class ControlParams:
             raise ValueError(f"controller.filter_gamma must be in (0, 1] or None, got {self.filter_gamma!r}")
         if self.filter_iterations < 1:
             raise ValueError("controller.filter_iterations must be at least 1")
+        if not (np.isfinite(self.ahead_share) and 0.5 <= self.ahead_share < 1.0):
+            raise ValueError(f"controller.ahead_share must be in [0.5, 1), got {self.ahead_share!r}")
+        if not (np.isfinite(self.side_share) and 0.0 < self.side_share <= 0.5):
+            raise ValueError(f"controller.side_share must be in (0, 0.5], got {self.side_share!r}")
         if not (np.isfinite(self.latency_margin_s) and self.latency_margin_s >= 0):
             raise ValueError("controller.latency_margin_s must be a non-negative number")
         if self.barrier not in ("paper", "gap"):
@@ -198,9 +205,10 @@ class ControlParams:
         """Filtered-position distance beyond which a neighbour has no influence [m]."""
         reach = self.pair_offset_m + 2.0 * self.position_margin_m + self.r_c
         if self.filter_gamma is not None:
-            # the filter's pair constraint can bind while gap < 2 dt v_max / gamma
+            # the filter's pair constraint can bind while gap < dt v_max / (share gamma)
+            share = min(self.ahead_share, 1.0 - self.ahead_share, self.side_share)
             reach = max(reach, 2.0 * self.r_s + self.v_max * self.latency_margin_s + 2.0 * self.position_margin_m
-                        + 2.0 * self.dt * (self.v_max + self.disturbance_m_s) / self.filter_gamma)
+                        + self.dt * (self.v_max + self.disturbance_m_s) / (share * self.filter_gamma))
         return reach
 
     @functools.cached_property
@@ -217,7 +225,8 @@ class ControlParams:
             iterations=int(self.filter_iterations), latency=self.latency_margin_s, wall_offset=self.wall_offset_m,
             exit_distance=self.exit_distance_m, range=self.neighbour_range_m,
             gap_barrier=self.barrier == "gap", priority=self.saturation == "priority", r_p=self.r_p,
-            pos_margin=self.position_margin_m, disturbance=self.disturbance_m_s,
+            pos_margin=self.position_margin_m, disturbance=self.disturbance_m_s, ahead_share=self.ahead_share,
+            side_share=self.side_share,
         )
 
     # ------------------------------------------------------------ exchange
@@ -295,21 +304,28 @@ PAPER = ControlParams(
 
 # Columba's defaults: what a user gets for real flights (20 Hz control, ~50 ms state
 # latency).  The paper's gains, vehicle size and speed; barriers measured from safety
-# discs r_s = r_p + 0.1 m (2 r_s = 0.7 m between filtered positions) with 0.8 m / 0.6 m
+# discs r_s = r_p + 0.05 m (2 r_s = 0.6 m between filtered positions) with 0.5 m / 0.3 m
 # influence bands beyond them; xi kept 0.3 m from the walls (a vehicle's disc, r_p, plus
-# a little: in a planned tube the wall is where the obstacle clearance runs out);
-# priority saturation (wall > neighbours > task); the discrete safety filter
-# at gamma = 0.5 per 50 ms period, with neighbour gaps shortened by 50 ms at v_max for
-# stale states; leader pull capped at half of v_max; a 3 m run-out past the line.
-# Chosen so the randomised safety test (tests/planner/swarm/test_safety_montecarlo.py: random
-# tubes, 2..50 vehicles, jitter, fresh and 50 ms-old neighbour states) sees no pair
-# closer than 2 r_p, no exit and every run completing.
+# a little: in a planned tube the wall is where the obstacle clearance runs out) and, in a
+# bend, half the bend cut more from its inner wall; priority saturation (wall >
+# neighbours > task); the discrete safety filter at gamma = 1 per 50 ms period, with
+# neighbour gaps shortened by 50 ms at v_max for stale states, the one behind taking 0.8
+# of a gap to a neighbour clearly ahead (the one ahead 0.2) and each 0.25 of a gap to a
+# neighbour beside it; no leader pull cap; a 3 m run-out past the line.
+# Chosen (issue 14, benchmarks/ablation.py) as the fastest set on Table 2 that keeps the
+# randomised safety tests (tests/planner/swarm/test_safety_montecarlo.py: random tubes,
+# 2..50 vehicles, jitter, fresh and 50 ms-old neighbour states; test_safety_discs_latency.py:
+# 100 ms, half the cases the own state 100 ms old and uncompensated) free of pairs closer
+# than 2 r_p, exits and incomplete runs -- also on seeds beyond the tests' (100 and 56).
+# The previous set (r_s 0.35, r_c 0.8, r_d 0.6, gamma 0.5 shared evenly, pull cap 1.5)
+# took 11.1 s on Table 2; this one 7.2 s (its capacity bound 2.9 s; see the README).
 DEFAULTS = ControlParams(
     k1=1.0, k2=1.0, k3=1.0, k4=0.5, k5=0.5,
-    r_p=0.25, r_s=0.35, r_c=0.8, r_d=0.6, v_max=3.0,
+    r_p=0.25, r_s=0.3, r_c=0.5, r_d=0.3, v_max=3.0,
     gain_l=4.0, dt=0.05, time_limit_s=120.0,
     barrier="gap", saturation="priority", wall_offset_m=0.3, pair_cap=6.0,
-    exit_distance_m=3.0, follow_cap=1.5, wall_step=0.5, filter_gamma=0.5, latency_margin_s=0.05,
+    exit_distance_m=3.0, follow_cap=None, wall_step=0.5, filter_gamma=1.0, latency_margin_s=0.05,
+    ahead_share=0.8, side_share=0.25, bend_margin=0.5,
 )
 
 
@@ -320,10 +336,56 @@ def _radius_slope(tube: Tube) -> FloatArray:
     return np.gradient(tube.radius, tube.s)
 
 
+@functools.lru_cache(maxsize=16)
+def _curvature(tube: Tube) -> FloatArray:
+    """Signed curvature of the centre line at every sample [1/m] (> 0: turning left,
+    towards the normal)."""
+    dtx = np.gradient(tube.tangent[:, 0], tube.s)
+    dty = np.gradient(tube.tangent[:, 1], tube.s)
+    return tube.tangent[:, 0] * dty - tube.tangent[:, 1] * dtx
+
+
+def bend_cut(speed: ArrayLike, path_radius: ArrayLike, gain_l: float) -> FloatArray:
+    """How far inside a bend of radius ``path_radius`` [m] the vehicle flies when its
+    filtered position goes round it at ``speed`` [m/s] [m].
+
+    In the vehicle model the velocity lags the command, so on a circle of radius ``R``
+    taken at angular rate ``w = speed / R`` the vehicle ``p = xi - v / l`` runs on the
+    circle of radius ``R / sqrt(1 + (w / l)^2)`` (the steady state; about
+    ``speed^2 / (2 l^2 R)`` inside).  Through Table 2's bend over obstacle 2 (its inner
+    wall 0.8 m from the obstacle's centre) at 2.8 m/s that is 0.17 m in the steady state
+    and 0.05 m measured in the short bend: more than the 0.05 m the wall offset keeps
+    beyond ``r_p``."""
+    kappa = 1.0 / np.maximum(np.asarray(path_radius, dtype=float), 1e-6)  # 0 on a straight (r = inf)
+    lag = np.asarray(speed, dtype=float) / gain_l
+    root = np.sqrt(1.0 + (lag * kappa) ** 2)
+    # R (1 - 1 / sqrt(1 + w^2)) with w = lag / R, without the cancellation
+    return lag * lag * kappa / (root * (1.0 + root))
+
+
+def _inner_wall_margin(proj: Projection, tube: Tube, speed: FloatArray | None,
+                       params: ControlParams) -> tuple[FloatArray, FloatArray]:
+    """``(radius, lateral)`` as the kernel reads them, with the inner wall of a bend moved
+    in by ``bend_margin`` times :func:`bend_cut` (the outer wall stays where it is): the
+    kernel's left gap is ``radius - lateral``, its right gap ``radius + lateral``."""
+    if params.bend_margin <= 0.0 or speed is None:
+        return proj.radius, proj.lateral
+    kappa = np.interp(proj.s, tube.s, _curvature(tube))
+    with np.errstate(divide="ignore"):
+        centre = 1.0 / np.abs(kappa)  # inf on a straight
+    # the inner wall's radius of curvature plus the offset xi keeps from it
+    path = np.maximum(centre - proj.radius + params.wall_offset_eff_m, 0.05)
+    cut = params.bend_margin * bend_cut(speed, path, params.gain_l)
+    cut = np.where(np.isfinite(centre), np.minimum(cut, 0.5 * proj.radius), 0.0)
+    side = np.where(kappa > 0.0, 1.0, -1.0)  # +1: the left wall is inside the bend
+    return proj.radius - 0.5 * cut, proj.lateral + side * 0.5 * cut
+
+
 def _law(
     xi: FloatArray, agent_id: NDArray[np.int64], proj: Projection, done: NDArray[np.bool_],
     follow: FloatArray, src: FloatArray, src_id: NDArray[np.int64], tube: Tube, params: ControlParams,
     stationary: FloatArray | None = None, hold: NDArray[np.bool_] | None = None,
+    speed: FloatArray | None = None,
 ) -> FloatArray:
     from columba.planner.swarm.detour import detour_terms
     from columba.planner.swarm.kernels import agent_commands
@@ -333,8 +395,10 @@ def _law(
     else:
         side = np.zeros_like(xi)
     slope = np.interp(proj.s, tube.s, _radius_slope(tube))
+    radius, lateral = _inner_wall_margin(proj, tube, speed, params)
     return agent_commands(
-        np.ascontiguousarray(xi), agent_id, proj.along, proj.tangent, proj.normal, proj.lateral, proj.radius,
+        np.ascontiguousarray(xi), agent_id, proj.along, proj.tangent, proj.normal, np.ascontiguousarray(lateral),
+        np.ascontiguousarray(radius),
         np.ascontiguousarray(done), np.ascontiguousarray(follow),
         np.zeros(len(xi), dtype=np.bool_) if hold is None else np.ascontiguousarray(hold, dtype=np.bool_),
         np.ascontiguousarray(slope), side, np.ascontiguousarray(src, dtype=float),
@@ -465,7 +529,8 @@ def local_commands(
     stationary = None if stationary_xi is None else np.asarray(stationary_xi, dtype=float).reshape(-1, 2)
     return _law(xi, np.asarray(agent_ids, dtype=np.int64).ravel(), proj, done, follow,
                 np.asarray(sources_xi, dtype=float).reshape(-1, 2),
-                np.asarray(sources_id, dtype=np.int64).ravel(), tube, params, stationary=stationary, hold=hold)
+                np.asarray(sources_id, dtype=np.int64).ravel(), tube, params, stationary=stationary, hold=hold,
+                speed=np.linalg.norm(v, axis=1))
 
 
 def _follow(
@@ -554,7 +619,8 @@ def pigeon_commands(
         follow = _follow(xi, v, fol, lead, kx, kv, done, params)
     else:
         follow = np.zeros((n, 2))
-    return _law(xi, rows, proj, done, follow, src, src_id, tube, params, stationary=src[n:])
+    return _law(xi, rows, proj, done, follow, src, src_id, tube, params, stationary=src[n:],
+                speed=np.linalg.norm(v, axis=1))
 
 
 def warm_up() -> None:

@@ -50,6 +50,18 @@ class LawParams(NamedTuple):
     r_p: float  # physical radius [m]: the filter's pair offset towards a neighbour that yields
     pos_margin: float  # position-uncertainty margin per vehicle [m] (0: off)
     disturbance: float  # disturbance-speed bound per vehicle [m/s] (0: off)
+    ahead_share: float = 0.5  # the filter's share of a pair's gap for the one behind (0.5: even)
+    side_share: float = 0.5  # each one's share for a neighbour neither clearly ahead nor behind
+
+
+# The safety filter's cones (``ahead_share``): a neighbour within AHEAD_COS of the agent's
+# tangent is clearly ahead, one beyond -BEHIND_COS clearly behind.  Their half-angles
+# (25 and 65 degrees) add up to 90: whenever one agent of a pair sees the other clearly
+# ahead, the other sees it clearly behind, provided their tangents (and their views of
+# each other) differ by less than 40 degrees -- so their shares never add up to more
+# than the whole gap.
+AHEAD_COS = 0.9063077870366499  # cos 25 deg
+BEHIND_COS = 0.42261826174069944  # cos 65 deg
 
 # Two neighbour constraints whose directions are within this of opposite are merged
 # into one slab (see the safety filter in :func:`agent_commands`) [deg]
@@ -282,7 +294,16 @@ def agent_commands(
                             off = 2.0 * lp.r_p
                         # measured gap less both vehicles' position margins; the disturbance
                         # may close it by w_d dt per vehicle and period on top of the command
-                        bound = gamma * max(dist - off - v_max * latency - 2.0 * m_p, 0.0) / (2.0 * dt)
+                        # this agent's share of the gap: even, or (ahead_share) most of it for
+                        # the one behind and the rest for the one ahead, so a stream can follow
+                        # at the distance one period at speed needs, not twice it
+                        share = lp.side_share
+                        ahead = -(rx * tangent[i, 0] + ry * tangent[i, 1]) * inv
+                        if ahead >= AHEAD_COS:
+                            share = lp.ahead_share
+                        elif ahead <= -BEHIND_COS:
+                            share = 1.0 - lp.ahead_share
+                        bound = share * gamma * max(dist - off - v_max * latency - 2.0 * m_p, 0.0) / dt
                         bound = max(bound - w_d, 0.0)
                         if recover:
                             # the hard limit: the discs plus both margins.  Inside the hold
@@ -295,7 +316,7 @@ def agent_commands(
                             # pinned, and no filtered position is let nearer than the law
                             # lets it in calm (|p - xi| = |v| / l needs that allowance)
                             hard = dist - 2.0 * lp.r_p - 2.0 * m_p
-                            yielded = gamma * max(hard - v_max * latency, 0.0) / (2.0 * dt)
+                            yielded = share * gamma * max(hard - v_max * latency, 0.0) / dt
                             bound = max(bound, yielded)
                             rec = w_d - hard / (2.0 * dt)
                             if rec > 0.0:

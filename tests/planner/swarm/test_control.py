@@ -228,7 +228,9 @@ def test_stale_vehicles_as_obstacles_repel_like_neighbours() -> None:
     t = straight(3.0)
     p = dataclasses.replace(DEFAULTS, k1=0.0)
     xi = np.array([[5.0, 0.0]])
-    obs = np.array([[5.0 + 2 * p.r_s + 0.3, 0.0]])
+    # close enough that the repulsion takes the whole speed budget: the side-step around
+    # a stationary vehicle (served after the neighbours) then adds nothing
+    obs = np.array([[5.0 + 2 * p.r_s + 0.15, 0.0]])
     vec = pigeon_commands(xi, np.zeros((1, 2)), t, p, None, obstacles_xi=obs)
     one = pigeon_command(xi[0], np.zeros(2), t, p, neighbours_xi=obs, leaders_xi=np.empty((0, 2)),
                          leaders_v=np.empty((0, 2)))

@@ -19,10 +19,16 @@ from columba.planner.swarm.simulation import mission_tube
 CONFIGS = Path(__file__).resolve().parents[3] / "configs"
 
 
-def fly_with_one_frozen(config: str, victim: int, freeze_at_s: float, limit_s: float = 40.0):
+def fly_with_one_frozen(config: str, victim: int, freeze_at_s: float, limit_s: float = 40.0, brake: bool = False):
     """The mission's swarm; ``victim`` stops dead at ``freeze_at_s`` and stays (its agent
     died, its autopilot holds); the others see it as a stationary point.  Returns the
-    frozen position, how many others passed, and the smallest centre distance."""
+    frozen position, how many others passed, and the smallest centre distance.
+
+    ``brake``: the victim stops as the vehicle model does on a zero command (its velocity
+    decays at the rate l, its filtered position ``xi`` -- where it comes to rest -- stays
+    put, and the others see that point), instead of in one step: a vehicle cannot stop
+    dead, and a stream that follows at less than its stopping distance ``2 r_p + v / l``
+    (Columba's defaults do, see the README) cannot keep ``2 r_p`` from one that does."""
     m = load_mission(CONFIGS / config)
     tube, params = mission_tube(m), ControlParams.from_spec(m.controller)
     ids = tuple(range(1, m.swarm.count + 1))
@@ -39,7 +45,7 @@ def fly_with_one_frozen(config: str, victim: int, freeze_at_s: float, limit_s: f
     while t < limit_s:
         xi = filtered_position(p, v, params.gain_l)
         if frozen is None and t >= freeze_at_s:
-            frozen = p[victim - 1].copy()
+            frozen = (xi if brake else p)[victim - 1].copy()
         if frozen is None:
             cmd = pigeon_commands(xi, v, tube, params, h, ids=ids)
         else:
@@ -48,7 +54,7 @@ def fly_with_one_frozen(config: str, victim: int, freeze_at_s: float, limit_s: f
                                         obstacles_xi=frozen[None])
         for _ in range(5):
             p, v = step(p, v, cmd, params.gain_l, params.v_max, params.dt / 5, None)
-            if frozen is not None:
+            if frozen is not None and not brake:
                 p[victim - 1], v[victim - 1] = frozen, 0.0
         t += params.dt
         d = np.linalg.norm(p[:, None] - p[None], axis=2)
@@ -72,7 +78,9 @@ def test_the_swarm_steps_around_a_vehicle_frozen_in_a_wide_tube(seed: int) -> No
 
 
 def test_where_the_tube_is_too_narrow_beside_it_the_swarm_queues_without_a_conflict() -> None:
-    tube, params, frozen, passed, min_sep = fly_with_one_frozen("paper_table2.toml", 6, 2.9, limit_s=25.0)
+    # vehicle 12 stops in the single-file section over obstacle 2, braking as a vehicle does
+    tube, params, frozen, passed, min_sep = fly_with_one_frozen("paper_table2.toml", 12, 2.5, limit_s=25.0,
+                                                                brake=True)
     room = passage_room(tube, frozen[None], params)[0]
     assert not room.passable and max(room.left_m, room.right_m) < room.need_m
     assert passed < 19  # some queue behind it (the daemon ends such a mission with the reason)

@@ -83,28 +83,24 @@ def test_columba_plan_refuses_with_exit_2_and_a_line_naming_the_field(tmp_path: 
 
 
 # Seeds of the sine tube in 2 m/s wind + 0.5 m/s gusts (rejected over 4 s) that the
-# margin-free law flies into a conflict in the start pack within 2 s (min 0.397 m and
-# 0.472 m): benchmarks/field_mc.py's row ``wind``, runs 15 and 89 (field seed, wind N, E).
+# margin-free law of the defaults before issue 14 flew into a conflict in the start pack
+# within 2 s (min 0.397 m and 0.472 m): benchmarks/field_mc.py's row ``wind``, runs 15 and
+# 89 (field seed, wind N, E).  The issue-14 defaults keep 2 r_p there without margins too
+# (and in field_mc's first 60 ``wind`` runs, whole passages): the margins stay for the
+# guarantee, which the declared plan must keep.
 GUSTY = ((15, 1.352185802965114, -1.4736327745607418), (89, 1.8389647192410703, -0.7862625270141084))
 
 
-@pytest.mark.parametrize("margins", [False, True])
-def test_the_sine_tube_in_gusts(margins: bool) -> None:
+def test_the_sine_tube_in_gusts() -> None:
     base = load_mission(SINE)
     tube = mission_tube(base)
     declared = base.model_copy(update={"conditions": ConditionsSpec(gust_m_s=0.5, wind_m_s=2.0)})
     check_mission(declared)
-    worst = []
     for seed, north, east in GUSTY:
         spec = FieldSpec(gust_m_s=0.5, gust_tau_s=2.0, wind_rejection_tau_s=4.0, wind_north_m_s=north,
                          wind_east_m_s=east, seed=seed)
-        if margins:  # what the plan flies: the declared conditions' margins, the whole passage
-            m = simulate(declared, tube=tube, record=False, field=spec).metrics
-            assert m["completed"]
-            assert m["conflicts"] == 0 and m["min_separation_m"] >= 0.5, (seed, m["min_separation_m"])
-            assert m["obstacle_contacts"] == 0 and m["disc_exits"] == 0
-        else:  # the reason for the margins: without them a gust closes the start pack
-            m = simulate(base, tube=tube, record=False, field=spec, time_limit_s=2.0).metrics
-        worst.append(m["min_separation_m"])
-    if not margins:
-        assert max(worst) < 0.5, worst
+        # what the plan flies: the declared conditions' margins, the whole passage
+        m = simulate(declared, tube=tube, record=False, field=spec).metrics
+        assert m["completed"]
+        assert m["conflicts"] == 0 and m["min_separation_m"] >= 0.5, (seed, m["min_separation_m"])
+        assert m["obstacle_contacts"] == 0 and m["disc_exits"] == 0
