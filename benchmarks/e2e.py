@@ -343,12 +343,14 @@ def run_one(
     lat: list[float] = []
     phases: dict[str, int] = {}
     faults = stalls = batches = steps = 0
+    queued = 0.0
     for f in out.glob("agents-*-stats.json"):
         stats = json.loads(f.read_text())
         for a in stats["agents"].values():
             lat.extend(a["latency_s"][-int(window_s * rate_hz * 2):])
             phases[a["phase"]] = phases.get(a["phase"], 0) + 1
             faults += a.get("fault_episodes", 0)
+            queued = max(queued, a.get("max_queued_s") or 0.0)
             stalls += a.get("stall_episodes", 0)
         control = stats.get("control") or {}
         batches += control.get("batches", 0)
@@ -357,6 +359,7 @@ def run_one(
     row["fault_episodes"], row["stall_episodes"] = faults, stalls
     row["phases"] = phases
     row["steps_per_batch"] = round(steps / batches, 1) if batches else None
+    row["max_queued_ms"] = round(1000 * queued, 1)  # the largest telemetry backlog delay an agent estimated
     row["latency_p50_ms"] = round(1000 * pct(lat, 50), 2)
     row["latency_p99_ms"] = round(1000 * pct(lat, 99), 2)
     return row

@@ -598,6 +598,8 @@ class Agent:
                     self.law_failed(err)
             self.finish_step(pending, cmd)
 
+    HOLD_DECAY_S = 1.0  # a late step's hold time decays over this long [s] (begin_step)
+
     def begin_step(self) -> PendingStep | None:
         """First half of a step: the own state from the latest sample; whether the law is due.
 
@@ -607,8 +609,15 @@ class Agent:
         sample = self._last_sample
         now_mono = self.clock.monotonic()
         gap = now_mono - self._last_send_mono
-        if gap < 1.0:  # the hold time of each command: rises at once, decays slowly
-            self._hold_s = gap if gap > self._hold_s else self._hold_s + 0.1 * (gap - self._hold_s)
+        if gap < 1.0:
+            # The hold time of each command (the law's dt and speed limit follow it:
+            # neighbours.degraded): rises at once, decays over HOLD_DECAY_S.  A loop that
+            # ran late once on a starved machine is likely late again, and its next
+            # late step is not known in advance: the vehicle stays slower for a while.
+            # Within a millisecond of the interval it is the interval (the law rounds
+            # the hold up to 5 ms: a trace above the period would cost 10 % of speed).
+            self._hold_s = gap if gap > self._hold_s or self._hold_s - gap < 0.001 else \
+                self._hold_s + (1.0 - math.exp(-gap / self.HOLD_DECAY_S)) * (gap - self._hold_s)
         self._last_send_mono = now_mono
         due = self._due_mono + self._period
         self._due_mono = due if due > now_mono - self._period else now_mono + self._period
@@ -617,7 +626,10 @@ class Agent:
             self._stepped_mono = now_mono  # a step, with nothing to send
             return None
         valid = math.isfinite(sum(sample.p_xy) + sum(sample.v_xy) + sample.altitude_m + sample.climb_m_s)
-        fresh = valid and now_mono - sample.received_mono <= self.config.own_timeout_s
+        # its age counts from when it likely reached the host, not from when MAVSDK's
+        # backlog handed it over (Telemetry.queued_s; 0 unless the process is starved)
+        arrived = sample.received_mono - sample.queued_s
+        fresh = valid and now_mono - arrived <= self.config.own_timeout_s
         p = np.asarray(sample.p_xy)
         v = np.asarray(sample.v_xy)
         gain_l = (flight.params if flight else DEFAULTS).gain_l  # no plan yet: the defaults' vehicle model
@@ -636,7 +648,6 @@ class Agent:
         # process, which grows when the process is loaded).  Published: xi now, i.e.
         # without the last half round trip.
         rtt = self.rtt_s
-        arrived = sample.received_mono
         xi_now = xi + self._carried(arrived - rtt, now_mono)
         xi_pub = xi + self._carried(arrived - rtt, now_mono - 0.5 * rtt) if rtt > 0 else xi_now
         hold_xy = None
@@ -1204,7 +1215,7 @@ class Agent:
         standing still, and it rejoins as any vehicle that comes into offboard.
         """
         sample = self._last_sample
-        fresh = sample is not None and now - sample.received_mono <= self.config.own_timeout_s
+        fresh = sample is not None and now - (sample.received_mono - sample.queued_s) <= self.config.own_timeout_s
         stepping = now - self._stepped_mono <= self.config.stall_periods * self._period  # the control thread is back
         if (self.command != "start" or self.resumes >= self.config.resume_limit or self.finished or not fresh
                 or not stepping):

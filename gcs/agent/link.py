@@ -70,6 +70,9 @@ class Telemetry:
         altitude_m: height above the local origin [m, up] (= -down).
         climb_m_s: vertical speed [m/s, up].
         received_mono: the clock's ``monotonic()`` when the sample reached this process [s].
+        queued_s: how long it likely waited on its way in before that (MAVSDK's own
+            backlog, a starved process: :class:`ArrivalDelay`) [s]; its age is counted
+            from ``received_mono - queued_s``.
     """
 
     p_xy: tuple[float, float]
@@ -77,6 +80,7 @@ class Telemetry:
     altitude_m: float
     climb_m_s: float
     received_mono: float
+    queued_s: float = 0.0
 
     @classmethod
     def from_ned(
@@ -94,6 +98,49 @@ class Telemetry:
             x, y, up = frame.to_plane(*position_ned)
         vx, vy, climb = ned_scalars_to_plane(*velocity_ned)
         return cls((x, y), (vx, vy), up, climb, received_mono)
+
+
+class ArrivalDelay:
+    """How late a periodic stream's samples arrive, from their arrival times alone.
+
+    MAVSDK hands over LOCAL_POSITION_NED without the vehicle's ``time_boot_ms``, and
+    a sample that waited in its backlog (a starved process: MAVSDK's threads or ours
+    did not run) is stamped fresh when it finally reaches the agent: hundreds of ms
+    old, it would be flown on -- and published to the neighbours -- as now.  The
+    vehicle sends on a fixed schedule (PX4 and the simulator: one interval after the
+    last due time), so the delay grows by every gap longer than the stream's period
+    and shrinks by every shorter one (a backlog delivered in a burst): the Lindley
+    recursion ``d = max(0, d + gap - period)``, with the period averaged over about
+    ``PERIOD_SAMPLES`` samples.  A lost sample reads as one period of delay, which
+    fades over ``FADE_S`` of samples; a long silence restarts the estimate.
+    Conservative: a late sender reads as a late sample.
+    """
+
+    PERIOD_SAMPLES = 100
+    FADE_S = 2.0
+
+    __slots__ = ("delay_s", "period_s", "_last", "_count")
+
+    def __init__(self) -> None:
+        self.delay_s = 0.0
+        self.period_s = 0.0
+        self._last = -math.inf
+        self._count = 0
+
+    def arrived(self, now: float) -> float:
+        """One sample arrived at ``now`` [s]: its estimated delay [s]."""
+        gap = now - self._last
+        self._last = now
+        if not 0.0 <= gap < 1.0:  # the first sample, or after a silence: nothing to compare
+            self.delay_s = 0.0
+            return 0.0
+        self._count += 1
+        self.period_s += max(1.0 / self._count, 1.0 / self.PERIOD_SAMPLES) * (gap - self.period_s)
+        if self._count < 5:  # the period not known yet
+            return 0.0
+        d = self.delay_s + gap - self.period_s
+        self.delay_s = d * math.exp(-min(gap, self.period_s) / self.FADE_S) if d > 0.0 else 0.0
+        return self.delay_s
 
 
 _PV_UNPACK = struct.Struct("6f").unpack  # MAVSDK's PositionVelocityNed: (north, east, down) [m], then [m/s], float32
@@ -258,6 +305,8 @@ class VehicleLink:
         self.frame: LocalFrame | None = None
         self.origin_error: str | None = "not asked yet"  # why the origin is not known (None once it is)
         self.samples_unmapped = 0  # samples dropped while the frame was not known
+        self.arrival = ArrivalDelay()  # how late the position samples arrive (Telemetry.queued_s)
+        self.max_queued_s = 0.0  # the largest such delay seen [s] (benchmarks, logs)
         self._origin_task: asyncio.Task[None] | None = None
 
     # ------------------------------------------------------------------ plumbing
@@ -413,12 +462,15 @@ class VehicleLink:
                               north_m_s: float, east_m_s: float, down_m_s: float) -> None:
         """One LOCAL_POSITION_NED sample (the vehicle's local NED) into the plane."""
         now = self._clock.monotonic()
+        queued = self.arrival.arrived(now)
         frame = self.frame
         if frame is None:  # local NED means nothing in the plane without the vehicle's origin
             self.samples_unmapped += 1
             return
+        if queued > self.max_queued_s:
+            self.max_queued_s = queued
         x, y, up = frame.to_plane(north_m, east_m, down_m)
-        sample = Telemetry((x, y), (east_m_s, north_m_s), up, -down_m_s, now)
+        sample = Telemetry((x, y), (east_m_s, north_m_s), up, -down_m_s, now, queued)
         self.last = sample
         callback = self._on_telemetry
         if callback is not None and not self._closed:

@@ -657,7 +657,8 @@ class AgentRunner:
         c = self._control
         data = {
             str(i): {"setpoints": a.stats.setpoints, "latency_s": a.stats.latency_s, "phase": a.phase,
-                     "stall_episodes": a.stall_episodes, "fault_episodes": a.fault_episodes, "error": a.error}
+                     "stall_episodes": a.stall_episodes, "fault_episodes": a.fault_episodes, "error": a.error,
+                     "max_queued_s": getattr(a.link, "max_queued_s", None)}
             for i, a in self.agents.items()
         }
         Path(path).write_text(json.dumps({"elapsed_s": self.clock.monotonic() - self.started_mono, "agents": data,

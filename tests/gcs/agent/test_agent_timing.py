@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import asyncio
 import logging
+import math
 from collections.abc import Callable
 
 import numpy as np
@@ -208,7 +209,7 @@ def test_a_neighbour_whose_agent_is_gone_is_silent_at_once() -> None:
 def test_a_late_loop_flies_with_more_cautious_parameters() -> None:
     """On time, the plan's parameters; a step 83 ms after the last one, the filter is
     given dt = 85 ms and the speed limit shrinks by dt/hold; the measured hold decays
-    slowly, so the next on-time step is still cautious; a neighbour's state 0.207 s old
+    slowly (over Agent.HOLD_DECAY_S), so the next on-time step is still cautious; a neighbour's state 0.207 s old
     sets the latency margin to 0.21 s."""
     far = (20.0, 0.0)  # vehicle 3: never heard (at its plan start) until the last step
     rig = Rig([VehiclePlan(sysid=1, level=0, leaders=[], start_xy=(2.0, 0.0)),
@@ -243,18 +244,70 @@ def test_a_late_loop_flies_with_more_cautious_parameters() -> None:
     np.testing.assert_allclose(cmd, rig.law(xi, v, neighbours=[xi2, far], params=late), atol=1e-9)
     assert np.linalg.norm(cmd) <= late.v_max + 1e-9
 
-    cmd, xi, held = step_after(PERIOD)  # ... and decays slowly
-    hold += 0.1 * (held - hold)
+    cmd, xi, held = step_after(PERIOD)  # ... and decays slowly (over HOLD_DECAY_S)
+    hold += (1.0 - math.exp(-held / Agent.HOLD_DECAY_S)) * (held - hold)
     slower = degraded(on_time, hold, 0.0)
-    assert slower.dt == pytest.approx(0.08)
+    assert slower.dt == pytest.approx(0.085)  # 81 ms held: still rounded up to 85 ms
     np.testing.assert_allclose(cmd, rig.law(xi, v, neighbours=[xi2, far], params=slower), atol=1e-9)
 
     rig.hear(3, far, still, still, age_s=0.207 - PERIOD)  # 0.207 s old at the next step
     cmd, xi, held = step_after(PERIOD)
-    hold += 0.1 * (held - hold)
+    hold += (1.0 - math.exp(-held / Agent.HOLD_DECAY_S)) * (held - hold)
     old = degraded(on_time, hold, rig.clock.wall() - rig.heard.stamp[3])
     assert old.latency_margin_s == pytest.approx(0.21)
     np.testing.assert_allclose(cmd, rig.law(xi, v, neighbours=[xi2, far], params=old), atol=1e-9)
+
+
+def test_a_sample_that_waited_in_a_backlog_is_as_old_as_it_waited() -> None:
+    """A starved process: MAVSDK hands over a sample that waited 90 ms in its backlog
+    (Telemetry.queued_s).  The agent flies it as 90 ms old -- carried forward on the
+    command in effect since it left the vehicle, and published so -- and one that
+    waited longer than own_timeout_s gets zero velocity, as any stale sample."""
+    rig = Rig([VehiclePlan(sysid=1, level=0, leaders=[], start_xy=(2.0, 0.0))])
+    p, v = (2.0, 0.3), (1.0, 0.0)
+    sent = []
+    for _ in range(2):
+        rig.telemetry(p, v)
+        sent.append(rig.last)
+        rig.clock.advance(PERIOD)
+    assert np.linalg.norm(sent[0]) > 0.5
+    queued = 0.09  # it left the vehicle 90 ms ago: 40 ms of the first command, 50 of the second
+    rig.agent.on_telemetry(Telemetry(p, v, ALTITUDE, 0.0, rig.clock.monotonic(), queued))
+    carried = _xi(p, v) + sent[0] * (queued - PERIOD) + sent[1] * PERIOD
+    assert rig.published[-1].xi == pytest.approx(tuple(carried), abs=1e-5)  # (sent as float32)
+    np.testing.assert_allclose(rig.last, rig.law(carried, v), atol=1e-9)
+    rig.clock.advance(PERIOD)
+    rig.agent.on_telemetry(Telemetry(p, v, ALTITUDE, 0.0, rig.clock.monotonic(), CONFIG.own_timeout_s + 0.01))
+    assert rig.link.setpoints[-1] == ((0.0, 0.0), 0.0)
+    assert rig.published[-1].v_cmd == (0.0, 0.0)
+
+
+def test_after_an_overrun_the_vehicle_stays_slower_for_a_while() -> None:
+    """The own loop overruns once (a step 300 ms after the last: the process was
+    starved).  Its next late step is not known in advance, so the speed limit follows
+    the hold time, which rises at once and decays over HOLD_DECAY_S: half a second of
+    on-time steps later the command is still under half the speed limit, and after
+    six seconds the vehicle flies at the planned speed again."""
+    rig = Rig([VehiclePlan(sysid=1, level=0, leaders=[], start_xy=(2.0, 0.0))])
+    v = (1.0, 0.0)
+    on_time = rig.agent.flight.params
+    t = 0.0
+
+    def step_after(gap: float) -> float:
+        nonlocal t
+        rig.clock.advance(gap)
+        t += gap
+        rig.telemetry((2.0 + 0.2 * t, 0.0), v)
+        return float(np.linalg.norm(rig.last))
+
+    full = max(step_after(PERIOD) for _ in range(5))
+    assert full == pytest.approx(on_time.v_max, rel=1e-3)  # an empty tube ahead: full speed
+    assert step_after(0.3) <= on_time.v_max * on_time.dt / 0.3 + 1e-9
+    speeds = [step_after(PERIOD) for _ in range(10)]  # half a second on time
+    assert max(speeds) < 0.5 * on_time.v_max
+    assert speeds == sorted(speeds)  # recovering
+    again = [step_after(PERIOD) for _ in range(int(6.0 / PERIOD))]
+    assert again[-1] == pytest.approx(on_time.v_max, rel=1e-3)
 
 
 async def _until(predicate: Callable[[], bool], timeout_s: float = 5.0) -> None:

@@ -32,3 +32,40 @@ def test_the_scalar_forms_are_the_array_forms() -> None:
         np.testing.assert_array_equal([n, e, d], plane_to_ned([x, y], up))
         np.testing.assert_array_equal([n, e, d], plane_velocity_to_ned([x, y], -up))
         assert ned_scalars_to_plane(n, e, d) == (x, y, up)
+
+
+def test_a_backlog_delivered_late_reads_as_its_delay() -> None:
+    """The link's position samples (a 20 Hz stream) arrive on time, then stop for
+    300 ms (a starved process) and the six sent meanwhile arrive at once: each is
+    handed to the agent with about the delay it really had (300, 250 ... 50 ms), not
+    as fresh; on time again, the estimate is about zero."""
+    from columba.gcs.agent.link import VehicleLink
+    from columba.gcs.clock import ManualClock
+    from columba.planner.mission.frames import DEFAULT_ANCHOR
+
+    clock = ManualClock()
+    link = VehicleLink(1, clock=clock)
+    link.set_anchor(DEFAULT_ANCHOR)
+    link.set_origin(DEFAULT_ANCHOR)
+    samples: list[Telemetry] = []
+    link.on_telemetry(samples.append)
+    rng = np.random.default_rng(1)
+    t0 = clock.monotonic()
+    for k in range(100):  # on time, with up to 3 ms of jitter
+        clock.advance(t0 + 0.05 * k + rng.uniform(0.0, 0.003) - clock.monotonic())
+        link._on_position_velocity(1.0, 2.0, -3.0, 0.5, 0.0, 0.0)
+    assert max(s.queued_s for s in samples[5:]) < 0.005
+    assert samples[-1].p_xy == (2.0, 1.0) and samples[-1].altitude_m == 3.0
+    late = t0 + 0.05 * 99 + 0.3  # the samples sent at +50 ... +300 ms arrive here
+    got = []
+    for j in range(6):
+        clock.advance(late + 0.0005 * j - clock.monotonic())
+        link._on_position_velocity(1.0, 2.0, -3.0, 0.5, 0.0, 0.0)
+        got.append(samples[-1].queued_s)
+    true = [0.25 - 0.05 * j for j in range(6)]  # how long each waited
+    np.testing.assert_allclose(got, true, atol=0.03)
+    assert link.max_queued_s == max(got)
+    for k in range(1, 60):  # on time again
+        clock.advance(late + 0.0025 + 0.05 * k - clock.monotonic())
+        link._on_position_velocity(1.0, 2.0, -3.0, 0.5, 0.0, 0.0)
+    assert samples[-1].queued_s < 0.03
