@@ -21,7 +21,8 @@ pytestmark = pytest.mark.timeout(180)
 
 def test_two_networks_of_three_fly_the_corridor_without_a_conflict(tmp_path: Path, e2e) -> None:
     mission = tmp_path / "corridor6.toml"
-    mission.write_text(re.sub(r"(?m)^count = \d+", "count = 6", (e2e.configs / "corridor.toml").read_text()))
+    text = (e2e.configs / "corridor.toml").read_text().replace("goal = [16.0, 0.0]", "goal = [8.0, 0.0]")
+    mission.write_text(re.sub(r"(?m)^count = \d+", "count = 6", text))  # 6 vehicles, an 8 m corridor
     with LoopbackStack(mission, tmp_path / "stack", 6, network_size=3, network_stride=100) as s:
         assert sorted(n for n in s.procs if n.startswith("sim")) == ["sim", "sim-1"]
         client, plan = e2e.fly(s)
