@@ -35,10 +35,10 @@ from columba.planner.swarm.hierarchy import Hierarchy  # noqa: E402
 from columba.planner.swarm.simulation import simulate  # noqa: E402
 
 
-# The defaults before issue 14: wider safety discs and bands, the filter at half its rate
-# with every gap shared evenly, the leader pull capped, no bend margin.
-PREVIOUS = dataclasses.replace(DEFAULTS, r_s=0.35, r_c=0.8, r_d=0.6, follow_cap=1.5, filter_gamma=0.5,
-                               ahead_share=0.5, side_share=0.5, bend_margin=0.0)
+# The defaults before issue 14: wider safety discs and bands, xi 0.3 m from the wall, the
+# filter at half its rate with every gap shared evenly, the leader pull capped, no bend margin.
+PREVIOUS = dataclasses.replace(DEFAULTS, r_s=0.35, r_c=0.8, r_d=0.6, wall_offset_m=0.3, follow_cap=1.5,
+                               filter_gamma=0.5, ahead_share=0.5, side_share=0.5, bend_margin=0.0)
 
 
 def variants() -> list[tuple[str, ControlParams, str | None]]:
@@ -56,7 +56,7 @@ def variants() -> list[tuple[str, ControlParams, str | None]]:
         ("r_s = 0.35", r(d, r_s=0.35), None),
         ("wall offset = r_p (0.25)", r(d, wall_offset_m=d.r_p), None),
         ("bend margin off", r(d, bend_margin=0.0), None),
-        ("bend margin 1.0 (the whole steady cut)", r(d, bend_margin=1.0), None),
+        ("bend margin 0.5, wall offset 0.30", r(d, bend_margin=0.5, wall_offset_m=0.30), None),
         ("discrete filter off", r(d, filter_gamma=None), None),
         ("filter gamma = 0.5", r(d, filter_gamma=0.5), None),
         ("leader pull cap = 1.5", r(d, follow_cap=1.5), None),

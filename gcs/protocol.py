@@ -245,6 +245,9 @@ class ControllerMessage(_Msg):
     latency_margin_s: float
     position_margin_m: float
     disturbance_m_s: float
+    ahead_share: float
+    side_share: float
+    bend_margin: float
 
     @model_validator(mode="after")
     def _flyable(self) -> "ControllerMessage":

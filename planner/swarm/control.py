@@ -305,9 +305,9 @@ PAPER = ControlParams(
 # Columba's defaults: what a user gets for real flights (20 Hz control, ~50 ms state
 # latency).  The paper's gains, vehicle size and speed; barriers measured from safety
 # discs r_s = r_p + 0.05 m (2 r_s = 0.6 m between filtered positions) with 0.5 m / 0.3 m
-# influence bands beyond them; xi kept 0.3 m from the walls (a vehicle's disc, r_p, plus
+# influence bands beyond them; xi kept 0.31 m from the walls (a vehicle's disc, r_p, plus
 # a little: in a planned tube the wall is where the obstacle clearance runs out) and, in a
-# bend, half the bend cut more from its inner wall; priority saturation (wall >
+# bend, the bend cut more from its inner wall; priority saturation (wall >
 # neighbours > task); the discrete safety filter at gamma = 1 per 50 ms period, with
 # neighbour gaps shortened by 50 ms at v_max for stale states, the one behind taking 0.8
 # of a gap to a neighbour clearly ahead (the one ahead 0.2) and each 0.25 of a gap to a
@@ -318,14 +318,14 @@ PAPER = ControlParams(
 # 100 ms, half the cases the own state 100 ms old and uncompensated) free of pairs closer
 # than 2 r_p, exits and incomplete runs -- also on seeds beyond the tests' (100 and 56).
 # The previous set (r_s 0.35, r_c 0.8, r_d 0.6, gamma 0.5 shared evenly, pull cap 1.5)
-# took 11.1 s on Table 2; this one 7.2 s (its capacity bound 2.9 s; see the README).
+# took 11.1 s on Table 2; this one 7.3 s (its capacity bound 2.9 s; see the README).
 DEFAULTS = ControlParams(
     k1=1.0, k2=1.0, k3=1.0, k4=0.5, k5=0.5,
     r_p=0.25, r_s=0.3, r_c=0.5, r_d=0.3, v_max=3.0,
     gain_l=4.0, dt=0.05, time_limit_s=120.0,
-    barrier="gap", saturation="priority", wall_offset_m=0.3, pair_cap=6.0,
+    barrier="gap", saturation="priority", wall_offset_m=0.31, pair_cap=6.0,
     exit_distance_m=3.0, follow_cap=None, wall_step=0.5, filter_gamma=1.0, latency_margin_s=0.05,
-    ahead_share=0.8, side_share=0.25, bend_margin=0.5,
+    ahead_share=0.8, side_share=0.25, bend_margin=1.0,
 )
 
 
