@@ -127,6 +127,14 @@ class ArrivalDelay:
         self._last = -math.inf
         self._count = 0
 
+    def restart(self, period_s: float) -> None:
+        """The stream was asked for a new period [s]: estimate afresh from it (a changed
+        rate would otherwise read as a growing delay until the average caught up)."""
+        self.delay_s = 0.0
+        self.period_s = period_s
+        self._last = -math.inf
+        self._count = self.PERIOD_SAMPLES  # the period is known: no warm-up, no fast adaptation to the old rate
+
     def arrived(self, now: float) -> float:
         """One sample arrived at ``now`` [s]: its estimated delay [s]."""
         gap = now - self._last
@@ -306,6 +314,7 @@ class VehicleLink:
         self.origin_error: str | None = "not asked yet"  # why the origin is not known (None once it is)
         self.samples_unmapped = 0  # samples dropped while the frame was not known
         self.arrival = ArrivalDelay()  # how late the position samples arrive (Telemetry.queued_s)
+        self._requested_rate_hz = 0.0
         self.max_queued_s = 0.0  # the largest such delay seen [s] (benchmarks, logs)
         self._origin_task: asyncio.Task[None] | None = None
 
@@ -423,6 +432,9 @@ class VehicleLink:
         setpoint be computed from a sample that is only milliseconds old.
         """
         try:
+            if rate_hz != self._requested_rate_hz and rate_hz > 0:
+                self._requested_rate_hz = rate_hz
+                self.arrival.restart(1.0 / rate_hz)
             await self._call(self._telemetry.set_rate_position_velocity_ned, float(rate_hz))
             return True
         except Exception as err:  # the vehicle may not support message intervals
