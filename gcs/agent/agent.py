@@ -114,6 +114,11 @@ if TYPE_CHECKING:
 
 log = logging.getLogger(__name__)
 
+# A round trip this long or longer was a retransmission (MAVSDK re-sends an unacknowledged
+# command after 0.5 s): it says nothing of the link's spread [s]
+RETRANSMIT_S = 0.45
+RTT_SPREAD_SAMPLES = 24  # round trips the link's spread is estimated from
+
 
 class Heard(HeardTable):
     """What one process heard on Zenoh: every vehicle's latest state and liveliness.
@@ -399,6 +404,8 @@ class Agent:
         # forward on them across the link's round trip (see begin_step)
         self._sent_log: deque[tuple[float, float, float]] = deque(maxlen=64)
         self._rtt_samples: deque[float] = deque(maxlen=9)
+        self._rtt_spread: deque[float] = deque(maxlen=RTT_SPREAD_SAMPLES)  # round trips not retransmitted [s]
+        self.jitter_s = 0.0  # the link's one-way delay spread, 2 sigma, from the round trips [s]
         self.command: str | None = None  # the swarm command being obeyed
         # a hold the agent may come back from by itself (see _maybe_resume)
         self._resumable = False
@@ -682,13 +689,23 @@ class Agent:
             # after MAVSDK's retransmission (half a second later); at 20 % loss each way
             # over a third of the samples are such, a median would often be one of them
             self.rtt_s = float(np.quantile(self._rtt_samples, 0.25, method="lower"))
+            if rtt_s < RETRANSMIT_S:
+                self._rtt_spread.append(rtt_s)
+                if len(self._rtt_spread) >= 8:
+                    # the interquartile range of the round trips is 1.35 sigma of a normal
+                    # spread; each way carries half the variance: 2 sigma one way is
+                    # sqrt(2) sigma of the round trip
+                    q1, q3 = np.quantile(self._rtt_spread, (0.25, 0.75))
+                    self.jitter_s = float(math.sqrt(2.0) * (q3 - q1) / 1.349)
 
     async def _measure_round_trip(self) -> None:
         """Every ``rtt_period_s``: time an acknowledged command (the telemetry rate
         request, which changes nothing), as PX4 acknowledges it.  The median of the last
         few ignores those inflated by a lost packet's retransmission."""
         while True:
-            await asyncio.sleep(self.config.rtt_period_s)
+            # faster on the ground and climbing: the link's spread is known by the go
+            fast = self.phase != "flying" and len(self._rtt_spread) < RTT_SPREAD_SAMPLES
+            await asyncio.sleep(min(self.config.rtt_period_s, 0.25) if fast else self.config.rtt_period_s)
             t0 = time.monotonic()
             if await self.link.request_telemetry_rate(self.config.rate_hz):
                 self.note_round_trip(time.monotonic() - t0)
@@ -995,7 +1012,8 @@ class Agent:
             await asyncio.sleep(self._period)
         self.flying_since = self.clock.monotonic()
         self.phase = "flying"
-        log.info("agent %d: flying", self.sysid)
+        log.info("agent %d: flying (own link: round trip %.0f ms, one-way spread %.0f ms)", self.sysid,
+                 1e3 * self.rtt_s, 1e3 * self.jitter_s)
 
     STATION_TAU_S = 0.5  # the position average a station is taken from [s]
     STATION_RESET_M = 0.3  # a sample this far from the average restarts it (the vehicle moved) [m]
@@ -1363,7 +1381,7 @@ def step_commands(steps: list[PendingStep]) -> list[np.ndarray]:
         view = heard_view(heard, flight.ids, flight.starts, now,
                           stale_after_s=cfg.stale_after_s, coast_s=cfg.coast_s, gain_l=flight.params.gain_l, far=far)
         params = degraded(flight.params, max(steps[k].hold_s for k in rows), view.max_fresh_age_s,
-                          max(steps[k].agent.rtt_s for k in rows))
+                          max(steps[k].agent.rtt_s for k in rows), max(steps[k].agent.jitter_s for k in rows))
         owner: list[int] = []
         lead_rows: list[int] = []
         for r, k in enumerate(rows):

@@ -52,6 +52,9 @@ IdArray = NDArray[np.intp]
 MAX_SYSID = MAX_VID  # rows by vehicle id (planner/mission/ids.py; vid == sysid up to 254)
 SEEN_FRESH_S = 1.0  # the ground station's word on a silent vehicle is used this long [s]
 STANDING_M_S = 0.3  # a vehicle out of offboard slower than this stands still [m/s]
+JITTER_FREE_S = 0.02  # own-link delay spread (2 sigma) flown at full speed [s]
+JITTER_BUDGET_M = 0.06  # beyond it, v_max x spread is kept at this [m] (3 m/s x 20 ms)
+JITTER_MIN_SPEED_M_S = 0.3  # the slowest a jittery link makes the law [m/s]
 REST_AFTER_S = 1.0  # a silent vehicle is at rest this long after its coast ends [s] (4 / l at l = 4)
 
 
@@ -263,7 +266,8 @@ def coast_points(
     return now_pt, soon, far
 
 
-def degraded(params: ControlParams, hold_s: float, state_age_s: float, unseen_s: float = 0.0) -> ControlParams:
+def degraded(params: ControlParams, hold_s: float, state_age_s: float, unseen_s: float = 0.0,
+             jitter_s: float = 0.0) -> ControlParams:
     """The law's parameters for the loop as it runs, never less cautious than planned.
 
     The safety filter's bounds assume each command is held for ``dt`` and that the
@@ -283,18 +287,30 @@ def degraded(params: ControlParams, hold_s: float, state_age_s: float, unseen_s:
     ``w unseen_s`` (rounded up to 10 ms; measured: the sine tube in 2 m/s wind + 0.5 m/s
     gusts over an 80 +/- 40 ms link had 3 conflicts, min 0.339 m, without it).  Calm
     plans ignore it.  On time, ``params`` itself is returned.
+
+    ``jitter_s`` [s]: the spread of the own link's one-way delay (2 sigma).  The Smith
+    predictor carries each sample over the link's typical delay; a sample that took
+    longer or shorter puts the vehicle ``|v| jitter`` off where the law believes it,
+    across the safety margins (Table 2 over 80 +/- 40 ms: disc-obstacle contacts down
+    to -0.015 m at full speed).  Beyond :data:`JITTER_FREE_S` the speed limit shrinks so
+    that ``v_max jitter`` stays :data:`JITTER_BUDGET_M`: a jittery link flies slower.
     """
     dt = max(params.dt, math.ceil(hold_s / 0.005) * 0.005)
     lat = max(params.latency_margin_s, math.ceil(state_age_s / 0.005) * 0.005)
     unseen = math.ceil(max(unseen_s, 0.0) / 0.01) * 0.01 if params.disturbance_m_s > 0.0 else 0.0
-    if dt == params.dt and lat == params.latency_margin_s and unseen == 0.0:
+    jit = math.ceil(jitter_s / 0.005) * 0.005 if jitter_s > JITTER_FREE_S else 0.0
+    if dt == params.dt and lat == params.latency_margin_s and unseen == 0.0 and jit == 0.0:
         return params
-    return _replaced(params, round(dt, 3), round(lat, 3), round(unseen, 2))
+    return _replaced(params, round(dt, 3), round(lat, 3), round(unseen, 2), round(jit, 3))
 
 
 @functools.lru_cache(maxsize=64)
-def _replaced(params: ControlParams, dt: float, latency_margin_s: float, unseen_s: float = 0.0) -> ControlParams:
+def _replaced(params: ControlParams, dt: float, latency_margin_s: float, unseen_s: float = 0.0,
+              jitter_s: float = 0.0) -> ControlParams:
     """One parameter set per (plan, level of lateness): the kernels see few distinct ones."""
+    v_max = params.v_max * min(1.0, params.dt / dt)
+    if jitter_s > 0.0:
+        v_max = min(v_max, max(JITTER_BUDGET_M / jitter_s, JITTER_MIN_SPEED_M_S))
     return dataclasses.replace(params, dt=dt, latency_margin_s=latency_margin_s,
                                position_margin_m=params.position_margin_m + params.disturbance_m_s * unseen_s,
-                               v_max=params.v_max * min(1.0, params.dt / dt))
+                               v_max=v_max)
