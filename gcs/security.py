@@ -207,7 +207,8 @@ class SecurityFiles:
         return Signer.from_pem(self.signing_key_pem)
 
 
-def ensure_security_files(directory: str | Path, prefix: str = "columba", agents: int = DEFAULT_AGENTS) -> SecurityFiles:
+def ensure_security_files(directory: str | Path, prefix: str = "columba",
+                          agents: int = DEFAULT_AGENTS) -> SecurityFiles:
     """Load the security files in ``directory``, generating whatever is missing (every
     identity's password, the signing key; atomically, under a lock, so two processes
     starting at once agree).  ``router.json5`` is rewritten for ``prefix``.  ``agents``: the

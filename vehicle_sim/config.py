@@ -484,6 +484,7 @@ def initial_positions_from_plan(starts: Mapping[int, Sequence[float]], network: 
         raise ConfigError(f"plan: vehicles must be ids 1..N, got {ids[:10]}{'...' if len(ids) > 10 else ''}")
     mine = network_vids(network, len(ids), network_size)
     if not mine:
-        raise ConfigError(f"network: the plan's {len(ids)} vehicles are networks 0-{networks(len(ids), network_size) - 1} "
-                          f"of {network_size}, not {network}")
+        last = networks(len(ids), network_size) - 1
+        raise ConfigError(f"network: the plan's {len(ids)} vehicles are networks 0-{last} of {network_size}, "
+                          f"not {network}")
     return positions_from_plane([starts[i] for i in mine])

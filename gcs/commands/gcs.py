@@ -33,7 +33,8 @@ def command() -> None:
 @click.option("--zenoh-config", type=click.Path(path_type=Path), help="Zenoh JSON5 config file.")
 @click.option("--mavlink-port", type=int, help="UDP port of the vehicles' GCS stream (default 14550).")
 @click.option("--mavlink-bind", help="Address to bind the MAVLink port (default 127.0.0.1).")
-@click.option("--network-size", type=int, help="Vehicles per MAVLink network (default 254; more vehicles: more networks).")
+@click.option("--network-size", type=int,
+              help="Vehicles per MAVLink network (default 254; more vehicles: more networks).")
 @click.option("--network-stride", type=int,
               help="Network K's vehicles send to MAVLINK_PORT + K * STRIDE (default 1000).")
 @click.option("--networks", type=int, help="MAVLink networks listened to from the start (default 1; a plan "

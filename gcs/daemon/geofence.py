@@ -469,10 +469,12 @@ class FenceBook:
             log.exception("geofence: upload to vehicle %d failed", sysid)
             o = FenceOutcome(sysid, False, len(self._items), f"internal error: {err}", at=time.time())
         if o.ok:
-            log.info("geofence: vehicle %s accepted %d items (%d attempt(s), %.2f s)", self.name(sysid), o.items, o.attempts,
+            log.info("geofence: vehicle %s accepted %d items (%d attempt(s), %.2f s)", self.name(sysid), o.items,
+                     o.attempts,
                      o.seconds)
         else:
-            log.error("geofence: vehicle %s: %s (%d attempt(s), %.2f s)", self.name(sysid), o.error, o.attempts, o.seconds)
+            log.error("geofence: vehicle %s: %s (%d attempt(s), %.2f s)", self.name(sysid), o.error, o.attempts,
+                      o.seconds)
         with self._lock:
             if key == self.key:
                 self.outcomes[sysid] = o

@@ -7,7 +7,8 @@ Keys: ``gcs_time`` [Unix s], ``command`` (the latest SwarmCommand), ``mavlink_po
 conflicts/exits) and ``failures``.  Each of ``vehicles`` (one per planned vehicle):
 ``sysid`` (the vehicle id, :mod:`columba.planner.mission.ids`; the MAVLink sysid in a
 mission of one network), ``label`` (``"17"``, or ``"2:17"`` -- network 2, sysid 17 --
-in a mission of several MAVLink networks), ``network`` and ``mavlink_sysid``, ``up`` (liveliness token present), ``lost``, ``lost_reason``, ``state_age_s``,
+in a mission of several MAVLink networks), ``network`` and ``mavlink_sysid``, ``up``
+(liveliness token present), ``lost``, ``lost_reason``, ``state_age_s``,
 ``telemetry_age_s``, ``armed`` / ``custom_mode`` (latest HEARTBEAT), from the monitor
 ``xy`` [m], ``altitude_m``, ``along_m``, ``progress`` (0..1), ``boundary_distance_m``,
 ``finished``, and ``agent`` (what the agent reports, not used for safety, or None).

@@ -231,7 +231,8 @@ class Feed:
             "tubes": [{**t, "active": t["version"] == plan.version} for t in tubes],
             "r_p": plan.controller.r_p, "conflict_m": 2.0 * plan.controller.r_p,
             "altitude_m": plan.altitude_m, "tube_length_m": round(live.tube.length, 3),
-            "vehicles": [{"sysid": i, "label": label(i, count, size), "level": levels.get(i, 0)} for i in monitor.tracks],
+            "vehicles": [{"sysid": i, "label": label(i, count, size), "level": levels.get(i, 0)}
+                         for i in monitor.tracks],
             "modes": MODE_NAMES,
         }
 

@@ -66,8 +66,8 @@ def test_frame_has_every_vehicle_where_the_monitor_has_it_and_its_state() -> Non
     src.heartbeats = {1: (128 | 1, offboard), 2: (1, offboard), 3: (129, FlightMode.HOLD.custom_mode)}
     scene, frame = Feed(src).update()
     f = json.loads(frame)
-    assert scene is not None and json.loads(scene)["vehicles"] == [{"sysid": i, "label": str(i), "level": 0 if i == 1 else 1}
-                                                                   for i in (1, 2, 3, 4)]
+    assert scene is not None and json.loads(scene)["vehicles"] == [
+        {"sysid": i, "label": str(i), "level": 0 if i == 1 else 1} for i in (1, 2, 3, 4)]
     tracks = src.monitor.tracks
     for k, sysid in enumerate((1, 2, 3)):
         assert abs(f["x"][k] / 100 - tracks[sysid].xy[0]) <= 0.005 and abs(f["y"][k] / 100 - tracks[sysid].xy[1]) <= 0.005
