@@ -307,6 +307,9 @@ def _origin_summary(config: object) -> str:
 # ---- end EKF origins -----------------------------------------------------------------------
 
 
+NETWORK_SEED_STEP = 7919  # network K's link, origin and field seeds are network 0's + K * this
+
+
 def _to_network(by_vid: dict, network: int, size: int) -> dict:
     """Per-vehicle options keyed by vehicle id -> those of ``network``, keyed by its sysids."""
     from columba.planner.mission.ids import split
@@ -525,6 +528,11 @@ def spawn(
             origin_fields["vehicle_origins"] = _to_network(origin_fields["vehicle_origins"], net, network_size)  # type: ignore[arg-type]
             if stats_file is not None:
                 stats_file = stats_file.with_name(f"{stats_file.stem}-network-{net}{stats_file.suffix}")
+            if net:  # each network its own random streams: its sysids repeat network 0's
+                step = NETWORK_SEED_STEP * net
+                link_fields["link_seed"] = int(link_fields["link_seed"]) + step  # type: ignore[call-overload]
+                origin_fields["origin_seed"] = int(origin_fields["origin_seed"]) + step  # type: ignore[call-overload]
+                field_opts["field_seed"] = str(int(field_opts.get("field_seed") or 0) + step)
         n_here = len(vids)
         config = SimConfig(
             count=n_here,
