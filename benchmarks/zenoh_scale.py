@@ -112,8 +112,14 @@ def worker(args: dict) -> None:
             pubs[i] = StatePublisher(s, keys, i, on_move=it.moved)
         else:
             sink = sinks[i] = Sink()
-            subs.append(s.declare_subscriber(keys.state_any, lambda smp, sink=sink: sink.record_bytes(
-                smp.payload.to_bytes(), 0)))
+            def on_state(smp, sink=sink) -> None:  # what AgentRunner's all-to-all callback does
+                try:
+                    sender = Keys.sysid_of(str(smp.key_expr))
+                except ValueError:
+                    sender = 0
+                sink.record_bytes(smp.payload.to_bytes(), sender)
+
+            subs.append(s.declare_subscriber(keys.state_any, on_state))
             pubs[i] = StatePublisher(s, keys, i)
     print("ready", flush=True)
     t_go, t_measure, t_end = (float(x) for x in sys.stdin.readline().split())
@@ -134,9 +140,9 @@ def worker(args: dict) -> None:
             measuring = True
             cpu0 = sum(os.times()[:2])
         for i in vids:
-            x = (i - 1) / args["density"] + SPEED_M_S * (now - t_go)
+            x = (i - 1) / args["density"] + args["speed"] * (now - t_go)
             p = (x, lateral[i])
-            pubs[i].put(AgentState(i, time.time(), p, (SPEED_M_S, 0.0), p, x, FLAG_OFFBOARD).encode())
+            pubs[i].put(AgentState(i, time.time(), p, (args["speed"], 0.0), p, x, FLAG_OFFBOARD).encode())
         k += 1
         time.sleep(max(0.0, t_go + k * period - time.time()))
     for sink in sinks.values():
@@ -170,7 +176,7 @@ def _cpu_ticks(pid: int) -> int:
 
 
 def run(n: int, mode: str, *, seconds: float, warmup: float, density: float, per_process: int,
-        tmp: Path) -> dict:
+        tmp: Path, speed: float = SPEED_M_S) -> dict:
     ep = f"tcp/127.0.0.1:{_free_port()}"
     sec = tmp / "security"
     router = subprocess.Popen([sys.executable, "-c", ROUTER, ep, str(sec), str(n)], stdin=subprocess.PIPE,
@@ -182,7 +188,7 @@ def run(n: int, mode: str, *, seconds: float, warmup: float, density: float, per
         groups = [ids[k:k + per_process] for k in range(0, n, per_process)]
         for g in groups:
             spec = {"vids": g, "n": n, "endpoint": ep, "credentials": str(sec / "credentials.json"),
-                    "mode": mode, "density": density}
+                    "mode": mode, "density": density, "speed": speed}
             workers.append(subprocess.Popen([sys.executable, __file__, "--worker", json.dumps(spec)],
                                             stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True))
         for w in workers:
@@ -242,6 +248,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--warmup", type=float, default=3.0, help="[s] before the window")
     ap.add_argument("--density", type=float, default=1.0, help="vehicles per metre of tube")
     ap.add_argument("--per-process", type=int, default=10, help="sessions per worker process")
+    ap.add_argument("--speed", type=float, default=SPEED_M_S, help="the vehicles' speed along the tube [m/s]")
     ap.add_argument("--worker", help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
     if args.worker:
@@ -254,7 +261,7 @@ def main(argv: list[str] | None = None) -> int:
         for n in args.n or [50, 100, 250]:
             for mode in args.mode or ["all", "cells"]:
                 r = run(n, mode, seconds=args.seconds, warmup=args.warmup, density=args.density,
-                        per_process=args.per_process, tmp=Path(tmp) / f"{n}-{mode}")
+                        per_process=args.per_process, tmp=Path(tmp) / f"{n}-{mode}", speed=args.speed)
                 rows.append(r)
                 print(json.dumps(r), file=sys.stderr, flush=True)
     print(f"{'N':>5} {'keys':>6} {'heard/agent/s':>13} {'(min..max)':>13} {'offered':>8} {'router CPU %':>12} "
