@@ -306,8 +306,13 @@ def run_one(
             pass
         client.close()
         # the simulator's setpoint log up to now
+        before = stats_sim.stat().st_mtime_ns if stats_sim.exists() else 0
         os.kill(stack.procs["sim"].popen.pid, signal.SIGUSR1)
         time.sleep(1.0 + n / 100)
+        deadline = time.monotonic() + 60  # a loaded machine writes it late: wait for this dump
+        while time.monotonic() < deadline and not (stats_sim.exists() and stats_sim.stat().st_mtime_ns > before):
+            time.sleep(0.5)
+        time.sleep(0.5)  # written, not half written
     if profile is not None:
         for spy in spies:
             try:
@@ -323,7 +328,14 @@ def run_one(
     row["cpu_sim_pct"] = round(100 * cpu.get("sim", float("nan")), 1)
     row["cpu_gcs_pct"] = round(100 * cpu.get("gcs", float("nan")), 1)
     # setpoints at the simulator (its arrival log, time.monotonic like ours), in the window
-    data = json.loads(stats_sim.read_text())
+    for attempt in range(20):  # the dump may still be being written
+        try:
+            data = json.loads(stats_sim.read_text())
+            break
+        except (OSError, ValueError):
+            if attempt == 19:
+                raise
+            time.sleep(0.5)
     rates, gaps = [], []
     per = [np.array(v.get("setpoint_times_s", [])) for v in data["vehicles"].values()]
     start, end = t0, t0 + elapsed
