@@ -7,7 +7,7 @@ moving, runs one attack for a few seconds:
 
 ================  =========================================================================
 ``nan``           740 random and wrong-length payloads, then 74 well-formed states full of NaN,
-                  on ``columba/state/0_0/5``
+                  on ``columba/state/<its cell>/5``
 ``future``        5 states for vehicle 14 stamped a day ahead, placed at (50, 50)
 ``teleport``      states for vehicle 7 stamped now, 30 m from where it flies
 ``hold``          a ``hold`` on ``columba/swarm/command`` with a huge sequence number; the
@@ -100,26 +100,34 @@ def attack(kind: str, endpoint: str, *, prefix: str = "columba", credentials: tu
     out.connected = True
     rng = random.Random(11)
     p = prefix
+    # states are keyed by the grid cell of the vehicle's position (gcs/agent/interest.py):
+    # the outsider listens for where its target is and speaks into that cell
+    cell = ["0_0"]
+    spy = session.declare_subscriber(f"{p}/state/*/{target}", lambda s: cell.__setitem__(
+        0, str(s.key_expr).rsplit("/", 2)[1]))
+    t_spy = time.monotonic() + 1.0
+    while cell[0] == "0_0" and time.monotonic() < t_spy:
+        time.sleep(0.05)
     try:
         t_end = time.monotonic() + seconds
         if kind == "nan":
             for _ in range(740):
-                session.put(f"{p}/state/0_0/{target}",
+                session.put(f"{p}/state/{cell[0]}/{target}",
                             bytes(rng.randrange(256) for _ in range(rng.choice((0, 7, 63, 65, 200)))))
                 out.sent += 1
             nan = float("nan")
             for _ in range(74):
-                session.put(f"{p}/state/0_0/{target}", _STATE.pack(target, FLAG_OFFBOARD, time.time(), *([nan] * 9)))
+                session.put(f"{p}/state/{cell[0]}/{target}", _STATE.pack(target, FLAG_OFFBOARD, time.time(), *([nan] * 9)))
                 out.sent += 1
                 time.sleep(seconds / 74)
         elif kind == "future":
             for _ in range(5):
-                session.put(f"{p}/state/0_0/{target}", state_bytes(target, time.time() + 86400.0, (50.0, 50.0)))
+                session.put(f"{p}/state/{cell[0]}/{target}", state_bytes(target, time.time() + 86400.0, (50.0, 50.0)))
                 out.sent += 1
                 time.sleep(0.2)
         elif kind == "teleport":
             while time.monotonic() < t_end:
-                session.put(f"{p}/state/0_0/{target}", state_bytes(target, time.time(), (30.0, 30.0)))
+                session.put(f"{p}/state/{cell[0]}/{target}", state_bytes(target, time.time(), (30.0, 30.0)))
                 out.sent += 1
                 time.sleep(0.05)
         elif kind == "hold":
