@@ -40,6 +40,7 @@ import math
 import struct
 import threading
 import time
+from collections import deque
 from collections.abc import Callable
 from concurrent.futures import Executor
 from dataclasses import dataclass
@@ -110,30 +111,34 @@ class ArrivalDelay:
     vehicle sends on a fixed schedule (PX4 and the simulator: one interval after the
     last due time), so the delay grows by every gap longer than the stream's period
     and shrinks by every shorter one (a backlog delivered in a burst): the Lindley
-    recursion ``d = max(0, d + gap - period)``, with the period averaged over about
-    ``PERIOD_SAMPLES`` samples.  A lost sample reads as one period of delay, which
-    fades over ``FADE_S`` of samples; a long silence restarts the estimate.
-    Conservative: a late sender reads as a late sample.
+    recursion ``d = max(0, d + gap - period)``.  The period is the median of the last
+    ``PERIOD_GAPS`` gaps of at least ``BURST_GAP_S`` (a burst's gaps, and a single
+    stall, say nothing about the sender's schedule: a 3 s pause delivered as 60
+    samples at once must not make the period look short).  A lost sample reads as one
+    period of delay, which fades over ``FADE_S`` of samples; a silence of a second
+    restarts the delay.  Conservative: a late sender reads as a late sample.
     """
 
-    PERIOD_SAMPLES = 100
+    PERIOD_GAPS = 15
+    BURST_GAP_S = 0.005
     FADE_S = 2.0
 
-    __slots__ = ("delay_s", "period_s", "_last", "_count")
+    __slots__ = ("delay_s", "period_s", "_last", "_gaps")
 
     def __init__(self) -> None:
         self.delay_s = 0.0
-        self.period_s = 0.0
+        self.period_s = 0.0  # 0: not known yet
         self._last = -math.inf
-        self._count = 0
+        self._gaps: deque[float] = deque(maxlen=self.PERIOD_GAPS)
 
     def restart(self, period_s: float) -> None:
         """The stream was asked for a new period [s]: estimate afresh from it (a changed
-        rate would otherwise read as a growing delay until the average caught up)."""
+        rate would otherwise read as a growing delay until the median caught up)."""
         self.delay_s = 0.0
-        self.period_s = period_s
         self._last = -math.inf
-        self._count = self.PERIOD_SAMPLES  # the period is known: no warm-up, no fast adaptation to the old rate
+        self._gaps.clear()
+        self._gaps.extend([period_s] * self.PERIOD_GAPS)
+        self.period_s = period_s
 
     def arrived(self, now: float) -> float:
         """One sample arrived at ``now`` [s]: its estimated delay [s]."""
@@ -142,12 +147,16 @@ class ArrivalDelay:
         if not 0.0 <= gap < 1.0:  # the first sample, or after a silence: nothing to compare
             self.delay_s = 0.0
             return 0.0
-        self._count += 1
-        self.period_s += max(1.0 / self._count, 1.0 / self.PERIOD_SAMPLES) * (gap - self.period_s)
-        if self._count < 5:  # the period not known yet
+        gaps = self._gaps
+        if gap >= self.BURST_GAP_S:
+            gaps.append(gap)
+            if len(gaps) >= 5:
+                self.period_s = sorted(gaps)[len(gaps) // 2]
+        period = self.period_s
+        if period <= 0.0:  # the period not known yet
             return 0.0
-        d = self.delay_s + gap - self.period_s
-        self.delay_s = d * math.exp(-min(gap, self.period_s) / self.FADE_S) if d > 0.0 else 0.0
+        d = self.delay_s + gap - period
+        self.delay_s = d * math.exp(-min(gap, period) / self.FADE_S) if d > 0.0 else 0.0
         return self.delay_s
 
 

@@ -38,7 +38,8 @@ def test_a_backlog_delivered_late_reads_as_its_delay() -> None:
     """The link's position samples (a 20 Hz stream) arrive on time, then stop for
     300 ms (a starved process) and the six sent meanwhile arrive at once: each is
     handed to the agent with about the delay it really had (300, 250 ... 50 ms), not
-    as fresh; on time again, the estimate is about zero."""
+    as fresh; on time again, the estimate is about zero, also after a 3 s pause whose
+    samples arrive in one burst."""
     from columba.gcs.agent.link import VehicleLink
     from columba.gcs.clock import ManualClock
     from columba.planner.mission.frames import DEFAULT_ANCHOR
@@ -54,7 +55,7 @@ def test_a_backlog_delivered_late_reads_as_its_delay() -> None:
     for k in range(100):  # on time, with up to 3 ms of jitter
         clock.advance(t0 + 0.05 * k + rng.uniform(0.0, 0.003) - clock.monotonic())
         link._on_position_velocity(1.0, 2.0, -3.0, 0.5, 0.0, 0.0)
-    assert max(s.queued_s for s in samples[5:]) < 0.005
+    assert max(s.queued_s for s in samples[5:]) < 0.01  # (the jitter itself: up to 3 ms late)
     assert samples[-1].p_xy == (2.0, 1.0) and samples[-1].altitude_m == 3.0
     late = t0 + 0.05 * 99 + 0.3  # the samples sent at +50 ... +300 ms arrive here
     got = []
@@ -69,3 +70,15 @@ def test_a_backlog_delivered_late_reads_as_its_delay() -> None:
         clock.advance(late + 0.0025 + 0.05 * k - clock.monotonic())
         link._on_position_velocity(1.0, 2.0, -3.0, 0.5, 0.0, 0.0)
     assert samples[-1].queued_s < 0.03
+    # the process stopped for 3 s (SIGSTOP): the 60 samples sent meanwhile arrive at
+    # once, the last of them current; the burst says nothing of the stream's period,
+    # so the samples on time after it are not taken as late
+    t1 = clock.monotonic() + 3.0
+    for j in range(60):
+        clock.advance(t1 + 0.0002 * j - clock.monotonic())
+        link._on_position_velocity(1.0, 2.0, -3.0, 0.5, 0.0, 0.0)
+    assert samples[-1].queued_s < 0.01
+    for k in range(1, 40):
+        clock.advance(t1 + 0.012 + 0.05 * k - clock.monotonic())
+        link._on_position_velocity(1.0, 2.0, -3.0, 0.5, 0.0, 0.0)
+        assert samples[-1].queued_s < 0.03
