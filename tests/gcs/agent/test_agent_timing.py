@@ -203,7 +203,10 @@ def test_a_neighbour_whose_agent_is_gone_is_silent_at_once() -> None:
     rig.telemetry(p, v)
     pts = coast_points((xi2 - v2 / DEFAULTS.gain_l)[None], v2[None], v2[None], np.array([0.02]),
                        DEFAULTS.gain_l, CONFIG.coast_s)
-    np.testing.assert_allclose(rig.last, rig.law(_xi(p, v), v, neighbours=[q[0] for q in pts]), atol=1e-9)
+    # to 1e-6 m/s: with this pair bound by the filter (the shared gaps since e2b7775), its
+    # sweeps end when every constraint holds to 1e-9, and the agent's batch and the
+    # reference reach that from sources in another order (3.6e-8 apart)
+    np.testing.assert_allclose(rig.last, rig.law(_xi(p, v), v, neighbours=[q[0] for q in pts]), atol=1e-6)
 
 
 def test_a_late_loop_flies_with_more_cautious_parameters() -> None:
