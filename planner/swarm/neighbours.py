@@ -310,7 +310,11 @@ def _replaced(params: ControlParams, dt: float, latency_margin_s: float, unseen_
     """One parameter set per (plan, level of lateness): the kernels see few distinct ones."""
     v_max = params.v_max * min(1.0, params.dt / dt)
     if jitter_s > 0.0:
-        v_max = min(v_max, max(JITTER_BUDGET_M / jitter_s, JITTER_MIN_SPEED_M_S))
+        # never below twice a declared disturbance: the speed limit caps the recovery and
+        # the walls too, and a law slower than the gusts cannot hold its vehicle (the sine
+        # tube, all conditions combined, capped to 0.8 m/s in 1.25 m/s of gusts: 16 conflicts)
+        floor = max(JITTER_MIN_SPEED_M_S, 2.0 * params.disturbance_m_s)
+        v_max = min(v_max, max(JITTER_BUDGET_M / jitter_s, floor))
     return dataclasses.replace(params, dt=dt, latency_margin_s=latency_margin_s,
                                position_margin_m=params.position_margin_m + params.disturbance_m_s * unseen_s,
                                v_max=v_max)
