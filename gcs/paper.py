@@ -210,7 +210,7 @@ def claims(runs: dict[str, dict[str, Any]]) -> list[dict[str, Any]]:
                 f"the paper's 11 s is "
                 f"{PAPER_PASS_PIGEON_S / cap:.2f} x it, ours {pp['pass_through_time_s'] / cap:.2f} x with its "
                 f"parameters, {pd['pass_through_time_s'] / pd['capacity_bound_s']:.2f} x with the defaults "
-                f"(safety discs, the filter, the bend margin)"),
+                f"(safety discs, filter, leader pull cap)"),
     })
     fl = runs["sine_flocking"]
     ft = runs.get("sine_flocking_tuned")

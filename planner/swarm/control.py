@@ -304,22 +304,28 @@ PAPER = ControlParams(
 
 # Columba's defaults: what a user gets for real flights (20 Hz control, ~50 ms state
 # latency).  The paper's gains, vehicle size and speed; barriers measured from safety
-# discs r_s = r_p + 0.05 m (2 r_s = 0.6 m between filtered positions) with 0.5 m / 0.3 m
-# influence bands beyond them; xi kept 0.31 m from the walls (a vehicle's disc, r_p, plus
-# a little: in a planned tube the wall is where the obstacle clearance runs out) and, in a
-# bend, the bend cut more from its inner wall; priority saturation (wall >
-# neighbours > task); the discrete safety filter at gamma = 1 per 50 ms period, with
-# neighbour gaps shortened by 50 ms at v_max for stale states, the one behind taking 0.8
-# of a gap to a neighbour clearly ahead (the one ahead 0.2) and each 0.25 of a gap to a
-# neighbour beside it; no leader pull cap; a 3 m run-out past the line.
-# Chosen (issue 14, benchmarks/ablation.py) as the fastest set on Table 2 that keeps the
-# randomised safety tests (tests/planner/swarm/test_safety_montecarlo.py: random tubes,
-# 2..50 vehicles, jitter, fresh and 50 ms-old neighbour states; test_safety_discs_latency.py:
-# 100 ms, half the cases the own state 100 ms old and uncompensated) free of pairs closer
-# than 2 r_p, exits and incomplete runs -- also on seeds beyond the tests' (100 and 56).
-# The previous set (r_s 0.35, r_c 0.8, r_d 0.6, gamma 0.5 shared evenly, pull cap 1.5)
-# took 11.1 s on Table 2; this one 7.3 s (its capacity bound 2.9 s; see the README).
+# discs r_s = r_p + 0.1 m (2 r_s = 0.7 m between filtered positions) with 0.8 m / 0.6 m
+# influence bands beyond them; xi kept 0.3 m from the walls (a vehicle's disc, r_p, plus
+# a little: in a planned tube the wall is where the obstacle clearance runs out);
+# priority saturation (wall > neighbours > task); the discrete safety filter at
+# gamma = 0.5 per 50 ms period, each of a pair taking half the gap, with neighbour gaps
+# shortened by 50 ms at v_max for stale states; leader pull capped at half of v_max; a
+# 3 m run-out past the line.  Chosen so the randomised safety tests
+# (tests/planner/swarm/test_safety_montecarlo.py, test_safety_discs_latency.py) see no
+# pair closer than 2 r_p, no exit and every run completing.
+# FAST is the set tuned for issue 14 (benchmarks/ablation.py): Table 2 in 7.3 s instead of
+# 11.1 s, clean in the randomised offline suites, but its single file follows closer than
+# a vehicle's stopping distance: flown, a vehicle whose agent froze mid-tube was hit
+# (tests/e2e/test_lost_vehicles.py, frozen agent: min separation 0.082 m, in 2 of 2 runs;
+# 0 conflicts with DEFAULTS).  Not the default until that case is safe.
 DEFAULTS = ControlParams(
+    k1=1.0, k2=1.0, k3=1.0, k4=0.5, k5=0.5,
+    r_p=0.25, r_s=0.35, r_c=0.8, r_d=0.6, v_max=3.0,
+    gain_l=4.0, dt=0.05, time_limit_s=120.0,
+    barrier="gap", saturation="priority", wall_offset_m=0.3, pair_cap=6.0,
+    exit_distance_m=3.0, follow_cap=1.5, wall_step=0.5, filter_gamma=0.5, latency_margin_s=0.05,
+)
+FAST = ControlParams(
     k1=1.0, k2=1.0, k3=1.0, k4=0.5, k5=0.5,
     r_p=0.25, r_s=0.3, r_c=0.5, r_d=0.3, v_max=3.0,
     gain_l=4.0, dt=0.05, time_limit_s=120.0,
