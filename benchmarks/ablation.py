@@ -30,24 +30,25 @@ from typing import Any
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from scenarios import Scenario, random_tube, sine, table2  # noqa: E402
 
-from columba.planner.swarm.control import DEFAULTS, PAPER, ControlParams  # noqa: E402
+from columba.planner.swarm.control import DEFAULTS, FAST, PAPER, ControlParams  # noqa: E402
 from columba.planner.swarm.hierarchy import Hierarchy  # noqa: E402
 from columba.planner.swarm.simulation import simulate  # noqa: E402
 
 
-# The defaults before issue 14: wider safety discs and bands, xi 0.3 m from the wall, the
-# filter at half its rate with every gap shared evenly, the leader pull capped, no bend margin.
-PREVIOUS = dataclasses.replace(DEFAULTS, r_s=0.35, r_c=0.8, r_d=0.6, wall_offset_m=0.3, follow_cap=1.5,
-                               filter_gamma=0.5, ahead_share=0.5, side_share=0.5, bend_margin=0.0)
+# The defaults (again, after FAST was flown into a frozen vehicle): wider safety discs and
+# bands, xi 0.3 m from the wall, the filter at half its rate with every gap shared evenly,
+# the leader pull capped, no bend margin.  The variants below start from FAST, the set tuned
+# for issue 14, to show what each of its parts costs.
+PREVIOUS = DEFAULTS
 
 
 def variants() -> list[tuple[str, ControlParams, str | None]]:
     """(label, parameters, hierarchy override: None = the scenario's, "none")."""
-    d = DEFAULTS
+    d = FAST
     r = dataclasses.replace
     return [
-        ("defaults", d, None),
-        ("previous defaults (before issue 14)", PREVIOUS, None),
+        ("defaults", DEFAULTS, None),
+        ("FAST (issue 14; not the default)", d, None),
         ("gaps shared evenly (ahead 0.5, side 0.5)", r(d, ahead_share=0.5, side_share=0.5), None),
         ("ahead share 0.5 (side 0.25)", r(d, ahead_share=0.5), None),
         ("side share 0.5 (ahead 0.8)", r(d, side_share=0.5), None),
