@@ -71,19 +71,25 @@ def free_udp_block(count: int, *, low: int = 0, high: int = 0, attempts: int = 2
     rng = random.Random(os.getpid() ^ time.monotonic_ns())
     for _ in range(attempts):
         base = rng.randrange(low, high - count)
-        socks = []
-        try:
-            for p in range(base, base + count):
-                s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-                socks.append(s)
-                s.bind(("127.0.0.1", p))
+        if _udp_free(range(base, base + count)):
             return base
-        except OSError:
-            continue
-        finally:
-            for s in socks:
-                s.close()
     raise RuntimeError(f"no block of {count} free UDP ports found")
+
+
+def _udp_free(ports) -> bool:
+    """Whether every one of ``ports`` can be bound on 127.0.0.1 (UDP) right now."""
+    socks = []
+    try:
+        for p in ports:
+            s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            socks.append(s)
+            s.bind(("127.0.0.1", p))
+        return True
+    except OSError:
+        return False
+    finally:
+        for s in socks:
+            s.close()
 
 
 class UploadRefused(RuntimeError):
@@ -172,19 +178,8 @@ def free_udp_blocks(sizes: Sequence[int], stride: int, *, attempts: int = 200) -
         raise RuntimeError(f"{len(sizes)} port blocks {stride} apart do not fit below the ephemeral ports ({eph_low})")
     for _ in range(attempts):
         base = free_udp_block(sizes[0], low=10000, high=eph_low - top)
-        socks = []
-        try:
-            for k, size in enumerate(sizes):
-                for p in range(base + k * stride, base + k * stride + size):
-                    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-                    socks.append(s)
-                    s.bind(("127.0.0.1", p))
+        if _udp_free([p for k, size in enumerate(sizes) for p in range(base + k * stride, base + k * stride + size)]):
             return base
-        except OSError:
-            continue
-        finally:
-            for s in socks:
-                s.close()
     raise RuntimeError(f"no {len(sizes)} blocks of free UDP ports {stride} apart found")
 
 

@@ -307,10 +307,7 @@ class Interest:
 
     def _on_cell(self, sample: Any) -> None:
         key = str(sample.key_expr)
-        try:
-            sender = int(key.rsplit("/", 1)[1])
-        except ValueError:
-            sender = 0
+        sender = _sender(key)
         payload = sample.payload.to_bytes()
         if "/moved/" in key:
             # a copy from the cell it left: needed only where its new cell is not heard
@@ -327,11 +324,7 @@ class Interest:
         self._heard.record_bytes(payload, sender)
 
     def _on_leader(self, sample: Any) -> None:
-        key = str(sample.key_expr)
-        try:
-            sender = int(key.rsplit("/", 1)[1])
-        except ValueError:
-            sender = 0
+        sender = _sender(str(sample.key_expr))
         payload = sample.payload.to_bytes()
         if self._duplicate(payload, sender):
             return  # heard on its cell already
@@ -367,3 +360,11 @@ class Interest:
             near |= ~ever & watched
         near |= np.isin(ids, snap.hosted)
         return ~near
+
+
+def _sender(key: str) -> int:
+    """The vehicle id a state key ends in (0: none, recorded and counted as malformed)."""
+    try:
+        return int(key.rsplit("/", 1)[1])
+    except ValueError:
+        return 0
