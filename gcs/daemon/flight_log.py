@@ -1,7 +1,9 @@
 """A flown passage read back from the daemon's ``.tlog`` files (the vehicles' own telemetry).
 
-:func:`read_tlogs` collects every vehicle's ``LOCAL_POSITION_NED`` (time-stamped by the
-tlog record, Unix seconds) and :func:`flown_passage` resamples them on a common clock
+:func:`read_tlogs` collects every vehicle's ``LOCAL_POSITION_NED`` (time-stamped with the
+instant the vehicle took it: its ``time_boot_ms`` mapped onto the tlog records' Unix
+seconds by :class:`~columba.gcs.mavlink.boot_clock.BootClock`, as the daemon's monitor
+does, so a jittery link moves no sample) and :func:`flown_passage` resamples them on a common clock
 and replays them through :class:`columba.planner.swarm.metrics.PassageRecorder`, giving a
 :class:`columba.planner.swarm.simulation.SimResult` of what was actually flown, so the offline
 figures (:mod:`columba.gcs.figures.swarm`) draw real flights too.  An observer of the run, not
@@ -17,6 +19,7 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
+from columba.gcs.mavlink.boot_clock import BootClock
 from columba.planner.mission.frames import DEFAULT_ANCHOR, Geodetic, LocalFrame
 
 FloatArray = NDArray[np.float64]
@@ -46,6 +49,7 @@ def read_tlogs(directory: str | Path,
         file_vid = int(named.group(1)) if named else None
         conn = mavutil.mavlink_connection(path)
         raw: dict[int, list[tuple[float, ...]]] = {}
+        clock = BootClock()
         frames: dict[int, LocalFrame] = {}
         first: dict[int, LocalFrame] = {}
         try:
@@ -61,7 +65,8 @@ def read_tlogs(directory: str | Path,
                         continue
                     first.setdefault(sysid, frames[sysid])
                     continue
-                row = (float(msg._timestamp), float(msg.x), float(msg.y), float(msg.z), float(msg.vx), float(msg.vy))
+                taken = clock.stamp(sysid, msg.time_boot_ms, float(msg._timestamp))
+                row = (taken, float(msg.x), float(msg.y), float(msg.z), float(msg.vx), float(msg.vy))
                 frame = frames.get(sysid)
                 if frame is None:
                     raw.setdefault(sysid, []).append(row)  # mapped once the origin is read

@@ -41,8 +41,12 @@ Three pieces, one per concern:
     where the vehicle was switched on): parked vehicles do not collide, and under sensor noise
     their telemetry would say they do; a pair with one off the ground is judged;
   - one instant: the vehicles' latest samples are taken at slightly different times
-    (30 Hz streams, decoded at the monitor rate); :meth:`evaluate` brings each to the
-    evaluation time with its own reported velocity (at most ``MAX_EXTRAPOLATION_S``);
+    (30 Hz streams, decoded at the monitor rate, over links of their own delays); each is
+    stamped with the instant the vehicle took it (the daemon maps its ``time_boot_ms``
+    through :class:`columba.gcs.mavlink.boot_clock.BootClock`; a sample older than its
+    vehicle's latest, reordered on the link, is ignored) and :meth:`evaluate` brings each
+    to the evaluation time with its own reported velocity (at most
+    ``MAX_EXTRAPOLATION_S``);
   - the active window: metrics accumulate only while the monitor is ``active`` (the
     daemon activates it at the start command), so vehicles parked in the start
     formation are not judged; progress along the tube is tracked throughout;
@@ -92,7 +96,8 @@ from columba.planner.tube import Tube
 log = logging.getLogger(__name__)
 
 MAX_EVENTS = 200  # events kept for the status reply; counters keep counting past it
-MAX_EXTRAPOLATION_S = 0.1  # older samples are judged where they were last seen
+MAX_EXTRAPOLATION_S = 0.3  # older samples are judged where they were last seen (a link's
+# delay plus a monitor period: 80 +/- 40 ms links have samples 0.2 s old)
 MAX_GAP_S = 0.5  # a vehicle unseen this long that reappears past the finishing line: crossing not seen
 # a vehicle lower than this above its own EKF origin (PX4 sets it at the first fix, on the
 # ground where the vehicle was switched on) stands on the ground: a pair of two such is not
@@ -224,7 +229,7 @@ class VehicleTrack:
     altitude_m: float = math.nan  # up [m]
     height_m: float = math.nan  # above its own EKF origin (set on the ground where it booted) [m, up]
     v_xy: tuple[float, float] = (0.0, 0.0)  # plane [m/s]
-    stamp_s: float = -math.inf  # receive time [Unix s]
+    stamp_s: float = -math.inf  # when the vehicle took the sample [Unix s]
     along_m: float = math.nan
     boundary_distance_m: float = math.nan
 
@@ -351,6 +356,8 @@ class SafetyMonitor:
             x, y, up = frame.to_plane(north, east, down)
             track = self.tracks[sysid]
             dt = stamp - track.stamp_s
+            if dt < 0.0:  # reordered on the link: the track has a newer sample
+                continue
             if self.smoothing_s > 0.0 and track.known and 0.0 < dt <= MAX_GAP_S:
                 vx, vy = 0.5 * (track.v_xy[0] + v_east), 0.5 * (track.v_xy[1] + v_north)
                 px, py = track.xy[0] + vx * dt, track.xy[1] + vy * dt

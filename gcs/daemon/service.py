@@ -59,6 +59,7 @@ from columba.gcs.daemon.store import MissionRecord, Store
 from columba.gcs.daemon.tlog import TlogRecorder
 from columba.planner.mission.ids import NETWORK_SIZE
 from columba.gcs.daemon.verdict import FlightTimer, Verdict, time_limit_s
+from columba.gcs.mavlink.boot_clock import BootClock
 from columba.gcs.mavlink.modes import FlightMode
 from columba.gcs.protocol import (
     LANDED_ALTITUDE_M,
@@ -153,6 +154,7 @@ class GcsDaemon:
         self._decls: list[Any] = []
         self._executor: ThreadPoolExecutor | None = None
         self._listener: MavlinkNetworks | None = None  # one MAVLink listener per network
+        self._boot_clock = BootClock()  # each vehicle's time_boot_ms on our wall clock
         self._recorder: TlogRecorder | None = None
         self._ticker: threading.Thread | None = None
         self._stopping = threading.Event()
@@ -891,9 +893,10 @@ class GcsDaemon:
         """The newest HEARTBEAT / LOCAL_POSITION_NED of a vehicle (from ``drain``)."""
         kind = msg.get_type()
         if kind == "LOCAL_POSITION_NED":
+            taken = self._boot_clock.stamp(sysid, msg.time_boot_ms, stamp_s)  # the link's jitter out
             active = self._active
             if active is not None:
-                active.monitor.observe(sysid, stamp_s, msg.x, msg.y, msg.z, msg.vx, msg.vy)
+                active.monitor.observe(sysid, taken, msg.x, msg.y, msg.z, msg.vx, msg.vy)
         elif kind == "HEARTBEAT":
             self._heartbeat[sysid] = (int(msg.base_mode), int(msg.custom_mode))
         elif kind == "SYS_STATUS":
