@@ -24,6 +24,7 @@ shortcut (``--insecure`` everywhere).
 from __future__ import annotations
 
 import contextlib
+import logging
 import math
 import os
 import shutil
@@ -37,6 +38,8 @@ from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
+
+log = logging.getLogger(__name__)
 
 
 # ---------------------------------------------------------------------- ports
@@ -711,6 +714,9 @@ class FaultFlight:
     status_queries: int = 0
     store_problems: list[str] = field(default_factory=list)
     error: str | None = None  # the flight itself broke (a timeout, a process died)
+    # seconds from the call to: every agent up, the start command, the verdict, the
+    # vehicles settled, the stack stopped (where the time of a flight goes)
+    timings: dict[str, float] = field(default_factory=dict)
 
     @property
     def result(self) -> dict[str, Any]:
@@ -760,14 +766,21 @@ def fly_under_fault(
     flight = FaultFlight(mission_id=plan.mission_id, sysids=sorted(v.sysid for v in plan.vehicles))
     watch = StatusWatch(stack.endpoint, poll_s=status_poll_s, client_options=stack.client_options())
     client = None
+    t0 = time.monotonic()
+
+    def mark(what: str) -> None:
+        flight.timings[what] = round(time.monotonic() - t0, 2)
+
     try:
         client = stack.client(timeout_s=60.0)
         stack.wait_agents_up(client, timeout_s=120.0 + stack.count)
+        mark("up")
         watch.start()
         ack = client.command("start", plan.mission_id)
         if not ack.get("ok"):
             raise RuntimeError(f"start refused: {ack}")
         t_start = time.monotonic()
+        mark("start")
 
         def mean_progress(st: dict[str, Any]) -> float:
             vals = [v.get("progress") or 0.0 for v in st.get("vehicles", [])]
@@ -791,6 +804,7 @@ def fly_under_fault(
             flight.fault_note = f"{note} at {at:.1f} s".strip()
         remaining = max(10.0, timeout_s - (time.monotonic() - t_start))
         flight.final = client.wait(plan.mission_id, timeout_s=remaining, poll_s=0.3)
+        mark("verdict")
         deadline = time.monotonic() + settle_s
         while True:
             try:
@@ -805,6 +819,7 @@ def fly_under_fault(
             if time.monotonic() > deadline:
                 break
             time.sleep(0.5)
+        mark("settled")
         if flight.settled.get("result") and flight.settled.get("phase") in TERMINAL_PHASES:
             flight.final = {**flight.final, "result": flight.settled["result"], "phase": flight.settled["phase"]}
     except Exception as err:  # noqa: BLE001 -- reported in the row, the next row still runs
@@ -815,6 +830,8 @@ def fly_under_fault(
             with contextlib.suppress(Exception):
                 client.close()
         stack.stop()
+        mark("stopped")
+        log.info("flight %s: %s", plan.mission_id, flight.timings)
     flight.status_worst_s = watch.worst_s
     flight.status_outage_worst_s = watch.outage_worst_s
     flight.status_unanswered = watch.unanswered

@@ -1019,7 +1019,10 @@ class GcsDaemon:
         m = active.monitor
         progress = {i: m.progress(i) for i in active.sysids}
         moving = [i for i in active.verdict.flying() if not progress[i]["finished"]]
-        active.stall.observe(now, {i: progress[i]["along_m"] for i in active.sysids}, moving)
+        hold = FlightMode.HOLD.custom_mode
+        holding = {i for i in active.sysids if (self._heartbeat.get(i) or (0, -1))[1] == hold}
+        active.stall.observe(now, {i: progress[i]["along_m"] for i in active.sysids}, moving,
+                             holding=holding.intersection(moving))
         if not moving or not active.stall.stalled(now):
             return None
         standing = {}
@@ -1027,12 +1030,10 @@ class GcsDaemon:
             track = progress[i]
             if track["xy"] is None or track["finished"] or (track["altitude_m"] or 0.0) < LANDED_ALTITUDE_M:
                 continue
-            heartbeat = self._heartbeat.get(i)
-            holding = heartbeat is not None and heartbeat[1] == FlightMode.HOLD.custom_mode
-            if i in lost or holding:
+            if i in lost or i in holding:
                 standing[i] = tuple(track["xy"])
         stalled_s = active.stall.stalled_for_s(now)
-        reason = explain(active.tube, active.params, standing, moving, stalled_s)
+        reason = explain(active.tube, active.params, standing, moving, stalled_s, active.stall.held_for_s(now))
         return active.verdict.failure("stalled", self._clock.wall(), counts=True, reason=reason,
                                       standing=sorted(standing), waiting=moving)
 

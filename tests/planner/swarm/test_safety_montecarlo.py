@@ -43,9 +43,15 @@ def random_tube(rng: np.random.Generator, length_m: float, r_mean: float, r_amp:
     return Tube.from_samples(np.column_stack([x, y]), r)
 
 
+def case_size(seed: int) -> int:
+    """The swarm size of case ``seed``: :func:`random_case`'s first draw."""
+    return int(np.random.default_rng(seed).integers(2, 51))
+
+
 def random_case(seed: int) -> tuple[Tube, int, FormationSpec]:
     rng = np.random.default_rng(seed)
     n = int(rng.integers(2, 51))
+    assert n == case_size(seed)
     r_mean = rng.uniform(0.7, 2.5)
     r_amp = rng.uniform(0.0, 0.3) * r_mean
     spacing = rng.uniform(0.75, 1.0)
@@ -79,5 +85,5 @@ def test_defaults_are_safe_on_random_tubes(seed: int) -> None:
 
 
 def test_the_cases_cover_the_range() -> None:
-    sizes = [random_case(seed)[1] for seed in range(CASES)]
+    sizes = [case_size(seed) for seed in range(CASES)]
     assert min(sizes) <= 5 and max(sizes) >= 45
