@@ -240,8 +240,11 @@ class AgentConfig:
     # own telemetry older than this: command zero velocity (a command computed from a
     # position 0.5 s old is 1.5 m wrong at 3 m/s; braking is the safe guess)
     own_timeout_s: float = 0.15
-    climb_gain: float = 1.0  # vertical loop: climb [m/s] per m of altitude error
-    climb_max_m_s: float = 1.0
+    # vertical loop: climb [m/s] per m of altitude error, at most PX4's take-off speed
+    # (MPC_TKO_SPEED 1.5 m/s); with the vehicle's 0.25 s velocity lag the loop is damped
+    # 0.7 (4 % overshoot): 2.5 m in 1.6 s to within altitude_tolerance_m (was 2.7 s at 1/s, 1 m/s)
+    climb_gain: float = 2.0
+    climb_max_m_s: float = 1.5
     altitude_tolerance_m: float = 0.3  # "at altitude" before going
     # how the vehicle leaves the ground: "offboard" (default) switches to offboard on the
     # ground and arms, so the law (holding station, keeping the neighbours apart) is in

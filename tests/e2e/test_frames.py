@@ -1,5 +1,7 @@
 """Frames as PX4 has them, end to end: the Table 2 mission flown by vehicles whose EKF
-origins differ by tens of metres, while a stranger sends spoofed MAVLink to the daemon.
+origins differ by tens of metres, while a stranger sends spoofed MAVLink to the daemon
+and, a fifth of the way, an invalid mission is uploaded (refused, naming its field; the
+flying plan untouched).
 
 Every vehicle's LOCAL_POSITION_NED is about its own origin (its start moved 15-30 m in
 a seeded random direction); the agents and the daemon's monitor map it through that
@@ -74,6 +76,14 @@ def test_table2_with_per_vehicle_origins_tens_of_metres_apart_flies_as_with_a_sh
     assert ack.get("ok"), ack
     stranger.start()
     try:
+        e2e.wait_for(lambda: e2e.progress_of(client.status()) > 0.2, 90, what="a fifth of the tube flown")
+        before = client.plan()
+        # a mission with an obstacle over its start: refused with its error, nothing else changes
+        bad = (e2e.configs / "paper_table2.toml").read_text().replace("start = [1.0, 3.0]", "start = [5.0, 3.0]")
+        reply = client.upload(bad, source="bad.toml")
+        assert not reply.ok
+        assert reply.field == "route.start" and "obstacle" in reply.error, reply
+        assert client.plan() == before  # the flying plan is untouched
         status = client.wait(plan.mission_id, timeout_s=150)
     finally:
         stop.set()

@@ -133,7 +133,7 @@ def test_without_fresh_own_telemetry_the_command_is_zero() -> None:
     sent_at = rig.clock.monotonic()
     first = rig.last
     np.testing.assert_allclose(first, rig.law(_xi(p, v), v), atol=1e-9)
-    assert np.linalg.norm(first) > 0.5 and rig.link.setpoints[-1][1] == pytest.approx(0.5)
+    assert np.linalg.norm(first) > 0.5 and rig.link.setpoints[-1][1] == pytest.approx(AgentConfig().climb_gain * 0.5)
 
     rig.clock.advance(0.08)  # no new sample: the watchdog steps on the old one, 80 ms old
     rig.agent.watchdog_tick()
