@@ -99,7 +99,7 @@ radius_mean_m = 1.2
 radius_amplitude_m = 0.01
 [swarm]
 count = 6
-altitude_m = 5.0
+altitude_m = 2.5
 [swarm.formation]
 kind = "grid"
 spacing_m = 0.8
