@@ -692,7 +692,17 @@ def main(settings: RunnerSettings) -> int:
             return 1
         return 0
 
-    return asyncio.run(amain())
+    # Not asyncio.run: its clean-up waits for every task still in a MAVSDK call that a
+    # lossy link keeps retrying (land, a rate request: seconds each; measured at 20 %
+    # loss: the process took 11 s to exit after "agents stopped").  Everything of ours is
+    # closed by then and :func:`exit_hard` follows, so the remaining tasks are dropped.
+    loop = asyncio.new_event_loop()
+    try:
+        return loop.run_until_complete(amain())
+    finally:
+        for task in asyncio.all_tasks(loop):
+            task.cancel()
+        loop.close()
 
 
 def exit_hard(status: int) -> None:
