@@ -61,6 +61,7 @@ DEFAULT_MISSIONS = ("paper_table2", "sine_tube")
 # (or the daemon refuses the mission up front)
 _RTK_DECL = {"pos_noise_m": 0.02, "vel_noise_m_s": 0.02}
 _WIND_DECL = {"wind_m_s": 2.0, "gust_m_s": 0.5}
+_LINK_DECL = {"link_delay_s": 0.08}  # what `ping` says of an 80 +/- 40 ms link
 DECLARED: dict[str, dict[str, float]] = {
     "calm": {},
     "origins": {},
@@ -68,10 +69,10 @@ DECLARED: dict[str, dict[str, float]] = {
     "gps03": {"pos_noise_m": 0.3, "vel_noise_m_s": 0.1},
     "wind": {**_RTK_DECL, **_WIND_DECL},
     "loss20": _RTK_DECL,
-    "delay": _RTK_DECL,
+    "delay": {**_RTK_DECL, **_LINK_DECL},
     "wind_loss20": {**_RTK_DECL, **_WIND_DECL},
-    "wind_delay": {**_RTK_DECL, **_WIND_DECL},
-    "combined": {**_RTK_DECL, **_WIND_DECL},
+    "wind_delay": {**_RTK_DECL, **_WIND_DECL, **_LINK_DECL},
+    "combined": {**_RTK_DECL, **_WIND_DECL, **_LINK_DECL},
 }
 
 

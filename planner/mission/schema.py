@@ -290,7 +290,9 @@ class ConditionsSpec(_Model):
     reject the steady wind); :func:`columba.planner.swarm.conditions.check_conditions`
     refuses a start spacing or a tube too narrow to keep the discs and those margins, and,
     for ``dropout_s`` (a vehicle's telemetry lost that long: it is commanded zero and
-    drifts unseen with the disturbance), the drift ``disturbance x dropout_s`` on top.
+    drifts unseen with the disturbance), the drift ``disturbance x dropout_s`` on top, and
+    for ``link_delay_s`` the disturbance over the link's round trip (``disturbance x 2
+    link_delay_s``, the margin the agents add in flight once they measured it).
     The same fields as the simulators' field model (:mod:`columba.planner.swarm.field`).
     """
 
@@ -301,6 +303,9 @@ class ConditionsSpec(_Model):
     wind_m_s: Annotated[float, Field(ge=0, le=50, allow_inf_nan=False)] = 0.0  # steady wind speed [m/s]
     wind_rejected: bool = True  # the autopilot rejects the steady wind (PX4's velocity integrator)
     dropout_s: Annotated[float, Field(ge=0, le=3600, allow_inf_nan=False)] = 0.0  # longest telemetry outage [s]
+    # typical one-way delay of each vehicle's link to its agent [s]: the disturbance acts
+    # for its round trip before the law answers (the agents measure it in flight)
+    link_delay_s: Annotated[float, Field(ge=0, le=10, allow_inf_nan=False)] = 0.0
 
     @property
     def calm(self) -> bool:

@@ -64,6 +64,22 @@ def test_the_check_refuses_the_sine_tube_that_must_ride_out_telemetry_outages_in
     assert "1.25 m/s x dropout_s 0.9 s" in str(err.value) and "spacing_m is 0.8 m" in str(err.value)
 
 
+def test_the_check_refuses_the_sine_tube_in_gusts_over_a_delayed_link() -> None:
+    """The gusts act for the link's round trip before the law answers: the margin the
+    agents add in flight (``w x round trip``) must fit in the start pack."""
+    gusty = ConditionsSpec(pos_noise_m=0.02, vel_noise_m_s=0.02, gust_m_s=0.5, wind_m_s=2.0)
+    check_mission(load_mission(SINE).model_copy(update={"conditions": gusty.model_copy(update={"link_delay_s": 0.005})}))
+    delayed = gusty.model_copy(update={"link_delay_s": 0.08})
+    with pytest.raises(MissionError) as err:
+        check_mission(load_mission(SINE).model_copy(update={"conditions": delayed}), "sine.toml")
+    assert err.value.field == "conditions.link_delay_s"
+    assert "1.25 m/s x 2 link_delay_s 0.08 s" in str(err.value) and "spacing_m is 0.8 m" in str(err.value)
+    assert "at least 0.966 m" in str(err.value)  # 0.5 + 0.041 + 1.25 x 0.16 + 2 x 1.25 x 0.05 + 0.1
+    # a delayed link without gusts asks for nothing more: the Smith predictor carries the commands
+    check_mission(load_mission(TABLE2).model_copy(
+        update={"conditions": ConditionsSpec(pos_noise_m=0.02, vel_noise_m_s=0.02, link_delay_s=0.08)}))
+
+
 def test_table2_at_rtk_noise_and_the_sine_tube_in_gusts_pass_the_check() -> None:
     check_mission(load_mission(TABLE2).model_copy(
         update={"conditions": ConditionsSpec(pos_noise_m=0.02, vel_noise_m_s=0.02)}))
