@@ -53,7 +53,7 @@ class StallWatch:
         moving = tuple(moving)
         self._moving = moving
         held = set(holding)
-        if now - self._observed_at > 1.0:  # not watched in between (an operator's hold): afresh
+        if now - self._observed_at > 3.0:  # not watched in between (an operator's hold): afresh
             self._held_since = {}
         self._observed_at = now
         self._held_since = {i: self._held_since.get(i, now) for i in moving if i in held}
