@@ -5,8 +5,9 @@ time, offline; prints a table per tube.
     nice -n 15 python benchmarks/ablation.py --latency-ms 50  # with 50 ms old neighbour states
     nice -n 15 python benchmarks/ablation.py --random 5       # and five seeded random tubes (N = 20)
 
-Rows: Columba's defaults (:data:`columba.planner.swarm.control.DEFAULTS`), the defaults
-before issue 14 (:data:`PREVIOUS`), then each part of the safety layer changed on its own
+Rows: Columba's defaults (:data:`columba.planner.swarm.control.DEFAULTS`), the set tuned
+for issue 14 (:data:`~columba.planner.swarm.control.FAST`, not the default), then each part
+of the safety layer changed on its own from FAST
 (safety discs r_s, the wall offset of xi and its bend margin, the discrete safety filter,
 its rate and how a pair shares a gap, the leader pull cap, the pair cap, the wall step,
 the latency margin, the influence bands r_c / r_d, the barriers, the saturation, the
@@ -35,15 +36,12 @@ from columba.planner.swarm.hierarchy import Hierarchy  # noqa: E402
 from columba.planner.swarm.simulation import simulate  # noqa: E402
 
 
-# The defaults (again, after FAST was flown into a frozen vehicle): wider safety discs and
-# bands, xi 0.3 m from the wall, the filter at half its rate with every gap shared evenly,
-# the leader pull capped, no bend margin.  The variants below start from FAST, the set tuned
-# for issue 14, to show what each of its parts costs.
-PREVIOUS = DEFAULTS
-
-
 def variants() -> list[tuple[str, ControlParams, str | None]]:
-    """(label, parameters, hierarchy override: None = the scenario's, "none")."""
+    """(label, parameters, hierarchy override: None = the scenario's, "none").
+
+    The variants start from FAST, the set tuned for issue 14, to show what each of its
+    parts costs; DEFAULTS (wider discs and bands, the filter at half rate with gaps shared
+    evenly, the leader pull capped, no bend margin) is the first row."""
     d = FAST
     r = dataclasses.replace
     return [

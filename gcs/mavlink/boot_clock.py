@@ -51,7 +51,3 @@ class BootClock:
                 newest = max(boot, last_boot)  # a reordered sample is not a reboot
         self._state[vid] = (offset, newest, received_s)
         return min(boot + offset, received_s)
-
-    def forget(self, vid: int) -> None:
-        """Drop ``vid``'s mapping (the next sample anchors a new one)."""
-        self._state.pop(vid, None)
