@@ -54,8 +54,9 @@ So, in offboard:
   stopped, a pilot took over) is not claimed as flown: phase ``holding``, ``error``.
 
 A process that dies or is stopped (SIGKILL, SIGSTOP) takes MAVSDK with it: nothing is
-sent any more and the autopilot's own offboard-loss failsafe (COM_OF_LOSS_T, 1 s by
-default) holds the vehicle; nothing in the process can be faster than that then.
+sent any more and the autopilot's own offboard-loss failsafe holds the vehicle
+(COM_OF_LOSS_T: each agent sets it to ``coast_s``, 0.3 s, and reads it back before it
+flies; PX4's default is 1 s); nothing in the process can be faster than that then.
 Neighbour states with non-finite numbers are dropped on arrival (the neighbour goes
 stale: an obstacle where it was last heard), and no setpoint with one is ever sent.
 
@@ -81,6 +82,7 @@ from __future__ import annotations
 import asyncio
 import logging
 import math
+import random
 import threading
 import time
 from collections import deque
@@ -105,7 +107,7 @@ from columba.gcs.protocol import (
     SwarmPlan,
 )
 from columba.planner.swarm.control import DEFAULTS
-from columba.planner.swarm.neighbours import HeardTable, degraded, heard_view
+from columba.planner.swarm.neighbours import COAST_S, HeardTable, degraded, heard_view
 
 if TYPE_CHECKING:
     from columba.planner.swarm.control import ControlParams
@@ -204,7 +206,7 @@ class Link(Protocol):
 
     def set_anchor(self, anchor: tuple[float, float, float] | None) -> None: ...
 
-    async def request_telemetry_rate(self, rate_hz: float) -> bool: ...
+    async def request_telemetry_rate(self, rate_hz: float) -> float | None: ...
 
     def in_air(self) -> bool: ...
 
@@ -217,6 +219,8 @@ class Link(Protocol):
     async def take_off(self, altitude_m: float) -> None: ...
 
     async def start_offboard(self, prime: Callable[[], None], *, rate_hz: float = 20.0) -> None: ...
+
+    async def set_offboard_loss_timeout(self, seconds: float) -> float: ...
 
     def send_velocity(self, v_xy: tuple[float, float], climb_m_s: float = 0.0) -> None: ...
 
@@ -236,7 +240,9 @@ class AgentConfig:
 
     rate_hz: float = 20.0
     stale_after_s: float = 0.5  # a neighbour state older than this is an obstacle where it may be
-    coast_s: float = 1.0  # how long a silent vehicle flies on: PX4's offboard-loss timeout COM_OF_LOSS_T
+    # how long a silent vehicle flies on: the offboard-loss failsafe COM_OF_LOSS_T, which
+    # each agent sets on its vehicle to this before flying (PX4's default is 1 s)
+    coast_s: float = COAST_S
     # own telemetry older than this: command zero velocity (a command computed from a
     # position 0.5 s old is 1.5 m wrong at 3 m/s; braking is the safe guess)
     own_timeout_s: float = 0.15
@@ -257,6 +263,7 @@ class AgentConfig:
     resume_limit: int = 3  # times per flight an agent flies on after a hold from the link
     resume_after_s: float = 1.0  # own telemetry fresh this long before it does
     rtt_period_s: float = 1.0  # how often the vehicle link's round trip is measured (0: never)
+    rtt_fast_period_s: float = 0.25  # ... until its spread is known and the vehicle flies
     max_rtt_s: float = 0.5  # a longer measured round trip counts as this long
     connect_timeout_s: float = 60.0
     # Fail-safe (see the module docstring).  No control step completed for this many
@@ -265,8 +272,9 @@ class AgentConfig:
     # A fault (stall, law raised, stale or non-finite inputs or command) lasting longer
     # than this holds the vehicle.  Zero velocity is already sent at once (at 3 m/s the
     # vehicle is at rest in about 0.25 s), so this only needs to be long enough that a
-    # transient glitch (a loaded machine, one bad sample) does not ground a vehicle, and
-    # shorter than the autopilot's COM_OF_LOSS_T (1 s): 10 control periods at 20 Hz.
+    # transient glitch (a loaded machine, one bad sample) does not ground a vehicle: 10
+    # control periods at 20 Hz (the zeros keep the setpoint stream, so the autopilot's
+    # own offboard-loss failsafe does not take over meanwhile).
     fault_hold_after_s: float = 0.5
 
     def __post_init__(self) -> None:
@@ -407,6 +415,7 @@ class Agent:
         # forward on them across the link's round trip (see begin_step)
         self._sent_log: deque[tuple[float, float, float]] = deque(maxlen=64)
         self._rtt_samples: deque[float] = deque(maxlen=9)
+        self._loss_failsafe_s: float | None = None  # the vehicle's COM_OF_LOSS_T once set and read back [s]
         self._rtt_spread: deque[float] = deque(maxlen=RTT_SPREAD_SAMPLES)  # round trips not retransmitted [s]
         self.jitter_s = 0.0  # the link's one-way delay spread, 2 sigma, from the round trips [s]
         self.command: str | None = None  # the swarm command being obeyed
@@ -705,13 +714,17 @@ class Agent:
         """Every ``rtt_period_s``: time an acknowledged command (the telemetry rate
         request, which changes nothing), as PX4 acknowledges it.  The median of the last
         few ignores those inflated by a lost packet's retransmission."""
+        cfg = self.config
+        # a phase of its own: the probes of a process's agents, started together, would
+        # otherwise reach the vehicles in bursts
+        await asyncio.sleep(random.uniform(0.0, cfg.rtt_fast_period_s))
         while True:
             # faster on the ground and climbing: the link's spread is known by the go
             fast = self.phase != "flying" and len(self._rtt_spread) < RTT_SPREAD_SAMPLES
-            await asyncio.sleep(min(self.config.rtt_period_s, 0.25) if fast else self.config.rtt_period_s)
-            t0 = time.monotonic()
-            if await self.link.request_telemetry_rate(self.config.rate_hz):
-                self.note_round_trip(time.monotonic() - t0)
+            await asyncio.sleep(min(cfg.rtt_period_s, cfg.rtt_fast_period_s) if fast else cfg.rtt_period_s)
+            rtt = await self.link.request_telemetry_rate(self.config.rate_hz)
+            if rtt is not None:
+                self.note_round_trip(rtt)
 
     def finish_step(self, pending: PendingStep, v_cmd: np.ndarray | None) -> None:
         """Second half: send the setpoint (in offboard) and publish the own state."""
@@ -898,9 +911,9 @@ class Agent:
         """
         self._loop = asyncio.get_running_loop()
         self.link.on_telemetry(self.on_telemetry)
-        t0 = time.monotonic()
-        if await self.link.request_telemetry_rate(self.config.rate_hz):
-            self.note_round_trip(time.monotonic() - t0)
+        rtt = await self.link.request_telemetry_rate(self.config.rate_hz)
+        if rtt is not None:
+            self.note_round_trip(rtt)
         watchdog_task = asyncio.create_task(self._watchdog()) if watchdog else None
         rtt_task = asyncio.create_task(self._measure_round_trip()) if self.config.rtt_period_s > 0 else None
         try:
@@ -994,6 +1007,7 @@ class Agent:
         # position without knowing the neighbours (measured on the sine tube's 0.8 m grid
         # in 2 m/s wind + 0.5 m/s gusts over an 80 +/- 40 ms link: 2 conflicts, 0.493 m,
         # in that hold; zero velocity in ready instead of the station: 0.056 m).
+        await self._ensure_loss_failsafe()
         if not link.in_air():
             await link.wait_armable()  # the frame known: samples are in the plane
             self._hold_xy = self._station(standing=True)
@@ -1017,6 +1031,28 @@ class Agent:
         self.phase = "flying"
         log.info("agent %d: flying (own link: round trip %.0f ms, one-way spread %.0f ms)", self.sysid,
                  1e3 * self.rtt_s, 1e3 * self.jitter_s)
+
+    async def _ensure_loss_failsafe(self) -> None:
+        """The vehicle's offboard-loss failsafe COM_OF_LOSS_T set to ``coast_s`` and read
+        back, once, before it flies: every agent takes a vehicle whose agent fell silent
+        to fly its last setpoint that long and then hold (``neighbours.coast_points``).
+
+        PX4's default is 1 s.  A vehicle whose agent froze flies blind for that long, at
+        up to v_max: offline (``planner/swarm/frozen.py``, 40 seeded freezes in the sine
+        tube) the vehicle ahead of it was rear-ended in 2 of 20 runs with the defaults
+        (down to 0.14 m) and 5 of 20 with ``control.FAST``; at 0.3 s, 0 of 40 with either.
+        A vehicle that keeps a longer value is not flown (the start fails, saying so).
+        """
+        if self._loss_failsafe_s is not None:
+            return
+        want = self.config.coast_s
+        got = await self.link.set_offboard_loss_timeout(want)
+        if not (math.isfinite(got) and got <= want + 1e-3):
+            raise LinkError(f"vehicle {self.sysid}: not flown: its offboard-loss failsafe COM_OF_LOSS_T reads "
+                            f"{got:g} s after setting {want:g} s, and every agent takes a silent vehicle to fly "
+                            f"on for at most {want:g} s")
+        self._loss_failsafe_s = got
+        log.info("agent %d: vehicle's offboard-loss failsafe COM_OF_LOSS_T = %g s", self.sysid, got)
 
     STATION_TAU_S = 0.5  # the position average a station is taken from [s]
     STATION_RESET_M = 0.3  # a sample this far from the average restarts it (the vehicle moved) [m]

@@ -9,8 +9,8 @@ streams ``SET_POSITION_TARGET_LOCAL_NED`` velocity setpoints with
 
 Threads: MAVSDK delivers telemetry on its own callback thread, which hands each sample
 to the agent directly, without a hop through the asyncio loop (the hop is a large part
-of the per-vehicle CPU); setpoints are sent from any thread.  The lifecycle calls block
-for a COMMAND_ACK, so they run in an executor and are awaited.
+of the per-vehicle CPU); setpoints are sent from any thread.  The lifecycle commands (and the round-trip probes)
+are MAVSDK's asynchronous calls, awaited on the loop: no thread waits for a COMMAND_ACK.
 
 Sharing: a ``Mavsdk`` instance costs CPU by itself (its I/O thread, timers and
 user-callback thread wake up whether or not anything arrives), so one
@@ -42,7 +42,6 @@ import threading
 import time
 from collections import deque
 from collections.abc import Callable
-from concurrent.futures import Executor
 from dataclasses import dataclass
 
 from columba.gcs.clock import SYSTEM_CLOCK, Clock
@@ -209,6 +208,36 @@ def quiet_mavsdk_logs() -> None:
     log_subscribe(handler)
 
 
+def _settle(done: asyncio.Future, value) -> None:
+    if not done.done():
+        done.set_result(value)
+
+
+def _release(trampolines: list, mine: list) -> None:
+    for t in mine:
+        try:
+            trampolines.remove(t)
+        except ValueError:
+            pass
+
+
+def _error_classes() -> dict[str, type[Exception]]:
+    from mavsdk.plugins.action import ActionError
+    from mavsdk.plugins.offboard import OffboardError
+    from mavsdk.plugins.telemetry import TelemetryError
+
+    return {"Action": ActionError, "Offboard": OffboardError, "Telemetry": TelemetryError}
+
+
+class _Errors(dict):
+    def __missing__(self, key: str) -> type[Exception]:
+        self.update(_error_classes())
+        return self[key]
+
+
+_ERRORS = _Errors()  # plugin class name -> its error class (MAVSDK imported on first use)
+
+
 class MavsdkHub:
     """One ``Mavsdk`` instance for the links of many vehicles (see the module docstring).
 
@@ -294,7 +323,6 @@ class VehicleLink:
         *,
         base_port: int = DEFAULT_BASE_PORT,
         host: str = "127.0.0.1",
-        executor: Executor | None = None,
         hub: MavsdkHub | None = None,
         clock: Clock = SYSTEM_CLOCK,
         network_size: int = NETWORK_SIZE,
@@ -304,7 +332,6 @@ class VehicleLink:
         self.mavlink_sysid = ids.split(sysid, network_size).sysid
         self._clock = clock
         self.url = f"udpin://{host}:{vehicle_port(base_port, sysid, network_size, network_stride)}"
-        self._executor = executor
         self._hub = hub
         self._connection = None  # the hub's connection handle
         self._mavsdk = None
@@ -312,6 +339,7 @@ class VehicleLink:
         self._action = None
         self._offboard = None
         self._telemetry = None
+        self._param = None
         self._velocity_cls = None
         self._on_telemetry: Callable[[Telemetry], None] | None = None
         self._closed = False
@@ -328,16 +356,51 @@ class VehicleLink:
         self._origin_task: asyncio.Task[None] | None = None
 
     # ------------------------------------------------------------------ plumbing
-    async def _call(self, fn: Callable, *args):
-        """Run a blocking MAVSDK call (it waits for a COMMAND_ACK) off the loop."""
+    PRUNE_AFTER_S = 1.0  # a finished command's callback trampoline is released this much later [s]
+
+    async def _command(self, plugin, name: str, *args) -> float:
+        """One acknowledged MAVSDK command without a thread: the plugin's ``<name>_async``
+        with a completion callback (on MAVSDK's user-callback thread) that resolves a
+        future on this loop.  Returns the monotonic time the acknowledgement was handed
+        over (the round trip's end, free of this loop's own latency); raises the
+        plugin's error (``ActionError``, ``OffboardError``, ``TelemetryError``) unless
+        MAVSDK says SUCCESS.
+
+        Not the blocking call in an executor: with 125 vehicles in a process, a thread
+        per command in flight (the round-trip probes, the start's offboard and arm, a
+        swarm-wide hold) filled the pool, and a fail-safe hold waited behind probes
+        until MAVSDK's own timeout (the 250-vehicle loopback run: 3,215 probe and 120
+        hold TIMEOUTs in 3 minutes).
+        """
+        if plugin is None:
+            raise LinkError(f"vehicle {self.sysid}: not connected")
         loop = asyncio.get_running_loop()
-        return await loop.run_in_executor(self._executor, fn, *args)
+        done: asyncio.Future = loop.create_future()
+        trampolines = plugin._callbacks  # the binding keeps each call's ctypes trampoline alive here
+        before = len(trampolines)
+
+        def finished(result, _ud) -> None:
+            stamp = time.monotonic()
+            loop.call_soon_threadsafe(_settle, done, (result, stamp))
+
+        getattr(plugin, name + "_async")(*args, finished)
+        mine = trampolines[before:]
+        try:
+            result, stamp = await asyncio.shield(done)
+        finally:
+            # the C side calls back exactly once; release the trampoline only after it
+            # has (and returned): a cancelled wait leaves it until then
+            done.add_done_callback(lambda _f: loop.call_later(self.PRUNE_AFTER_S, _release, trampolines, mine))
+        if result.name != "SUCCESS":
+            raise _ERRORS[type(plugin).__name__](result, f"{name}()", *args)
+        return stamp
 
     async def connect(self, timeout_s: float = 30.0) -> None:
         """Listen on the vehicle's port and wait for its autopilot HEARTBEAT."""
         from mavsdk.plugins.action import Action
         from mavsdk.plugins.offboard import Offboard
         from mavsdk.plugins.offboard.offboard import VelocityNedYawCStruct
+        from mavsdk.plugins.param import Param
         from mavsdk.plugins.telemetry import Telemetry as MavTelemetry
 
         if self._hub is not None:
@@ -361,6 +424,7 @@ class VehicleLink:
         self._action = Action(raw)
         self._offboard = Offboard(raw)
         self._telemetry = MavTelemetry(raw)
+        self._param = Param(raw)
         self._velocity_cls = VelocityNedYawCStruct  # (north, east, down [m/s], yaw [deg])
         self._subscribe_position_velocity()
         log.info("vehicle %d: connected on %s", self.sysid, self.url)
@@ -434,8 +498,9 @@ class VehicleLink:
                         logged = True
             await asyncio.sleep(retry_s)
 
-    async def request_telemetry_rate(self, rate_hz: float) -> bool:
-        """Ask for LOCAL_POSITION_NED at ``rate_hz`` (SET_MESSAGE_INTERVAL); False if refused.
+    async def request_telemetry_rate(self, rate_hz: float) -> float | None:
+        """Ask for LOCAL_POSITION_NED at ``rate_hz`` (SET_MESSAGE_INTERVAL): the round trip
+        to its acknowledgement [s], or None if refused (or unanswered).
 
         One sample per control step is the cheapest stream that still lets every
         setpoint be computed from a sample that is only milliseconds old.
@@ -444,11 +509,13 @@ class VehicleLink:
             if rate_hz != self._requested_rate_hz and rate_hz > 0:
                 self._requested_rate_hz = rate_hz
                 self.arrival.restart(1.0 / rate_hz)
-            await self._call(self._telemetry.set_rate_position_velocity_ned, float(rate_hz))
-            return True
+            t0 = time.monotonic()
+            return await self._command(self._telemetry, "set_rate_position_velocity_ned", float(rate_hz)) - t0
+        except asyncio.CancelledError:
+            raise
         except Exception as err:  # the vehicle may not support message intervals
             log.info("vehicle %d: telemetry rate request refused: %s", self.sysid, err)
-            return False
+            return None
 
     def on_telemetry(self, callback: Callable[[Telemetry], None] | None) -> None:
         """Call ``callback(sample)`` on MAVSDK's thread for every position/velocity sample."""
@@ -537,7 +604,7 @@ class VehicleLink:
     async def arm(self) -> None:
         if self.is_armed():
             return
-        await self._call(self._action.arm)
+        await self._command(self._action, "arm")
 
     async def take_off(self, altitude_m: float, timeout_s: float = 20.0) -> None:
         """Take off towards ``altitude_m`` and wait until in the air.
@@ -549,15 +616,29 @@ class VehicleLink:
         if self.in_air():
             return
         try:  # MIS_TAKEOFF_ALT through the parameter protocol, if the vehicle has it
-            await self._call(self._action.set_takeoff_altitude, float(altitude_m))
+            await self._command(self._action, "set_takeoff_altitude", float(altitude_m))
         except Exception as err:
             log.info("vehicle %d: take-off altitude not set (%s); climbing in offboard", self.sysid, err)
-        await self._call(self._action.takeoff)
+        await self._command(self._action, "takeoff")
         deadline = time.monotonic() + timeout_s
         while not self.in_air():
             if time.monotonic() > deadline:
                 raise LinkError(f"vehicle {self.sysid}: not in the air {timeout_s:.0f} s after take-off")
             await asyncio.sleep(0.05)
+
+    async def set_offboard_loss_timeout(self, seconds: float) -> float:
+        """Set the vehicle's offboard-loss failsafe time COM_OF_LOSS_T [s] (the parameter
+        protocol) and return the value it then reports (read back: a vehicle may keep
+        its own).  MAVSDK's parameter calls block, so they run in the loop's executor."""
+        param = self._param
+        if param is None:
+            raise LinkError(f"vehicle {self.sysid}: not connected")
+
+        def write_and_read() -> float:
+            param.set_param_float("COM_OF_LOSS_T", float(seconds))
+            return float(param.get_param_float("COM_OF_LOSS_T"))
+
+        return await asyncio.get_running_loop().run_in_executor(None, write_and_read)
 
     def send_velocity(self, v_xy: tuple[float, float], climb_m_s: float = 0.0) -> None:
         """One SET_POSITION_TARGET_LOCAL_NED velocity setpoint (plane velocity, climb up).
@@ -591,13 +672,13 @@ class VehicleLink:
         while time.monotonic() < end:
             prime()
             await asyncio.sleep(period)
-        await self._call(self._offboard.start)
+        await self._command(self._offboard, "start")
 
     async def hold(self) -> None:
-        await self._call(self._action.hold)
+        await self._command(self._action, "hold")
 
     async def land(self) -> None:
-        await self._call(self._action.land)
+        await self._command(self._action, "land")
 
     async def wait_landed(self, timeout_s: float = 30.0) -> bool:
         deadline = time.monotonic() + timeout_s
@@ -609,7 +690,7 @@ class VehicleLink:
 
     async def disarm(self) -> None:
         if self.is_armed():
-            await self._call(self._action.disarm)
+            await self._command(self._action, "disarm")
 
     def close(self) -> None:
         """Stop callbacks and release MAVSDK (its threads and the UDP port)."""
@@ -622,13 +703,13 @@ class VehicleLink:
             self._origin_task = None
         # Plugins hold handles into the Mavsdk instance: release them first (the
         # binding does not track them, and freeing them afterwards corrupts the heap).
-        for plugin in (self._telemetry, self._offboard, self._action):
+        for plugin in (self._param, self._telemetry, self._offboard, self._action):
             if plugin is not None:
                 try:
                     plugin.destroy()
                 except Exception:  # pragma: no cover - best effort at shutdown
                     log.debug("vehicle %d: plugin destroy failed", self.sysid, exc_info=True)
-        self._telemetry = self._offboard = self._action = None
+        self._param = self._telemetry = self._offboard = self._action = None
         if self._hub is not None:
             self._hub.detach(self._connection)
             self._connection = None

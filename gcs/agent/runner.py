@@ -45,6 +45,7 @@ resumes a flight; both are then followed by subscription.
 from __future__ import annotations
 
 import asyncio
+import dataclasses
 import json
 import logging
 import math
@@ -198,6 +199,10 @@ class RunnerSettings:
     # which states the process hears (gcs/agent/interest.py): "cells", those near its
     # vehicles and their leaders; "all", every vehicle's (all-to-all: benchmarks, fallback)
     state_keys: str = "cells"
+    # round-trip probes (acknowledged commands) the process sends per second at most,
+    # shared by its agents: each agent probes every max(its period, agents / budget)
+    # seconds (125 agents at 4 probes/s each were 500 commands/s on the ground)
+    probe_budget_hz: float = 100.0
 
 
 class ControlThread:
@@ -339,7 +344,7 @@ class AgentRunner:
         self._declared: list = []
         self._loop: asyncio.AbstractEventLoop | None = None
         self._control: ControlThread | None = None
-        self._executor = ThreadPoolExecutor(max_workers=min(64, 4 + 2 * len(settings.sysids)), thread_name_prefix="mavsdk")
+        self._executor = ThreadPoolExecutor(max_workers=4, thread_name_prefix="columba")
         self.started_mono = clock.monotonic()
 
     def stop(self) -> None:
@@ -557,13 +562,14 @@ class AgentRunner:
             hub_of[i] = hub
             in_hub += 1
         hubs = [MavsdkHub() for _ in range(hub + 1)]
-        links = {i: VehicleLink(i, base_port=s.base_port, executor=self._executor, hub=hubs[hub_of[i]], clock=self.clock,
+        links = {i: VehicleLink(i, base_port=s.base_port, hub=hubs[hub_of[i]], clock=self.clock,
                                 network_size=s.network_size, network_stride=s.network_stride)
                  for i in s.sysids}
+        agent_config = self._probe_share(s.agent, len(links))
         for i, link in links.items():
             pub = StatePublisher(own.get(i, session), keys, i, on_move=interest and interest.moved)
             self._declared.append(pub)
-            self.agents[i] = Agent(i, link, heard, pub.put, s.agent, clock=self.clock, plans=plans)
+            self.agents[i] = Agent(i, link, heard, pub.put, agent_config, clock=self.clock, plans=plans)
             self.agents[i].stepper = control.request
         tasks: list[asyncio.Task] = []
         try:
@@ -608,6 +614,19 @@ class AgentRunner:
                     pass
             self._executor.shutdown(wait=False, cancel_futures=True)
             log.info("agents stopped")
+
+    def _probe_share(self, config: AgentConfig, count: int) -> AgentConfig:
+        """``config`` with its round-trip probe periods stretched so that ``count`` agents
+        send at most ``probe_budget_hz`` probes per second together."""
+        if config.rtt_period_s <= 0 or self.settings.probe_budget_hz <= 0:
+            return config
+        share = count / self.settings.probe_budget_hz
+        if share <= config.rtt_fast_period_s:
+            return config
+        log.info("%d agents: each probes its link's round trip every %.2f s (probe budget %g/s)", count,
+                 max(share, config.rtt_fast_period_s), self.settings.probe_budget_hz)
+        return dataclasses.replace(config, rtt_period_s=max(config.rtt_period_s, share),
+                                   rtt_fast_period_s=max(config.rtt_fast_period_s, share))
 
     def _zenoh_links(self) -> dict[int, str | None]:
         """Each agent's Zenoh link: why it is down (its hearing session or its own has no

@@ -6,7 +6,9 @@ they last sent, whether they are in offboard) and whether their agent is alive. 
 conservative rules that turn that into points to avoid (:func:`heard_view`):
 
 * fresh (at most ``stale_after_s`` old, agent alive): its filtered position carried
-  forward by the state's age on the command it sent with it;
+  forward by the state's age on the command it sent with it; older than ``coast_s`` also
+  where a vehicle that lost its agent would be by now, braked (its agent may have stopped
+  at the state: :func:`coast_points`);
 * silent (older, or its agent gone): not ignored, a stationary obstacle where it comes
   to rest -- its last state carried forward with the vehicle model on its last command
   for as long as a vehicle that lost its agent flies on (``coast_s``), then braking
@@ -56,6 +58,11 @@ JITTER_FREE_S = 0.02  # own-link delay spread (2 sigma) flown at full speed [s]
 JITTER_BUDGET_M = 0.06  # beyond it, v_max x spread is kept at this [m] (3 m/s x 20 ms)
 JITTER_MIN_SPEED_M_S = 0.3  # the slowest a jittery link makes the law [m/s]
 REST_AFTER_S = 1.0  # a silent vehicle is at rest this long after its coast ends [s] (4 / l at l = 4)
+# How long a vehicle whose agent fell silent flies its last setpoint before its autopilot
+# holds it [s]: the offboard-loss failsafe COM_OF_LOSS_T, which every agent sets to this on
+# its vehicle before flying it (PX4's default, 1 s, let a frozen agent's vehicle rear-end
+# the one ahead of it: benchmarks/frozen_agent.py).
+COAST_S = 0.3
 
 
 class HeardTable:
@@ -168,6 +175,12 @@ def heard_view(
 
     ``gain_l`` [1/s] is the vehicle model's velocity-tracking gain, ``coast_s`` [s] how
     long a vehicle whose agent fell silent flies on its last command.
+
+    A fresh state older than ``coast_s`` is two guesses: its agent steers on (carried
+    forward, as above) or stopped at the state and its autopilot has begun to hold
+    (:func:`coast_points`: where it is, 0.25 s later, at rest).  Both are passed: carried
+    forward alone, a vehicle braking behind the point would be nearer than the point
+    says to the vehicle following it.
     """
     stamp = table.stamp[ids]
     ever = np.isfinite(stamp)
@@ -187,6 +200,13 @@ def heard_view(
     slow = np.linalg.norm(table.v[ids], axis=1) < STANDING_M_S
     standing = fresh & ~table.offboard[ids] & slow & ~table.finished[ids] & ~landed & keep
     stationary = [xi_now[standing]]
+    late = fresh & keep & (now - stamp > coast_s)
+    if np.any(late):
+        l_ids = ids[late]
+        l_now, l_soon, l_rest = coast_points(table.p[l_ids], table.v[l_ids], table.v_cmd[l_ids], now - stamp[late],
+                                             gain_l, coast_s)
+        points = np.vstack([points, l_now, l_soon, l_rest])
+        point_ids = np.concatenate([point_ids, l_ids, l_ids, l_ids])
     if np.any(silent):
         s_ids = ids[silent]
         s_age = now - stamp[silent]
@@ -203,7 +223,7 @@ def heard_view(
             soon[s_seen] = p_seen + 0.25 * table.seen_v[q]
             far[s_seen] = p_seen + 0.5 * table.seen_v[q]
         points = points.copy()
-        points[silent] = now_pt
+        points[:len(ids)][silent] = now_pt
         points = np.vstack([points, soon, far])
         point_ids = np.concatenate([ids, s_ids, s_ids])
         at_rest = (s_age > coast_s + REST_AFTER_S) & ~s_seen

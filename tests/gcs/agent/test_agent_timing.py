@@ -49,8 +49,11 @@ class FakeLink:
 
     def set_anchor(self, anchor: tuple[float, float, float] | None) -> None: ...
 
-    async def request_telemetry_rate(self, rate_hz: float) -> bool:
-        return True
+    async def set_offboard_loss_timeout(self, seconds: float) -> float:
+        return seconds
+
+    async def request_telemetry_rate(self, rate_hz: float) -> float | None:
+        return 0.002  # the round trip [s]
 
     def in_air(self) -> bool:
         return True
@@ -156,8 +159,9 @@ def test_without_fresh_own_telemetry_the_command_is_zero() -> None:
 def test_a_neighbour_that_falls_silent_is_avoided_at_its_coast_points(caplog: pytest.LogCaptureFixture) -> None:
     """Vehicle 2, the agent's leader ahead of it, reports for 0.2 s and then falls
     silent.  While its last state is at most stale_after_s old it stands where that
-    state, carried forward on its command, puts it (and it is followed); after that it
-    is a silent obstacle along its coast path, and no longer a leader."""
+    state, carried forward on its command, puts it (and it is followed), and once older
+    than coast_s also where it would be had its agent stopped; after that it is a
+    silent obstacle along its coast path, and no longer a leader."""
     rig = Rig([VehiclePlan(sysid=1, level=1, leaders=[2], start_xy=(2.0, 0.0)),
                VehiclePlan(sysid=2, level=0, leaders=[], start_xy=(3.9, 0.2))])
     v, v2 = np.array([1.0, 0.0]), np.array([0.6, 0.0])  # closing in: it comes within range
@@ -175,19 +179,25 @@ def test_a_neighbour_that_falls_silent_is_avoided_at_its_coast_points(caplog: py
         assert len(rig.link.setpoints) == k + 1
         age = rig.clock.wall() - last_heard
         x2 = xi2 + v2 * min(t, 0.2)  # its last state
+        p2 = x2 - v2 / DEFAULTS.gain_l
         if age <= CONFIG.stale_after_s:
-            regimes.add("fresh")
             seen = x2 + v2 * age
-            want = rig.law(_xi(p, v), v, neighbours=[seen], leaders=[seen], leaders_v=[v2],
+            nb = [seen]
+            if age > CONFIG.coast_s + 1e-9:  # late: also where it would be had its agent stopped
+                regimes.add("late")
+                pts = coast_points(p2[None], v2[None], v2[None], np.array([age]), DEFAULTS.gain_l, CONFIG.coast_s)
+                nb += [q[0] for q in pts]
+            else:
+                regimes.add("fresh")
+            want = rig.law(_xi(p, v), v, neighbours=nb, leaders=[seen], leaders_v=[v2],
                            params=degraded(DEFAULTS, PERIOD, age))
         else:
             regimes.add("silent")
-            p2 = x2 - v2 / DEFAULTS.gain_l
             pts = coast_points(p2[None], v2[None], v2[None], np.array([age]), DEFAULTS.gain_l, CONFIG.coast_s)
             want = rig.law(_xi(p, v), v, neighbours=[q[0] for q in pts])  # and no leader
         np.testing.assert_allclose(rig.last, want, atol=1e-9, err_msg=f"step {k}, state {age:.2f} s old")
         rig.clock.advance(PERIOD)
-    assert regimes == {"fresh", "silent"}
+    assert regimes == {"fresh", "late", "silent"}
     assert "leader(s) [2] lost" in caplog.text
 
 

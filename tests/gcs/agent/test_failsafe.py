@@ -14,7 +14,8 @@ POSITION_TARGET_LOCAL_NED streamed at 50 Hz: the setpoint each vehicle follows).
   offboard-loss failsafe never fires, setpoints never stopped.
 * Process faults: vehicle 1's agent is SIGSTOPped, vehicle 2's SIGKILLed.  MAVSDK stops
   with them, so nothing can send zero: the vehicle flies its last setpoint until its
-  own offboard-loss failsafe holds it, COM_OF_LOSS_T (1 s) after the last setpoint.
+  own offboard-loss failsafe holds it, COM_OF_LOSS_T (0.3 s, as the agent set it) after
+  the last setpoint.
   Resumed (SIGCONT), the stopped agent finds its vehicle holding and says so.
 """
 
@@ -35,6 +36,7 @@ import pytest
 from columba.gcs.harness import free_tcp_port, free_udp_block, free_udp_port
 from columba.gcs.protocol import FLAG_HOLDING, FLAG_OFFBOARD, SwarmPlan, VehiclePlan
 from columba.planner.swarm.control import DEFAULTS
+from columba.planner.swarm.neighbours import COAST_S
 from columba.planner.tube import Tube
 
 pytestmark = pytest.mark.timeout(150)
@@ -44,7 +46,8 @@ OFFBOARD_MODE = 0x00060000
 MAV_STATE_CRITICAL = 5  # the simulator's HEARTBEAT system_status in a failsafe
 PERIOD = 1.0 / 20.0  # the agents' control period
 FAULT_HOLD_AFTER_S = 0.5  # AgentConfig.fault_hold_after_s
-COM_OF_LOSS_T = 1.0  # the simulator's offboard-loss timeout (PX4's default)
+PX4_COM_OF_LOSS_T = 1.0  # the simulator starts with PX4's default offboard-loss timeout ...
+COM_OF_LOSS_T = COAST_S  # ... and each agent sets it to this before flying
 SAMPLE_S = 0.02  # POSITION_TARGET_LOCAL_NED at 50 Hz
 SLACK_S = 0.1  # transport, scheduling on a loaded machine, stream sampling
 
@@ -120,7 +123,7 @@ class Rig:
         cli = [sys.executable, "-m", "columba.gcs.cli", "-v"]
         self._start("sim", [*cli, "sim", "spawn", "--plan", str(plan_path), "--base-port", str(base),
                             "--gcs-port", str(gcs_port), "--rate", "POSITION_TARGET_LOCAL_NED=50",
-                            "--offboard-loss-timeout", str(COM_OF_LOSS_T), "--failsafe-land-delay", "-1"], env)
+                            "--offboard-loss-timeout", str(PX4_COM_OF_LOSS_T), "--failsafe-land-delay", "-1"], env)
         for i, extra in agent_args.items():
             self._start(f"agent{i}", [*cli, "agent", "run", "--sysid", str(i), "--base-port", str(base),
                                       "--zenoh", endpoint, *self.gcs.agent_args, *extra], env)
@@ -231,7 +234,8 @@ def test_law_raise_and_control_stall_send_zero_within_two_periods_then_hold(tmp_
 def test_a_stopped_or_killed_agent_process_leaves_it_to_the_vehicle_failsafe(tmp_path: Path, gcs_side) -> None:
     """SIGSTOP and SIGKILL stop MAVSDK too: the vehicle flies its last setpoint until its
     own offboard-loss failsafe holds it COM_OF_LOSS_T later -- nothing in the agent's
-    process can be faster then -- and brakes to rest."""
+    process can be faster then -- and brakes to rest.  The simulator starts with PX4's
+    default, 1 s: the hold 0.3 s after the signal is the value the agent set."""
     rig = Rig(tmp_path, gcs_side, {1: [], 2: []})
     try:
         rig.fly()
