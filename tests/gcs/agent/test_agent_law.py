@@ -17,7 +17,7 @@ from columba.gcs.agent.agent import Agent, AgentConfig, Heard, ParsedPlans, step
 from columba.gcs.agent.link import Telemetry
 from columba.gcs.clock import ManualClock
 from columba.gcs.protocol import FLAG_OFFBOARD, AgentState, SwarmPlan, VehiclePlan
-from columba.planner.swarm.control import DEFAULTS, pigeon_command
+from columba.planner.swarm.control import DEFAULTS, local_commands, pigeon_command
 from columba.planner.swarm.hierarchy import Hierarchy
 from columba.planner.swarm.neighbours import coast_points, degraded, heard_view
 from columba.planner.tube import Tube
@@ -44,7 +44,10 @@ def _setup(seed: int, n: int = 24):
     for k, i in enumerate(ids):
         if kind[k] == "never":
             continue
-        age = rng.uniform(0.0, 0.1) if kind[k] == "fresh" else rng.uniform(0.6, 2.0)
+        # silent ones still coasting or braking: at rest (past coast_s + REST_AFTER_S, 1.3 s)
+        # they are also stepped around (planner/swarm/detour.py, its own tests), which
+        # the spec below does not model
+        age = rng.uniform(0.0, 0.1) if kind[k] == "fresh" else rng.uniform(0.6, 1.25)
         xi = p[k] + v[k] / DEFAULTS.gain_l
         heard.record_state(AgentState(i, NOW - age, tuple(xi), tuple(v[k]), tuple(p[k]), float(s[k]), FLAG_OFFBOARD,
                                 tuple(rng.normal(size=2))))
@@ -78,7 +81,7 @@ def test_a_batch_gives_each_agent_the_command_it_computes_alone(seed: int) -> No
     alone = [step_commands([st])[0] for st in steps]
     np.testing.assert_allclose(np.array(batch), np.array(alone), rtol=0, atol=1e-12)
 
-    # ... and alone is pigeon_command of the agent's own view, built here from the spec
+    # ... and alone is the law of the agent's own view, built here from the spec
     config = AgentConfig()
     flight = agents[0].flight
     view = heard_view(heard, flight.ids, flight.starts, NOW, stale_after_s=config.stale_after_s,
@@ -91,20 +94,31 @@ def test_a_batch_gives_each_agent_the_command_it_computes_alone(seed: int) -> No
             age = NOW - heard.stamp[j]
             if np.isfinite(age) and age <= config.stale_after_s and heard.alive[j]:
                 ages.append(age)  # the oldest fresh state sets the latency margin, own included
+        # its own reports stay in the list, marked as its own (skipped by the law), and
+        # the points come in the view's order (every vehicle's point, then the silent
+        # ones' later coast points): the law's safety filter resolves near-equal
+        # constraints in source order, and a silent vehicle's three coast points can lie
+        # within millimetres of each other
+        nb_id, later, later_id = [], [[], []], []
         for k, j in enumerate(ids):
-            if j == me:
-                continue
             age = NOW - heard.stamp[j]
+            nb_id.append(j)
             if np.isfinite(age) and age <= config.stale_after_s and heard.alive[j]:
                 nb.append(heard.xi[j] + heard.v_cmd[j] * age)  # in offboard: on the command it sent
                 continue
-            lost.add(j)
+            if j != me:
+                lost.add(j)
             if not np.isfinite(age):
                 nb.append(starts[j])
                 continue
             pts = coast_points(heard.p[j:j + 1], heard.v[j:j + 1], heard.v_cmd[j:j + 1], np.array([age]),
                                DEFAULTS.gain_l, config.coast_s)
-            nb.extend(q[0] for q in pts)
+            nb.append(pts[0][0])
+            later[0].append(pts[1][0])
+            later[1].append(pts[2][0])
+            later_id.append(j)
+        nb = [*nb, *later[0], *later[1]]
+        nb_id = [*nb_id, *later_id, *later_id]
         h = Hierarchy.from_leaders({vp.sysid: tuple(vp.leaders) for vp in plan.vehicles})
         for j in sorted(lost):
             h = h.without(j)
@@ -114,8 +128,10 @@ def test_a_batch_gives_each_agent_the_command_it_computes_alone(seed: int) -> No
         # the tube as the agent holds it (parsed from the plan message: rounded to 1 um)
         params = degraded(DEFAULTS, max(s.hold_s for s in steps), max(ages))
         assert params.latency_margin_s >= max(ages) and params.dt == DEFAULTS.dt
-        want = pigeon_command(st.xi, st.v, st.flight.tube, params, neighbours_xi=np.array(nb), leaders_xi=lx,
-                              leaders_v=lv, finished=False)
+        want = local_commands(np.array([st.xi]), np.array([st.v]), st.flight.tube, params,
+                              agent_ids=np.array([me]), sources_xi=np.array(nb), sources_id=np.array(nb_id),
+                              leader_owner=np.zeros(len(lx), dtype=np.intp), leaders_xi=lx, leaders_v=lv,
+                              finished=np.array([False]))[0]
         np.testing.assert_allclose(cmd, want, rtol=0, atol=1e-9)
         assert view.lost - {me} == lost
 
