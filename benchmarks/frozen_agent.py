@@ -6,7 +6,7 @@
 Each run: a random victim freezes at a random time 2-7 s into the flight
 (:func:`columba.planner.swarm.frozen.fly_with_frozen_agent`: no more states from it,
 its vehicle flies the last setpoint for COM_OF_LOSS_T, then holds).  Rows: the mission,
-the controller (Columba's defaults, ``control.FAST``), and COM_OF_LOSS_T (0.3 s as the
+the controller (Columba's defaults, ``control.FAST``), and COM_OF_LOSS_T (0.5 s as the
 agents set it, PX4's default 1 s; the others' model of a silent vehicle assumes the
 same).  Printed: runs with a pair closer than 2 r_p, and the smallest distance from the
 victim to anyone after the freeze (min, 10th percentile, median).

@@ -55,7 +55,7 @@ So, in offboard:
 
 A process that dies or is stopped (SIGKILL, SIGSTOP) takes MAVSDK with it: nothing is
 sent any more and the autopilot's own offboard-loss failsafe holds the vehicle
-(COM_OF_LOSS_T: each agent sets it to ``coast_s``, 0.3 s, and reads it back before it
+(COM_OF_LOSS_T: each agent sets it to ``coast_s``, 0.5 s, and reads it back before it
 flies; PX4's default is 1 s); nothing in the process can be faster than that then.
 Neighbour states with non-finite numbers are dropped on arrival (the neighbour goes
 stale: an obstacle where it was last heard), and no setpoint with one is ever sent.
@@ -1039,8 +1039,10 @@ class Agent:
 
         PX4's default is 1 s.  A vehicle whose agent froze flies blind for that long, at
         up to v_max: offline (``planner/swarm/frozen.py``, 40 seeded freezes in the sine
-        tube) the vehicle ahead of it was rear-ended in 2 of 20 runs with the defaults
-        (down to 0.14 m) and 5 of 20 with ``control.FAST``; at 0.3 s, 0 of 40 with either.
+        tube, seed 7) a pair came closer than 2 r_p in 4 runs with the defaults (down to
+        0.29 m); at 0.5 s in none (0.71 m).  Shorter is not better on a starved machine:
+        a stream that pauses that long holds the vehicle (at 0.3 s, 100 vehicles on the
+        2-core loopback had 90 fault episodes against 0-10).
         A vehicle that keeps a longer value is not flown (the start fails, saying so).
         """
         if self._loss_failsafe_s is not None:

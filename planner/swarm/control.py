@@ -317,8 +317,8 @@ PAPER = ControlParams(
 # 11.1 s, clean in the randomised offline suites, but its single file follows closer than
 # a vehicle's stopping distance: a vehicle whose agent froze hits the one ahead of it
 # (flown, tests/e2e/test_lost_vehicles.py: min separation 0.082 m in 2 of 2 runs;
-# offline, benchmarks/frozen_agent.py: 4 of 40 sine-tube freezes closer than 2 r_p with
-# the vehicles' failsafe at 0.3 s, DEFAULTS 0 of 40).  Not the default until that is safe.
+# offline, benchmarks/frozen_agent.py: 10 of 40 sine-tube freezes closer than 2 r_p with
+# the vehicles' failsafe at 0.5 s, DEFAULTS 0 of 40).  Not the default until that is safe.
 DEFAULTS = ControlParams(
     k1=1.0, k2=1.0, k3=1.0, k4=0.5, k5=0.5,
     r_p=0.25, r_s=0.35, r_c=0.8, r_d=0.6, v_max=3.0,

@@ -13,7 +13,7 @@ a few hundred milliseconds of CPU, so that the case can be run by the hundred:
 * at ``freeze_at_s`` the victim's agent stops: no more states (its liveliness token
   lives on, as a stopped process's does for the Zenoh lease), and its vehicle flies the
   last setpoint it was sent for ``coast_s`` (the offboard-loss failsafe COM_OF_LOSS_T:
-  0.3 s as the agents set it, 1 s PX4's default), then brakes to a hold (a zero command
+  0.5 s as the agents set it, 1 s PX4's default), then brakes to a hold (a zero command
   under the vehicle model); the others' model of a silent vehicle assumes the same.
 
 Judged on the true positions, every physics step: the smallest distance from the victim

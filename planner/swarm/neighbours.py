@@ -62,7 +62,7 @@ REST_AFTER_S = 1.0  # a silent vehicle is at rest this long after its coast ends
 # holds it [s]: the offboard-loss failsafe COM_OF_LOSS_T, which every agent sets to this on
 # its vehicle before flying it (PX4's default, 1 s, let a frozen agent's vehicle rear-end
 # the one ahead of it: benchmarks/frozen_agent.py).
-COAST_S = 0.3
+COAST_S = 0.5
 
 
 class HeardTable:

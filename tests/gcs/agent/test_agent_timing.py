@@ -197,7 +197,8 @@ def test_a_neighbour_that_falls_silent_is_avoided_at_its_coast_points(caplog: py
             want = rig.law(_xi(p, v), v, neighbours=[q[0] for q in pts])  # and no leader
         np.testing.assert_allclose(rig.last, want, atol=1e-9, err_msg=f"step {k}, state {age:.2f} s old")
         rig.clock.advance(PERIOD)
-    assert regimes == {"fresh", "late", "silent"}
+    # late only where the failsafe fires before a state goes stale (not with the defaults)
+    assert regimes == {"fresh", "silent"} | ({"late"} if CONFIG.coast_s < CONFIG.stale_after_s else set())
     assert "leader(s) [2] lost" in caplog.text
 
 

@@ -14,7 +14,7 @@ POSITION_TARGET_LOCAL_NED streamed at 50 Hz: the setpoint each vehicle follows).
   offboard-loss failsafe never fires, setpoints never stopped.
 * Process faults: vehicle 1's agent is SIGSTOPped, vehicle 2's SIGKILLed.  MAVSDK stops
   with them, so nothing can send zero: the vehicle flies its last setpoint until its
-  own offboard-loss failsafe holds it, COM_OF_LOSS_T (0.3 s, as the agent set it) after
+  own offboard-loss failsafe holds it, COM_OF_LOSS_T (0.5 s, as the agent set it) after
   the last setpoint.
   Resumed (SIGCONT), the stopped agent finds its vehicle holding and says so.
 """
@@ -235,7 +235,7 @@ def test_a_stopped_or_killed_agent_process_leaves_it_to_the_vehicle_failsafe(tmp
     """SIGSTOP and SIGKILL stop MAVSDK too: the vehicle flies its last setpoint until its
     own offboard-loss failsafe holds it COM_OF_LOSS_T later -- nothing in the agent's
     process can be faster then -- and brakes to rest.  The simulator starts with PX4's
-    default, 1 s: the hold 0.3 s after the signal is the value the agent set."""
+    default, 1 s: the hold 0.5 s after the signal is the value the agent set."""
     rig = Rig(tmp_path, gcs_side, {1: [], 2: []})
     try:
         rig.fly()

@@ -1,5 +1,5 @@
 """A vehicle whose agent froze flies its last setpoint until its autopilot's offboard-loss
-failsafe holds it: with COM_OF_LOSS_T as the agents set it (0.3 s) the vehicles around
+failsafe holds it: with COM_OF_LOSS_T as the agents set it (0.5 s) the vehicles around
 it keep clear of it; with PX4's default (1 s) the same cases end in a conflict (offline,
 as the agents fly: planner/swarm/frozen.py; the flown case is tests/e2e/test_lost_vehicles.py)."""
 
@@ -50,8 +50,9 @@ def test_a_state_older_than_the_coast_is_also_where_its_vehicle_would_have_brake
     for i, age in ((1, 0.05), (2, COAST_S + 0.05)):
         table.record(i, now - age, xi=(0.0, 5.0 * i), v=(2.0, 0.0), p=(-0.5, 5.0 * i), v_cmd=(2.0, 0.0),
                      offboard=True)
-    view = heard_view(table, np.array([1, 2, 3]), np.zeros((3, 2)), now, stale_after_s=0.5, coast_s=COAST_S,
-                      gain_l=4.0)
+    # (with the defaults a state goes stale as the failsafe fires: this takes a longer --stale-after)
+    view = heard_view(table, np.array([1, 2, 3]), np.zeros((3, 2)), now, stale_after_s=COAST_S + 0.5,
+                      coast_s=COAST_S, gain_l=4.0)
     mine = {i: view.points[view.point_ids == i] for i in (1, 2)}
     assert len(mine[1]) == 1  # on time: where its state, carried forward, puts it
     assert len(mine[2]) == 4  # late: that, and where it is had its agent stopped, braking to rest
