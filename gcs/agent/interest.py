@@ -60,6 +60,7 @@ import logging
 import math
 import threading
 import time
+from collections import Counter
 from collections.abc import Callable, Iterable
 from typing import TYPE_CHECKING, Any
 
@@ -199,6 +200,12 @@ class Interest:
         self.radius_m: float | None = None  # None until a plan
         self._lock = threading.RLock()
         self._anchors: dict[int, tuple[float, float]] = {}
+        # the cells near each anchor and how many anchors want each cell: a move
+        # re-computes its own vehicle's cells only (re-computing the union over every
+        # hosted vehicle on each move cost O(N^2) a second: 125 vehicles at 3 m/s
+        # re-anchor about 190 times a second)
+        self._near: dict[int, set[tuple[int, int]]] = {}
+        self._wanted: Counter[tuple[int, int]] = Counter()
         self._cells: dict[tuple[int, int], tuple[Any, float]] = {}  # cell -> (subscriber, since)
         self._planned: dict[int, frozenset[int]] = {}  # hosted -> leaders as planned
         self._current: dict[int, frozenset[int]] = {}  # hosted -> leaders followed now
@@ -215,6 +222,10 @@ class Interest:
         with self._lock:
             self.radius_m = subscription_radius_m(params, stale_after_s=stale_after_s, coast_s=coast_s)
             self._planned = {vp.sysid: frozenset(vp.leaders) - mine for vp in plan.vehicles if vp.sysid in mine}
+            self._near.clear()
+            self._wanted.clear()
+            for i, a in self._anchors.items():
+                self._anchor(i, a)
             self._refresh()
 
     def moved(self, sysid: int, p: tuple[float, float]) -> None:
@@ -223,7 +234,16 @@ class Interest:
             return
         with self._lock:
             self._anchors[sysid] = (float(p[0]), float(p[1]))
+            self._anchor(sysid, self._anchors[sysid])
             self._refresh()
+
+    def _anchor(self, sysid: int, a: tuple[float, float]) -> None:
+        """The cells near vehicle ``sysid``'s anchor ``a`` replace its previous ones."""
+        old = self._near.pop(sysid, set())
+        self._wanted.subtract(old)
+        new = cells_near([a], self.radius_m + self.hysteresis_m) if self.radius_m else set()
+        self._near[sysid] = new
+        self._wanted.update(new)
 
     def follow(self, sysid: int, leaders: Iterable[int]) -> None:
         """The leaders hosted agent ``sysid`` follows now (a rebuilt hierarchy may add some)."""
@@ -237,7 +257,7 @@ class Interest:
     # ------------------------------------------------------------------ subscriptions
     def _refresh(self) -> None:
         wall = self._wall()
-        want = cells_near(self._anchors.values(), self.radius_m + self.hysteresis_m) if self.radius_m else set()
+        want = {c for c, k in self._wanted.items() if k > 0}
         mine = set(self.hosted)
         leaders = set().union(*self._planned.values(), *self._current.values()) - mine
         added_cells = [c for c in want if c not in self._cells]

@@ -60,6 +60,26 @@ def zenoh_net(tmp_path: Path):
             s.close()
 
 
+def test_the_cells_listened_to_are_the_union_of_every_hosted_vehicles_cells_after_each_move() -> None:
+    """Each move re-computes only its own vehicle's cells (a count per cell): the union
+    is still exactly the cells within reach of every vehicle's anchor."""
+
+    class Session:
+        def declare_subscriber(self, *_a, **_k):
+            return type("Sub", (), {"undeclare": lambda self: None})()
+
+    rng = np.random.default_rng(4)
+    it = Interest(Session(), Keys("columba"), Heard(), range(1, 31))
+    it.radius_m = 7.75
+    p = rng.uniform(-20.0, 20.0, (30, 2))
+    for k in range(400):
+        i = int(rng.integers(0, 30))
+        p[i] += rng.normal(scale=3.0, size=2)
+        it.moved(i + 1, tuple(p[i]))
+        anchors = list(it._anchors.values())
+        assert it.cells == cells_near(anchors, it.radius_m + it.hysteresis_m), k
+
+
 def test_the_cells_near_a_point_are_exactly_those_the_disc_touches() -> None:
     rng = np.random.default_rng(3)
     for _ in range(200):
