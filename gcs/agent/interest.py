@@ -239,9 +239,8 @@ class Interest:
 
     def _anchor(self, sysid: int, a: tuple[float, float]) -> None:
         """The cells near vehicle ``sysid``'s anchor ``a`` replace its previous ones."""
-        old = self._near.pop(sysid, set())
-        self._wanted.subtract(old)
         new = cells_near([a], self.radius_m + self.hysteresis_m) if self.radius_m else set()
+        self._wanted -= Counter(self._near.pop(sysid, set()))  # (drops the cells no anchor wants)
         self._near[sysid] = new
         self._wanted.update(new)
 
@@ -257,7 +256,7 @@ class Interest:
     # ------------------------------------------------------------------ subscriptions
     def _refresh(self) -> None:
         wall = self._wall()
-        want = {c for c, k in self._wanted.items() if k > 0}
+        want = set(self._wanted)
         mine = set(self.hosted)
         leaders = set().union(*self._planned.values(), *self._current.values()) - mine
         added_cells = [c for c in want if c not in self._cells]

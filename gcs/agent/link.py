@@ -35,6 +35,7 @@ from __future__ import annotations
 
 import asyncio
 import ctypes
+import functools
 import logging
 import math
 import struct
@@ -221,21 +222,14 @@ def _release(trampolines: list, mine: list) -> None:
             pass
 
 
+@functools.cache
 def _error_classes() -> dict[str, type[Exception]]:
+    """Plugin class name -> the error its blocking calls raise (MAVSDK imported on first use)."""
     from mavsdk.plugins.action import ActionError
     from mavsdk.plugins.offboard import OffboardError
     from mavsdk.plugins.telemetry import TelemetryError
 
     return {"Action": ActionError, "Offboard": OffboardError, "Telemetry": TelemetryError}
-
-
-class _Errors(dict):
-    def __missing__(self, key: str) -> type[Exception]:
-        self.update(_error_classes())
-        return self[key]
-
-
-_ERRORS = _Errors()  # plugin class name -> its error class (MAVSDK imported on first use)
 
 
 class MavsdkHub:
@@ -392,7 +386,7 @@ class VehicleLink:
             # has (and returned): a cancelled wait leaves it until then
             done.add_done_callback(lambda _f: loop.call_later(self.PRUNE_AFTER_S, _release, trampolines, mine))
         if result.name != "SUCCESS":
-            raise _ERRORS[type(plugin).__name__](result, f"{name}()", *args)
+            raise _error_classes()[type(plugin).__name__](result, f"{name}()", *args)
         return stamp
 
     async def connect(self, timeout_s: float = 30.0) -> None:

@@ -623,8 +623,8 @@ class AgentRunner:
         share = count / self.settings.probe_budget_hz
         if share <= config.rtt_fast_period_s:
             return config
-        log.info("%d agents: each probes its link's round trip every %.2f s (probe budget %g/s)", count,
-                 max(share, config.rtt_fast_period_s), self.settings.probe_budget_hz)
+        log.info("%d agents: each probes its link's round trip every %.2f s (probe budget %g/s)", count, share,
+                 self.settings.probe_budget_hz)
         return dataclasses.replace(config, rtt_period_s=max(config.rtt_period_s, share),
                                    rtt_fast_period_s=max(config.rtt_fast_period_s, share))
 
