@@ -21,7 +21,11 @@ capped at ``v_max / 2``.
 It goes into the *task* tier with the leader-follower term, so the law's priority
 saturation and discrete safety filter treat it like any wish to move: it can never
 push a vehicle into the wall or a neighbour (the filter bounds every approach), it only
-chooses where to go around.  With no stationary vehicle it is exactly zero, so normal
+chooses where to go around.  The task served after it may not pull against it
+(:func:`columba.planner.swarm.kernels.agent_commands`): a vehicle close behind the
+obstacle that must cross to its other side circles back first, and a forward pull
+added within the speed limit would turn that circling towards the obstacle, a saddle
+the vehicle never leaves.  With no stationary vehicle it is exactly zero, so normal
 flights are unchanged.
 
 Pure numpy; vectorised over agents x stationary points (a handful of those at most).

@@ -355,6 +355,14 @@ def agent_commands(
             # always within the wall barrier's band, and the safety filter bounds the approach
             ox, oy = _add_within(ox, oy, side_step[i, 0], side_step[i, 1], v_max)
             tx, ty = _not_against(task_x, task_y, ux, uy, on)
+            # ... and the task may not undo it: served last, a forward pull would still turn
+            # a side-step that circles back behind the obstacle (to cross to the passable
+            # side) into one towards it, a saddle the vehicle never leaves (measured: the
+            # sine tube, a vehicle 0.5 m behind and 0.9 m beside one held in the air with
+            # 1.70 m of room on the far side, stuck for the mission's rest)
+            sn = math.sqrt(side_step[i, 0] * side_step[i, 0] + side_step[i, 1] * side_step[i, 1])
+            tx, ty = _not_against(tx, ty, side_step[i, 0] / max(sn, 1e-300), side_step[i, 1] / max(sn, 1e-300),
+                                  sn > 0.0)
             ox, oy = _add_within(ox, oy, tx, ty, v_max)
         else:
             ox = wall_x + rec_x + mut_x + side_step[i, 0] + task_x

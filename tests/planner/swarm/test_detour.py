@@ -95,3 +95,37 @@ def test_no_stationary_vehicle_no_side_step_and_an_agent_ignores_its_own_point()
     done = np.zeros(5, bool)
     assert not detour_terms(xi, proj, done, np.zeros((0, 2)), tube, params).any()
     assert not detour_terms(xi, proj, done, xi[:1], tube, params)[0].any()  # its own report
+
+
+def _at(tube, s: float, lateral: float) -> np.ndarray:
+    i = int(np.clip(np.searchsorted(tube.s, s), 0, len(tube.s) - 1))
+    return tube.centerline[i] + lateral * tube.normal[i]
+
+
+@pytest.mark.parametrize("behind, beside", [(0.5, 0.9), (0.5, 1.1), (0.8, 1.1)])
+def test_a_vehicle_on_the_narrow_side_crosses_behind_the_held_one_to_the_passable_side(behind: float,
+                                                                                       beside: float) -> None:
+    """Held in the air 0.1 m left of the sine tube's centre line: 1.48 m on its left (too
+    narrow), 1.68 m on its right.  A vehicle close behind it on the left must circle back
+    behind it to the right; the forward pull of its task used to turn that circling back
+    towards the obstacle, a saddle it never left (flown: 25 s until the stall verdict)."""
+    m = load_mission(CONFIGS / "sine_tube.toml")
+    tube, params = mission_tube(m), ControlParams.from_spec(m.controller)
+    held = _at(tube, 4.9, 0.1)
+    room = passage_room(tube, held[None], params)[0]
+    assert room.left_m < room.need_m <= room.right_m
+    ids = tuple(range(1, 11))
+    alone = Hierarchy.from_spec(m.swarm, ids).without_all(frozenset(ids[:-1]))
+    p = _at(tube, 4.9 - behind, 0.1 + beside)[None].astype(float)
+    v = np.zeros_like(p)
+    closest, t = np.inf, 0.0
+    while tube.project(p).along[0] < 4.9 + 1.0:
+        assert t < 10.0, f"still behind it after 10 s, at {tube.project(p).along[0]:.2f} m"
+        cmd = pigeon_commands(filtered_position(p, v, params.gain_l), v, tube, params, alone, ids=(10,),
+                              obstacles_xi=held[None])
+        for _ in range(5):
+            p, v = step(p, v, cmd, params.gain_l, params.v_max, params.dt / 5, None)
+            closest = min(closest, float(np.linalg.norm(p[0] - held)))
+        t += params.dt
+    assert tube.project(p).lateral[0] < 0.1  # it went round on the right
+    assert closest >= 2 * params.r_s  # the safety discs never touched
