@@ -248,6 +248,7 @@ class ControllerMessage(_Msg):
     ahead_share: float
     side_share: float
     bend_margin: float
+    failsafe_horizon_s: float
 
     @model_validator(mode="after")
     def _flyable(self) -> "ControllerMessage":

@@ -1439,7 +1439,7 @@ def step_commands(steps: list[PendingStep]) -> list[np.ndarray]:
             np.array([steps[k].xi for k in rows]), np.array([steps[k].v for k in rows]),
             flight.tube, params,
             agent_ids=np.array([steps[k].agent.sysid for k in rows]),
-            sources_xi=view.points, sources_id=view.point_ids,
+            sources_xi=view.points, sources_id=view.point_ids, sources_v=view.point_v,
             leader_owner=np.array(owner, dtype=np.intp), leaders_xi=view.xi_now[lead_rows],
             leaders_v=agent.heard.v[lead_ids],
             finished=np.array([steps[k].agent.finished for k in rows]),

@@ -277,6 +277,10 @@ class ControllerSpec(_Model):
     wall_step: Annotated[float, Field(gt=0, le=2)] | None = None
     filter_gamma: Annotated[float, Field(gt=0, le=1)] | None = None
     latency_margin_s: NonNegative | None = None
+    # > 0: towards a neighbour clearly ahead, close the gap beyond 2 r_p at most over this
+    # time [s]: set to the vehicles' COM_OF_LOSS_T, a vehicle whose agent froze (flying its
+    # last setpoint for that long, then braking) cannot reach the one ahead (slower in file)
+    failsafe_horizon_s: NonNegative | None = None
 
 
 class ConditionsSpec(_Model):

@@ -158,6 +158,7 @@ class ControlParams:
     ahead_share: float = 0.5  # the filter's share of a pair's gap taken by the one behind [0.5, 1)
     side_share: float = 0.5  # each one's share of it when neither is clearly ahead (0, 0.5]
     bend_margin: float = 0.0  # xi keeps this fraction of the bend cut (|v|^2 / (2 l^2 R)) more from an inner wall
+    failsafe_horizon_s: float = 0.0  # towards a neighbour clearly ahead, close its gap beyond 2 r_p at most over this [s]
 
     def __post_init__(self) -> None:
         for name in ("r_p", "r_s", "r_c", "r_d", "v_max", "gain_l", "dt", "time_limit_s", "gap_floor_m"):
@@ -165,7 +166,7 @@ class ControlParams:
             if not (np.isfinite(value) and value > 0):
                 raise ValueError(f"controller.{name} must be a positive number, got {value!r}")
         for name in ("k1", "k2", "k3", "k4", "k5", "wall_offset_m", "exit_distance_m", "position_margin_m",
-                     "disturbance_m_s", "bend_margin"):
+                     "disturbance_m_s", "bend_margin", "failsafe_horizon_s"):
             value = getattr(self, name)
             if not (np.isfinite(value) and value >= 0):
                 raise ValueError(f"controller.{name} must be a non-negative number, got {value!r}")
@@ -209,6 +210,8 @@ class ControlParams:
             share = min(self.ahead_share, 1.0 - self.ahead_share, self.side_share)
             reach = max(reach, 2.0 * self.r_s + self.v_max * self.latency_margin_s + 2.0 * self.position_margin_m
                         + self.dt * (self.v_max + self.disturbance_m_s) / (share * self.filter_gamma))
+            if self.failsafe_horizon_s > 0.0:  # binds while gap - 2 r_p < horizon v_max (a neighbour standing)
+                reach = max(reach, 2.0 * self.r_p + 2.0 * self.position_margin_m + self.failsafe_horizon_s * self.v_max)
         return reach
 
     @functools.cached_property
@@ -226,7 +229,7 @@ class ControlParams:
             exit_distance=self.exit_distance_m, range=self.neighbour_range_m,
             gap_barrier=self.barrier == "gap", priority=self.saturation == "priority", r_p=self.r_p,
             pos_margin=self.position_margin_m, disturbance=self.disturbance_m_s, ahead_share=self.ahead_share,
-            side_share=self.side_share,
+            side_share=self.side_share, failsafe_horizon=self.failsafe_horizon_s,
         )
 
     # ------------------------------------------------------------ exchange
@@ -392,7 +395,7 @@ def _law(
     xi: FloatArray, agent_id: NDArray[np.int64], proj: Projection, done: NDArray[np.bool_],
     follow: FloatArray, src: FloatArray, src_id: NDArray[np.int64], tube: Tube, params: ControlParams,
     stationary: FloatArray | None = None, hold: NDArray[np.bool_] | None = None,
-    speed: FloatArray | None = None,
+    speed: FloatArray | None = None, src_v: FloatArray | None = None,
 ) -> FloatArray:
     from columba.planner.swarm.detour import detour_terms
     from columba.planner.swarm.kernels import agent_commands
@@ -409,7 +412,9 @@ def _law(
         np.ascontiguousarray(done), np.ascontiguousarray(follow),
         np.zeros(len(xi), dtype=np.bool_) if hold is None else np.ascontiguousarray(hold, dtype=np.bool_),
         np.ascontiguousarray(slope), side, np.ascontiguousarray(src, dtype=float),
-        np.ascontiguousarray(src_id, dtype=np.int64), np.ascontiguousarray(tube.tangent[0]), tube.length,
+        np.ascontiguousarray(src_id, dtype=np.int64),
+        np.zeros((len(src), 2)) if src_v is None else np.ascontiguousarray(src_v, dtype=float).reshape(-1, 2),
+        np.ascontiguousarray(tube.tangent[0]), tube.length,
         params.kernel_params,
     )
 
@@ -492,6 +497,7 @@ def local_commands(
     stationary_xi: ArrayLike | None = None,
     hold_xy: ArrayLike | None = None,
     hold_gain: float = HOLD_GAIN,
+    sources_v: ArrayLike | None = None,
 ) -> FloatArray:
     """Several agents' commands, each exactly :func:`pigeon_command` of its own inputs.
     [m/s; (N, 2)]
@@ -537,7 +543,7 @@ def local_commands(
     return _law(xi, np.asarray(agent_ids, dtype=np.int64).ravel(), proj, done, follow,
                 np.asarray(sources_xi, dtype=float).reshape(-1, 2),
                 np.asarray(sources_id, dtype=np.int64).ravel(), tube, params, stationary=stationary, hold=hold,
-                speed=np.linalg.norm(v, axis=1))
+                speed=np.linalg.norm(v, axis=1), src_v=None if sources_v is None else np.asarray(sources_v, dtype=float))
 
 
 def _follow(
@@ -611,12 +617,13 @@ def pigeon_commands(
     kx = xi if known_xi is None else np.asarray(known_xi, dtype=float).reshape(-1, 2)
     kv = v if known_v is None else np.asarray(known_v, dtype=float).reshape(-1, 2)
     rows = np.arange(n, dtype=np.int64)
-    src, src_id = kx, rows
+    src, src_id, src_v = kx, rows, kv
     if obstacles_xi is not None:
         obs = np.asarray(obstacles_xi, dtype=float).reshape(-1, 2)
         if len(obs):
             src = np.vstack([kx, obs])
             src_id = np.concatenate([rows, np.full(len(obs), -1, dtype=np.int64)])
+            src_v = np.vstack([kv, np.zeros_like(obs)])
     if edges is None and hierarchy is not None:
         if ids is None:
             ids = sorted(hierarchy.leaders) if len(hierarchy.leaders) == n else np.arange(1, n + 1)
@@ -627,7 +634,7 @@ def pigeon_commands(
     else:
         follow = np.zeros((n, 2))
     return _law(xi, rows, proj, done, follow, src, src_id, tube, params, stationary=src[n:],
-                speed=np.linalg.norm(v, axis=1))
+                speed=np.linalg.norm(v, axis=1), src_v=src_v)
 
 
 def warm_up() -> None:

@@ -104,7 +104,7 @@ def fly_with_frozen_agent(
                     lead_rows.append(le - 1)
         law = degraded(params, dt, view.max_fresh_age_s)
         cmds = local_commands(
-            xi[rows], v[rows], tube, law, agent_ids=ids[rows], sources_xi=view.points, sources_id=view.point_ids,
+            xi[rows], v[rows], tube, law, agent_ids=ids[rows], sources_xi=view.points, sources_id=view.point_ids, sources_v=view.point_v,
             leader_owner=np.array(owner, dtype=np.intp), leaders_xi=view.xi_now[lead_rows],
             leaders_v=table.v[np.array(lead_rows, dtype=np.intp) + 1], finished=finished[rows],
             stationary_xi=view.stationary,

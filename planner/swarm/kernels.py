@@ -52,6 +52,7 @@ class LawParams(NamedTuple):
     disturbance: float  # disturbance-speed bound per vehicle [m/s] (0: off)
     ahead_share: float = 0.5  # the filter's share of a pair's gap for the one behind (0.5: even)
     side_share: float = 0.5  # each one's share for a neighbour neither clearly ahead nor behind
+    failsafe_horizon: float = 0.0  # towards a neighbour clearly ahead: close at most its gap over this [s] (0: off)
 
 
 # The safety filter's cones (``ahead_share``): a neighbour within AHEAD_COS of the agent's
@@ -187,6 +188,7 @@ def agent_commands(
     side_step: np.ndarray,  # (N, 2) detour around stationary vehicles (planner.swarm.detour) [m/s]
     src: np.ndarray,  # (M, 2) points the agents avoid [m]
     src_id: np.ndarray,  # (M,) int64 owner of each point (-1: nobody's)
+    src_v: np.ndarray,  # (M, 2) each point's velocity as known [m/s] (0: standing or unknown)
     t0: np.ndarray,  # (2,) the tube's tangent at the start terminal
     length: float,  # tube length [m]
     lp: "LawParams",
@@ -209,10 +211,15 @@ def agent_commands(
     sx = np.empty(m)
     sy = np.empty(m)
     sid = np.empty(m, dtype=np.int64)
+    svx = np.empty(m)
+    svy = np.empty(m)
     for t in range(m):
         sx[t] = src[order[t], 0]
         sy[t] = src[order[t], 1]
         sid[t] = src_id[order[t]]
+        svx[t] = src_v[order[t], 0]
+        svy[t] = src_v[order[t], 1]
+    horizon = lp.failsafe_horizon
     _, visit = _bucket(_cell_keys(xi, gx0, gy0, cell, nx, ny), nx * ny)
     # per-agent scratch: constraints of the safety filter (pairs, then 3 walls)
     cap_k = m + 3
@@ -323,6 +330,14 @@ def agent_commands(
                                 rec = min(rec, v_max)
                                 rec_x += rec * rx * inv
                                 rec_y += rec * ry * inv
+                        if horizon > 0.0 and ahead >= AHEAD_COS:
+                            # this agent may freeze now (its vehicle then flies this command
+                            # for the offboard-loss failsafe and brakes): towards a neighbour
+                            # clearly ahead, close at most the gap beyond the discs over that
+                            # horizon, relative to the neighbour's own velocity
+                            away = -(svx[t] * rx + svy[t] * ry) * inv  # its speed away from this agent
+                            fs = max(min(away, 0.0) + max(dist - 2.0 * lp.r_p - 2.0 * m_p, 0.0) / horizon, 0.0)
+                            bound = min(bound, fs)
                         if bound < v_max:  # the others can never bind within v_max
                             cu[nk, 0] = -rx * inv  # towards the neighbour
                             cu[nk, 1] = -ry * inv

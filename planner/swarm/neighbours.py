@@ -154,6 +154,9 @@ class HeardView:
     lost: frozenset[int]  # vehicles not fresh (stale, gone or never heard) or landed
     max_fresh_age_s: float = 0.0  # age of the oldest fresh state [s]
     stationary: FloatArray = dataclasses.field(default_factory=lambda: np.zeros((0, 2)))  # [m; (S, 2)]
+    #: each point's velocity as known [m/s; (P, 2)]: a fresh state's rate, a silent vehicle's
+    #: measured one (the ground station's telemetry), else 0 (assumed not to move away)
+    point_v: FloatArray | None = None
 
 
 def heard_view(
@@ -197,6 +200,7 @@ def heard_view(
     landed = (fresh & table.landed[ids]) | (seen & table.seen_landed[ids])
     points = np.where(fresh[:, None], xi_now, starts)
     point_ids = ids
+    point_v = np.where(fresh[:, None], rate, 0.0)
     slow = np.linalg.norm(table.v[ids], axis=1) < STANDING_M_S
     standing = fresh & ~table.offboard[ids] & slow & ~table.finished[ids] & ~landed & keep
     stationary = [xi_now[standing]]
@@ -207,6 +211,7 @@ def heard_view(
                                              gain_l, coast_s)
         points = np.vstack([points, l_now, l_soon, l_rest])
         point_ids = np.concatenate([point_ids, l_ids, l_ids, l_ids])
+        point_v = np.vstack([point_v, np.zeros((3 * len(l_ids), 2))])
     if np.any(silent):
         s_ids = ids[silent]
         s_age = now - stamp[silent]
@@ -224,8 +229,14 @@ def heard_view(
             far[s_seen] = p_seen + 0.5 * table.seen_v[q]
         points = points.copy()
         points[:len(ids)][silent] = now_pt
+        extra_v = np.zeros((2 * len(s_ids), 2))
+        if np.any(s_seen):
+            point_v[np.flatnonzero(silent)[s_seen]] = table.seen_v[q]
+            extra_v[:len(s_ids)][s_seen] = table.seen_v[q]
+            extra_v[len(s_ids):][s_seen] = table.seen_v[q]
         points = np.vstack([points, soon, far])
-        point_ids = np.concatenate([ids, s_ids, s_ids])
+        point_ids = np.concatenate([point_ids, s_ids, s_ids])
+        point_v = np.vstack([point_v, extra_v])
         at_rest = (s_age > coast_s + REST_AFTER_S) & ~s_seen
         if np.any(s_seen):
             at_rest[s_seen] = np.linalg.norm(table.seen_v[s_ids[s_seen]], axis=1) < STANDING_M_S
@@ -234,12 +245,12 @@ def heard_view(
     gone = landed | ~keep  # on the ground: nothing to avoid at flight altitude; far: nothing to avoid
     if np.any(gone):
         kept = ~np.isin(point_ids, ids[gone])
-        points, point_ids = points[kept], point_ids[kept]
+        points, point_ids, point_v = points[kept], point_ids[kept], point_v[kept]
     return HeardView(
         xi_now=xi_now, points=points, point_ids=point_ids,
         lost=frozenset(int(j) for j in ids[(~fresh | landed | (fresh & table.holding[ids])) & keep]),
         max_fresh_age_s=float(age[fresh & keep].max()) if np.any(fresh & keep) else 0.0,
-        stationary=np.vstack(stationary),
+        stationary=np.vstack(stationary), point_v=point_v,
     )
 
 
