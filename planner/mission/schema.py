@@ -279,7 +279,8 @@ class ControllerSpec(_Model):
     latency_margin_s: NonNegative | None = None
     # > 0: towards a neighbour clearly ahead, close the gap beyond 2 r_p at most over this
     # time [s]: set to the vehicles' COM_OF_LOSS_T, a vehicle whose agent froze (flying its
-    # last setpoint for that long, then braking) cannot reach the one ahead (slower in file)
+    # last setpoint for that long, then braking) stops short of where the one ahead would
+    # stop, braking (not one backing into it); slower in single file (README, agents)
     failsafe_horizon_s: NonNegative | None = None
 
 
