@@ -277,10 +277,10 @@ class ControllerSpec(_Model):
     wall_step: Annotated[float, Field(gt=0, le=2)] | None = None
     filter_gamma: Annotated[float, Field(gt=0, le=1)] | None = None
     latency_margin_s: NonNegative | None = None
-    # > 0: towards a neighbour clearly ahead, close the gap beyond 2 r_p at most over this
+    # > 0: towards any neighbour, close the gap beyond 2 r_p at most over this
     # time [s]: set to the vehicles' COM_OF_LOSS_T, a vehicle whose agent froze (flying its
-    # last setpoint for that long, then braking) stops short of where the one ahead would
-    # stop, braking (not one backing into it); slower in single file (README, agents)
+    # last setpoint for that long, then braking) stops short of where a neighbour would
+    # stop, braking; slower in single file (README, agents section)
     failsafe_horizon_s: NonNegative | None = None
 
 

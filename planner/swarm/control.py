@@ -158,7 +158,7 @@ class ControlParams:
     ahead_share: float = 0.5  # the filter's share of a pair's gap taken by the one behind [0.5, 1)
     side_share: float = 0.5  # each one's share of it when neither is clearly ahead (0, 0.5]
     bend_margin: float = 0.0  # xi keeps this fraction of the bend cut (|v|^2 / (2 l^2 R)) more from an inner wall
-    failsafe_horizon_s: float = 0.0  # towards a neighbour clearly ahead, close its gap beyond 2 r_p at most over this [s]
+    failsafe_horizon_s: float = 0.0  # towards any neighbour, close its gap beyond 2 r_p at most over this [s]
 
     def __post_init__(self) -> None:
         for name in ("r_p", "r_s", "r_c", "r_d", "v_max", "gain_l", "dt", "time_limit_s", "gap_floor_m"):

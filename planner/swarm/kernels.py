@@ -52,7 +52,7 @@ class LawParams(NamedTuple):
     disturbance: float  # disturbance-speed bound per vehicle [m/s] (0: off)
     ahead_share: float = 0.5  # the filter's share of a pair's gap for the one behind (0.5: even)
     side_share: float = 0.5  # each one's share for a neighbour neither clearly ahead nor behind
-    failsafe_horizon: float = 0.0  # towards a neighbour clearly ahead: close at most its gap over this [s] (0: off)
+    failsafe_horizon: float = 0.0  # towards any neighbour: close at most its gap beyond 2 r_p over this [s] (0: off)
 
 
 # The safety filter's cones (``ahead_share``): a neighbour within AHEAD_COS of the agent's
@@ -330,11 +330,12 @@ def agent_commands(
                                 rec = min(rec, v_max)
                                 rec_x += rec * rx * inv
                                 rec_y += rec * ry * inv
-                        if horizon > 0.0 and ahead >= AHEAD_COS:
+                        if horizon > 0.0:
                             # this agent may freeze now (its vehicle then flies this command
-                            # for the offboard-loss failsafe and brakes): towards a neighbour
-                            # clearly ahead, close at most the gap beyond the discs over that
-                            # horizon, relative to the neighbour's own velocity
+                            # for the offboard-loss failsafe and brakes): towards any neighbour
+                            # (ahead, or behind for a command that backs), close at most the
+                            # gap beyond the discs over that horizon, less what the neighbour
+                            # closes itself (no credit for it moving away: it may stop)
                             away = -(svx[t] * rx + svy[t] * ry) * inv  # its speed away from this agent
                             fs = max(min(away, 0.0) + max(dist - 2.0 * lp.r_p - 2.0 * m_p, 0.0) / horizon, 0.0)
                             bound = min(bound, fs)
