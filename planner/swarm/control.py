@@ -184,6 +184,8 @@ class ControlParams:
             raise ValueError(f"controller.ahead_share must be in [0.5, 1), got {self.ahead_share!r}")
         if not (np.isfinite(self.side_share) and 0.0 < self.side_share <= 0.5):
             raise ValueError(f"controller.side_share must be in (0, 0.5], got {self.side_share!r}")
+        if self.failsafe_horizon_s > 0 and self.filter_gamma is None:
+            raise ValueError("controller.failsafe_horizon_s acts through the safety filter: it needs filter_gamma")
         if not (np.isfinite(self.latency_margin_s) and self.latency_margin_s >= 0):
             raise ValueError("controller.latency_margin_s must be a non-negative number")
         if self.barrier not in ("paper", "gap"):
@@ -508,6 +510,10 @@ def local_commands(
     ``leader_owner[r] == k``.  This is the distributed law for a process that runs
     many agents: their views of the others are one shared table, and one call does
     what one call per agent would, without the per-call overhead.
+
+    ``sources_v`` [m/s; (P, 2)]: each source point's velocity as known (None: 0); only
+    ``failsafe_horizon_s`` reads it (the approach it allows towards a neighbour shrinks
+    by what that neighbour closes itself).
 
     ``stationary_xi`` [m; (S, 2)]: vehicles standing still in the tube (holding, or
     silent and come to rest), also among the sources; every agent steps around them

@@ -122,3 +122,12 @@ def test_the_failsafe_horizon_caps_the_approach_to_a_neighbour_ahead_by_its_gap(
     assert cmd(guarded, (2.5, 0.0))[0] <= gap / 0.5 + 1e-9  # no credit for it moving away
     coming = cmd(guarded, (-1.5, 0.0))[0]
     assert coming <= max(gap / 0.5 - 1.5, 0.0) + 1e-9  # it comes back towards this one: less
+
+
+def test_the_failsafe_horizon_without_the_safety_filter_is_refused_naming_the_field() -> None:
+    import dataclasses
+
+    from columba.planner.swarm.control import PAPER
+
+    with pytest.raises(ValueError, match="controller.failsafe_horizon_s"):
+        dataclasses.replace(PAPER, failsafe_horizon_s=0.5)  # the paper's law has no filter
