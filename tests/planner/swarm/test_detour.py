@@ -98,8 +98,8 @@ def test_no_stationary_vehicle_no_side_step_and_an_agent_ignores_its_own_point()
 
 
 def _at(tube, s: float, lateral: float) -> np.ndarray:
-    i = int(np.clip(np.searchsorted(tube.s, s), 0, len(tube.s) - 1))
-    return tube.centerline[i] + lateral * tube.normal[i]
+    tx, ty = tube.tangent_at(s)
+    return tube.point_at(s) + lateral * np.array([-ty, tx])  # the normal: the tangent turned left
 
 
 @pytest.mark.parametrize("behind, beside", [(0.5, 0.9), (0.5, 1.1), (0.8, 1.1)])

@@ -5,18 +5,20 @@ as the agents fly: planner/swarm/frozen.py; the flown case is tests/e2e/test_los
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
 import numpy as np
 import pytest
 
 from columba.planner.mission.loading import load_mission
-from columba.planner.swarm.control import ControlParams
+from columba.planner.swarm.control import FAST, PAPER, ControlParams, local_commands
 from columba.planner.swarm.formation import start_positions
 from columba.planner.swarm.frozen import fly_with_frozen_agent
 from columba.planner.swarm.hierarchy import Hierarchy
 from columba.planner.swarm.neighbours import COAST_S, HeardTable, heard_view
 from columba.planner.swarm.simulation import mission_tube
+from columba.planner.tube import Tube
 
 CONFIGS = Path(__file__).resolve().parents[3] / "configs"
 PX4_DEFAULT_S = 1.0
@@ -86,10 +88,6 @@ def test_with_late_and_silent_vehicles_at_once_every_point_keeps_its_owner_and_v
 @pytest.mark.parametrize("victim, at_s", [(6, 6.98), (10, 6.49)])
 def test_with_the_failsafe_horizon_a_frozen_vehicle_cannot_reach_the_one_ahead(sine, victim: int,
                                                                                  at_s: float) -> None:
-    import dataclasses
-
-    from columba.planner.swarm.control import FAST
-
     tube, _, h, starts = sine
     bare = fly_with_frozen_agent(tube, FAST, h, starts, victim, at_s, after_s=3.0)
     assert bare.min_separation_m < 2 * FAST.r_p, bare  # the hazard
@@ -101,11 +99,6 @@ def test_with_the_failsafe_horizon_a_frozen_vehicle_cannot_reach_the_one_ahead(s
 def test_the_failsafe_horizon_caps_the_approach_to_a_neighbour_ahead_by_its_gap() -> None:
     """Straight tube, a neighbour 1.5 m straight ahead: with the horizon h the command
     towards it is at most (gap - 2 r_p) / h, less what it closes itself, and never negative."""
-    import dataclasses
-
-    from columba.planner.swarm.control import FAST, local_commands
-    from columba.planner.tube import Tube
-
     tube = Tube.from_samples([[0.0, 0.0], [20.0, 0.0]], [2.0, 2.0])
     me, ahead = np.array([[5.0, 0.0]]), np.array([[6.5, 0.0]])
 
@@ -125,9 +118,5 @@ def test_the_failsafe_horizon_caps_the_approach_to_a_neighbour_ahead_by_its_gap(
 
 
 def test_the_failsafe_horizon_without_the_safety_filter_is_refused_naming_the_field() -> None:
-    import dataclasses
-
-    from columba.planner.swarm.control import PAPER
-
     with pytest.raises(ValueError, match="controller.failsafe_horizon_s"):
         dataclasses.replace(PAPER, failsafe_horizon_s=0.5)  # the paper's law has no filter
